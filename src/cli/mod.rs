@@ -1,0 +1,88 @@
+//! Subcommands of the `gbar` binary. Each parses its flags, loads and validates the
+//! configuration (exit code 2 and nothing written when it is refused), then calls the library.
+
+mod simulate;
+
+use std::path::Path;
+
+use clap::{Parser, Subcommand};
+
+use gbar::config::Config;
+
+/// Simulation and statistical analysis of the GBAR antihydrogen free-fall experiment.
+#[derive(Debug, Parser)]
+#[command(name = "gbar", version, about)]
+struct Cli {
+    /// Worker threads for parallel work (default: all cores; results do not depend on it).
+    #[arg(long, global = true)]
+    threads: Option<usize>,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Simulate annihilation events and write them as CSV.
+    Simulate(simulate::Args),
+}
+
+/// A failure with the exit code it maps to.
+pub struct Failure {
+    pub code: i32,
+    pub error: anyhow::Error,
+}
+
+impl<E: Into<anyhow::Error>> From<E> for Failure {
+    fn from(e: E) -> Self {
+        Failure {
+            code: 1,
+            error: e.into(),
+        }
+    }
+}
+
+/// Exit code of a refused configuration or input (as for a usage error).
+pub const EXIT_BAD_INPUT: i32 = 2;
+
+/// Load and validate a configuration; a refusal is a [`Failure`] with exit code 2.
+pub fn load_config(path: &Path) -> Result<Config, Failure> {
+    Config::load(path).map_err(|e| Failure {
+        code: EXIT_BAD_INPUT,
+        error: e.into(),
+    })
+}
+
+/// A refused input (exit code 2).
+pub fn bad_input(error: anyhow::Error) -> Failure {
+    Failure {
+        code: EXIT_BAD_INPUT,
+        error,
+    }
+}
+
+pub fn main() -> i32 {
+    let cli = Cli::parse();
+    if let Some(n) = cli.threads
+        && let Err(e) = rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build_global()
+    {
+        eprintln!("gbar: cannot set up {n} threads: {e}");
+        return 1;
+    }
+    let result = match cli.command {
+        Command::Simulate(a) => simulate::run(a),
+    };
+    match result {
+        Ok(()) => 0,
+        Err(f) => {
+            eprintln!("gbar: error: {:#}", f.error);
+            f.code
+        }
+    }
+}
+
+/// `-` means standard output.
+pub fn is_stdout(path: &Path) -> bool {
+    path == Path::new("-")
+}

@@ -1,0 +1,672 @@
+//! Experiment configuration: the TOML file, parsed ([`RawConfig`]) then validated ([`Config`]).
+//!
+//! Two stages, as in ripgrep's flag handling: [`RawConfig`] mirrors the file one to one (serde,
+//! unknown keys refused), and [`Config::from_raw`] checks every value and builds a [`Config`]
+//! whose fields cannot hold an invalid value (they are private and only readable). Every error
+//! names the file and the key (`chamber.radius_m`), the value found and what was expected.
+//!
+//! Units are SI and are part of every key name (`radius_m`, `tau_s`, `g_m_s2`); the one exception
+//! demanded by usage is `excess_energy_ueV` (micro-electronvolts), converted on validation.
+//!
+//! ```toml
+//! [chamber]
+//! radius_m = 0.25
+//! floor_z_m = -0.30      # optional: no key, no floor
+//! ceiling_z_m = 0.30     # optional: no key, no ceiling
+//! [disks]
+//! radius_m = 0.02        # 0 = no disks
+//! height_m = 0.01        # disks at z = +height and z = -height
+//! [source]
+//! trap_frequency_hz = 1.0e6           # or trap_frequencies_hz = [fx, fy, fz]
+//! excess_energy_ueV = 30.0
+//! polarisation = "horizontal"         # or "vertical"
+//! tau_s = 200e-6
+//! [physics]
+//! g_m_s2 = 9.81
+//! quantum_reflection = false
+//! max_reflections = 1000
+//! [estimator]
+//! g_min_m_s2 = 8.81
+//! g_max_m_s2 = 10.81
+//! grid_points = 601
+//! mode = "exact"                      # or "fast"
+//! ```
+
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::constants::{ELEMENTARY_CHARGE_C, QR_SCATTERING_LENGTH_PERFECT_MIRROR_M};
+
+/// Where a configuration came from, for error messages.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Origin {
+    File(PathBuf),
+    /// Built in code or read from a string (e.g. a `RunInfo` message).
+    Inline,
+}
+
+impl fmt::Display for Origin {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Origin::File(p) => write!(f, "{}", p.display()),
+            Origin::Inline => write!(f, "<inline configuration>"),
+        }
+    }
+}
+
+/// Why a configuration was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("{origin}: cannot read the file: {source}")]
+    Io {
+        origin: Origin,
+        #[source]
+        source: std::io::Error,
+    },
+    /// Syntax error, unknown key or wrong type; toml's message names the key and the line.
+    #[error("{origin}: {message}")]
+    Parse { origin: Origin, message: String },
+    /// A value of the right type outside its allowed range.
+    #[error("{origin}: key `{key}` = {value}: {expected}")]
+    Invalid {
+        origin: Origin,
+        key: &'static str,
+        value: String,
+        expected: String,
+    },
+}
+
+/// Laser polarisation ε of the photodetachment laser.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Polarisation {
+    /// ε = x̂: recoils preferably horizontal, between the disks (the seed's default).
+    Horizontal,
+    /// ε = ẑ.
+    Vertical,
+}
+
+/// Evaluation of the current convolved with the photodetachment time spread (see `likelihood`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CurrentMode {
+    /// Piecewise numerical convolution between the step times.
+    Exact,
+    /// The seed's J_τ approximation: J0 times the logistic-smoothed steps.
+    Fast,
+}
+
+impl std::str::FromStr for CurrentMode {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "exact" => Ok(CurrentMode::Exact),
+            "fast" => Ok(CurrentMode::Fast),
+            other => Err(format!(
+                "unknown mode `{other}`, expected `exact` or `fast`"
+            )),
+        }
+    }
+}
+
+impl fmt::Display for CurrentMode {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            CurrentMode::Exact => "exact",
+            CurrentMode::Fast => "fast",
+        })
+    }
+}
+
+/// `[chamber]` as written in the file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawChamber {
+    pub radius_m: f64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub floor_z_m: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ceiling_z_m: Option<f64>,
+}
+
+/// `[disks]` as written in the file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawDisks {
+    pub radius_m: f64,
+    pub height_m: f64,
+}
+
+/// `[source]` as written in the file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawSource {
+    /// Isotropic trap frequency f, in Hz.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub trap_frequency_hz: Option<f64>,
+    /// Per-axis trap frequencies (fx, fy, fz), in Hz; excludes `trap_frequency_hz`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub trap_frequencies_hz: Option<[f64; 3]>,
+    #[allow(non_snake_case)]
+    #[serde(rename = "excess_energy_ueV")]
+    pub excess_energy_uev: f64,
+    pub polarisation: Polarisation,
+    pub tau_s: f64,
+}
+
+/// `[physics]` as written in the file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawPhysics {
+    pub g_m_s2: f64,
+    #[serde(default)]
+    pub quantum_reflection: bool,
+    /// Cap on the number of quantum reflections the simulator follows for one atom.
+    #[serde(default = "default_max_reflections")]
+    pub max_reflections: u32,
+    /// |b|, imaginary part of the scattering length of the surfaces, in m.
+    #[serde(default = "default_scattering_length")]
+    pub qr_scattering_length_m: f64,
+}
+
+/// `[estimator]` as written in the file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawEstimator {
+    #[serde(default = "default_g_min")]
+    pub g_min_m_s2: f64,
+    #[serde(default = "default_g_max")]
+    pub g_max_m_s2: f64,
+    #[serde(default = "default_grid_points")]
+    pub grid_points: u32,
+    #[serde(default = "default_mode")]
+    pub mode: CurrentMode,
+    /// Uniform detector background, events per m² of chamber surface per s.
+    #[serde(default)]
+    pub background_per_m2_s: f64,
+    /// Re-grid around the posterior when it becomes narrow.
+    #[serde(default)]
+    pub adaptive: bool,
+}
+
+impl Default for RawEstimator {
+    fn default() -> Self {
+        RawEstimator {
+            g_min_m_s2: default_g_min(),
+            g_max_m_s2: default_g_max(),
+            grid_points: default_grid_points(),
+            mode: default_mode(),
+            background_per_m2_s: 0.0,
+            adaptive: false,
+        }
+    }
+}
+
+fn default_max_reflections() -> u32 {
+    1000
+}
+fn default_scattering_length() -> f64 {
+    QR_SCATTERING_LENGTH_PERFECT_MIRROR_M
+}
+fn default_g_min() -> f64 {
+    8.81
+}
+fn default_g_max() -> f64 {
+    10.81
+}
+fn default_grid_points() -> u32 {
+    601
+}
+fn default_mode() -> CurrentMode {
+    CurrentMode::Exact
+}
+
+/// The whole file as written.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawConfig {
+    pub chamber: RawChamber,
+    pub disks: RawDisks,
+    pub source: RawSource,
+    pub physics: RawPhysics,
+    #[serde(default)]
+    pub estimator: RawEstimator,
+}
+
+impl RawConfig {
+    /// Parse TOML text; `origin` is only used in error messages.
+    pub fn parse(text: &str, origin: Origin) -> Result<Self, ConfigError> {
+        toml::from_str(text).map_err(|e| ConfigError::Parse {
+            origin,
+            message: e.to_string().trim_end().to_string(),
+        })
+    }
+
+    /// Validate into a [`Config`].
+    pub fn validate(self, origin: Origin) -> Result<Config, ConfigError> {
+        Config::from_raw(self, origin)
+    }
+}
+
+/// Chamber surfaces: a vertical cylinder around the source, optionally closed by a floor and a
+/// ceiling. Validated: `radius_m > 0`, `floor_z_m < -disk height`, `ceiling_z_m > disk height`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ChamberConfig {
+    radius_m: f64,
+    floor_z_m: Option<f64>,
+    ceiling_z_m: Option<f64>,
+}
+
+impl ChamberConfig {
+    pub fn radius_m(&self) -> f64 {
+        self.radius_m
+    }
+    pub fn floor_z_m(&self) -> Option<f64> {
+        self.floor_z_m
+    }
+    pub fn ceiling_z_m(&self) -> Option<f64> {
+        self.ceiling_z_m
+    }
+}
+
+/// The two disks at z = ±height. Validated: `0 <= radius_m < chamber radius`, `height_m > 0`
+/// when `radius_m > 0`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DisksConfig {
+    radius_m: f64,
+    height_m: f64,
+}
+
+impl DisksConfig {
+    pub fn radius_m(&self) -> f64 {
+        self.radius_m
+    }
+    pub fn height_m(&self) -> f64 {
+        self.height_m
+    }
+    /// Disks of zero radius are no disks.
+    pub fn present(&self) -> bool {
+        self.radius_m > 0.0
+    }
+}
+
+/// The ion source and the photodetachment. Validated: frequencies > 0, energy >= 0, τ >= 0.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SourceConfig {
+    trap_frequencies_hz: [f64; 3],
+    excess_energy_j: f64,
+    polarisation: Polarisation,
+    tau_s: f64,
+}
+
+impl SourceConfig {
+    /// Trap frequency per axis (x, y, z), in Hz.
+    pub fn trap_frequencies_hz(&self) -> [f64; 3] {
+        self.trap_frequencies_hz
+    }
+    /// Whether the trap is isotropic (the closed-form velocity density applies).
+    pub fn is_isotropic(&self) -> bool {
+        let [fx, fy, fz] = self.trap_frequencies_hz;
+        fx == fy && fy == fz
+    }
+    /// Excess energy δE taken by the positron, in J.
+    pub fn excess_energy_j(&self) -> f64 {
+        self.excess_energy_j
+    }
+    pub fn polarisation(&self) -> Polarisation {
+        self.polarisation
+    }
+    /// Logistic scale τ of the photodetachment time, in s.
+    pub fn tau_s(&self) -> f64 {
+        self.tau_s
+    }
+}
+
+/// Gravity and quantum reflection. Validated: g finite (any sign), |b| > 0.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PhysicsConfig {
+    g_m_s2: f64,
+    quantum_reflection: bool,
+    max_reflections: u32,
+    qr_scattering_length_m: f64,
+}
+
+impl PhysicsConfig {
+    /// The g the simulator uses, in m/s² (positive: atoms fall down).
+    pub fn g_m_s2(&self) -> f64 {
+        self.g_m_s2
+    }
+    pub fn quantum_reflection(&self) -> bool {
+        self.quantum_reflection
+    }
+    pub fn max_reflections(&self) -> u32 {
+        self.max_reflections
+    }
+    pub fn qr_scattering_length_m(&self) -> f64 {
+        self.qr_scattering_length_m
+    }
+}
+
+/// The g grid and the evaluation of the likelihood. Validated: `g_min < g_max`, finite,
+/// `grid_points >= 2`, background >= 0.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EstimatorConfig {
+    g_min_m_s2: f64,
+    g_max_m_s2: f64,
+    grid_points: u32,
+    mode: CurrentMode,
+    background_per_m2_s: f64,
+    adaptive: bool,
+}
+
+impl EstimatorConfig {
+    pub fn g_min_m_s2(&self) -> f64 {
+        self.g_min_m_s2
+    }
+    pub fn g_max_m_s2(&self) -> f64 {
+        self.g_max_m_s2
+    }
+    pub fn grid_points(&self) -> u32 {
+        self.grid_points
+    }
+    pub fn mode(&self) -> CurrentMode {
+        self.mode
+    }
+    pub fn background_per_m2_s(&self) -> f64 {
+        self.background_per_m2_s
+    }
+    pub fn adaptive(&self) -> bool {
+        self.adaptive
+    }
+}
+
+/// A validated experiment configuration.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Config {
+    chamber: ChamberConfig,
+    disks: DisksConfig,
+    source: SourceConfig,
+    physics: PhysicsConfig,
+    estimator: EstimatorConfig,
+    raw: RawConfig,
+}
+
+impl Config {
+    /// Read, parse and validate a TOML file.
+    pub fn load(path: &Path) -> Result<Config, ConfigError> {
+        let origin = Origin::File(path.to_path_buf());
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            origin: origin.clone(),
+            source,
+        })?;
+        Self::from_toml_str(&text, origin)
+    }
+
+    /// Parse and validate TOML text.
+    pub fn from_toml_str(text: &str, origin: Origin) -> Result<Config, ConfigError> {
+        RawConfig::parse(text, origin.clone())?.validate(origin)
+    }
+
+    /// Check every value of `raw`.
+    pub fn from_raw(raw: RawConfig, origin: Origin) -> Result<Config, ConfigError> {
+        let v = Validator { origin: &origin };
+
+        let c = &raw.chamber;
+        v.check(
+            "chamber.radius_m",
+            c.radius_m,
+            c.radius_m.is_finite() && c.radius_m > 0.0,
+            "expected a finite radius > 0",
+        )?;
+
+        let d = &raw.disks;
+        v.check(
+            "disks.radius_m",
+            d.radius_m,
+            d.radius_m.is_finite() && d.radius_m >= 0.0,
+            "expected a finite radius >= 0 (0 = no disks)",
+        )?;
+        v.check(
+            "disks.radius_m",
+            d.radius_m,
+            d.radius_m < c.radius_m,
+            &format!(
+                "the disks must be narrower than the chamber (chamber.radius_m = {})",
+                c.radius_m
+            ),
+        )?;
+        v.check(
+            "disks.height_m",
+            d.height_m,
+            d.height_m.is_finite() && d.height_m >= 0.0,
+            "expected a finite height >= 0",
+        )?;
+        if d.radius_m > 0.0 {
+            v.check(
+                "disks.height_m",
+                d.height_m,
+                d.height_m > 0.0,
+                "disks of non-zero radius need a height > 0 (the source sits between them)",
+            )?;
+        }
+        let disk_h = if d.radius_m > 0.0 { d.height_m } else { 0.0 };
+        if let Some(f) = c.floor_z_m {
+            v.check(
+                "chamber.floor_z_m",
+                f,
+                f.is_finite() && f < 0.0,
+                "the floor must lie below the source (z < 0)",
+            )?;
+            v.check(
+                "chamber.floor_z_m",
+                f,
+                f < -disk_h,
+                &format!("the floor must lie below the lower disk (z < -{disk_h})"),
+            )?;
+        }
+        if let Some(cz) = c.ceiling_z_m {
+            v.check(
+                "chamber.ceiling_z_m",
+                cz,
+                cz.is_finite() && cz > 0.0,
+                "the ceiling must lie above the source (z > 0)",
+            )?;
+            v.check(
+                "chamber.ceiling_z_m",
+                cz,
+                cz > disk_h,
+                &format!("the ceiling must lie above the upper disk (z > {disk_h})"),
+            )?;
+        }
+
+        let s = &raw.source;
+        let freqs = match (s.trap_frequency_hz, s.trap_frequencies_hz) {
+            (Some(_), Some(_)) => {
+                return Err(v.invalid(
+                    "source.trap_frequencies_hz",
+                    "given",
+                    "give either source.trap_frequency_hz or source.trap_frequencies_hz, not both",
+                ));
+            }
+            (None, None) => {
+                return Err(v.invalid(
+                    "source.trap_frequency_hz",
+                    "missing",
+                    "expected the trap frequency in Hz (or trap_frequencies_hz = [fx, fy, fz])",
+                ));
+            }
+            (Some(f), None) => {
+                v.check(
+                    "source.trap_frequency_hz",
+                    f,
+                    f.is_finite() && f > 0.0,
+                    "expected a finite frequency > 0",
+                )?;
+                [f; 3]
+            }
+            (None, Some(fs)) => {
+                for f in fs {
+                    v.check(
+                        "source.trap_frequencies_hz",
+                        f,
+                        f.is_finite() && f > 0.0,
+                        "expected three finite frequencies > 0",
+                    )?;
+                }
+                fs
+            }
+        };
+        v.check(
+            "source.excess_energy_ueV",
+            s.excess_energy_uev,
+            s.excess_energy_uev.is_finite() && s.excess_energy_uev >= 0.0,
+            "expected a finite energy >= 0",
+        )?;
+        v.check(
+            "source.tau_s",
+            s.tau_s,
+            s.tau_s.is_finite() && s.tau_s >= 0.0,
+            "expected a finite time scale >= 0",
+        )?;
+
+        let p = &raw.physics;
+        v.check(
+            "physics.g_m_s2",
+            p.g_m_s2,
+            p.g_m_s2.is_finite(),
+            "expected a finite acceleration (any sign)",
+        )?;
+        v.check(
+            "physics.qr_scattering_length_m",
+            p.qr_scattering_length_m,
+            p.qr_scattering_length_m.is_finite() && p.qr_scattering_length_m > 0.0,
+            "expected a finite length > 0",
+        )?;
+
+        let e = &raw.estimator;
+        v.check(
+            "estimator.g_min_m_s2",
+            e.g_min_m_s2,
+            e.g_min_m_s2.is_finite(),
+            "expected a finite acceleration",
+        )?;
+        v.check(
+            "estimator.g_max_m_s2",
+            e.g_max_m_s2,
+            e.g_max_m_s2.is_finite() && e.g_max_m_s2 > e.g_min_m_s2,
+            &format!(
+                "expected a finite value > estimator.g_min_m_s2 = {}",
+                e.g_min_m_s2
+            ),
+        )?;
+        v.check(
+            "estimator.grid_points",
+            e.grid_points,
+            e.grid_points >= 2,
+            "expected at least 2 grid points",
+        )?;
+        v.check(
+            "estimator.background_per_m2_s",
+            e.background_per_m2_s,
+            e.background_per_m2_s.is_finite() && e.background_per_m2_s >= 0.0,
+            "expected a finite density >= 0",
+        )?;
+
+        Ok(Config {
+            chamber: ChamberConfig {
+                radius_m: c.radius_m,
+                floor_z_m: c.floor_z_m,
+                ceiling_z_m: c.ceiling_z_m,
+            },
+            disks: DisksConfig {
+                radius_m: d.radius_m,
+                height_m: d.height_m,
+            },
+            source: SourceConfig {
+                trap_frequencies_hz: freqs,
+                excess_energy_j: s.excess_energy_uev * 1e-6 * ELEMENTARY_CHARGE_C,
+                polarisation: s.polarisation,
+                tau_s: s.tau_s,
+            },
+            physics: PhysicsConfig {
+                g_m_s2: p.g_m_s2,
+                quantum_reflection: p.quantum_reflection,
+                max_reflections: p.max_reflections,
+                qr_scattering_length_m: p.qr_scattering_length_m,
+            },
+            estimator: EstimatorConfig {
+                g_min_m_s2: e.g_min_m_s2,
+                g_max_m_s2: e.g_max_m_s2,
+                grid_points: e.grid_points,
+                mode: e.mode,
+                background_per_m2_s: e.background_per_m2_s,
+                adaptive: e.adaptive,
+            },
+            raw,
+        })
+    }
+
+    pub fn chamber(&self) -> &ChamberConfig {
+        &self.chamber
+    }
+    pub fn disks(&self) -> &DisksConfig {
+        &self.disks
+    }
+    pub fn source(&self) -> &SourceConfig {
+        &self.source
+    }
+    pub fn physics(&self) -> &PhysicsConfig {
+        &self.physics
+    }
+    pub fn estimator(&self) -> &EstimatorConfig {
+        &self.estimator
+    }
+
+    /// The values as written (a copy to modify and validate again, e.g. to override g).
+    pub fn raw(&self) -> &RawConfig {
+        &self.raw
+    }
+
+    /// The validated configuration as TOML text (published as `RunInfo.config_toml`).
+    pub fn to_toml_string(&self) -> String {
+        toml::to_string(&self.raw).expect("a validated configuration always serialises")
+    }
+
+    /// A copy with another simulated g (validated like the file's value).
+    pub fn with_g(&self, g_m_s2: f64) -> Result<Config, ConfigError> {
+        let mut raw = self.raw.clone();
+        raw.physics.g_m_s2 = g_m_s2;
+        Config::from_raw(raw, Origin::Inline)
+    }
+}
+
+struct Validator<'a> {
+    origin: &'a Origin,
+}
+
+impl Validator<'_> {
+    fn invalid(&self, key: &'static str, value: impl fmt::Display, expected: &str) -> ConfigError {
+        ConfigError::Invalid {
+            origin: self.origin.clone(),
+            key,
+            value: value.to_string(),
+            expected: expected.to_string(),
+        }
+    }
+
+    fn check(
+        &self,
+        key: &'static str,
+        value: impl fmt::Display,
+        ok: bool,
+        expected: &str,
+    ) -> Result<(), ConfigError> {
+        if ok {
+            Ok(())
+        } else {
+            Err(self.invalid(key, value, expected))
+        }
+    }
+}

@@ -1,0 +1,213 @@
+//! Event CSV files: `event_id,x_m,y_m,z_m,t_s,surface,tof_s,reflections`.
+//!
+//! Floats are written in the shortest form that reads back to the same bits (ryu), so a CSV
+//! round trip is lossless and two runs with the same seed give byte-identical files. The reader
+//! needs only the detector columns `event_id,x_m,y_m,z_m,t_s,surface` (in any order); any other
+//! column (the simulation truth `tof_s`, `reflections`, or a detector's own) is ignored.
+
+use std::io::{BufRead, Write};
+
+use crate::event::{Event, SimEvent, Surface};
+use crate::physics::geometry::Vec3;
+
+/// The header line written by `gbar simulate`.
+pub const HEADER: &str = "event_id,x_m,y_m,z_m,t_s,surface,tof_s,reflections";
+
+/// The columns a reader needs.
+pub const REQUIRED_COLUMNS: [&str; 6] = ["event_id", "x_m", "y_m", "z_m", "t_s", "surface"];
+
+/// Append the CSV rows of `events` to `out` (no header).
+pub fn format_rows(events: &[SimEvent], out: &mut Vec<u8>) {
+    let mut f = ryu::Buffer::new();
+    let mut i = itoa::Buffer::new();
+    for e in events {
+        let ev = &e.event;
+        out.extend_from_slice(i.format(ev.event_id).as_bytes());
+        for x in [ev.position_m.x, ev.position_m.y, ev.position_m.z, ev.t_s] {
+            out.push(b',');
+            out.extend_from_slice(f.format(x).as_bytes());
+        }
+        out.push(b',');
+        out.extend_from_slice(ev.surface.as_str().as_bytes());
+        out.push(b',');
+        out.extend_from_slice(f.format(e.tof_s).as_bytes());
+        out.push(b',');
+        out.extend_from_slice(i.format(e.reflections as u64).as_bytes());
+        out.push(b'\n');
+    }
+}
+
+/// Write a header and `events` to `w`.
+pub fn write_events<W: Write>(w: &mut W, events: &[SimEvent]) -> std::io::Result<()> {
+    writeln!(w, "{HEADER}")?;
+    let mut buf = Vec::with_capacity(events.len() * 100);
+    format_rows(events, &mut buf);
+    w.write_all(&buf)
+}
+
+/// Why a CSV file or row was refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum CsvError {
+    #[error("line {line}: cannot read: {message}")]
+    Io { line: u64, message: String },
+    #[error("line 1: the header lacks the column `{column}` (it needs {needed})", needed = REQUIRED_COLUMNS.join(","))]
+    MissingColumn { column: &'static str },
+    #[error("the file is empty: expected a header line")]
+    Empty,
+    #[error("line {line}: expected {expected} fields, found {found}")]
+    FieldCount {
+        line: u64,
+        expected: usize,
+        found: usize,
+    },
+    #[error("line {line}: column `{column}`: cannot parse `{value}` as {kind}")]
+    BadValue {
+        line: u64,
+        column: &'static str,
+        value: String,
+        kind: &'static str,
+    },
+    #[error("line {line}: column `surface`: {source}")]
+    BadSurface {
+        line: u64,
+        #[source]
+        source: crate::event::UnknownSurface,
+    },
+}
+
+impl CsvError {
+    /// 1-based line number of the offending row, if the error concerns one row.
+    pub fn line(&self) -> Option<u64> {
+        match self {
+            CsvError::Io { line, .. }
+            | CsvError::FieldCount { line, .. }
+            | CsvError::BadValue { line, .. }
+            | CsvError::BadSurface { line, .. } => Some(*line),
+            CsvError::MissingColumn { .. } => Some(1),
+            CsvError::Empty => None,
+        }
+    }
+
+    /// Whether the error concerns one row (the rest of the file can still be read).
+    pub fn is_row_error(&self) -> bool {
+        matches!(
+            self,
+            CsvError::FieldCount { .. } | CsvError::BadValue { .. } | CsvError::BadSurface { .. }
+        )
+    }
+}
+
+/// Reads events row by row: `Ok(event)` or a row error (with its line number); a bad header or
+/// an I/O error ends the iteration.
+pub struct EventReader<R> {
+    lines: std::io::Lines<R>,
+    columns: [usize; 6],
+    n_fields: usize,
+    line: u64,
+    done: bool,
+}
+
+impl<R: BufRead> EventReader<R> {
+    /// Read the header of `reader`.
+    pub fn new(reader: R) -> Result<Self, CsvError> {
+        let mut lines = reader.lines();
+        let header = match lines.next() {
+            None => return Err(CsvError::Empty),
+            Some(Err(e)) => {
+                return Err(CsvError::Io {
+                    line: 1,
+                    message: e.to_string(),
+                });
+            }
+            Some(Ok(h)) => h,
+        };
+        let names: Vec<&str> = header
+            .trim_end_matches('\r')
+            .split(',')
+            .map(str::trim)
+            .collect();
+        let mut columns = [0usize; 6];
+        for (k, want) in REQUIRED_COLUMNS.iter().enumerate() {
+            columns[k] = names
+                .iter()
+                .position(|n| n == want)
+                .ok_or(CsvError::MissingColumn { column: want })?;
+        }
+        Ok(EventReader {
+            lines,
+            columns,
+            n_fields: names.len(),
+            line: 1,
+            done: false,
+        })
+    }
+
+    fn parse_row(&self, row: &str) -> Result<Event, CsvError> {
+        let line = self.line;
+        let fields: Vec<&str> = row.split(',').map(str::trim).collect();
+        if fields.len() != self.n_fields {
+            return Err(CsvError::FieldCount {
+                line,
+                expected: self.n_fields,
+                found: fields.len(),
+            });
+        }
+        let f = |k: usize| -> Result<f64, CsvError> {
+            let s = fields[self.columns[k]];
+            s.parse::<f64>().map_err(|_| CsvError::BadValue {
+                line,
+                column: REQUIRED_COLUMNS[k],
+                value: s.to_string(),
+                kind: "a number",
+            })
+        };
+        let id_s = fields[self.columns[0]];
+        let event_id = id_s.parse::<u64>().map_err(|_| CsvError::BadValue {
+            line,
+            column: "event_id",
+            value: id_s.to_string(),
+            kind: "an unsigned integer",
+        })?;
+        let position_m = Vec3::new(f(1)?, f(2)?, f(3)?);
+        let t_s = f(4)?;
+        let surface: Surface = fields[self.columns[5]]
+            .parse()
+            .map_err(|source| CsvError::BadSurface { line, source })?;
+        Ok(Event {
+            event_id,
+            position_m,
+            t_s,
+            surface,
+        })
+    }
+}
+
+impl<R: BufRead> Iterator for EventReader<R> {
+    /// `(line number, event or row error)`.
+    type Item = Result<(u64, Event), CsvError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        if self.done {
+            return None;
+        }
+        loop {
+            let row = self.lines.next()?;
+            self.line += 1;
+            let row = match row {
+                Ok(r) => r,
+                Err(e) => {
+                    self.done = true;
+                    return Some(Err(CsvError::Io {
+                        line: self.line,
+                        message: e.to_string(),
+                    }));
+                }
+            };
+            let row = row.trim_end_matches('\r');
+            if row.trim().is_empty() {
+                continue;
+            }
+            return Some(self.parse_row(row).map(|e| (self.line, e)));
+        }
+    }
+}

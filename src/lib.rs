@@ -1,0 +1,34 @@
+//! # gbar: simulation and statistical analysis of the GBAR antihydrogen free fall
+//!
+//! GBAR times the free fall of ultra-cold antihydrogen atoms: an ion in a trap loses its extra
+//! positron to a laser pulse (the start), the neutral atom flies and falls, and annihilates on a
+//! surface of the detection chamber (the stop). Two disks around the trap cast a shadow on the
+//! chamber whose edges move with g. This crate implements the model and analysis of Rousselle,
+//! Cladé, Guellati-Khélifa, Guérout and Reynaud, "Improving the statistical analysis of
+//! anti-hydrogen free fall by using near edge events" (arXiv:2111.06722), the *seed paper*.
+//!
+//! Internal units are SI throughout (m, s, kg, m/s²); names carry them (`radius_m`, `tau_s`).
+//! Frame: origin at the source, z up, gravity (0, 0, −g); g may be ≤ 0.
+//!
+//! ## Map of the modules
+//! - [`constants`]: physical constants, one place.
+//! - [`config`]: the experiment TOML, parsed then validated into [`config::Config`].
+//! - [`physics`]: the model. [`physics::geometry`] (chamber, disks, exact first hit of a
+//!   ballistic path), [`physics::velocity`] (trap ground state + p-wave recoil: sampling and the
+//!   closed-form density), [`physics::photodetachment`] (logistic start time),
+//!   [`physics::reflection`] (quantum reflection probability, specular bounce).
+//! - [`event`]: surfaces and annihilation events.
+//! - [`simulate`]: the seeded, parallel Monte Carlo simulator.
+//! - [`current`]: the detection current j0 and the shadow function λ of direct paths.
+//! - [`numerics`]: quadrature and small numerical helpers.
+//! - [`io`]: adapters to files (event CSV). The binary `gbar` (src/main.rs) only parses flags and
+//!   wires these together; the core never prints.
+
+pub mod config;
+pub mod constants;
+pub mod current;
+pub mod event;
+pub mod io;
+pub mod numerics;
+pub mod physics;
+pub mod simulate;
