@@ -104,9 +104,7 @@ impl std::str::FromStr for CurrentMode {
         match s {
             "exact" => Ok(CurrentMode::Exact),
             "fast" => Ok(CurrentMode::Fast),
-            other => Err(format!(
-                "unknown mode `{other}`, expected `exact` or `fast`"
-            )),
+            other => Err(format!("unknown mode `{other}`, expected `exact` or `fast`")),
         }
     }
 }
@@ -556,10 +554,7 @@ impl Config {
             "estimator.g_max_m_s2",
             e.g_max_m_s2,
             e.g_max_m_s2.is_finite() && e.g_max_m_s2 > e.g_min_m_s2,
-            &format!(
-                "expected a finite value > estimator.g_min_m_s2 = {}",
-                e.g_min_m_s2
-            ),
+            &format!("expected a finite value > estimator.g_min_m_s2 = {}", e.g_min_m_s2),
         )?;
         v.check(
             "estimator.grid_points",
@@ -656,13 +651,7 @@ impl Validator<'_> {
         }
     }
 
-    fn check(
-        &self,
-        key: &'static str,
-        value: impl fmt::Display,
-        ok: bool,
-        expected: &str,
-    ) -> Result<(), ConfigError> {
+    fn check(&self, key: &'static str, value: impl fmt::Display, ok: bool, expected: &str) -> Result<(), ConfigError> {
         if ok {
             Ok(())
         } else {

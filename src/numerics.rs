@@ -77,11 +77,7 @@ mod tests {
             // ∫_{-1}^{1} x^k dx = 2/(k+1) for even k, 0 for odd k, exact for k < 2n.
             for k in 0..(2 * n) {
                 let got: f64 = x.iter().zip(&w).map(|(x, w)| w * x.powi(k as i32)).sum();
-                let want = if k % 2 == 0 {
-                    2.0 / (k as f64 + 1.0)
-                } else {
-                    0.0
-                };
+                let want = if k % 2 == 0 { 2.0 / (k as f64 + 1.0) } else { 0.0 };
                 assert!((got - want).abs() < 1e-13, "n={n} k={k}: {got} vs {want}");
             }
         }

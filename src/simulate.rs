@@ -50,9 +50,7 @@ impl Model {
 /// The random stream of atom `index` in a run with `seed`.
 #[inline]
 pub fn atom_rng(seed: u64, index: u64) -> Xoshiro256PlusPlus {
-    Xoshiro256PlusPlus::seed_from_u64(
-        splitmix64(seed).wrapping_add(index.wrapping_mul(0x9E37_79B9_7F4A_7C15)),
-    )
+    Xoshiro256PlusPlus::seed_from_u64(splitmix64(seed).wrapping_add(index.wrapping_mul(0x9E37_79B9_7F4A_7C15)))
 }
 
 /// The fate of one atom.
@@ -196,14 +194,7 @@ impl Simulator {
 
     /// Simulate atoms `start..end` of the run with `seed` into `out` (appended), counting into
     /// `summary`.
-    pub fn simulate_range(
-        &self,
-        seed: u64,
-        start: u64,
-        end: u64,
-        out: &mut Vec<SimEvent>,
-        summary: &mut Summary,
-    ) {
+    pub fn simulate_range(&self, seed: u64, start: u64, end: u64, out: &mut Vec<SimEvent>, summary: &mut Summary) {
         for i in start..end {
             let fate = self.simulate_atom(seed, i);
             summary.add(&fate);
@@ -215,44 +206,58 @@ impl Simulator {
 
     /// Simulate `atoms` atoms in parallel (rayon) in chunks of [`CHUNK_ATOMS`]; each chunk's
     /// events go through `map` on a worker thread, and the results reach `consume` in atom order
-    /// on the calling thread, with the chunk's counts. Memory stays bounded (a few chunks per
-    /// thread in flight). `consume` may stop the run by returning an error.
-    pub fn run_ordered<T, E, M, C>(
-        &self,
-        seed: u64,
-        atoms: u64,
-        map: M,
-        mut consume: C,
-    ) -> Result<Summary, E>
+    /// on the calling thread, with the chunk's counts, while the next chunks are being computed
+    /// (so writing overlaps simulating). Memory stays bounded (a few batches in flight).
+    /// `consume` may stop the run by returning an error.
+    pub fn run_ordered<T, E, M, C>(&self, seed: u64, atoms: u64, map: M, mut consume: C) -> Result<Summary, E>
     where
         T: Send,
         M: Fn(&[SimEvent]) -> T + Sync,
         C: FnMut(T, &Summary) -> Result<(), E>,
     {
         let chunks = atoms.div_ceil(CHUNK_ATOMS);
-        let batch = (4 * rayon::current_num_threads()) as u64;
-        let mut total = Summary::default();
-        let mut first = 0u64;
-        while first < chunks {
-            let last = (first + batch).min(chunks);
-            let results: Vec<(T, Summary)> = (first..last)
-                .into_par_iter()
-                .map(|c| {
-                    let start = c * CHUNK_ATOMS;
-                    let end = (start + CHUNK_ATOMS).min(atoms);
-                    let mut events = Vec::with_capacity((end - start) as usize);
-                    let mut summary = Summary::default();
-                    self.simulate_range(seed, start, end, &mut events, &mut summary);
-                    (map(&events), summary)
-                })
-                .collect();
-            for (t, s) in results {
-                total.merge(&s);
-                consume(t, &s)?;
+        let batch = (2 * rayon::current_num_threads()) as u64;
+        let stop = std::sync::atomic::AtomicBool::new(false);
+        let (tx, rx) = std::sync::mpsc::sync_channel::<Vec<(T, Summary)>>(2);
+        std::thread::scope(|scope| {
+            let producer = scope.spawn(|| {
+                let mut first = 0u64;
+                while first < chunks && !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                    let last = (first + batch).min(chunks);
+                    let results: Vec<(T, Summary)> = (first..last)
+                        .into_par_iter()
+                        .map(|c| {
+                            let start = c * CHUNK_ATOMS;
+                            let end = (start + CHUNK_ATOMS).min(atoms);
+                            let mut events = Vec::with_capacity((end - start) as usize);
+                            let mut summary = Summary::default();
+                            self.simulate_range(seed, start, end, &mut events, &mut summary);
+                            (map(&events), summary)
+                        })
+                        .collect();
+                    if tx.send(results).is_err() {
+                        break;
+                    }
+                    first = last;
+                }
+                drop(tx);
+            });
+            let mut total = Summary::default();
+            let mut outcome = Ok(());
+            'batches: for results in rx.iter() {
+                for (t, s) in results {
+                    if let Err(e) = consume(t, &s) {
+                        outcome = Err(e);
+                        stop.store(true, std::sync::atomic::Ordering::Relaxed);
+                        break 'batches;
+                    }
+                    total.merge(&s);
+                }
             }
-            first = last;
-        }
-        Ok(total)
+            drop(rx);
+            producer.join().expect("simulator thread panicked");
+            outcome.map(|()| total)
+        })
     }
 
     /// Simulate `atoms` atoms in parallel and return all events in atom order.

@@ -63,9 +63,7 @@ pub fn bad_input(error: anyhow::Error) -> Failure {
 pub fn main() -> i32 {
     let cli = Cli::parse();
     if let Some(n) = cli.threads
-        && let Err(e) = rayon::ThreadPoolBuilder::new()
-            .num_threads(n)
-            .build_global()
+        && let Err(e) = rayon::ThreadPoolBuilder::new().num_threads(n).build_global()
     {
         eprintln!("gbar: cannot set up {n} threads: {e}");
         return 1;

@@ -8,7 +8,7 @@ use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
 
 use gbar::event::Surface;
-use gbar::io::csv::{HEADER, format_rows};
+use gbar::io::csv::write_simulation;
 use gbar::simulate::{Simulator, Summary};
 
 use super::{Failure, bad_input, is_stdout, load_config};
@@ -44,12 +44,9 @@ pub fn run(a: Args) -> Result<(), Failure> {
     let mut out: Box<dyn Write> = if is_stdout(&a.out) {
         Box::new(BufWriter::with_capacity(1 << 20, std::io::stdout().lock()))
     } else {
-        let f =
-            File::create(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
+        let f = File::create(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
         Box::new(BufWriter::with_capacity(1 << 20, f))
     };
-    writeln!(out, "{HEADER}")?;
-
     let progress = if std::io::stderr().is_terminal() && a.atoms >= 2_000_000 {
         let pb = ProgressBar::new(a.atoms);
         pb.set_style(
@@ -63,41 +60,22 @@ pub fn run(a: Args) -> Result<(), Failure> {
     } else {
         None
     };
-
-    let summary = sim.run_ordered(
-        a.seed,
-        a.atoms,
-        |events| {
-            let mut buf = Vec::with_capacity(events.len() * 110);
-            format_rows(events, &mut buf);
-            buf
-        },
-        |buf, s| {
-            out.write_all(&buf)?;
-            if let Some(pb) = &progress {
-                pb.inc(s.atoms);
-            }
-            Ok::<(), std::io::Error>(())
-        },
-    );
+    let summary = write_simulation(&sim, a.seed, a.atoms, &mut out, |n| {
+        if let Some(pb) = &progress {
+            pb.inc(n);
+        }
+    });
     if let Some(pb) = &progress {
         pb.finish_and_clear();
     }
     let summary = summary.with_context(|| format!("writing {}", a.out.display()))?;
-    out.flush()
-        .with_context(|| format!("writing {}", a.out.display()))?;
-    eprint!(
-        "{}",
-        render_summary(&summary, a.seed, config.physics().g_m_s2())
-    );
+    out.flush().with_context(|| format!("writing {}", a.out.display()))?;
+    eprint!("{}", render_summary(&summary, a.seed, config.physics().g_m_s2()));
     Ok(())
 }
 
 fn render_summary(s: &Summary, seed: u64, g: f64) -> String {
-    let mut text = format!(
-        "gbar simulate: seed {seed}, {} atoms, g = {g} m/s²\n",
-        s.atoms
-    );
+    let mut text = format!("gbar simulate: seed {seed}, {} atoms, g = {g} m/s²\n", s.atoms);
     for surface in Surface::ALL {
         text += &format!(
             "  {:<11} {:>12} events  {:>8.4} %\n",
@@ -117,10 +95,7 @@ fn render_summary(s: &Summary, seed: u64, g: f64) -> String {
         100.0 * s.chamber_reflected_fraction()
     );
     if s.escaped > 0 {
-        text += &format!(
-            "  escaped (never met a surface, not written): {}\n",
-            s.escaped
-        );
+        text += &format!("  escaped (never met a surface, not written): {}\n", s.escaped);
     }
     text
 }

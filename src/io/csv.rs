@@ -1,6 +1,6 @@
 //! Event CSV files: `event_id,x_m,y_m,z_m,t_s,surface,tof_s,reflections`.
 //!
-//! Floats are written in the shortest form that reads back to the same bits (ryu), so a CSV
+//! Floats are written in the shortest form that reads back to the same bits (zmij, a Schubfach-based formatter), so a CSV
 //! round trip is lossless and two runs with the same seed give byte-identical files. The reader
 //! needs only the detector columns `event_id,x_m,y_m,z_m,t_s,surface` (in any order); any other
 //! column (the simulation truth `tof_s`, `reflections`, or a detector's own) is ignored.
@@ -9,6 +9,7 @@ use std::io::{BufRead, Write};
 
 use crate::event::{Event, SimEvent, Surface};
 use crate::physics::geometry::Vec3;
+use crate::simulate::{Simulator, Summary};
 
 /// The header line written by `gbar simulate`.
 pub const HEADER: &str = "event_id,x_m,y_m,z_m,t_s,surface,tof_s,reflections";
@@ -18,7 +19,7 @@ pub const REQUIRED_COLUMNS: [&str; 6] = ["event_id", "x_m", "y_m", "z_m", "t_s",
 
 /// Append the CSV rows of `events` to `out` (no header).
 pub fn format_rows(events: &[SimEvent], out: &mut Vec<u8>) {
-    let mut f = ryu::Buffer::new();
+    let mut f = zmij::Buffer::new();
     let mut i = itoa::Buffer::new();
     for e in events {
         let ev = &e.event;
@@ -35,6 +36,32 @@ pub fn format_rows(events: &[SimEvent], out: &mut Vec<u8>) {
         out.extend_from_slice(i.format(e.reflections as u64).as_bytes());
         out.push(b'\n');
     }
+}
+
+/// Simulate `atoms` atoms of the run `seed` and write them as CSV (header first) to `w`, in atom
+/// order, formatting in parallel; `progress` is called with the number of atoms done per chunk.
+pub fn write_simulation<W: Write>(
+    sim: &Simulator,
+    seed: u64,
+    atoms: u64,
+    w: &mut W,
+    mut progress: impl FnMut(u64),
+) -> std::io::Result<Summary> {
+    writeln!(w, "{HEADER}")?;
+    sim.run_ordered(
+        seed,
+        atoms,
+        |events| {
+            let mut buf = Vec::with_capacity(events.len() * 110);
+            format_rows(events, &mut buf);
+            buf
+        },
+        |buf, s| {
+            w.write_all(&buf)?;
+            progress(s.atoms);
+            Ok(())
+        },
+    )
 }
 
 /// Write a header and `events` to `w`.
@@ -55,11 +82,7 @@ pub enum CsvError {
     #[error("the file is empty: expected a header line")]
     Empty,
     #[error("line {line}: expected {expected} fields, found {found}")]
-    FieldCount {
-        line: u64,
-        expected: usize,
-        found: usize,
-    },
+    FieldCount { line: u64, expected: usize, found: usize },
     #[error("line {line}: column `{column}`: cannot parse `{value}` as {kind}")]
     BadValue {
         line: u64,
@@ -121,11 +144,7 @@ impl<R: BufRead> EventReader<R> {
             }
             Some(Ok(h)) => h,
         };
-        let names: Vec<&str> = header
-            .trim_end_matches('\r')
-            .split(',')
-            .map(str::trim)
-            .collect();
+        let names: Vec<&str> = header.trim_end_matches('\r').split(',').map(str::trim).collect();
         let mut columns = [0usize; 6];
         for (k, want) in REQUIRED_COLUMNS.iter().enumerate() {
             columns[k] = names

@@ -90,11 +90,7 @@ pub fn quadratic_roots(a: f64, b: f64, c: f64) -> ([f64; 2], usize) {
         return ([0.0, 0.0], 2);
     }
     let (r1, r2) = (q / a, c / q);
-    if r1 <= r2 {
-        ([r1, r2], 2)
-    } else {
-        ([r2, r1], 2)
-    }
+    if r1 <= r2 { ([r1, r2], 2) } else { ([r2, r1], 2) }
 }
 
 impl Geometry {
@@ -129,8 +125,7 @@ impl Geometry {
         let rho = point.xy().norm();
         let rc = self.chamber_radius_m;
         let z_ok = |z: f64| {
-            self.floor_z_m.is_none_or(|f| z >= f - tolerance_m)
-                && self.ceiling_z_m.is_none_or(|c| z <= c + tolerance_m)
+            self.floor_z_m.is_none_or(|f| z >= f - tolerance_m) && self.ceiling_z_m.is_none_or(|c| z <= c + tolerance_m)
         };
         match surface {
             Surface::Wall => (rho - rc).abs() <= tolerance_m && z_ok(point.z),
@@ -184,10 +179,7 @@ impl Geometry {
         }
 
         // Planes: z(t) − h = (p_z − h) + v_z t − ½ g t².
-        let mut plane = |h: f64,
-                         wanted: &dyn Fn(f64) -> Option<Face>,
-                         skip_departure: bool,
-                         radius: Option<f64>| {
+        let mut plane = |h: f64, wanted: &dyn Fn(f64) -> Option<Face>, skip_departure: bool, radius: Option<f64>| {
             let (roots, n) = quadratic_roots(-0.5 * g, v.z, p.z - h);
             let mut skip = usize::MAX;
             if skip_departure && n > 0 {
@@ -223,8 +215,7 @@ impl Geometry {
         }
         if self.has_disks() {
             for disk in [Surface::DiskUpper, Surface::DiskLower] {
-                let leaving_this =
-                    matches!(leaving, Some(Face::DiskTop(s) | Face::DiskBottom(s)) if s == disk);
+                let leaving_this = matches!(leaving, Some(Face::DiskTop(s) | Face::DiskBottom(s)) if s == disk);
                 let face_for = move |vz: f64| {
                     if vz < 0.0 {
                         Some(Face::DiskTop(disk))
@@ -234,22 +225,13 @@ impl Geometry {
                         None
                     }
                 };
-                plane(
-                    self.disk_z_m(disk),
-                    &face_for,
-                    leaving_this,
-                    Some(self.disk_radius_m),
-                );
+                plane(self.disk_z_m(disk), &face_for, leaving_this, Some(self.disk_radius_m));
             }
         }
 
         let face = best_face?;
         let t = best_t;
-        let mut position = Vec3::new(
-            p.x + v.x * t,
-            p.y + v.y * t,
-            p.z + v.z * t - 0.5 * g * t * t,
-        );
+        let mut position = Vec3::new(p.x + v.x * t, p.y + v.y * t, p.z + v.z * t - 0.5 * g * t * t);
         let velocity = Vec3::new(v.x, v.y, v.z - g * t);
         let normal = match face {
             Face::Wall => {

@@ -105,25 +105,17 @@ impl VelocityModel {
     pub fn log_density_numerical(&self, v: &Vec3) -> f64 {
         let s = self.sigma_m_s;
         let vr = self.recoil_m_s;
-        let inv_var = [
-            1.0 / (s[0] * s[0]),
-            1.0 / (s[1] * s[1]),
-            1.0 / (s[2] * s[2]),
-        ];
+        let inv_var = [1.0 / (s[0] * s[0]), 1.0 / (s[1] * s[1]), 1.0 / (s[2] * s[2])];
         let log_norm = -1.5 * (2.0 * PI).ln() - (s[0] * s[1] * s[2]).ln();
         if vr == 0.0 {
             let q: f64 = (0..3).map(|i| v[i] * v[i] * inv_var[i]).sum();
             return log_norm - 0.5 * q;
         }
         let w = Vec3::new(v.x * inv_var[0], v.y * inv_var[1], v.z * inv_var[2]);
-        let e3 = if w.norm() > 0.0 {
-            w.normalize()
-        } else {
-            Vec3::z()
-        };
+        let e3 = if w.norm() > 0.0 { w.normalize() } else { Vec3::z() };
         let (e1, e2) = orthonormal_basis(&e3);
         let (nodes, weights) = gauss_legendre_01();
-        const N_PHI: usize = 48;
+        const N_PHI: usize = 32;
         // exponent(n) = −Σ (v_i − v_r n_i)² / 2σ_i²; collect terms with a running max (log-sum-exp).
         let mut terms: Vec<(f64, f64)> = Vec::with_capacity(nodes.len() * N_PHI);
         let mut max_e = f64::NEG_INFINITY;
@@ -159,11 +151,7 @@ pub fn sample_p_wave_direction<R: Rng + ?Sized>(rng: &mut R, eps: &Vec3) -> Vec3
     let a: f64 = rng.random();
     let b: f64 = rng.random();
     // One uniform gives both the sign and |u|: a in [0, 1/2) → negative, [1/2, 1) → positive.
-    let (sign, m) = if a < 0.5 {
-        (-1.0, 2.0 * a)
-    } else {
-        (1.0, 2.0 * a - 1.0)
-    };
+    let (sign, m) = if a < 0.5 { (-1.0, 2.0 * a) } else { (1.0, 2.0 * a - 1.0) };
     let u = sign * m.cbrt();
     let s = (1.0 - u * u).max(0.0).sqrt();
     let (sp, cp) = (2.0 * PI * b).sin_cos();
@@ -180,11 +168,7 @@ pub fn sample_p_wave_direction<R: Rng + ?Sized>(rng: &mut R, eps: &Vec3) -> Vec3
 
 /// Two unit vectors completing `e3` (a unit vector) to an orthonormal basis.
 pub fn orthonormal_basis(e3: &Vec3) -> (Vec3, Vec3) {
-    let helper = if e3.x.abs() < 0.9 {
-        Vec3::x()
-    } else {
-        Vec3::y()
-    };
+    let helper = if e3.x.abs() < 0.9 { Vec3::x() } else { Vec3::y() };
     let e1 = (helper - e3 * helper.dot(e3)).normalize();
     let e2 = e3.cross(&e1);
     (e1, e2)
@@ -228,11 +212,11 @@ fn bessel_series(kappa: f64) -> (f64, f64) {
     (s1, s2 * kappa * kappa)
 }
 
-/// 64-point Gauss–Legendre nodes and weights on [0, 1], computed once.
+/// 40-point Gauss–Legendre nodes and weights on [0, 1], computed once.
 fn gauss_legendre_01() -> &'static (Vec<f64>, Vec<f64>) {
     static GL: std::sync::OnceLock<(Vec<f64>, Vec<f64>)> = std::sync::OnceLock::new();
     GL.get_or_init(|| {
-        let (x, w) = crate::numerics::gauss_legendre(64);
+        let (x, w) = crate::numerics::gauss_legendre(40);
         (
             x.iter().map(|x| 0.5 * (x + 1.0)).collect(),
             w.iter().map(|w| 0.5 * w).collect(),
@@ -248,9 +232,7 @@ mod tests {
     fn reference_speeds() {
         // physics.md: σ_v = 0.4449 m/s at 1 MHz, v_r = 1.768 m/s at 30 µeV.
         assert!((trap_velocity_sigma_m_s(1e6) - 0.4449).abs() < 5e-5);
-        assert!(
-            (recoil_speed_m_s(30e-6 * crate::constants::ELEMENTARY_CHARGE_C) - 1.768).abs() < 5e-4
-        );
+        assert!((recoil_speed_m_s(30e-6 * crate::constants::ELEMENTARY_CHARGE_C) - 1.768).abs() < 5e-4);
     }
 
     #[test]

@@ -1,0 +1,120 @@
+//! Configuration parsing and validation.
+
+use gbar::config::{Config, ConfigError, Origin};
+
+use crate::{preset, preset_path};
+
+const GOOD: &str = r#"
+[chamber]
+radius_m = 0.25
+floor_z_m = -0.30
+ceiling_z_m = 0.30
+[disks]
+radius_m = 0.02
+height_m = 0.01
+[source]
+trap_frequency_hz = 1.0e6
+excess_energy_ueV = 30.0
+polarisation = "horizontal"
+tau_s = 200e-6
+[physics]
+g_m_s2 = 9.81
+quantum_reflection = false
+"#;
+
+fn error_of(text: &str) -> ConfigError {
+    Config::from_toml_str(text, Origin::File("bad.toml".into())).expect_err("must be refused")
+}
+
+#[test]
+fn presets_load_and_round_trip() {
+    for name in ["paper-walls.toml", "paper-chamber.toml", "paper-chamber-qr.toml"] {
+        let c = preset(name);
+        let again = Config::from_toml_str(&c.to_toml_string(), Origin::Inline).unwrap();
+        assert_eq!(c.raw(), again.raw(), "{name}");
+    }
+    let walls = preset("paper-walls.toml");
+    assert_eq!(walls.chamber().floor_z_m(), None);
+    assert_eq!(walls.source().tau_s(), 200e-6);
+    let qr = preset("paper-chamber-qr.toml");
+    assert!(qr.physics().quantum_reflection());
+    assert_eq!(qr.chamber().ceiling_z_m(), Some(0.30));
+    assert!(preset_path("paper-chamber.toml").exists());
+}
+
+#[test]
+fn the_good_example_is_accepted() {
+    let c = Config::from_toml_str(GOOD, Origin::Inline).unwrap();
+    assert!((c.source().excess_energy_j() - 30e-6 * 1.602176634e-19).abs() < 1e-36);
+    assert!(c.source().is_isotropic());
+}
+
+#[test]
+fn bad_values_are_refused_with_file_and_key() {
+    let cases: &[(&str, &str, &str)] = &[
+        ("radius_m = 0.25\nfloor", "radius_m = -0.25\nfloor", "chamber.radius_m"),
+        ("[disks]\nradius_m = 0.02", "[disks]\nradius_m = 0.3", "disks.radius_m"),
+        ("floor_z_m = -0.30", "floor_z_m = 0.10", "chamber.floor_z_m"),
+        ("floor_z_m = -0.30", "floor_z_m = -0.005", "chamber.floor_z_m"),
+        ("ceiling_z_m = 0.30", "ceiling_z_m = -0.1", "chamber.ceiling_z_m"),
+        ("tau_s = 200e-6", "tau_s = -1e-6", "source.tau_s"),
+        (
+            "trap_frequency_hz = 1.0e6",
+            "trap_frequency_hz = 0.0",
+            "source.trap_frequency_hz",
+        ),
+        (
+            "excess_energy_ueV = 30.0",
+            "excess_energy_ueV = -1.0",
+            "source.excess_energy_ueV",
+        ),
+        ("g_m_s2 = 9.81", "g_m_s2 = nan", "physics.g_m_s2"),
+        ("height_m = 0.01", "height_m = 0.0", "disks.height_m"),
+    ];
+    for (from, to, key) in cases {
+        assert!(GOOD.contains(from), "test case {from}");
+        let text = GOOD.replacen(from, to, 1);
+        let e = error_of(&text);
+        let msg = e.to_string();
+        assert!(matches!(e, ConfigError::Invalid { .. }), "{msg}");
+        assert!(msg.contains("bad.toml") && msg.contains(key), "{key}: {msg}");
+    }
+}
+
+#[test]
+fn unknown_keys_wrong_types_and_bad_names_are_refused() {
+    let cases: &[(&str, &str, &str)] = &[
+        ("tau_s = 200e-6", "tau_s = 200e-6\ntau_ms = 0.2", "tau_ms"),
+        ("tau_s = 200e-6", "tau_s = \"fast\"", "tau_s"),
+        (
+            "polarisation = \"horizontal\"",
+            "polarisation = \"diagonal\"",
+            "polarisation",
+        ),
+        ("[physics]", "[physic]", "physic"),
+    ];
+    for (from, to, key) in cases {
+        let e = error_of(&GOOD.replacen(from, to, 1));
+        let msg = e.to_string();
+        assert!(matches!(e, ConfigError::Parse { .. }), "{msg}");
+        assert!(msg.contains("bad.toml") && msg.contains(key), "{key}: {msg}");
+    }
+    // Both trap-frequency forms at once.
+    let e = error_of(&GOOD.replacen(
+        "trap_frequency_hz = 1.0e6",
+        "trap_frequency_hz = 1.0e6\ntrap_frequencies_hz = [1e6, 1e6, 2e6]",
+        1,
+    ));
+    assert!(e.to_string().contains("trap_frequencies_hz"));
+}
+
+#[test]
+fn per_axis_trap_frequencies_are_accepted() {
+    let c = Config::from_toml_str(
+        &GOOD.replacen("trap_frequency_hz = 1.0e6", "trap_frequencies_hz = [1e6, 1e6, 2e6]", 1),
+        Origin::Inline,
+    )
+    .unwrap();
+    assert!(!c.source().is_isotropic());
+    assert_eq!(c.source().trap_frequencies_hz(), [1e6, 1e6, 2e6]);
+}

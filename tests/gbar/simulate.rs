@@ -1,0 +1,124 @@
+//! The simulator: reproducibility, consistency of each event, and the seed's reference fractions.
+
+use gbar::event::Surface;
+use gbar::physics::photodetachment::logistic_cdf;
+use gbar::simulate::{Fate, Simulator, Summary};
+
+use crate::preset;
+
+#[test]
+fn parallel_run_equals_the_atom_by_atom_run() {
+    let sim = Simulator::from_config(&preset("paper-chamber-qr.toml"));
+    let atoms = 40_000; // more than two chunks
+    let (events, summary) = sim.simulate(99, atoms);
+    let mut seq = Vec::new();
+    let mut seq_summary = Summary::default();
+    sim.simulate_range(99, 0, atoms, &mut seq, &mut seq_summary);
+    assert_eq!(events, seq);
+    assert_eq!(summary, seq_summary);
+    assert_eq!(summary.atoms, atoms);
+    // A different seed gives different events.
+    let (other, _) = sim.simulate(100, 1000);
+    assert_ne!(other[..10], events[..10]);
+}
+
+#[test]
+fn every_event_lies_on_its_surface_and_is_consistent() {
+    for name in ["paper-walls.toml", "paper-chamber.toml", "paper-chamber-qr.toml"] {
+        let sim = Simulator::from_config(&preset(name));
+        let geo = sim.model.geometry;
+        let (events, summary) = sim.simulate(3, 100_000);
+        assert_eq!(summary.escaped, 0);
+        assert_eq!(events.len() as u64, summary.atoms);
+        for e in &events {
+            let ev = &e.event;
+            assert!(
+                geo.on_surface(ev.surface, &ev.position_m, 1e-12),
+                "{name}: event {} off {:?}: {:?}",
+                ev.event_id,
+                ev.surface,
+                ev.position_m
+            );
+            assert!(e.tof_s > 0.0 && ev.t_s.is_finite());
+            if e.reflections == 0 {
+                // A direct path from the axis: horizontal distance = |v_h| t, and the launch
+                // velocity rebuilt from (R, t) leads back to R first.
+                assert!(
+                    gbar::current::lambda(&sim.model, ev.surface, &ev.position_m, e.tof_s, sim.model.g_m_s2)
+                        || !ev.surface.is_chamber()
+                );
+            }
+        }
+        if !sim.model.reflection.enabled {
+            assert!(events.iter().all(|e| e.reflections == 0));
+        }
+    }
+}
+
+#[test]
+fn detected_time_minus_time_of_flight_is_logistic() {
+    // t_s − tof_s = t0: Kolmogorov–Smirnov against θ_τ. The critical value at α = 1e-3 is
+    // 1.95/√n.
+    let config = preset("paper-walls.toml");
+    let sim = Simulator::from_config(&config);
+    let tau = config.source().tau_s();
+    let (events, _) = sim.simulate(8, 50_000);
+    let mut t0: Vec<f64> = events.iter().map(|e| e.event.t_s - e.tof_s).collect();
+    t0.sort_by(f64::total_cmp);
+    let n = t0.len() as f64;
+    let d = t0.iter().enumerate().map(|(i, &x)| {
+        let f = logistic_cdf(x, tau);
+        (f - i as f64 / n).abs().max(((i + 1) as f64 / n - f).abs())
+    });
+    let d = d.fold(0.0, f64::max);
+    assert!(d < 1.95 / n.sqrt(), "KS distance {d}");
+}
+
+#[test]
+fn quantum_reflection_reproduces_the_seed_fractions() {
+    // Seed paper, Section V: about 66 % of atoms reach the chamber surfaces, about 18 % of those
+    // were reflected first. The seed rounds to the percent; the Monte Carlo error at 4e5 atoms is
+    // 0.08 % (chamber) and 0.07 % (reflected), so ±1 % tests the model, not the noise.
+    let sim = Simulator::from_config(&preset("paper-chamber-qr.toml"));
+    let (_, s) = sim.simulate(2021, 400_000);
+    let pc = s.chamber_fraction();
+    let fr = s.chamber_reflected_fraction();
+    assert!((pc - 0.66).abs() < 0.01, "chamber fraction {pc}");
+    assert!((fr - 0.18).abs() < 0.01, "reflected fraction {fr}");
+    assert!(s.count(Surface::DiskUpper) > 0 && s.count(Surface::DiskLower) > 0 && s.count(Surface::Floor) > 0);
+}
+
+#[test]
+fn negative_and_zero_gravity_are_simulated() {
+    let config = preset("paper-chamber-qr.toml");
+    for g in [-9.81, 0.0] {
+        let sim = Simulator::from_config(&config.with_g(g).unwrap());
+        let (events, s) = sim.simulate(4, 50_000);
+        assert_eq!(s.escaped, 0);
+        let geo = sim.model.geometry;
+        for e in &events {
+            assert!(geo.on_surface(e.event.surface, &e.event.position_m, 1e-12));
+        }
+        if g < 0.0 {
+            // Atoms fall upwards: the ceiling takes what the floor took for g > 0.
+            assert!(s.count(Surface::Ceiling) > 10 * s.count(Surface::Floor).max(1), "{s:?}");
+        } else {
+            // Straight lines: symmetric up/down up to the noise (5σ of a binomial split).
+            let (c, f) = (s.count(Surface::Ceiling) as f64, s.count(Surface::Floor) as f64);
+            assert!((c - f).abs() < 5.0 * (c + f).sqrt(), "ceiling {c} vs floor {f}");
+        }
+    }
+}
+
+#[test]
+fn an_exactly_vertical_launch_in_an_open_chamber_escapes() {
+    let sim = Simulator::from_config(&preset("paper-walls.toml").with_g(9.81).unwrap());
+    let mut rng = gbar::simulate::atom_rng(0, 0);
+    // Straight down through the hole of... no: the disks block the axis, so go through (0,0) with
+    // the disks removed.
+    let mut m = sim.model;
+    m.geometry.disk_radius_m = 0.0;
+    let sim = Simulator::new(m);
+    let fate = sim.follow(&mut rng, gbar::physics::geometry::Vec3::new(0.0, 0.0, -1.0), 0.0, 0);
+    assert_eq!(fate, Fate::Escaped);
+}
