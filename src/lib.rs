@@ -20,6 +20,12 @@
 //! - [`event`]: surfaces and annihilation events.
 //! - [`simulate`]: the seeded, parallel Monte Carlo simulator.
 //! - [`current`]: the detection current j0 and the shadow function λ of direct paths.
+//! - [`shadow`]: the allowed times of flight of direct paths for a detection point (the step
+//!   times of the disks' shadow), computed once per event for every g.
+//! - [`likelihood`]: the current J(R, T; g) convolved with the photodetachment spread, `exact`
+//!   and `fast` modes.
+//! - [`estimate`]: the running log-likelihood on a g grid, event validation, and the estimators
+//!   (ǧ, σ, maximum, credible intervals, support).
 //! - [`numerics`]: quadrature and small numerical helpers.
 //! - [`io`]: adapters to files (event CSV). The binary `gbar` (src/main.rs) only parses flags and
 //!   wires these together; the core never prints.
@@ -27,8 +33,11 @@
 pub mod config;
 pub mod constants;
 pub mod current;
+pub mod estimate;
 pub mod event;
 pub mod io;
+pub mod likelihood;
 pub mod numerics;
 pub mod physics;
+pub mod shadow;
 pub mod simulate;

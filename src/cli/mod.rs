@@ -1,6 +1,7 @@
 //! Subcommands of the `gbar` binary. Each parses its flags, loads and validates the
 //! configuration (exit code 2 and nothing written when it is refused), then calls the library.
 
+mod estimate;
 mod simulate;
 
 use std::path::Path;
@@ -24,6 +25,8 @@ struct Cli {
 enum Command {
     /// Simulate annihilation events and write them as CSV.
     Simulate(simulate::Args),
+    /// Estimate g from an event CSV: the likelihood on the configured grid.
+    Estimate(estimate::Args),
 }
 
 /// A failure with the exit code it maps to.
@@ -70,6 +73,7 @@ pub fn main() -> i32 {
     }
     let result = match cli.command {
         Command::Simulate(a) => simulate::run(a),
+        Command::Estimate(a) => estimate::run(a),
     };
     match result {
         Ok(()) => 0,

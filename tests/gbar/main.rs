@@ -8,6 +8,7 @@ mod cli;
 mod config;
 mod current;
 mod geometry;
+mod likelihood;
 mod reflection;
 mod simulate;
 mod velocity;

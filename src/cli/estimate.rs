@@ -1,0 +1,122 @@
+//! `gbar estimate`: the likelihood of g from an event CSV.
+
+use std::io::BufReader;
+use std::path::PathBuf;
+
+use anyhow::Context;
+use serde_json::json;
+
+use gbar::config::CurrentMode;
+use gbar::estimate::{Accumulator, Estimate, Grid, Rejection};
+use gbar::io::csv::EventReader;
+use gbar::likelihood::CurrentModel;
+use gbar::simulate::Model;
+
+use super::{Failure, bad_input, load_config};
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Experiment configuration (TOML); its [estimator] section sets the grid and the mode.
+    #[arg(long)]
+    config: PathBuf,
+    /// Event CSV (at least the columns event_id,x_m,y_m,z_m,t_s,surface).
+    #[arg(long)]
+    events: PathBuf,
+    /// Override the configuration's evaluation mode.
+    #[arg(long)]
+    mode: Option<CurrentMode>,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn run(a: Args) -> Result<(), Failure> {
+    let config = load_config(&a.config)?;
+    let mode = a.mode.unwrap_or(config.estimator().mode());
+    let current = CurrentModel::new(
+        Model::from_config(&config),
+        mode,
+        config.estimator().background_per_m2_s(),
+    );
+    let mut acc = Accumulator::new(current, Grid::from_config(&config));
+
+    let file = std::fs::File::open(&a.events).with_context(|| format!("cannot open {}", a.events.display()))?;
+    let reader = EventReader::new(BufReader::new(file))
+        .map_err(|e| bad_input(anyhow::anyhow!("{}: {e}", a.events.display())))?;
+    let name = a.events.display().to_string();
+    for row in reader {
+        match row {
+            Ok((line, event)) => {
+                if let gbar::estimate::Outcome::Rejected(r) = acc.add(&event) {
+                    eprintln!("{name}: line {line}: event {} rejected: {r}", event.event_id);
+                }
+            }
+            Err(e) if e.is_row_error() => {
+                eprintln!("{name}: {e}: rejected");
+                acc.reject_malformed();
+            }
+            Err(e) => return Err(anyhow::anyhow!("{name}: {e}").into()),
+        }
+    }
+
+    let estimate = acc.estimate();
+    if a.json {
+        println!("{}", to_json(&acc, estimate.as_ref(), mode));
+    } else {
+        print!("{}", to_text(&acc, estimate.as_ref(), mode));
+    }
+    Ok(())
+}
+
+fn to_json(acc: &Accumulator, e: Option<&Estimate>, mode: CurrentMode) -> serde_json::Value {
+    let c = acc.counts();
+    let g = &acc.grid().g_m_s2;
+    let by: serde_json::Map<String, serde_json::Value> = Rejection::ALL
+        .iter()
+        .map(|r| (r.as_str().to_string(), json!(c.rejected_by[*r as usize])))
+        .collect();
+    json!({
+        "n_events": c.received,
+        "n_used": c.used,
+        "n_disk": c.disk,
+        "n_rejected": c.rejected(),
+        "rejected_by": by,
+        "g_mean_m_s2": e.map(|e| e.g_mean_m_s2),
+        "g_std_m_s2": e.map(|e| e.g_std_m_s2),
+        "g_mle_m_s2": e.map(|e| e.g_mle_m_s2),
+        "ci68_m_s2": e.map(|e| [e.ci68_m_s2.0, e.ci68_m_s2.1]),
+        "ci95_m_s2": e.map(|e| [e.ci95_m_s2.0, e.ci95_m_s2.1]),
+        "support_m_s2": e.map(|e| [e.support_m_s2.0, e.support_m_s2.1]),
+        "grid": { "min": g[0], "max": g[g.len() - 1], "points": g.len() },
+        "mode": mode.to_string(),
+    })
+}
+
+fn to_text(acc: &Accumulator, e: Option<&Estimate>, mode: CurrentMode) -> String {
+    let c = acc.counts();
+    let g = &acc.grid().g_m_s2;
+    let mut s = format!(
+        "events {} (used {}, disk {}, rejected {}); grid {} .. {} m/s² in {} points, mode {mode}\n",
+        c.received,
+        c.used,
+        c.disk,
+        c.rejected(),
+        g[0],
+        g[g.len() - 1],
+        g.len()
+    );
+    match e {
+        None => s += "no estimate: the likelihood vanishes on the whole grid\n",
+        Some(e) => {
+            s += &format!(
+                "g_mean = {:.6} m/s² ± {:.6} (std of the likelihood)\n",
+                e.g_mean_m_s2, e.g_std_m_s2
+            );
+            s += &format!("g_mle  = {:.6} m/s²\n", e.g_mle_m_s2);
+            s += &format!("68 % interval [{:.6}, {:.6}] m/s²\n", e.ci68_m_s2.0, e.ci68_m_s2.1);
+            s += &format!("95 % interval [{:.6}, {:.6}] m/s²\n", e.ci95_m_s2.0, e.ci95_m_s2.1);
+            s += &format!("support [{:.6}, {:.6}] m/s²\n", e.support_m_s2.0, e.support_m_s2.1);
+        }
+    }
+    s
+}

@@ -1,0 +1,344 @@
+//! The running likelihood of g on a grid, and the estimators read from it.
+//!
+//! [`Accumulator::add`] validates one event and folds log J(R, T; g_k) into log L(g_k) for every
+//! grid point, O(grid points) per event. At any moment [`Accumulator::estimate`] gives the seed's
+//! estimator ǧ = ∫ g ℓ(g) dg (eq. MeanEstimator), the standard deviation of ℓ, the maximum of the
+//! likelihood on the grid, central 68 % and 95 % credible intervals, and the support
+//! [g_min, g_max] where L > 0. Numerics are in log space; the normalised ℓ = L / ∫ L dg is formed
+//! only when read, with the trapezoidal rule on the grid.
+//!
+//! Validation before use: finite numbers, T > 0, the point on its declared surface within
+//! [`SURFACE_TOLERANCE_M`]. Disk events are counted but carry no information on g and are not
+//! used. An event whose current vanishes for every g of the grid is refused as impossible (never
+//! folded in as −∞, which would erase the likelihood). Two accumulators over the same grid merge
+//! by adding log L, so sharded streams combine.
+
+use std::fmt;
+
+use crate::config::Config;
+use crate::event::Event;
+use crate::likelihood::CurrentModel;
+
+/// How far from its declared surface a detected point may lie, m.
+pub const SURFACE_TOLERANCE_M: f64 = 1e-6;
+
+/// The uniform g grid g_k = first + k step, k = 0 … points − 1 (m/s²).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Grid {
+    pub g_m_s2: Vec<f64>,
+}
+
+impl Grid {
+    pub fn uniform(g_min: f64, g_max: f64, points: usize) -> Grid {
+        assert!(points >= 2 && g_max > g_min, "grid needs 2 points and g_max > g_min");
+        let step = (g_max - g_min) / (points - 1) as f64;
+        Grid {
+            g_m_s2: (0..points).map(|k| g_min + step * k as f64).collect(),
+        }
+    }
+
+    pub fn from_config(config: &Config) -> Grid {
+        let e = config.estimator();
+        Grid::uniform(e.g_min_m_s2(), e.g_max_m_s2(), e.grid_points() as usize)
+    }
+
+    pub fn len(&self) -> usize {
+        self.g_m_s2.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.g_m_s2.is_empty()
+    }
+
+    pub fn first(&self) -> f64 {
+        self.g_m_s2[0]
+    }
+
+    pub fn step(&self) -> f64 {
+        self.g_m_s2[1] - self.g_m_s2[0]
+    }
+}
+
+/// Why an event was not folded in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Rejection {
+    /// A coordinate or the time is NaN or infinite.
+    NonFinite,
+    /// Detected time T ≤ 0.
+    NonPositiveTime,
+    /// The point is not on the surface it declares.
+    OffSurface,
+    /// The current vanishes for every g of the grid.
+    Impossible,
+    /// The record could not be decoded (bad number, unknown surface, wrong field count).
+    Malformed,
+}
+
+impl Rejection {
+    pub const ALL: [Rejection; 5] = [
+        Rejection::NonFinite,
+        Rejection::NonPositiveTime,
+        Rejection::OffSurface,
+        Rejection::Impossible,
+        Rejection::Malformed,
+    ];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Rejection::NonFinite => "non_finite",
+            Rejection::NonPositiveTime => "non_positive_time",
+            Rejection::OffSurface => "off_surface",
+            Rejection::Impossible => "impossible_for_every_g",
+            Rejection::Malformed => "malformed",
+        }
+    }
+}
+
+impl fmt::Display for Rejection {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Rejection::NonFinite => "a coordinate or the time is not a finite number",
+            Rejection::NonPositiveTime => "the detected time is not > 0",
+            Rejection::OffSurface => "the point does not lie on its declared surface",
+            Rejection::Impossible => "no g of the grid can produce this event",
+            Rejection::Malformed => "the record could not be decoded",
+        })
+    }
+}
+
+/// What happened to one event.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Outcome {
+    /// Folded into the likelihood.
+    Used,
+    /// A valid disk event: counted, not used.
+    Disk,
+    Rejected(Rejection),
+}
+
+/// The estimate read from the likelihood.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Estimate {
+    /// ǧ, mean of ℓ, m/s².
+    pub g_mean_m_s2: f64,
+    /// Standard deviation of ℓ, m/s².
+    pub g_std_m_s2: f64,
+    /// Grid point of largest likelihood, m/s².
+    pub g_mle_m_s2: f64,
+    /// Central 68 % credible interval of ℓ.
+    pub ci68_m_s2: (f64, f64),
+    /// Central 95 % credible interval of ℓ.
+    pub ci95_m_s2: (f64, f64),
+    /// Lowest and highest grid points where L > 0.
+    pub support_m_s2: (f64, f64),
+}
+
+/// Counts kept by the accumulator.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Counts {
+    pub received: u64,
+    pub used: u64,
+    pub disk: u64,
+    /// Rejections per [`Rejection`] (indexed in the order of [`Rejection::ALL`]).
+    pub rejected_by: [u64; 5],
+}
+
+impl Counts {
+    pub fn rejected(&self) -> u64 {
+        self.rejected_by.iter().sum()
+    }
+}
+
+/// The running log-likelihood on a grid.
+#[derive(Debug, Clone)]
+pub struct Accumulator {
+    current: CurrentModel,
+    grid: Grid,
+    log_l: Vec<f64>,
+    counts: Counts,
+    scratch_log_j: Vec<f64>,
+    scratch_intervals: Vec<(f64, f64)>,
+}
+
+impl Accumulator {
+    pub fn new(current: CurrentModel, grid: Grid) -> Accumulator {
+        let n = grid.len();
+        Accumulator {
+            current,
+            grid,
+            log_l: vec![0.0; n],
+            counts: Counts::default(),
+            scratch_log_j: vec![0.0; n],
+            scratch_intervals: Vec::new(),
+        }
+    }
+
+    pub fn from_config(config: &Config) -> Accumulator {
+        Accumulator::new(CurrentModel::from_config(config), Grid::from_config(config))
+    }
+
+    pub fn grid(&self) -> &Grid {
+        &self.grid
+    }
+
+    pub fn counts(&self) -> &Counts {
+        &self.counts
+    }
+
+    pub fn current_model(&self) -> &CurrentModel {
+        &self.current
+    }
+
+    /// log L(g_k), unnormalised (−∞ where L = 0).
+    pub fn log_likelihood(&self) -> &[f64] {
+        &self.log_l
+    }
+
+    /// Check an event without folding it in.
+    pub fn validate(&self, e: &Event) -> Result<(), Rejection> {
+        let p = &e.position_m;
+        if !(p.x.is_finite() && p.y.is_finite() && p.z.is_finite() && e.t_s.is_finite()) {
+            return Err(Rejection::NonFinite);
+        }
+        if e.t_s <= 0.0 {
+            return Err(Rejection::NonPositiveTime);
+        }
+        if !self
+            .current
+            .model
+            .geometry
+            .on_surface(e.surface, p, SURFACE_TOLERANCE_M)
+        {
+            return Err(Rejection::OffSurface);
+        }
+        Ok(())
+    }
+
+    /// Count a record that could not even be decoded into an event.
+    pub fn reject_malformed(&mut self) {
+        self.counts.received += 1;
+        self.counts.rejected_by[Rejection::Malformed as usize] += 1;
+    }
+
+    /// Validate `e` and fold it in.
+    pub fn add(&mut self, e: &Event) -> Outcome {
+        self.counts.received += 1;
+        let outcome = match self.validate(e) {
+            Err(r) => Outcome::Rejected(r),
+            Ok(()) if !e.surface.is_chamber() => Outcome::Disk,
+            Ok(()) => self.fold(e),
+        };
+        match outcome {
+            Outcome::Used => self.counts.used += 1,
+            Outcome::Disk => self.counts.disk += 1,
+            Outcome::Rejected(r) => self.counts.rejected_by[r as usize] += 1,
+        }
+        outcome
+    }
+
+    fn fold(&mut self, e: &Event) -> Outcome {
+        let prepared = self.current.prepare(e);
+        let mut any = false;
+        for (k, &g) in self.grid.g_m_s2.iter().enumerate() {
+            let j = self.current.current(&prepared, g, &mut self.scratch_intervals);
+            let lj = if j > 0.0 { j.ln() } else { f64::NEG_INFINITY };
+            any |= lj > f64::NEG_INFINITY;
+            self.scratch_log_j[k] = lj;
+        }
+        if !any {
+            return Outcome::Rejected(Rejection::Impossible);
+        }
+        for (l, lj) in self.log_l.iter_mut().zip(&self.scratch_log_j) {
+            *l += lj;
+        }
+        Outcome::Used
+    }
+
+    /// Combine another accumulator over the same grid and model (sharded streams).
+    pub fn merge(&mut self, other: &Accumulator) -> Result<(), MergeError> {
+        if self.grid != other.grid {
+            return Err(MergeError::GridMismatch);
+        }
+        for (a, b) in self.log_l.iter_mut().zip(&other.log_l) {
+            *a += b;
+        }
+        let (c, o) = (&mut self.counts, &other.counts);
+        c.received += o.received;
+        c.used += o.used;
+        c.disk += o.disk;
+        for (a, b) in c.rejected_by.iter_mut().zip(o.rejected_by) {
+            *a += b;
+        }
+        Ok(())
+    }
+
+    /// The normalised likelihood ℓ(g_k) (∫ ℓ dg = 1 with the trapezoidal rule), or `None` when
+    /// L = 0 on the whole grid.
+    pub fn normalised(&self) -> Option<Vec<f64>> {
+        normalise(&self.log_l, self.grid.step())
+    }
+
+    /// The current estimate, or `None` when L = 0 on the whole grid.
+    pub fn estimate(&self) -> Option<Estimate> {
+        estimate_from_log_likelihood(&self.grid, &self.log_l)
+    }
+}
+
+/// Refused merge.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum MergeError {
+    #[error("the two accumulators have different g grids")]
+    GridMismatch,
+}
+
+/// ℓ = L / ∫ L dg on a uniform grid of step `step`, from log L.
+pub fn normalise(log_l: &[f64], step: f64) -> Option<Vec<f64>> {
+    let max = log_l.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    if max == f64::NEG_INFINITY {
+        return None;
+    }
+    let l: Vec<f64> = log_l.iter().map(|&x| (x - max).exp()).collect();
+    let n = l.len();
+    let integral = step * (l.iter().sum::<f64>() - 0.5 * (l[0] + l[n - 1]));
+    Some(l.iter().map(|x| x / integral).collect())
+}
+
+/// Read the estimators from log L on a grid.
+pub fn estimate_from_log_likelihood(grid: &Grid, log_l: &[f64]) -> Option<Estimate> {
+    let h = grid.step();
+    let ell = normalise(log_l, h)?;
+    let g = &grid.g_m_s2;
+    let n = g.len();
+    let w = |k: usize| if k == 0 || k == n - 1 { 0.5 * h } else { h };
+    let mean: f64 = (0..n).map(|k| w(k) * g[k] * ell[k]).sum();
+    let var: f64 = (0..n).map(|k| w(k) * (g[k] - mean).powi(2) * ell[k]).sum();
+    let k_max = (0..n)
+        .max_by(|&a, &b| log_l[a].total_cmp(&log_l[b]))
+        .expect("non-empty grid");
+    let k_lo = (0..n).find(|&k| log_l[k] > f64::NEG_INFINITY).expect("some L > 0");
+    let k_hi = (0..n)
+        .rev()
+        .find(|&k| log_l[k] > f64::NEG_INFINITY)
+        .expect("some L > 0");
+    // Cumulative trapezoid of ℓ, then linear interpolation of its inverse.
+    let mut cdf = vec![0.0; n];
+    for k in 1..n {
+        cdf[k] = cdf[k - 1] + 0.5 * h * (ell[k - 1] + ell[k]);
+    }
+    let total = cdf[n - 1];
+    let quantile = |p: f64| -> f64 {
+        let target = p * total;
+        let k = cdf.partition_point(|&c| c < target).clamp(1, n - 1);
+        let (c0, c1) = (cdf[k - 1], cdf[k]);
+        let f = if c1 > c0 { (target - c0) / (c1 - c0) } else { 0.0 };
+        g[k - 1] + f * h
+    };
+    Some(Estimate {
+        g_mean_m_s2: mean,
+        g_std_m_s2: var.max(0.0).sqrt(),
+        g_mle_m_s2: g[k_max],
+        ci68_m_s2: (quantile(0.16), quantile(0.84)),
+        ci95_m_s2: (quantile(0.025), quantile(0.975)),
+        support_m_s2: (g[k_lo], g[k_hi]),
+    })
+}

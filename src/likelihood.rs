@@ -1,0 +1,153 @@
+//! The detection current J(R, T; g) of a chamber event, the term of the seed's likelihood
+//! (eq. def_likelihood): log L(g) = Σ_i log J(R_i, T_i; g).
+//!
+//! Direct paths: j(R, t) = λ_g(R, t) j0(R, t) (eq. J_obs), with the exact shadow λ of
+//! [`crate::shadow`], convolved with the logistic law of the photodetachment time (eq. logistic):
+//!
+//!   J(R, T) = ∫ j(R, T − t0) δ_τ(t0) dt0 = Σ_intervals ∫_{t_lo}^{t_hi} j0(R, t) δ_τ(T − t) dt.
+//!
+//! Two evaluations ([`CurrentMode`]):
+//! - `exact`: each allowed interval is integrated separately (never across a step) in the
+//!   variable u = θ_τ(T − t), for which δ_τ dt = du and the integrand j0 is smooth; Gauss–Legendre
+//!   with [`EXACT_NODES`] nodes, limited to |T − t| < [`WINDOW_TAUS`] τ (δ_τ < 1e-17 beyond);
+//! - `fast`: the seed's J_τ (eq. J_tau_app), J ≈ j0(R, T) Σ [θ_τ(T − t_lo) − θ_τ(T − t_hi)],
+//!   accurate when τ is small against the time scale of j0.
+//!
+//! Units: R in m, T and t in s, g in m/s², J in m⁻² s⁻¹ per initial atom.
+//!
+//! Background: an optional uniform density b (configuration `estimator.background_per_m2_s`, in
+//! the same units as J) is added, J + b, so that a detector background event cannot make the
+//! likelihood vanish. Quantum-reflection terms are not modelled yet (see the issue tracker): with
+//! quantum reflection on, an event that no direct path explains at any g on the grid is refused
+//! as impossible (counted, never folded in as −∞), unless a background density is configured.
+
+use crate::config::CurrentMode;
+use crate::event::{Event, Surface};
+use crate::numerics::gauss_legendre;
+use crate::physics::geometry::Vec3;
+use crate::physics::photodetachment::logistic_cdf;
+use crate::shadow::AllowedQ;
+use crate::simulate::Model;
+
+/// Gauss–Legendre nodes per allowed interval in `exact` mode.
+pub const EXACT_NODES: usize = 12;
+/// Half-width of the convolution window, in units of τ.
+pub const WINDOW_TAUS: f64 = 40.0;
+
+/// The g-independent part of an event's current: where it is, and its allowed set A_R.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PreparedEvent {
+    pub surface: Surface,
+    pub r_m: Vec3,
+    pub t_s: f64,
+    /// Outward normal of the surface at R.
+    pub normal: Vec3,
+    pub allowed: AllowedQ,
+}
+
+/// Evaluates J(R, T; g) for a configuration.
+#[derive(Debug, Clone)]
+pub struct CurrentModel {
+    pub model: Model,
+    pub mode: CurrentMode,
+    pub background_per_m2_s: f64,
+    /// Gauss–Legendre nodes and weights on [0, 1].
+    nodes: Vec<(f64, f64)>,
+}
+
+impl CurrentModel {
+    pub fn new(model: Model, mode: CurrentMode, background_per_m2_s: f64) -> CurrentModel {
+        let (x, w) = gauss_legendre(EXACT_NODES);
+        let nodes = x.iter().zip(&w).map(|(x, w)| (0.5 * (x + 1.0), 0.5 * w)).collect();
+        CurrentModel {
+            model,
+            mode,
+            background_per_m2_s,
+            nodes,
+        }
+    }
+
+    pub fn from_config(config: &crate::config::Config) -> CurrentModel {
+        let e = config.estimator();
+        CurrentModel::new(Model::from_config(config), e.mode(), e.background_per_m2_s())
+    }
+
+    /// The g-independent part of a chamber event (call once per event).
+    pub fn prepare(&self, event: &Event) -> PreparedEvent {
+        let geo = &self.model.geometry;
+        PreparedEvent {
+            surface: event.surface,
+            r_m: event.position_m,
+            t_s: event.t_s,
+            normal: geo.chamber_normal(event.surface, &event.position_m),
+            allowed: geo.allowed_q(event.surface, &event.position_m),
+        }
+    }
+
+    /// j0(R, t; g) = p(v0) (v(t)·n) / t³ for the prepared point.
+    #[inline]
+    pub fn j0(&self, ev: &PreparedEvent, t_s: f64, g: f64) -> f64 {
+        if t_s <= 0.0 {
+            return 0.0;
+        }
+        let v0 = crate::current::launch_velocity(&ev.r_m, t_s, g);
+        let flux = v0.x * ev.normal.x + v0.y * ev.normal.y + (v0.z - g * t_s) * ev.normal.z;
+        if flux <= 0.0 {
+            return 0.0;
+        }
+        self.model.velocity.density(&v0) * flux / (t_s * t_s * t_s)
+    }
+
+    /// J(R, T; g) of the direct paths plus the background density; `scratch` holds the time
+    /// intervals between calls (no allocation per call).
+    pub fn current(&self, ev: &PreparedEvent, g: f64, scratch: &mut Vec<(f64, f64)>) -> f64 {
+        ev.allowed.time_intervals(g, scratch);
+        let tau = self.model.photodetachment.tau_s;
+        let t_det = ev.t_s;
+        let direct = if tau == 0.0 {
+            if scratch.iter().any(|&(a, b)| t_det > a && t_det < b) {
+                self.j0(ev, t_det, g)
+            } else {
+                0.0
+            }
+        } else {
+            match self.mode {
+                CurrentMode::Fast => {
+                    let lambda: f64 = scratch
+                        .iter()
+                        .map(|&(a, b)| logistic_cdf(t_det - a, tau) - logistic_cdf(t_det - b, tau))
+                        .sum();
+                    if lambda > 0.0 {
+                        self.j0(ev, t_det, g) * lambda
+                    } else {
+                        0.0
+                    }
+                }
+                CurrentMode::Exact => {
+                    let (w_lo, w_hi) = (t_det - WINDOW_TAUS * tau, t_det + WINDOW_TAUS * tau);
+                    let mut sum = 0.0;
+                    for &(a, b) in scratch.iter() {
+                        let (a, b) = (a.max(w_lo).max(0.0), b.min(w_hi));
+                        if a >= b {
+                            continue;
+                        }
+                        // u = θ_τ(T − t): t = a ↦ u_hi, t = b ↦ u_lo.
+                        let (u_lo, u_hi) = (logistic_cdf(t_det - b, tau), logistic_cdf(t_det - a, tau));
+                        let du = u_hi - u_lo;
+                        if du <= 0.0 {
+                            continue;
+                        }
+                        for &(x, w) in &self.nodes {
+                            let u = u_lo + du * x;
+                            // Clamped: at the very ends of the window u rounds to 0 or 1.
+                            let t = (t_det - tau * (u / (1.0 - u)).ln()).clamp(a, b);
+                            sum += w * du * self.j0(ev, t, g);
+                        }
+                    }
+                    sum
+                }
+            }
+        };
+        direct + self.background_per_m2_s
+    }
+}

@@ -1,0 +1,321 @@
+//! The current J(R, T; g) and the running likelihood against the simulator and brute force.
+
+use gbar::config::CurrentMode;
+use gbar::estimate::{Accumulator, Grid, Outcome};
+use gbar::event::{Event, Surface};
+use gbar::likelihood::CurrentModel;
+use gbar::physics::geometry::Vec3;
+use gbar::physics::photodetachment::Photodetachment;
+use gbar::simulate::{Model, Simulator, atom_rng};
+use rand::RngExt;
+use rayon::prelude::*;
+
+use crate::preset;
+
+/// The allowed set A_R (closed-form step times) must agree with the exact first-hit shadow for
+/// random chamber points, times and g of either sign.
+#[test]
+fn allowed_q_agrees_with_the_first_hit_shadow() {
+    let model = Model::from_config(&preset("paper-chamber.toml"));
+    let geo = model.geometry;
+    let mut checked = 0;
+    for i in 0..4000u64 {
+        let mut rng = atom_rng(17, i);
+        let phi = 2.0 * std::f64::consts::PI * rng.random::<f64>();
+        let (surface, r) = match i % 3 {
+            0 => (
+                Surface::Wall,
+                Vec3::new(0.25 * phi.cos(), 0.25 * phi.sin(), -0.3 + 0.6 * rng.random::<f64>()),
+            ),
+            1 => {
+                let rho = 0.25 * rng.random::<f64>().sqrt();
+                (Surface::Floor, Vec3::new(rho * phi.cos(), rho * phi.sin(), -0.30))
+            }
+            _ => {
+                let rho = 0.25 * rng.random::<f64>().sqrt();
+                (Surface::Ceiling, Vec3::new(rho * phi.cos(), rho * phi.sin(), 0.30))
+            }
+        };
+        let allowed = geo.allowed_q(surface, &r);
+        for g in [9.81, -9.81, 2.0] {
+            for _ in 0..20 {
+                let t = 0.02 + 0.8 * rng.random::<f64>();
+                let q = 0.5 * g * t * t;
+                let exact = gbar::current::lambda(&model, surface, &r, t, g);
+                let near_boundary = allowed
+                    .intervals
+                    .iter()
+                    .any(|&(a, b)| (q - a).abs() < 1e-7 || (q - b).abs() < 1e-7);
+                if !near_boundary {
+                    assert_eq!(
+                        allowed.contains(q),
+                        exact,
+                        "{surface:?} at {r:?}, t {t}, g {g}: A_R = {allowed:?}"
+                    );
+                    checked += 1;
+                }
+            }
+        }
+    }
+    assert!(checked > 200_000);
+}
+
+/// Brute-force convolution: trapezoid over a fine grid of λ j0 δ_τ with the first-hit λ.
+fn brute_force_current(model: &Model, ev: &Event, g: f64) -> f64 {
+    let tau = model.photodetachment.tau_s;
+    let pd = Photodetachment { tau_s: tau };
+    let n = 400_000;
+    let (a, b) = (ev.t_s - 40.0 * tau, ev.t_s + 40.0 * tau);
+    let h = (b - a) / n as f64;
+    let mut s = 0.0;
+    for k in 0..=n {
+        let t = a + k as f64 * h;
+        let w = if k == 0 || k == n { 0.5 } else { 1.0 };
+        s += w * gbar::current::j_direct(model, ev.surface, &ev.position_m, t, g) * pd.density(ev.t_s - t);
+    }
+    s * h
+}
+
+#[test]
+fn exact_current_matches_brute_force_convolution_near_the_edges() {
+    let config = preset("paper-chamber.toml"); // τ = 500 µs, floor and ceiling
+    let sim = Simulator::from_config(&config);
+    let current = CurrentModel::new(sim.model, CurrentMode::Exact, 0.0);
+    let (events, _) = sim.simulate(31, 4000);
+    let mut scratch = Vec::new();
+    let mut tested = 0;
+    // Events closest to a step (relative to τ) are the hard cases; take every chamber event
+    // within 3τ of an edge, at g0 and at a shifted g.
+    for e in events.iter().filter(|e| e.event.surface.is_chamber()) {
+        let p = current.prepare(&e.event);
+        let mut near = false;
+        p.allowed.time_intervals(9.81, &mut scratch);
+        for &(a, b) in &scratch {
+            near |= (e.event.t_s - a).abs() < 3.0 * 500e-6 || (e.event.t_s - b).abs() < 3.0 * 500e-6;
+        }
+        if !near {
+            continue;
+        }
+        for g in [9.81, 9.9] {
+            let exact = current.current(&p, g, &mut scratch);
+            let brute = brute_force_current(&sim.model, &e.event, g);
+            // The trapezoid errs by at most h |jump| at each step of λ, with h = 80τ / 4e5 and a
+            // jump of j0 δ_τ ≤ j0 / 4τ: a relative 5e-5 per step. Two steps at most in the window.
+            let j0 = current.j0(&p, e.event.t_s, g);
+            let tolerance = 2.0 * (80.0 * 500e-6 / 400_000.0) * j0 / (4.0 * 500e-6) + 1e-9 * brute;
+            assert!(
+                (exact - brute).abs() <= tolerance,
+                "event {}: exact {exact} vs brute {brute} (tolerance {tolerance})",
+                e.event.event_id
+            );
+        }
+        tested += 1;
+        if tested == 25 {
+            break;
+        }
+    }
+    assert!(tested >= 10, "only {tested} edge events");
+}
+
+#[test]
+fn exact_minus_fast_is_the_second_order_term_away_from_the_edges() {
+    // Away from the steps, J_exact = ∫ j0(T − t0) δ_τ(t0) dt0 = j0(T) + (π²τ²/6) j0''(T) + O(τ⁴),
+    // and J_fast = j0(T): their difference must be the second-order term, with j0'' by central
+    // differences (step 2 ms; its error and the O(τ⁴) terms stay below 20 % of the term).
+    let config = preset("paper-walls.toml");
+    let sim = Simulator::from_config(&config);
+    let exact = CurrentModel::new(sim.model, CurrentMode::Exact, 0.0);
+    let fast = CurrentModel::new(sim.model, CurrentMode::Fast, 0.0);
+    let tau = config.source().tau_s();
+    let (events, _) = sim.simulate(32, 3000);
+    let mut scratch = Vec::new();
+    let mut tested = 0;
+    for e in events.iter().filter(|e| e.event.surface.is_chamber()) {
+        let p = exact.prepare(&e.event);
+        let t = e.event.t_s;
+        p.allowed.time_intervals(9.81, &mut scratch);
+        if scratch
+            .iter()
+            .any(|&(a, b)| (t - a).abs() < 40.0 * tau || (t - b).abs() < 40.0 * tau)
+        {
+            continue;
+        }
+        let (je, jf) = (
+            exact.current(&p, 9.81, &mut scratch),
+            fast.current(&p, 9.81, &mut scratch),
+        );
+        let h = 2e-3;
+        let d2 = (exact.j0(&p, t + h, 9.81) - 2.0 * exact.j0(&p, t, 9.81) + exact.j0(&p, t - h, 9.81)) / (h * h);
+        let predicted = std::f64::consts::PI.powi(2) * tau * tau / 6.0 * d2;
+        assert!(
+            ((je - jf) - predicted).abs() < 0.2 * predicted.abs() + 1e-6 * je,
+            "event {}: exact − fast = {:e}, second-order term {predicted:e} (J = {je})",
+            e.event.event_id,
+            je - jf
+        );
+        tested += 1;
+    }
+    assert!(tested > 1000);
+}
+
+fn analyse(
+    config: &gbar::config::Config,
+    mode: CurrentMode,
+    events: &[gbar::event::SimEvent],
+    grid: &Grid,
+) -> Accumulator {
+    let mut acc = Accumulator::new(CurrentModel::new(Model::from_config(config), mode, 0.0), grid.clone());
+    for e in events {
+        acc.add(&e.event);
+    }
+    acc
+}
+
+#[test]
+fn accumulator_is_order_independent_and_merges() {
+    let config = preset("paper-walls.toml");
+    let sim = Simulator::from_config(&config);
+    let (events, _) = sim.simulate(9, 600);
+    let grid = Grid::from_config(&config);
+    let a = analyse(&config, CurrentMode::Fast, &events, &grid);
+    let mut reversed = events.clone();
+    reversed.reverse();
+    let b = analyse(&config, CurrentMode::Fast, &reversed, &grid);
+    let mut left = analyse(&config, CurrentMode::Fast, &events[..250], &grid);
+    let right = analyse(&config, CurrentMode::Fast, &events[250..], &grid);
+    left.merge(&right).unwrap();
+    let (ea, eb, em) = (a.estimate().unwrap(), b.estimate().unwrap(), left.estimate().unwrap());
+    for e in [eb, em] {
+        assert!((e.g_mean_m_s2 - ea.g_mean_m_s2).abs() < 1e-12);
+        assert!((e.g_std_m_s2 - ea.g_std_m_s2).abs() < 1e-12);
+        assert_eq!(e.g_mle_m_s2, ea.g_mle_m_s2);
+    }
+    assert_eq!(a.counts(), left.counts());
+    assert!(a.counts().disk > 0 && a.counts().used > 0);
+}
+
+#[test]
+fn bad_events_are_rejected_with_their_reason() {
+    let config = preset("paper-walls.toml");
+    let mut acc = Accumulator::from_config(&config);
+    let good = Event {
+        event_id: 0,
+        position_m: Vec3::new(0.25, 0.0, -0.05),
+        t_s: 0.17,
+        surface: Surface::Wall,
+    };
+    assert_eq!(acc.add(&good), Outcome::Used);
+    let cases = [
+        (Event { t_s: f64::NAN, ..good }, "non_finite"),
+        (Event { t_s: -0.1, ..good }, "non_positive_time"),
+        (
+            Event {
+                position_m: Vec3::new(0.2, 0.0, -0.05),
+                ..good
+            },
+            "off_surface",
+        ),
+        (
+            Event {
+                surface: Surface::Floor,
+                ..good
+            },
+            "off_surface",
+        ), // walls-only: no floor
+        // Inside the disks' shadow for every g on the grid (z far above the window).
+        (
+            Event {
+                position_m: Vec3::new(0.25, 0.0, 0.2),
+                t_s: 0.5,
+                ..good
+            },
+            "impossible_for_every_g",
+        ),
+    ];
+    for (e, reason) in cases {
+        match acc.add(&e) {
+            Outcome::Rejected(r) => assert_eq!(r.as_str(), reason),
+            other => panic!("{e:?}: {other:?}"),
+        }
+    }
+    assert_eq!(acc.counts().used, 1);
+    assert_eq!(acc.counts().rejected(), 5);
+    assert!(acc.estimate().is_some());
+}
+
+/// Mean and standard error of ǧ over `draws` draws of `atoms` atoms.
+fn draws(config: &gbar::config::Config, mode: CurrentMode, atoms: u64, draws: u64, seed: u64) -> Vec<f64> {
+    let sim = Simulator::from_config(config);
+    let grid = Grid::from_config(config);
+    (0..draws)
+        .into_par_iter()
+        .map(|d| {
+            let mut events = Vec::new();
+            let mut s = gbar::simulate::Summary::default();
+            sim.simulate_range(seed + d, 0, atoms, &mut events, &mut s);
+            let acc = analyse(config, mode, &events, &grid);
+            acc.estimate().expect("an estimate").g_mean_m_s2
+        })
+        .collect()
+}
+
+fn mean_sd(x: &[f64]) -> (f64, f64) {
+    let n = x.len() as f64;
+    let m = x.iter().sum::<f64>() / n;
+    (m, (x.iter().map(|v| (v - m).powi(2)).sum::<f64>() / (n - 1.0)).sqrt())
+}
+
+#[test]
+fn the_mean_estimator_is_unbiased_walls_and_chamber() {
+    // 200 draws of N = 1000 atoms: the mean of ǧ is within three standard errors of g0.
+    for name in ["paper-walls.toml", "paper-chamber.toml"] {
+        let config = preset(name);
+        let g = draws(&config, CurrentMode::Fast, 1000, 200, 1_000_000);
+        let (m, sd) = mean_sd(&g);
+        let se = sd / (g.len() as f64).sqrt();
+        eprintln!(
+            "{name}: mean ǧ {m:.5} ± {se:.5}, relative spread {:.4} %",
+            100.0 * sd / 9.81
+        );
+        assert!((m - 9.81).abs() < 3.0 * se, "{name}: mean ǧ {m} ± {se} (sd {sd})");
+        // The spread is that of the seed (0.36 % of g0 for the closed chamber, as we read it);
+        // a loose check that the likelihood is not degenerate: between 0.2 % and 0.6 %.
+        assert!(
+            sd / 9.81 > 0.002 && sd / 9.81 < 0.006,
+            "{name}: relative spread {}",
+            sd / 9.81
+        );
+    }
+}
+
+#[test]
+fn fast_and_exact_estimates_agree_per_draw() {
+    // Per draw of N = 1000 (paper-walls), |ǧ_fast − ǧ_exact| < 0.05 σ.
+    let config = preset("paper-walls.toml");
+    let sim = Simulator::from_config(&config);
+    let grid = Grid::from_config(&config);
+    for d in 0..6 {
+        let (events, _) = sim.simulate(500 + d, 1000);
+        let e = analyse(&config, CurrentMode::Exact, &events, &grid).estimate().unwrap();
+        let f = analyse(&config, CurrentMode::Fast, &events, &grid).estimate().unwrap();
+        assert!(
+            (e.g_mean_m_s2 - f.g_mean_m_s2).abs() < 0.05 * e.g_std_m_s2,
+            "draw {d}: exact {e:?} fast {f:?}"
+        );
+    }
+}
+
+#[test]
+fn negative_gravity_is_recovered() {
+    let config = preset("paper-walls.toml").with_g(-9.81).unwrap();
+    let mut raw = config.raw().clone();
+    raw.estimator.g_min_m_s2 = -10.81;
+    raw.estimator.g_max_m_s2 = -8.81;
+    let config = gbar::config::Config::from_raw(raw, gbar::config::Origin::Inline).unwrap();
+    let sim = Simulator::from_config(&config);
+    let (events, _) = sim.simulate(12, 3000);
+    let acc = analyse(&config, CurrentMode::Fast, &events, &Grid::from_config(&config));
+    let e = acc.estimate().unwrap();
+    assert!((e.g_mean_m_s2 + 9.81).abs() < 4.0 * e.g_std_m_s2, "{e:?}");
+    assert!(e.g_std_m_s2 < 0.1);
+}
