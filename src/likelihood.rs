@@ -9,7 +9,9 @@
 //! Two evaluations ([`CurrentMode`]):
 //! - `exact`: each allowed interval is integrated separately (never across a step) in the
 //!   variable u = θ_τ(T − t), for which δ_τ dt = du and the integrand j0 is smooth; Gauss–Legendre
-//!   with [`EXACT_NODES`] nodes, limited to |T − t| < [`WINDOW_TAUS`] τ (δ_τ < 1e-17 beyond);
+//!   with [`EXACT_NODES`] nodes, limited to |T − t| < [`WINDOW_TAUS`] τ (δ_τ < 1e-17 beyond).
+//!   When no step lies in that window (most events at most g) a three-point Gauss rule for the
+//!   logistic weight does the same integral with three evaluations of j0;
 //! - `fast`: the seed's J_τ (eq. J_tau_app), J ≈ j0(R, T) Σ [θ_τ(T − t_lo) − θ_τ(T − t_hi)],
 //!   accurate when τ is small against the time scale of j0.
 //!
@@ -33,6 +35,14 @@ use crate::simulate::Model;
 pub const EXACT_NODES: usize = 12;
 /// Half-width of the convolution window, in units of τ.
 pub const WINDOW_TAUS: f64 = 40.0;
+
+/// Three-point Gauss rule for the logistic weight δ_τ: nodes 0 and ±π √(7/5) τ, weights 16/21 and
+/// 5/42. It matches the logistic moments E[x²] = π²τ²/3 and E[x⁴] = 7π⁴τ⁴/15, so it is exact for
+/// polynomials of degree 5; for j0, smooth on ≥ 10 ms, its error is ~ (τ / 10 ms)⁶ relative.
+/// Used when no step lies within [`WINDOW_TAUS`] τ of T.
+pub const LOGISTIC_GAUSS_NODE: f64 = std::f64::consts::PI * 1.183_215_956_619_923_2; // π √1.4
+pub const LOGISTIC_GAUSS_W0: f64 = 16.0 / 21.0;
+pub const LOGISTIC_GAUSS_W1: f64 = 5.0 / 42.0;
 
 /// The g-independent part of an event's current: where it is, and its allowed set A_R.
 #[derive(Debug, Clone, PartialEq)]
@@ -127,6 +137,13 @@ impl CurrentModel {
                     let (w_lo, w_hi) = (t_det - WINDOW_TAUS * tau, t_det + WINDOW_TAUS * tau);
                     let mut sum = 0.0;
                     for &(a, b) in scratch.iter() {
+                        if a <= w_lo && b >= w_hi && w_lo > 0.0 {
+                            // No step within 40τ of T: the logistic Gauss rule (exact to degree 5).
+                            let d = LOGISTIC_GAUSS_NODE * tau;
+                            sum += LOGISTIC_GAUSS_W0 * self.j0(ev, t_det, g)
+                                + LOGISTIC_GAUSS_W1 * (self.j0(ev, t_det - d, g) + self.j0(ev, t_det + d, g));
+                            continue;
+                        }
                         let (a, b) = (a.max(w_lo).max(0.0), b.min(w_hi));
                         if a >= b {
                             continue;

@@ -319,3 +319,121 @@ fn negative_gravity_is_recovered() {
     assert!((e.g_mean_m_s2 + 9.81).abs() < 4.0 * e.g_std_m_s2, "{e:?}");
     assert!(e.g_std_m_s2 < 0.1);
 }
+
+/// ∫ dt j0 over the allowed time intervals of a point, t < 1.2 s (beyond, p(v0) < e^-20).
+fn time_integral(current: &CurrentModel, surface: Surface, r: Vec3, g: f64, n: usize) -> f64 {
+    let ev = Event {
+        event_id: 0,
+        position_m: r,
+        t_s: 1.0,
+        surface,
+    };
+    let p = current.prepare(&ev);
+    let mut intervals = Vec::new();
+    p.allowed.time_intervals(g, &mut intervals);
+    let mut s = 0.0;
+    for &(a, b) in &intervals {
+        let b = b.min(1.2);
+        if a >= b {
+            continue;
+        }
+        // Panels of at most 20 ms: j0 varies on ≥ 10 ms.
+        let panels = ((b - a) / 0.02).ceil() as usize;
+        for k in 0..panels {
+            let (pa, pb) = (
+                a + (b - a) * k as f64 / panels as f64,
+                a + (b - a) * (k + 1) as f64 / panels as f64,
+            );
+            for (t, w) in crate::gl(n, pa, pb) {
+                s += w * current.j0(&p, t, g);
+            }
+        }
+    }
+    s
+}
+
+/// ∫ J dS dT per chamber surface (wall, floor, ceiling) by quadrature; the t0 convolution keeps
+/// the integral over T, so this is ∫ λ j0 dS dt. A_R does not depend on the azimuth, the current
+/// does (through the polarisation): trapezoid in φ.
+fn chamber_integrals(current: &CurrentModel, n: usize) -> [f64; 3] {
+    let geo = current.model.geometry;
+    let g = current.model.g_m_s2;
+    let rc = geo.chamber_radius_m;
+    let (zf, zc) = (geo.floor_z_m.unwrap(), geo.ceiling_z_m.unwrap());
+    let n_phi = 24;
+    let ring = |surface: Surface, rho: f64, z: f64| -> f64 {
+        (0..n_phi)
+            .map(|k| {
+                let phi = 2.0 * std::f64::consts::PI * (k as f64 + 0.5) / n_phi as f64;
+                time_integral(current, surface, Vec3::new(rho * phi.cos(), rho * phi.sin(), z), g, n)
+            })
+            .sum::<f64>()
+            * 2.0
+            * std::f64::consts::PI
+            / n_phi as f64
+    };
+    let panels = 4 * n;
+    let wall: f64 = (0..panels)
+        .into_par_iter()
+        .map(|k| {
+            let (a, b) = (
+                zf + (zc - zf) * k as f64 / panels as f64,
+                zf + (zc - zf) * (k + 1) as f64 / panels as f64,
+            );
+            crate::gl(4, a, b)
+                .into_iter()
+                .map(|(z, w)| w * rc * ring(Surface::Wall, rc, z))
+                .sum::<f64>()
+        })
+        .sum();
+    let disk = |surface: Surface, z: f64| -> f64 {
+        (0..panels)
+            .into_par_iter()
+            .map(|k| {
+                let (a, b) = (rc * k as f64 / panels as f64, rc * (k + 1) as f64 / panels as f64);
+                crate::gl(4, a, b)
+                    .into_iter()
+                    .map(|(rho, w)| w * rho * ring(surface, rho, z))
+                    .sum::<f64>()
+            })
+            .sum()
+    };
+    [wall, disk(Surface::Floor, zf), disk(Surface::Ceiling, zc)]
+}
+
+#[test]
+fn integral_of_the_current_over_the_chamber_equals_the_simulated_fractions() {
+    // Closed chamber, no quantum reflection, for g and −g (then the ceiling takes the floor's
+    // share). Tolerance: 4 binomial standard deviations plus the quadrature error (fine − coarse).
+    for g in [9.81, -9.81] {
+        let config = preset("paper-chamber.toml").with_g(g).unwrap();
+        let sim = Simulator::from_config(&config);
+        let current = CurrentModel::new(sim.model, CurrentMode::Exact, 0.0);
+        let coarse = chamber_integrals(&current, 6);
+        let fine = chamber_integrals(&current, 10);
+        let atoms = 2_000_000u64;
+        let (_, summary) = sim.simulate(4242, atoms);
+        for (k, surface) in [Surface::Wall, Surface::Floor, Surface::Ceiling]
+            .into_iter()
+            .enumerate()
+        {
+            let quadrature_error = (fine[k] - coarse[k]).abs();
+            let p = summary.fraction(surface);
+            let sigma = (p * (1.0 - p) / atoms as f64).sqrt();
+            eprintln!(
+                "g {g}: {surface:?}: ∫ J = {:.6} (± {quadrature_error:.1e}), simulated {p:.6} ± {sigma:.6}",
+                fine[k]
+            );
+            assert!(
+                quadrature_error < 3e-4,
+                "{surface:?}: quadrature not converged: {coarse:?} vs {fine:?}"
+            );
+            assert!(
+                (fine[k] - p).abs() <= 4.0 * sigma + quadrature_error,
+                "g {g}: {surface:?}: ∫ J = {}, simulated {p} ± {sigma}",
+                fine[k]
+            );
+        }
+        assert!(summary.fraction(if g > 0.0 { Surface::Floor } else { Surface::Ceiling }) > 0.01);
+    }
+}

@@ -1,0 +1,63 @@
+//! Likelihood throughput: one N = 1000 draw of paper-walls.toml (about 590 chamber events) folded
+//! into a 601-point g grid, in `exact` and `fast` modes.
+//!
+//! Baseline measured in the same run: `j0_only`, the bare direct current j0 evaluated once per
+//! (event, grid point), the floor of any mode. Evaluations per second = events × 601 / time.
+//! The targets: fast ≥ 2e7 evaluations/s per core; exact draw < 17 ms.
+//!
+//! Run: `cargo bench --bench likelihood`.
+
+use std::path::PathBuf;
+
+use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use gbar::config::{Config, CurrentMode};
+use gbar::estimate::{Accumulator, Grid};
+use gbar::likelihood::CurrentModel;
+use gbar::simulate::{Model, Simulator};
+
+fn bench(c: &mut Criterion) {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("launch_configs/paper-walls.toml");
+    let config = Config::load(&path).unwrap();
+    let sim = Simulator::from_config(&config);
+    let (events, _) = sim.simulate(1, 1000);
+    let chamber: Vec<_> = events
+        .iter()
+        .filter(|e| e.event.surface.is_chamber())
+        .map(|e| e.event)
+        .collect();
+    let grid = Grid::from_config(&config);
+    let evaluations = (chamber.len() * grid.len()) as u64;
+
+    let mut g = c.benchmark_group("likelihood_draw_n1000");
+    g.sample_size(10);
+    g.throughput(Throughput::Elements(evaluations));
+    let model = Model::from_config(&config);
+    let cm = CurrentModel::new(model, CurrentMode::Exact, 0.0);
+    let prepared: Vec<_> = chamber.iter().map(|e| cm.prepare(e)).collect();
+    g.bench_function("j0_only", |b| {
+        b.iter(|| {
+            let mut s = 0.0;
+            for p in &prepared {
+                for &gk in &grid.g_m_s2 {
+                    s += cm.j0(p, p.t_s, gk);
+                }
+            }
+            s
+        })
+    });
+    for mode in [CurrentMode::Fast, CurrentMode::Exact] {
+        g.bench_function(format!("{mode}"), |b| {
+            b.iter(|| {
+                let mut acc = Accumulator::new(CurrentModel::new(model, mode, 0.0), grid.clone());
+                for e in &events {
+                    acc.add(&e.event);
+                }
+                acc.estimate().unwrap().g_mean_m_s2
+            })
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);
