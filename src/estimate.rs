@@ -15,9 +15,14 @@
 
 use std::fmt;
 
+use rayon::prelude::*;
+
 use crate::config::Config;
 use crate::event::Event;
 use crate::likelihood::CurrentModel;
+
+/// Grids at least this fine are evaluated in parallel (rayon) for each event.
+pub const PARALLEL_GRID_POINTS: usize = 256;
 
 /// How far from its declared surface a detected point may lie, m.
 pub const SURFACE_TOLERANCE_M: f64 = 1e-6;
@@ -238,13 +243,23 @@ impl Accumulator {
 
     fn fold(&mut self, e: &Event) -> Outcome {
         let prepared = self.current.prepare(e);
-        let mut any = false;
-        for (k, &g) in self.grid.g_m_s2.iter().enumerate() {
-            let j = self.current.current(&prepared, g, &mut self.scratch_intervals);
-            let lj = if j > 0.0 { j.ln() } else { f64::NEG_INFINITY };
-            any |= lj > f64::NEG_INFINITY;
-            self.scratch_log_j[k] = lj;
+        let current = &self.current;
+        let log_j = |g: f64, scratch: &mut Vec<(f64, f64)>| {
+            let j = current.current(&prepared, g, scratch);
+            if j > 0.0 { j.ln() } else { f64::NEG_INFINITY }
+        };
+        // Each grid point is independent, so the result does not depend on the thread count.
+        if self.grid.len() >= PARALLEL_GRID_POINTS {
+            self.scratch_log_j
+                .par_iter_mut()
+                .zip(self.grid.g_m_s2.par_iter())
+                .for_each_init(Vec::new, |scratch, (lj, &g)| *lj = log_j(g, scratch));
+        } else {
+            for (lj, &g) in self.scratch_log_j.iter_mut().zip(&self.grid.g_m_s2) {
+                *lj = log_j(g, &mut self.scratch_intervals);
+            }
         }
+        let any = self.scratch_log_j.iter().any(|&lj| lj > f64::NEG_INFINITY);
         if !any {
             return Outcome::Rejected(Rejection::Impossible);
         }
