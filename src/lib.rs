@@ -26,6 +26,7 @@
 //!   and `fast` modes.
 //! - [`estimate`]: the running log-likelihood on a g grid, event validation, and the estimators
 //!   (ǧ, σ, maximum, credible intervals, support).
+//! - [`fisher`]: Fisher information, Cramér–Rao bound, the edge term I2 and the min-max model.
 //! - [`numerics`]: quadrature and small numerical helpers.
 //! - [`io`]: adapters to files (event CSV). The binary `gbar` (src/main.rs) only parses flags and
 //!   wires these together; the core never prints.
@@ -35,6 +36,7 @@ pub mod constants;
 pub mod current;
 pub mod estimate;
 pub mod event;
+pub mod fisher;
 pub mod io;
 pub mod likelihood;
 pub mod numerics;

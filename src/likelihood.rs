@@ -8,8 +8,9 @@
 //!
 //! Two evaluations ([`CurrentMode`]):
 //! - `exact`: each allowed interval is integrated separately (never across a step) in the
-//!   variable u = θ_τ(T − t), for which δ_τ dt = du and the integrand j0 is smooth; Gauss–Legendre
-//!   with [`EXACT_NODES`] nodes, limited to |T − t| < [`WINDOW_TAUS`] τ (δ_τ < 1e-17 beyond).
+//!   variable y = (T − t)/τ, by Gauss–Legendre on fixed panels ([`PANEL_EDGES`], [`EXACT_NODES`]
+//!   nodes each) cut at the interval's ends, limited to |y| < 25 (weight < 1.4e-11 beyond);
+//!   relative accuracy ~1e-8, also for events deep in a shadow's tail.
 //!   When no step lies in that window (most events at most g) a three-point Gauss rule for the
 //!   logistic weight does the same integral with three evaluations of j0;
 //! - `fast`: the seed's J_τ (eq. J_tau_app), J ≈ j0(R, T) Σ [θ_τ(T − t_lo) − θ_τ(T − t_hi)],
@@ -31,10 +32,33 @@ use crate::physics::photodetachment::logistic_cdf;
 use crate::shadow::AllowedQ;
 use crate::simulate::Model;
 
-/// Gauss–Legendre nodes per allowed interval in `exact` mode.
-pub const EXACT_NODES: usize = 12;
-/// Half-width of the convolution window, in units of τ.
-pub const WINDOW_TAUS: f64 = 40.0;
+/// Gauss–Legendre nodes per panel in `exact` mode.
+pub const EXACT_NODES: usize = 6;
+
+/// Panel edges of the `exact` convolution in y = (T − t)/τ (symmetric; the last is the cut-off of
+/// the tails, where the logistic weight is below 1.4e-11).
+pub const PANEL_EDGES: [f64; 9] = [0.0, 1.0, 2.5, 5.0, 9.0, 13.0, 17.0, 21.0, WINDOW_TAUS];
+
+/// The first panel edge above `y` (−25 … 25).
+#[inline]
+fn next_panel_edge(y: f64) -> f64 {
+    if y < 0.0 {
+        // Mirror: the next edge above y < 0 is −(the largest edge below |y|).
+        let m = -y;
+        let mut e = 0.0;
+        for &p in PANEL_EDGES.iter() {
+            if p < m {
+                e = p;
+            }
+        }
+        -e
+    } else {
+        PANEL_EDGES.iter().copied().find(|&p| p > y).unwrap_or(f64::INFINITY)
+    }
+}
+/// Half-width of the convolution window, in units of τ (the logistic weight is below 1.4e-11
+/// beyond it).
+pub const WINDOW_TAUS: f64 = 25.0;
 
 /// Three-point Gauss rule for the logistic weight δ_τ: nodes 0 and ±π √(7/5) τ, weights 16/21 and
 /// 5/42. It matches the logistic moments E[x²] = π²τ²/3 and E[x⁴] = 7π⁴τ⁴/15, so it is exact for
@@ -61,14 +85,14 @@ pub struct CurrentModel {
     pub model: Model,
     pub mode: CurrentMode,
     pub background_per_m2_s: f64,
-    /// Gauss–Legendre nodes and weights on [0, 1].
+    /// Gauss–Legendre nodes and weights on [−1, 1] for each panel of the `exact` convolution.
     nodes: Vec<(f64, f64)>,
 }
 
 impl CurrentModel {
     pub fn new(model: Model, mode: CurrentMode, background_per_m2_s: f64) -> CurrentModel {
         let (x, w) = gauss_legendre(EXACT_NODES);
-        let nodes = x.iter().zip(&w).map(|(x, w)| (0.5 * (x + 1.0), 0.5 * w)).collect();
+        let nodes = x.iter().zip(&w).map(|(&x, &w)| (x, w)).collect();
         CurrentModel {
             model,
             mode,
@@ -108,6 +132,51 @@ impl CurrentModel {
         self.model.velocity.density(&v0) * flux / (t_s * t_s * t_s)
     }
 
+    /// ∂j0/∂g at fixed (R, t), by a central difference (j0 is smooth in g at fixed t).
+    #[inline]
+    pub fn dj0_dg(&self, ev: &PreparedEvent, t_s: f64, g: f64) -> f64 {
+        let h = 1e-6 * g.abs().max(1.0);
+        (self.j0(ev, t_s, g + h) - self.j0(ev, t_s, g - h)) / (2.0 * h)
+    }
+
+    /// ∫ f(t) δ_τ(T − t) dt over the allowed `intervals` (τ > 0), the way of `exact` mode.
+    fn convolve(&self, intervals: &[(f64, f64)], t_det: f64, f: impl Fn(f64) -> f64) -> f64 {
+        let tau = self.model.photodetachment.tau_s;
+        let (w_lo, w_hi) = (t_det - WINDOW_TAUS * tau, t_det + WINDOW_TAUS * tau);
+        let mut sum = 0.0;
+        for &(a, b) in intervals {
+            if a <= w_lo && b >= w_hi && w_lo > 0.0 {
+                // No step within 40τ of T: the logistic Gauss rule (exact to degree 5).
+                let d = LOGISTIC_GAUSS_NODE * tau;
+                sum += LOGISTIC_GAUSS_W0 * f(t_det) + LOGISTIC_GAUSS_W1 * (f(t_det - d) + f(t_det + d));
+                continue;
+            }
+            // y = (T − t)/τ over the part of the interval inside the window, in fixed panels
+            // at most 4 wide (the logistic weight w(y) = e^(−|y|)/(1 + e^(−|y|))² is analytic
+            // within |Im y| < π and decays as e^(−|y|); six Gauss–Legendre nodes on a panel of
+            // width 4 integrate e^(−y) to 1e-8 relative to the panel's own mass, so even an
+            // event deep in a shadow tail keeps that accuracy), never across a step.
+            let y_lo = ((t_det - b) / tau).max(-PANEL_EDGES[PANEL_EDGES.len() - 1]);
+            let y_hi = ((t_det - a.max(0.0)) / tau).min(PANEL_EDGES[PANEL_EDGES.len() - 1]);
+            if y_lo >= y_hi {
+                continue;
+            }
+            let mut lo = y_lo;
+            while lo < y_hi {
+                let next = next_panel_edge(lo).min(y_hi);
+                let (c, h) = (0.5 * (lo + next), 0.5 * (next - lo));
+                for &(x, w) in &self.nodes {
+                    let y = c + h * x;
+                    let e = (-y.abs()).exp();
+                    let weight = e / ((1.0 + e) * (1.0 + e));
+                    sum += w * h * weight * f(t_det - tau * y);
+                }
+                lo = next;
+            }
+        }
+        sum
+    }
+
     /// J(R, T; g) of the direct paths plus the background density; `scratch` holds the time
     /// intervals between calls (no allocation per call).
     pub fn current(&self, ev: &PreparedEvent, g: f64, scratch: &mut Vec<(f64, f64)>) -> f64 {
@@ -133,38 +202,62 @@ impl CurrentModel {
                         0.0
                     }
                 }
-                CurrentMode::Exact => {
-                    let (w_lo, w_hi) = (t_det - WINDOW_TAUS * tau, t_det + WINDOW_TAUS * tau);
-                    let mut sum = 0.0;
-                    for &(a, b) in scratch.iter() {
-                        if a <= w_lo && b >= w_hi && w_lo > 0.0 {
-                            // No step within 40τ of T: the logistic Gauss rule (exact to degree 5).
-                            let d = LOGISTIC_GAUSS_NODE * tau;
-                            sum += LOGISTIC_GAUSS_W0 * self.j0(ev, t_det, g)
-                                + LOGISTIC_GAUSS_W1 * (self.j0(ev, t_det - d, g) + self.j0(ev, t_det + d, g));
-                            continue;
-                        }
-                        let (a, b) = (a.max(w_lo).max(0.0), b.min(w_hi));
-                        if a >= b {
-                            continue;
-                        }
-                        // u = θ_τ(T − t): t = a ↦ u_hi, t = b ↦ u_lo.
-                        let (u_lo, u_hi) = (logistic_cdf(t_det - b, tau), logistic_cdf(t_det - a, tau));
-                        let du = u_hi - u_lo;
-                        if du <= 0.0 {
-                            continue;
-                        }
-                        for &(x, w) in &self.nodes {
-                            let u = u_lo + du * x;
-                            // Clamped: at the very ends of the window u rounds to 0 or 1.
-                            let t = (t_det - tau * (u / (1.0 - u)).ln()).clamp(a, b);
-                            sum += w * du * self.j0(ev, t, g);
-                        }
-                    }
-                    sum
-                }
+                CurrentMode::Exact => self.convolve(scratch, t_det, |t| self.j0(ev, t, g)),
             }
         };
         direct + self.background_per_m2_s
+    }
+
+    /// J(R, T; g) and ∂J/∂g, for the Fisher information. The step times move exactly as
+    /// ∂t_s/∂g = −t_s / 2g (they are t_s = √(2 q_s / g) with q_s fixed by the geometry), giving
+    /// the boundary terms of the convolution; the smooth part differentiates j0 under the integral.
+    pub fn current_and_derivative(&self, ev: &PreparedEvent, g: f64, scratch: &mut Vec<(f64, f64)>) -> (f64, f64) {
+        let j = self.current(ev, g, scratch);
+        let tau = self.model.photodetachment.tau_s;
+        let t_det = ev.t_s;
+        let pd = crate::physics::photodetachment::Photodetachment { tau_s: tau };
+        let dt_dg = |t: f64| if t.is_finite() && t > 0.0 { -t / (2.0 * g) } else { 0.0 };
+        let d = if tau == 0.0 {
+            if scratch.iter().any(|&(a, b)| t_det > a && t_det < b) {
+                self.dj0_dg(ev, t_det, g)
+            } else {
+                0.0
+            }
+        } else {
+            let boundary: f64 = match self.mode {
+                CurrentMode::Fast => self.j0(ev, t_det, g),
+                CurrentMode::Exact => 1.0,
+            };
+            let mut d = 0.0;
+            for &(a, b) in scratch.iter() {
+                let ja = if self.mode == CurrentMode::Exact {
+                    self.j0(ev, a, g)
+                } else {
+                    1.0
+                };
+                let jb = if b.is_finite() && self.mode == CurrentMode::Exact {
+                    self.j0(ev, b, g)
+                } else {
+                    1.0
+                };
+                if a > 0.0 {
+                    d -= boundary * ja * pd.density(t_det - a) * dt_dg(a);
+                }
+                if b.is_finite() {
+                    d += boundary * jb * pd.density(t_det - b) * dt_dg(b);
+                }
+            }
+            d + match self.mode {
+                CurrentMode::Fast => {
+                    let lambda: f64 = scratch
+                        .iter()
+                        .map(|&(a, b)| logistic_cdf(t_det - a, tau) - logistic_cdf(t_det - b, tau))
+                        .sum();
+                    self.dj0_dg(ev, t_det, g) * lambda
+                }
+                CurrentMode::Exact => self.convolve(scratch, t_det, |t| self.dj0_dg(ev, t, g)),
+            }
+        };
+        (j, d)
     }
 }

@@ -2,6 +2,7 @@
 //! configuration (exit code 2 and nothing written when it is refused), then calls the library.
 
 mod estimate;
+mod fisher;
 mod simulate;
 
 use std::path::Path;
@@ -27,6 +28,8 @@ enum Command {
     Simulate(simulate::Args),
     /// Estimate g from an event CSV: the likelihood on the configured grid.
     Estimate(estimate::Args),
+    /// Fisher information, Cramér–Rao bound, edge term and min-max model of a configuration.
+    Fisher(fisher::Args),
 }
 
 /// A failure with the exit code it maps to.
@@ -74,6 +77,7 @@ pub fn main() -> i32 {
     let result = match cli.command {
         Command::Simulate(a) => simulate::run(a),
         Command::Estimate(a) => estimate::run(a),
+        Command::Fisher(a) => fisher::run(a),
     };
     match result {
         Ok(()) => 0,

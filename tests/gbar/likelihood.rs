@@ -437,3 +437,43 @@ fn integral_of_the_current_over_the_chamber_equals_the_simulated_fractions() {
         assert!(summary.fraction(if g > 0.0 { Surface::Floor } else { Surface::Ceiling }) > 0.01);
     }
 }
+
+#[test]
+fn the_convolved_derivative_matches_the_finite_difference_of_the_current() {
+    // ∂J/∂g from current_and_derivative (boundary terms with ∂t_s/∂g = −t_s/2g plus ∂j0/∂g under
+    // the integral) against a central difference of J, h = 3e-4 m/s², in both modes, for events
+    // near and far from the steps. The difference quotient carries the quadrature noise of J
+    // (≤ 3e-8 relative, where a step enters the 25τ window and the rule changes) over 2h:
+    // 5e-5 J; its truncation h² J‴/6 stays below 1e-5 J (J varies on δg ≈ 2gτ/t ≈ 0.07 m/s²).
+    let config = preset("paper-chamber.toml");
+    let sim = Simulator::from_config(&config);
+    let (events, _) = sim.simulate(55, 3000);
+    let mut scratch = Vec::new();
+    for mode in [CurrentMode::Exact, CurrentMode::Fast] {
+        let cm = CurrentModel::new(sim.model, mode, 0.0);
+        let mut tested = 0;
+        let mut large = 0;
+        for e in events.iter().filter(|e| e.event.surface.is_chamber()) {
+            let p = cm.prepare(&e.event);
+            for g in [9.81, 10.3] {
+                let (j, dj) = cm.current_and_derivative(&p, g, &mut scratch);
+                if j <= 0.0 {
+                    continue;
+                }
+                let h = 3e-4;
+                let fd = (cm.current(&p, g + h, &mut scratch) - cm.current(&p, g - h, &mut scratch)) / (2.0 * h);
+                assert!(
+                    (dj - fd).abs() < 1e-4 * (dj.abs() + j),
+                    "{mode}: event {} g {g}: dJ/dg {dj} vs finite difference {fd} (J = {j})",
+                    e.event.event_id
+                );
+                tested += 1;
+                large += usize::from((dj / j).abs() > 10.0);
+            }
+        }
+        assert!(
+            tested > 2000 && large > 5,
+            "{mode}: {tested} tested, {large} near an edge"
+        );
+    }
+}

@@ -7,6 +7,7 @@
 mod cli;
 mod config;
 mod current;
+mod fisher;
 mod geometry;
 mod likelihood;
 mod reflection;
