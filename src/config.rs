@@ -187,6 +187,10 @@ pub struct RawEstimator {
     /// Re-grid around the posterior when it becomes narrow.
     #[serde(default)]
     pub adaptive: bool,
+    /// With quantum reflection: the density floor standing for paths with two or more
+    /// reflections, m⁻² s⁻¹ per atom; no key = computed from the model (see `likelihood`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub multiple_reflection_density_per_m2_s: Option<f64>,
 }
 
 impl Default for RawEstimator {
@@ -198,6 +202,7 @@ impl Default for RawEstimator {
             mode: default_mode(),
             background_per_m2_s: 0.0,
             adaptive: false,
+            multiple_reflection_density_per_m2_s: None,
         }
     }
 }
@@ -357,6 +362,7 @@ pub struct EstimatorConfig {
     mode: CurrentMode,
     background_per_m2_s: f64,
     adaptive: bool,
+    multiple_reflection_density_per_m2_s: Option<f64>,
 }
 
 impl EstimatorConfig {
@@ -377,6 +383,9 @@ impl EstimatorConfig {
     }
     pub fn adaptive(&self) -> bool {
         self.adaptive
+    }
+    pub fn multiple_reflection_density_per_m2_s(&self) -> Option<f64> {
+        self.multiple_reflection_density_per_m2_s
     }
 }
 
@@ -598,6 +607,7 @@ impl Config {
                 mode: e.mode,
                 background_per_m2_s: e.background_per_m2_s,
                 adaptive: e.adaptive,
+                multiple_reflection_density_per_m2_s: e.multiple_reflection_density_per_m2_s,
             },
             raw,
         })

@@ -24,6 +24,7 @@
 //!   times of the disks' shadow), computed once per event for every g.
 //! - [`likelihood`]: the current J(R, T; g) convolved with the photodetachment spread, `exact`
 //!   and `fast` modes.
+//! - [`reflected`]: the paths with one quantum reflection to a chamber point, and their current.
 //! - [`estimate`]: the running log-likelihood on a g grid, event validation, and the estimators
 //!   (ǧ, σ, maximum, credible intervals, support).
 //! - [`fisher`]: Fisher information, Cramér–Rao bound, the edge term I2 and the min-max model.
@@ -41,5 +42,6 @@ pub mod io;
 pub mod likelihood;
 pub mod numerics;
 pub mod physics;
+pub mod reflected;
 pub mod shadow;
 pub mod simulate;

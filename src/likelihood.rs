@@ -18,11 +18,19 @@
 //!
 //! Units: R in m, T and t in s, g in m/s², J in m⁻² s⁻¹ per initial atom.
 //!
+//! Quantum reflection (seed Section V): with `physics.quantum_reflection = true`, J = J_dir +
+//! Σ_s J_QR^(s). Every term carries the probability 1 − |r|²(v⊥ at R) that the atom annihilates
+//! at R, and each reflected term (see [`crate::reflected`]) the probability |r|² at its bounce.
+//! The reflected terms are convolved with δ_τ by the three-point logistic rule (their own steps
+//! are not located: a documented approximation of the exact mode, small since they make up
+//! ~20 % of the events and their edges are smoothed by the spread of reflection geometries).
+//! Paths with two or more reflections are not modelled: an event that only they can explain has
+//! J = 0 for every g of the grid and is refused as impossible (counted by the accumulator, never
+//! folded in as −∞), unless a background density is configured, which then explains it.
+//!
 //! Background: an optional uniform density b (configuration `estimator.background_per_m2_s`, in
 //! the same units as J) is added, J + b, so that a detector background event cannot make the
-//! likelihood vanish. Quantum-reflection terms are not modelled yet (see the issue tracker): with
-//! quantum reflection on, an event that no direct path explains at any g on the grid is refused
-//! as impossible (counted, never folded in as −∞), unless a background density is configured.
+//! likelihood vanish.
 
 use crate::config::CurrentMode;
 use crate::event::{Event, Surface};
@@ -101,9 +109,24 @@ impl CurrentModel {
         }
     }
 
+    /// The model of a configuration, in its `estimator.mode`.
     pub fn from_config(config: &crate::config::Config) -> CurrentModel {
+        Self::from_config_with_mode(config, config.estimator().mode())
+    }
+
+    /// The model of a configuration in the given mode. With quantum reflection on, the density
+    /// floor for multiple reflections ([`multiple_reflection_density`], or the configured
+    /// `estimator.multiple_reflection_density_per_m2_s`) is added to the background.
+    pub fn from_config_with_mode(config: &crate::config::Config, mode: CurrentMode) -> CurrentModel {
         let e = config.estimator();
-        CurrentModel::new(Model::from_config(config), e.mode(), e.background_per_m2_s())
+        let model = Model::from_config(config);
+        let floor = if model.reflection.enabled {
+            e.multiple_reflection_density_per_m2_s()
+                .unwrap_or_else(|| multiple_reflection_density(&model))
+        } else {
+            0.0
+        };
+        CurrentModel::new(model, mode, e.background_per_m2_s() + floor)
     }
 
     /// The g-independent part of a chamber event (call once per event).
@@ -129,7 +152,37 @@ impl CurrentModel {
         if flux <= 0.0 {
             return 0.0;
         }
-        self.model.velocity.density(&v0) * flux / (t_s * t_s * t_s)
+        // With quantum reflection the atom annihilates at R only with probability 1 − |r|².
+        let annihilation = 1.0 - self.model.reflection.probability(flux);
+        self.model.velocity.density(&v0) * flux / (t_s * t_s * t_s) * annihilation
+    }
+
+    /// The single-reflection current j_QR(R, t; g) (0 without quantum reflection).
+    #[inline]
+    pub fn j_reflected(&self, ev: &PreparedEvent, t_s: f64, g: f64) -> f64 {
+        if !self.model.reflection.enabled {
+            return 0.0;
+        }
+        crate::reflected::j_reflected(&self.model, ev.surface, &ev.r_m, &ev.normal, t_s, g)
+    }
+
+    /// J_QR(R, T; g): the single-reflection current convolved with δ_τ by the logistic Gauss
+    /// rule (`exact`), or taken at T (`fast`). Its own shadow steps are not resolved: the
+    /// reflected terms are a correction of ~20 % of the events, see the module documentation.
+    fn reflected_current(&self, ev: &PreparedEvent, g: f64) -> f64 {
+        if !self.model.reflection.enabled {
+            return 0.0;
+        }
+        let tau = self.model.photodetachment.tau_s;
+        let t = ev.t_s;
+        match self.mode {
+            CurrentMode::Exact if tau > 0.0 => {
+                let d = LOGISTIC_GAUSS_NODE * tau;
+                LOGISTIC_GAUSS_W0 * self.j_reflected(ev, t, g)
+                    + LOGISTIC_GAUSS_W1 * (self.j_reflected(ev, t - d, g) + self.j_reflected(ev, t + d, g))
+            }
+            _ => self.j_reflected(ev, t, g),
+        }
     }
 
     /// ∂j0/∂g at fixed (R, t), by a central difference (j0 is smooth in g at fixed t).
@@ -205,7 +258,7 @@ impl CurrentModel {
                 CurrentMode::Exact => self.convolve(scratch, t_det, |t| self.j0(ev, t, g)),
             }
         };
-        direct + self.background_per_m2_s
+        direct + self.reflected_current(ev, g) + self.background_per_m2_s
     }
 
     /// J(R, T; g) and ∂J/∂g, for the Fisher information. The step times move exactly as
@@ -258,6 +311,56 @@ impl CurrentModel {
                 CurrentMode::Exact => self.convolve(scratch, t_det, |t| self.dj0_dg(ev, t, g)),
             }
         };
-        (j, d)
+        // The reflected terms, by a central difference (smooth in g away from their own steps).
+        let d_reflected = if self.model.reflection.enabled {
+            let h = 1e-6 * g.abs().max(1.0);
+            (self.reflected_current(ev, g + h) - self.reflected_current(ev, g - h)) / (2.0 * h)
+        } else {
+            0.0
+        };
+        (j, d + d_reflected)
     }
+}
+
+/// Atoms simulated, with a fixed seed, to set the multiple-reflection floor.
+pub const FLOOR_ATOMS: u64 = 200_000;
+const FLOOR_SEED: u64 = 0x6D75_6C74_6952_6566;
+
+/// The density of chamber events with two or more reflections, spread uniformly over the region
+/// they occupy: P(≥ 2 reflections) / Σ_s (area of surface s × time span of those events on s),
+/// in m⁻² s⁻¹ per atom (the wall's area is taken over the heights those events reach, so that an
+/// open cylinder works too). These events are outside the model (direct path plus one
+/// reflection); without this floor a single one would set the likelihood to zero wherever the
+/// modelled terms cannot produce it, which can be everywhere but a distant g. The floor is about
+/// 1e-3 of a typical current, so ordinary events are not affected. Deterministic (fixed seed).
+pub fn multiple_reflection_density(model: &Model) -> f64 {
+    let sim = crate::simulate::Simulator::new(*model);
+    let (events, _) = sim.simulate(FLOOR_SEED, FLOOR_ATOMS);
+    let multi: Vec<_> = events
+        .iter()
+        .filter(|e| e.event.surface.is_chamber() && e.reflections >= 2)
+        .collect();
+    if multi.is_empty() {
+        return 0.0;
+    }
+    let geo = &model.geometry;
+    let rc = geo.chamber_radius_m;
+    let mut exposure = 0.0;
+    for surface in [Surface::Wall, Surface::Floor, Surface::Ceiling] {
+        let on: Vec<_> = multi.iter().filter(|e| e.event.surface == surface).collect();
+        if on.is_empty() {
+            continue;
+        }
+        let span = |f: &dyn Fn(&&&crate::event::SimEvent) -> f64| {
+            let lo = on.iter().map(f).fold(f64::INFINITY, f64::min);
+            let hi = on.iter().map(f).fold(f64::NEG_INFINITY, f64::max);
+            (hi - lo).max(1e-3)
+        };
+        let area = match surface {
+            Surface::Wall => 2.0 * std::f64::consts::PI * rc * span(&|e| e.event.position_m.z),
+            _ => std::f64::consts::PI * rc * rc,
+        };
+        exposure += area * span(&|e| e.event.t_s);
+    }
+    multi.len() as f64 / FLOOR_ATOMS as f64 / exposure
 }

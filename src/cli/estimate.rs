@@ -10,7 +10,6 @@ use gbar::config::CurrentMode;
 use gbar::estimate::{Accumulator, Estimate, Grid, Rejection};
 use gbar::io::csv::EventReader;
 use gbar::likelihood::CurrentModel;
-use gbar::simulate::Model;
 
 use super::{Failure, bad_input, load_config};
 
@@ -33,11 +32,7 @@ pub struct Args {
 pub fn run(a: Args) -> Result<(), Failure> {
     let config = load_config(&a.config)?;
     let mode = a.mode.unwrap_or(config.estimator().mode());
-    let current = CurrentModel::new(
-        Model::from_config(&config),
-        mode,
-        config.estimator().background_per_m2_s(),
-    );
+    let current = CurrentModel::from_config_with_mode(&config, mode);
     let mut acc = Accumulator::new(current, Grid::from_config(&config));
 
     let file = std::fs::File::open(&a.events).with_context(|| format!("cannot open {}", a.events.display()))?;

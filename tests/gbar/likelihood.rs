@@ -164,7 +164,11 @@ fn analyse(
     events: &[gbar::event::SimEvent],
     grid: &Grid,
 ) -> Accumulator {
-    let mut acc = Accumulator::new(CurrentModel::new(Model::from_config(config), mode, 0.0), grid.clone());
+    analyse_with(&CurrentModel::from_config_with_mode(config, mode), events, grid)
+}
+
+fn analyse_with(current: &CurrentModel, events: &[gbar::event::SimEvent], grid: &Grid) -> Accumulator {
+    let mut acc = Accumulator::new(current.clone(), grid.clone());
     for e in events {
         acc.add(&e.event);
     }
@@ -243,18 +247,21 @@ fn bad_events_are_rejected_with_their_reason() {
     assert!(acc.estimate().is_some());
 }
 
-/// Mean and standard error of ǧ over `draws` draws of `atoms` atoms.
+/// ǧ of `draws` draws of `atoms` atoms.
 fn draws(config: &gbar::config::Config, mode: CurrentMode, atoms: u64, draws: u64, seed: u64) -> Vec<f64> {
     let sim = Simulator::from_config(config);
     let grid = Grid::from_config(config);
+    let current = CurrentModel::from_config_with_mode(config, mode);
     (0..draws)
         .into_par_iter()
         .map(|d| {
             let mut events = Vec::new();
             let mut s = gbar::simulate::Summary::default();
             sim.simulate_range(seed + d, 0, atoms, &mut events, &mut s);
-            let acc = analyse(config, mode, &events, &grid);
-            acc.estimate().expect("an estimate").g_mean_m_s2
+            analyse_with(&current, &events, &grid)
+                .estimate()
+                .expect("an estimate")
+                .g_mean_m_s2
         })
         .collect()
 }
@@ -266,9 +273,9 @@ fn mean_sd(x: &[f64]) -> (f64, f64) {
 }
 
 #[test]
-fn the_mean_estimator_is_unbiased_walls_and_chamber() {
+fn the_mean_estimator_is_unbiased_for_the_three_presets() {
     // 200 draws of N = 1000 atoms: the mean of ǧ is within three standard errors of g0.
-    for name in ["paper-walls.toml", "paper-chamber.toml"] {
+    for name in ["paper-walls.toml", "paper-chamber.toml", "paper-chamber-qr.toml"] {
         let config = preset(name);
         let g = draws(&config, CurrentMode::Fast, 1000, 200, 1_000_000);
         let (m, sd) = mean_sd(&g);
@@ -278,10 +285,10 @@ fn the_mean_estimator_is_unbiased_walls_and_chamber() {
             100.0 * sd / 9.81
         );
         assert!((m - 9.81).abs() < 3.0 * se, "{name}: mean ǧ {m} ± {se} (sd {sd})");
-        // The spread is that of the seed (0.36 % of g0 for the closed chamber, as we read it);
-        // a loose check that the likelihood is not degenerate: between 0.2 % and 0.6 %.
+        // A loose check that the likelihood is not degenerate: the relative spread lies between
+        // 0.2 % and 1 % (the seed reports 0.36 % without and 0.54 % with quantum reflection).
         assert!(
-            sd / 9.81 > 0.002 && sd / 9.81 < 0.006,
+            sd / 9.81 > 0.002 && sd / 9.81 < 0.01,
             "{name}: relative spread {}",
             sd / 9.81
         );
@@ -474,6 +481,94 @@ fn the_convolved_derivative_matches_the_finite_difference_of_the_current() {
         assert!(
             tested > 2000 && large > 5,
             "{mode}: {tested} tested, {large} near an edge"
+        );
+    }
+}
+
+/// ∫ dS dt of the single-reflection current per chamber surface: panels of 4 ms in t (3 nodes;
+/// the reflected terms' own steps are not located, so the quadrature error is estimated by the
+/// caller from two resolutions), 8 azimuths.
+fn reflected_integrals(current: &CurrentModel, panels_per_second: usize, n_r: usize) -> [f64; 3] {
+    let m = &current.model;
+    let geo = m.geometry;
+    let g = m.g_m_s2;
+    let rc = geo.chamber_radius_m;
+    let (zf, zc) = (geo.floor_z_m.unwrap(), geo.ceiling_z_m.unwrap());
+    let n_phi = 8;
+    let t_nodes = {
+        let panels = (1.2 * panels_per_second as f64) as usize;
+        let mut v = Vec::new();
+        for k in 0..panels {
+            let (a, b) = (1.2 * k as f64 / panels as f64, 1.2 * (k + 1) as f64 / panels as f64);
+            v.extend(crate::gl(3, a, b));
+        }
+        v
+    };
+    let ring = |surface: Surface, rho: f64, z: f64| -> f64 {
+        let mut s = 0.0;
+        for k in 0..n_phi {
+            let phi = 2.0 * std::f64::consts::PI * (k as f64 + 0.5) / n_phi as f64;
+            let r = Vec3::new(rho * phi.cos(), rho * phi.sin(), z);
+            let normal = geo.chamber_normal(surface, &r);
+            for &(t, w) in &t_nodes {
+                s += w * gbar::reflected::j_reflected(m, surface, &r, &normal, t, g);
+            }
+        }
+        s * 2.0 * std::f64::consts::PI / n_phi as f64
+    };
+    let wall: f64 = crate::gl(n_r, zf, zc)
+        .into_par_iter()
+        .map(|(z, w)| w * rc * ring(Surface::Wall, rc, z))
+        .sum();
+    let disk = |surface: Surface, z: f64| -> f64 {
+        crate::gl(n_r, 0.0, rc)
+            .into_par_iter()
+            .map(|(rho, w)| w * rho * ring(surface, rho, z))
+            .sum()
+    };
+    [wall, disk(Surface::Floor, zf), disk(Surface::Ceiling, zc)]
+}
+
+#[test]
+fn with_quantum_reflection_the_current_integrates_to_the_simulated_fractions() {
+    // The model holds the direct path and one reflection, each weighted by the probability of
+    // annihilating at R: its integral must equal the simulated fraction of atoms annihilating on
+    // each chamber surface after at most one reflection. Tolerance: 4 binomial σ plus the
+    // quadrature error (difference of two resolutions, times 2).
+    let config = preset("paper-chamber-qr.toml");
+    let sim = Simulator::from_config(&config);
+    let current = CurrentModel::new(sim.model, CurrentMode::Exact, 0.0);
+    let direct = chamber_integrals(&current, 8);
+    let coarse = reflected_integrals(&current, 150, 24);
+    let fine = reflected_integrals(&current, 250, 40);
+    let atoms = 1_000_000u64;
+    let (events, _) = sim.simulate(777, atoms);
+    for (k, surface) in [Surface::Wall, Surface::Floor, Surface::Ceiling]
+        .into_iter()
+        .enumerate()
+    {
+        let count = |max_ref: u32| {
+            events
+                .iter()
+                .filter(|e| e.event.surface == surface && e.reflections <= max_ref)
+                .count() as f64
+        };
+        let (p0, p1) = (count(0) / atoms as f64, count(1) / atoms as f64);
+        let model = direct[k] + fine[k];
+        let q_err = 2.0 * (fine[k] - coarse[k]).abs();
+        let sigma = (p1 * (1.0 - p1) / atoms as f64).sqrt();
+        eprintln!(
+            "{surface:?}: direct {:.6} (sim {p0:.6}), + reflected {:.6} (± {q_err:.1e}) = {model:.6}, simulated ≤ 1 reflection {p1:.6} ± {sigma:.6}",
+            direct[k], fine[k]
+        );
+        assert!(
+            (direct[k] - p0).abs() < 4.0 * (p0 * (1.0 - p0) / atoms as f64).sqrt() + 1e-5,
+            "{surface:?}: direct {} vs {p0}",
+            direct[k]
+        );
+        assert!(
+            (model - p1).abs() < 4.0 * sigma + q_err + 1e-5,
+            "{surface:?}: model {model} vs simulated {p1}"
         );
     }
 }
