@@ -109,3 +109,107 @@ fn a_bad_configuration_exits_2_names_file_and_key_and_writes_nothing() {
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("/nonexistent/x.toml"));
 }
+
+#[test]
+fn estimate_prints_the_documented_json_and_reports_bad_rows() {
+    let dir = tempfile::tempdir().unwrap();
+    let csv = dir.path().join("events.csv");
+    let o = gbar()
+        .args(["simulate", "--config"])
+        .arg(preset_path("paper-walls.toml"))
+        .args(["--atoms", "1000", "--seed", "3", "--out"])
+        .arg(&csv)
+        .output()
+        .unwrap();
+    assert!(o.status.success());
+    // Append three bad rows: an unknown surface, a point off the wall, a negative time.
+    let mut text = std::fs::read_to_string(&csv).unwrap();
+    text += "1000,0.25,0,0,0.2,roof,0.2,0\n1001,0.1,0,0,0.2,wall,0.2,0\n1002,0.25,0,-0.05,-1,wall,0.1,0\n";
+    std::fs::write(&csv, text).unwrap();
+    let o = gbar()
+        .args(["estimate", "--config"])
+        .arg(preset_path("paper-walls.toml"))
+        .arg("--events")
+        .arg(&csv)
+        .args(["--mode", "fast", "--json"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    for key in [
+        "n_events",
+        "n_used",
+        "n_rejected",
+        "g_mean_m_s2",
+        "g_std_m_s2",
+        "g_mle_m_s2",
+        "ci68_m_s2",
+        "ci95_m_s2",
+        "grid",
+        "mode",
+    ] {
+        assert!(v.get(key).is_some(), "missing {key} in {v}");
+    }
+    assert_eq!(v["n_events"], 1003);
+    assert_eq!(v["n_rejected"], 3);
+    assert_eq!(v["mode"], "fast");
+    assert_eq!(v["grid"]["points"], 601);
+    let g = v["g_mean_m_s2"].as_f64().unwrap();
+    let s = v["g_std_m_s2"].as_f64().unwrap();
+    assert!((g - 9.81).abs() < 5.0 * s, "{v}");
+    let ci = v["ci68_m_s2"].as_array().unwrap();
+    assert!(ci[0].as_f64().unwrap() < g && g < ci[1].as_f64().unwrap());
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    for line in ["line 1002", "line 1003", "line 1004"] {
+        assert!(stderr.contains(line), "{line} not reported: {stderr}");
+    }
+    assert!(
+        stderr.contains("roof") && stderr.contains("declared surface") && stderr.contains("not > 0"),
+        "{stderr}"
+    );
+}
+
+#[test]
+fn estimate_accepts_detector_files_without_truth_columns() {
+    let dir = tempfile::tempdir().unwrap();
+    let csv = dir.path().join("detector.csv");
+    std::fs::write(&csv, "surface,t_s,z_m,y_m,x_m,event_id,detector_channel\nwall,0.17,-0.05,0,0.25,0,7\ndisk_upper,0.01,0.01,0.001,0.001,1,3\n").unwrap();
+    let o = gbar()
+        .args(["estimate", "--config"])
+        .arg(preset_path("paper-walls.toml"))
+        .arg("--events")
+        .arg(&csv)
+        .arg("--json")
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["n_used"], 1);
+    assert_eq!(v["n_disk"], 1);
+}
+
+#[test]
+fn fisher_reports_the_cramer_rao_bound_with_and_without_disks() {
+    let o = gbar()
+        .args(["fisher", "--config"])
+        .arg(preset_path("paper-walls.toml"))
+        .args(["--atoms", "100000", "--seed", "2", "--mode", "fast", "--json"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let with = v["with_disks"]["crb_rel_sigma_sqrt_n"].as_f64().unwrap();
+    let without = v["no_disks"]["crb_rel_sigma_sqrt_n"].as_f64().unwrap();
+    assert_eq!(v["crb_rel_sigma_sqrt_n"].as_f64().unwrap(), with);
+    assert!(with > 0.0 && with < 0.5 * without, "{v}");
+    for key in [
+        "fisher_per_atom",
+        "fisher_per_atom_se",
+        "edge_term_i2",
+        "f_mm",
+        "minmax_rel_sigma_times_n",
+        "n_star",
+    ] {
+        assert!(v["with_disks"][key].as_f64().is_some(), "{key} in {v}");
+    }
+}

@@ -129,3 +129,49 @@ fn min_max_model_predicts_the_support_of_the_likelihood() {
         ranges[0]
     );
 }
+
+/// The big check of issue 3 (about 1.5 min on 2 cores): run with
+/// `cargo nextest run --run-ignored ignored-only spread_matches`.
+#[test]
+#[ignore = "large: 400 draws of 10^4 atoms; run with --run-ignored ignored-only"]
+fn spread_matches_the_cramer_rao_bound_at_large_n_and_the_68_interval_covers() {
+    // Walls only, τ = 200 µs, N = 1e4 atoms (well above N* ≈ 1800): the spread of ǧ over 400
+    // draws must match 1/√(N I) within 10 % (the standard error of a standard deviation from 400
+    // draws is 3.5 %, the Fisher information's own error 1 %), and the central 68 % interval must
+    // cover g0 in 68 ± 5 % of the draws (binomial standard error 2.3 %).
+    let config = preset("paper-walls.toml");
+    let mut raw = config.raw().clone();
+    raw.estimator.g_min_m_s2 = 9.6;
+    raw.estimator.g_max_m_s2 = 10.0;
+    raw.estimator.grid_points = 401;
+    let config = gbar::config::Config::from_raw(raw, gbar::config::Origin::Inline).unwrap();
+    let model = Model::from_config(&config);
+    let report = fisher(&model, CurrentMode::Fast, 3_000_000, 11);
+    let n = 10_000u64;
+    let crb = 1.0 / (n as f64 * report.information).sqrt();
+    let sim = Simulator::new(model);
+    let grid = Grid::from_config(&config);
+    let current = CurrentModel::from_config_with_mode(&config, CurrentMode::Fast);
+    let results: Vec<(f64, bool)> = (0..400u64)
+        .into_par_iter()
+        .map(|d| {
+            let mut events = Vec::new();
+            sim.simulate_range(90_000 + d, 0, n, &mut events, &mut Summary::default());
+            let mut acc = Accumulator::new(current.clone(), grid.clone());
+            for e in &events {
+                acc.add(&e.event);
+            }
+            let e = acc.estimate().unwrap();
+            (e.g_mean_m_s2, e.ci68_m_s2.0 < 9.81 && 9.81 < e.ci68_m_s2.1)
+        })
+        .collect();
+    let m = results.iter().map(|r| r.0).sum::<f64>() / results.len() as f64;
+    let sd = (results.iter().map(|r| (r.0 - m).powi(2)).sum::<f64>() / (results.len() - 1) as f64).sqrt();
+    let coverage = results.iter().filter(|r| r.1).count() as f64 / results.len() as f64;
+    eprintln!(
+        "N = {n}: sd {sd:.5} vs Cramér–Rao {crb:.5} (ratio {:.3}), 68 % coverage {coverage:.3}, mean {m:.5}",
+        sd / crb
+    );
+    assert!((sd / crb - 1.0).abs() < 0.10, "spread {sd} vs CRB {crb}");
+    assert!((coverage - 0.68).abs() < 0.05, "coverage {coverage}");
+}

@@ -488,7 +488,7 @@ fn the_convolved_derivative_matches_the_finite_difference_of_the_current() {
 /// ∫ dS dt of the single-reflection current per chamber surface: panels of 4 ms in t (3 nodes;
 /// the reflected terms' own steps are not located, so the quadrature error is estimated by the
 /// caller from two resolutions), 8 azimuths.
-fn reflected_integrals(current: &CurrentModel, panels_per_second: usize, n_r: usize) -> [f64; 3] {
+fn reflected_integrals(current: &CurrentModel, panels_per_second: usize, n_r: usize, shadow_only: bool) -> [f64; 3] {
     let m = &current.model;
     let geo = m.geometry;
     let g = m.g_m_s2;
@@ -510,7 +510,11 @@ fn reflected_integrals(current: &CurrentModel, panels_per_second: usize, n_r: us
             let phi = 2.0 * std::f64::consts::PI * (k as f64 + 0.5) / n_phi as f64;
             let r = Vec3::new(rho * phi.cos(), rho * phi.sin(), z);
             let normal = geo.chamber_normal(surface, &r);
+            let allowed = geo.allowed_q(surface, &r);
             for &(t, w) in &t_nodes {
+                if shadow_only && allowed.contains(0.5 * g * t * t) {
+                    continue;
+                }
                 s += w * gbar::reflected::j_reflected(m, surface, &r, &normal, t, g);
             }
         }
@@ -539,8 +543,8 @@ fn with_quantum_reflection_the_current_integrates_to_the_simulated_fractions() {
     let sim = Simulator::from_config(&config);
     let current = CurrentModel::new(sim.model, CurrentMode::Exact, 0.0);
     let direct = chamber_integrals(&current, 8);
-    let coarse = reflected_integrals(&current, 150, 24);
-    let fine = reflected_integrals(&current, 250, 40);
+    let coarse = reflected_integrals(&current, 150, 24, false);
+    let fine = reflected_integrals(&current, 250, 40, false);
     let atoms = 1_000_000u64;
     let (events, _) = sim.simulate(777, atoms);
     for (k, surface) in [Surface::Wall, Surface::Floor, Surface::Ceiling]
@@ -569,6 +573,44 @@ fn with_quantum_reflection_the_current_integrates_to_the_simulated_fractions() {
         assert!(
             (model - p1).abs() < 4.0 * sigma + q_err + 1e-5,
             "{surface:?}: model {model} vs simulated {p1}"
+        );
+    }
+}
+
+#[test]
+fn reflected_events_inside_the_direct_shadow_follow_the_reflected_current() {
+    // The direct shadow of the disks (λ = 0 at the event's R and time of flight) is reached only
+    // by reflected paths: the fraction of atoms annihilating there after exactly one reflection
+    // must equal ∫ j_QR over the shadow. Tolerance as above.
+    let config = preset("paper-chamber-qr.toml");
+    let sim = Simulator::from_config(&config);
+    let current = CurrentModel::new(sim.model, CurrentMode::Exact, 0.0);
+    let coarse = reflected_integrals(&current, 150, 24, true);
+    let fine = reflected_integrals(&current, 250, 40, true);
+    let atoms = 1_000_000u64;
+    let (events, _) = sim.simulate(778, atoms);
+    let geo = sim.model.geometry;
+    for (k, surface) in [Surface::Wall, Surface::Floor].into_iter().enumerate() {
+        let in_shadow = events
+            .iter()
+            .filter(|e| e.event.surface == surface && e.reflections == 1)
+            .filter(|e| {
+                !geo.allowed_q(surface, &e.event.position_m)
+                    .contains(0.5 * 9.81 * e.tof_s * e.tof_s)
+            })
+            .count() as f64;
+        let p = in_shadow / atoms as f64;
+        let sigma = (p * (1.0 - p) / atoms as f64).sqrt();
+        let q_err = 2.0 * (fine[k] - coarse[k]).abs();
+        eprintln!(
+            "{surface:?}: reflected into the direct shadow: model {:.6} (± {q_err:.1e}), simulated {p:.6} ± {sigma:.6}",
+            fine[k]
+        );
+        assert!(p > 1e-3, "{surface:?}: too few shadow events to test ({p})");
+        assert!(
+            (fine[k] - p).abs() < 4.0 * sigma + q_err + 1e-5,
+            "{surface:?}: model {} vs simulated {p}",
+            fine[k]
         );
     }
 }
