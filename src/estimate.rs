@@ -163,7 +163,20 @@ pub struct Accumulator {
     counts: Counts,
     scratch_log_j: Vec<f64>,
     scratch_intervals: Vec<(f64, f64)>,
+    /// With the adaptive grid: the accepted events and the configured range.
+    adaptive: Option<Adaptive>,
 }
+
+/// State of the adaptive grid: every accepted event is kept (g-independent part only), so that
+/// log L can be recomputed on a new grid.
+#[derive(Debug, Clone)]
+struct Adaptive {
+    kept: Vec<crate::likelihood::PreparedEvent>,
+    range: (f64, f64),
+}
+
+/// Log-likelihood drop below the maximum beyond which the grid need not extend (e^−40 ≈ 4e-18).
+pub const ADAPTIVE_LOG_DROP: f64 = 40.0;
 
 impl Accumulator {
     pub fn new(current: CurrentModel, grid: Grid) -> Accumulator {
@@ -175,15 +188,47 @@ impl Accumulator {
             counts: Counts::default(),
             scratch_log_j: vec![0.0; n],
             scratch_intervals: Vec::new(),
+            adaptive: None,
         }
     }
 
-    pub fn from_config(config: &Config) -> Accumulator {
-        Accumulator::new(CurrentModel::from_config(config), Grid::from_config(config))
+    /// An accumulator whose grid follows the posterior: it starts on `grid` and, when the region
+    /// where log L is within [`ADAPTIVE_LOG_DROP`] of its maximum spans less than a quarter of
+    /// the grid, re-grids (same number of points) on that region and recomputes log L from the
+    /// kept events; it widens again, up to the starting range, if that region reaches an edge.
+    /// The estimate is then that of a fixed grid as fine as the last one.
+    pub fn new_adaptive(current: CurrentModel, grid: Grid) -> Accumulator {
+        let range = (grid.first(), grid.g_m_s2[grid.len() - 1]);
+        let mut acc = Accumulator::new(current, grid);
+        acc.adaptive = Some(Adaptive {
+            kept: Vec::new(),
+            range,
+        });
+        acc
     }
 
+    /// The accumulator of a configuration (adaptive when `estimator.adaptive` is set).
+    pub fn from_config(config: &Config) -> Accumulator {
+        Self::from_config_with_mode(config, config.estimator().mode())
+    }
+
+    /// The accumulator of a configuration with another evaluation mode.
+    pub fn from_config_with_mode(config: &Config, mode: crate::config::CurrentMode) -> Accumulator {
+        let current = CurrentModel::from_config_with_mode(config, mode);
+        if config.estimator().adaptive() {
+            Accumulator::new_adaptive(current, Grid::from_config(config))
+        } else {
+            Accumulator::new(current, Grid::from_config(config))
+        }
+    }
+
+    /// The current grid (it moves when the accumulator is adaptive).
     pub fn grid(&self) -> &Grid {
         &self.grid
+    }
+
+    pub fn is_adaptive(&self) -> bool {
+        self.adaptive.is_some()
     }
 
     pub fn counts(&self) -> &Counts {
@@ -241,32 +286,114 @@ impl Accumulator {
         outcome
     }
 
-    fn fold(&mut self, e: &Event) -> Outcome {
-        let prepared = self.current.prepare(e);
-        let current = &self.current;
+    /// log J of one prepared event on every point of `grid`, into `out`; whether any is finite.
+    fn log_j_on_grid(
+        current: &CurrentModel,
+        prepared: &crate::likelihood::PreparedEvent,
+        grid: &Grid,
+        out: &mut [f64],
+        scratch: &mut Vec<(f64, f64)>,
+    ) -> bool {
         let log_j = |g: f64, scratch: &mut Vec<(f64, f64)>| {
-            let j = current.current(&prepared, g, scratch);
+            let j = current.current(prepared, g, scratch);
             if j > 0.0 { j.ln() } else { f64::NEG_INFINITY }
         };
         // Each grid point is independent, so the result does not depend on the thread count.
-        if self.grid.len() >= PARALLEL_GRID_POINTS {
-            self.scratch_log_j
-                .par_iter_mut()
-                .zip(self.grid.g_m_s2.par_iter())
+        if grid.len() >= PARALLEL_GRID_POINTS {
+            out.par_iter_mut()
+                .zip(grid.g_m_s2.par_iter())
                 .for_each_init(Vec::new, |scratch, (lj, &g)| *lj = log_j(g, scratch));
         } else {
-            for (lj, &g) in self.scratch_log_j.iter_mut().zip(&self.grid.g_m_s2) {
-                *lj = log_j(g, &mut self.scratch_intervals);
+            for (lj, &g) in out.iter_mut().zip(&grid.g_m_s2) {
+                *lj = log_j(g, scratch);
             }
         }
-        let any = self.scratch_log_j.iter().any(|&lj| lj > f64::NEG_INFINITY);
+        out.iter().any(|&lj| lj > f64::NEG_INFINITY)
+    }
+
+    fn fold(&mut self, e: &Event) -> Outcome {
+        let prepared = self.current.prepare(e);
+        let mut any = Self::log_j_on_grid(
+            &self.current,
+            &prepared,
+            &self.grid,
+            &mut self.scratch_log_j,
+            &mut self.scratch_intervals,
+        );
+        if !any && let Some(range) = self.adaptive.as_ref().map(|a| a.range) {
+            // Impossible on a narrowed grid: look again on the whole starting range.
+            if (self.grid.first(), self.grid.g_m_s2[self.grid.len() - 1]) != range {
+                self.regrid(range.0, range.1);
+                any = Self::log_j_on_grid(
+                    &self.current,
+                    &prepared,
+                    &self.grid,
+                    &mut self.scratch_log_j,
+                    &mut self.scratch_intervals,
+                );
+            }
+        }
         if !any {
             return Outcome::Rejected(Rejection::Impossible);
         }
         for (l, lj) in self.log_l.iter_mut().zip(&self.scratch_log_j) {
             *l += lj;
         }
+        if let Some(a) = &mut self.adaptive {
+            a.kept.push(prepared);
+            self.adapt();
+        }
         Outcome::Used
+    }
+
+    /// Narrow or widen the adaptive grid to the region where log L is significant.
+    fn adapt(&mut self) {
+        let Some(range) = self.adaptive.as_ref().map(|a| a.range) else {
+            return;
+        };
+        let n = self.grid.len();
+        let max = self.log_l.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let Some(first) = self.log_l.iter().position(|&l| l > max - ADAPTIVE_LOG_DROP) else {
+            return;
+        };
+        let last = self
+            .log_l
+            .iter()
+            .rposition(|&l| l > max - ADAPTIVE_LOG_DROP)
+            .expect("first exists");
+        let (lo, hi) = (self.grid.first(), self.grid.g_m_s2[n - 1]);
+        let step = self.grid.step();
+        let width = hi - lo;
+        let touches_edge = (first == 0 && lo > range.0) || (last == n - 1 && hi < range.1);
+        if touches_edge {
+            self.regrid((lo - width).max(range.0), (hi + width).min(range.1));
+        } else if (last - first + 1) * 4 < n {
+            let (a, b) = (
+                self.grid.g_m_s2[first] - 2.0 * step,
+                self.grid.g_m_s2[last] + 2.0 * step,
+            );
+            self.regrid(a.max(range.0), b.min(range.1));
+        }
+    }
+
+    /// Recompute log L from the kept events on a new grid of the same size over [a, b].
+    fn regrid(&mut self, a: f64, b: f64) {
+        let Some(adaptive) = self.adaptive.take() else { return };
+        self.grid = Grid::uniform(a, b, self.grid.len());
+        self.log_l.iter_mut().for_each(|l| *l = 0.0);
+        for p in &adaptive.kept {
+            Self::log_j_on_grid(
+                &self.current,
+                p,
+                &self.grid,
+                &mut self.scratch_log_j,
+                &mut self.scratch_intervals,
+            );
+            for (l, lj) in self.log_l.iter_mut().zip(&self.scratch_log_j) {
+                *l += lj;
+            }
+        }
+        self.adaptive = Some(adaptive);
     }
 
     /// Combine another accumulator over the same grid and model (sharded streams).

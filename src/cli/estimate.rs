@@ -7,9 +7,8 @@ use anyhow::Context;
 use serde_json::json;
 
 use gbar::config::CurrentMode;
-use gbar::estimate::{Accumulator, Estimate, Grid, Rejection};
+use gbar::estimate::{Accumulator, Estimate, Rejection};
 use gbar::io::csv::EventReader;
-use gbar::likelihood::CurrentModel;
 
 use super::{Failure, bad_input, load_config};
 
@@ -32,8 +31,7 @@ pub struct Args {
 pub fn run(a: Args) -> Result<(), Failure> {
     let config = load_config(&a.config)?;
     let mode = a.mode.unwrap_or(config.estimator().mode());
-    let current = CurrentModel::from_config_with_mode(&config, mode);
-    let mut acc = Accumulator::new(current, Grid::from_config(&config));
+    let mut acc = Accumulator::from_config_with_mode(&config, mode);
 
     let file = std::fs::File::open(&a.events).with_context(|| format!("cannot open {}", a.events.display()))?;
     let reader = EventReader::new(BufReader::new(file))
@@ -84,6 +82,7 @@ fn to_json(acc: &Accumulator, e: Option<&Estimate>, mode: CurrentMode) -> serde_
         "support_m_s2": e.map(|e| [e.support_m_s2.0, e.support_m_s2.1]),
         "grid": { "min": g[0], "max": g[g.len() - 1], "points": g.len() },
         "mode": mode.to_string(),
+        "adaptive": acc.is_adaptive(),
     })
 }
 

@@ -614,3 +614,37 @@ fn reflected_events_inside_the_direct_shadow_follow_the_reflected_current() {
         );
     }
 }
+
+#[test]
+fn the_adaptive_grid_gives_the_estimate_of_a_fixed_fine_grid() {
+    // 3000 atoms (walls): σ ≈ 0.018 m/s². The adaptive grid starts on the configured 601 points
+    // over 2 m/s² (step 3.3e-3) and narrows; a fixed grid of 4001 points over [9.6, 10.0] (step
+    // 1e-4) is the reference. Trapezoid errors on either grid are below 1e-3 σ.
+    let config = preset("paper-walls.toml");
+    let sim = Simulator::from_config(&config);
+    let (events, _) = sim.simulate(321, 3000);
+    let current = CurrentModel::from_config_with_mode(&config, CurrentMode::Fast);
+    let mut adaptive = Accumulator::new_adaptive(current.clone(), Grid::from_config(&config));
+    let mut fixed = Accumulator::new(current, Grid::uniform(9.6, 10.0, 4001));
+    for e in &events {
+        assert_eq!(adaptive.add(&e.event), fixed.add(&e.event));
+    }
+    let (a, f) = (adaptive.estimate().unwrap(), fixed.estimate().unwrap());
+    assert!(
+        adaptive.grid().step() < 0.5 * Grid::from_config(&config).step(),
+        "the grid did not narrow: {:?}",
+        adaptive.grid().step()
+    );
+    for (x, y, what) in [
+        (a.g_mean_m_s2, f.g_mean_m_s2, "mean"),
+        (a.g_std_m_s2, f.g_std_m_s2, "std"),
+        (a.ci68_m_s2.0, f.ci68_m_s2.0, "ci68 low"),
+        (a.ci95_m_s2.1, f.ci95_m_s2.1, "ci95 high"),
+    ] {
+        assert!(
+            (x - y).abs() < 1e-3 * f.g_std_m_s2 + 1e-9,
+            "{what}: adaptive {x} vs fixed {y}"
+        );
+    }
+    assert_eq!(adaptive.counts(), fixed.counts());
+}
