@@ -26,6 +26,7 @@ fn bench(c: &mut Criterion) {
         .map(|e| e.event)
         .collect();
     let grid = Grid::from_config(&config);
+    let all: Vec<_> = events.iter().map(|e| e.event).collect();
     let evaluations = (chamber.len() * grid.len()) as u64;
 
     let mut g = c.benchmark_group("likelihood_draw_n1000");
@@ -49,9 +50,7 @@ fn bench(c: &mut Criterion) {
         g.bench_function(format!("{mode}"), |b| {
             b.iter(|| {
                 let mut acc = Accumulator::new(CurrentModel::new(model, mode, 0.0), grid.clone());
-                for e in &events {
-                    acc.add(&e.event);
-                }
+                acc.add_batch(&all);
                 acc.estimate().unwrap().g_mean_m_s2
             })
         });

@@ -15,14 +15,9 @@
 
 use std::fmt;
 
-use rayon::prelude::*;
-
 use crate::config::Config;
 use crate::event::Event;
 use crate::likelihood::CurrentModel;
-
-/// Grids at least this fine are evaluated in parallel (rayon) for each event.
-pub const PARALLEL_GRID_POINTS: usize = 256;
 
 /// How far from its declared surface a detected point may lie, m.
 pub const SURFACE_TOLERANCE_M: f64 = 1e-6;
@@ -270,6 +265,56 @@ impl Accumulator {
         self.counts.rejected_by[Rejection::Malformed as usize] += 1;
     }
 
+    /// Validate and fold in many events, computing their log J on the grid in parallel (rayon)
+    /// and adding them in order, so the result is bit for bit that of calling [`Self::add`] on
+    /// each in turn, whatever the number of threads. An adaptive accumulator adds one by one.
+    pub fn add_batch(&mut self, events: &[Event]) -> Vec<Outcome> {
+        use rayon::prelude::*;
+        if self.adaptive.is_some() {
+            return events.iter().map(|e| self.add(e)).collect();
+        }
+        const CHUNK: usize = 64;
+        let n = self.grid.len();
+        let mut outcomes = Vec::with_capacity(events.len());
+        for chunk in events.chunks(CHUNK * rayon::current_num_threads().max(1)) {
+            let this = &*self;
+            let computed: Vec<(Result<(), Outcome>, Vec<f64>)> = chunk
+                .par_iter()
+                .map_init(Vec::new, |scratch, e| match this.validate(e) {
+                    Err(r) => (Err(Outcome::Rejected(r)), Vec::new()),
+                    Ok(()) if !e.surface.is_chamber() => (Err(Outcome::Disk), Vec::new()),
+                    Ok(()) => {
+                        let mut lj = vec![0.0; n];
+                        let p = this.current.prepare(e);
+                        this.current
+                            .log_current_on_grid(&p, &this.grid.g_m_s2, &mut lj, scratch);
+                        (Ok(()), lj)
+                    }
+                })
+                .collect();
+            for (result, lj) in computed {
+                self.counts.received += 1;
+                let outcome = match result {
+                    Err(o) => o,
+                    Ok(()) if lj.iter().all(|&x| x == f64::NEG_INFINITY) => Outcome::Rejected(Rejection::Impossible),
+                    Ok(()) => {
+                        for (l, x) in self.log_l.iter_mut().zip(&lj) {
+                            *l += x;
+                        }
+                        Outcome::Used
+                    }
+                };
+                match outcome {
+                    Outcome::Used => self.counts.used += 1,
+                    Outcome::Disk => self.counts.disk += 1,
+                    Outcome::Rejected(r) => self.counts.rejected_by[r as usize] += 1,
+                }
+                outcomes.push(outcome);
+            }
+        }
+        outcomes
+    }
+
     /// Validate `e` and fold it in.
     pub fn add(&mut self, e: &Event) -> Outcome {
         self.counts.received += 1;
@@ -294,20 +339,7 @@ impl Accumulator {
         out: &mut [f64],
         scratch: &mut Vec<(f64, f64)>,
     ) -> bool {
-        let log_j = |g: f64, scratch: &mut Vec<(f64, f64)>| {
-            let j = current.current(prepared, g, scratch);
-            if j > 0.0 { j.ln() } else { f64::NEG_INFINITY }
-        };
-        // Each grid point is independent, so the result does not depend on the thread count.
-        if grid.len() >= PARALLEL_GRID_POINTS {
-            out.par_iter_mut()
-                .zip(grid.g_m_s2.par_iter())
-                .for_each_init(Vec::new, |scratch, (lj, &g)| *lj = log_j(g, scratch));
-        } else {
-            for (lj, &g) in out.iter_mut().zip(&grid.g_m_s2) {
-                *lj = log_j(g, scratch);
-            }
-        }
+        current.log_current_on_grid(prepared, &grid.g_m_s2, out, scratch);
         out.iter().any(|&lj| lj > f64::NEG_INFINITY)
     }
 

@@ -28,6 +28,7 @@
 //! - [`estimate`]: the running log-likelihood on a g grid, event validation, and the estimators
 //!   (ǧ, σ, maximum, credible intervals, support).
 //! - [`fisher`]: Fisher information, Cramér–Rao bound, the edge term I2 and the min-max model.
+//! - [`logistic_gauss`]: Gauss rules for the logistic weight, whole and truncated at a step.
 //! - [`numerics`]: quadrature and small numerical helpers.
 //! - [`io`]: adapters to files (event CSV). The binary `gbar` (src/main.rs) only parses flags and
 //!   wires these together; the core never prints.
@@ -40,6 +41,7 @@ pub mod event;
 pub mod fisher;
 pub mod io;
 pub mod likelihood;
+pub mod logistic_gauss;
 pub mod numerics;
 pub mod physics;
 pub mod reflected;

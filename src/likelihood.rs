@@ -8,11 +8,12 @@
 //!
 //! Two evaluations ([`CurrentMode`]):
 //! - `exact`: each allowed interval is integrated separately (never across a step) in the
-//!   variable y = (T − t)/τ, by Gauss–Legendre on fixed panels ([`PANEL_EDGES`], [`EXACT_NODES`]
-//!   nodes each) cut at the interval's ends, limited to |y| < 25 (weight < 1.4e-11 beyond);
-//!   relative accuracy ~1e-8, also for events deep in a shadow's tail.
-//!   When no step lies in that window (most events at most g) a three-point Gauss rule for the
-//!   logistic weight does the same integral with three evaluations of j0;
+//!   variable y = (T − t)/τ, limited to |y| < 25 (weight < 1.4e-11 beyond), by Gauss rules for
+//!   the logistic weight itself ([`crate::logistic_gauss`]): three evaluations of j0 when the
+//!   interval covers the window or has one end in it (whole-line or half-line rule, exact for
+//!   polynomials of degree 5), fixed panels ([`PANEL_EDGES`]) when both ends are inside. Relative
+//!   accuracy ~2e-8 (the degree-6 term for j0 varying on 10 ms with τ = 500 µs), also for events
+//!   deep in a shadow's tail;
 //! - `fast`: the seed's J_τ (eq. J_tau_app), J ≈ j0(R, T) Σ [θ_τ(T − t_lo) − θ_τ(T − t_hi)],
 //!   accurate when τ is small against the time scale of j0.
 //!
@@ -34,17 +35,22 @@
 
 use crate::config::CurrentMode;
 use crate::event::{Event, Surface};
+use crate::logistic_gauss::{WHOLE_NODE, WHOLE_W0, WHOLE_W1};
 use crate::numerics::gauss_legendre;
 use crate::physics::geometry::Vec3;
 use crate::physics::photodetachment::logistic_cdf;
 use crate::shadow::AllowedQ;
 use crate::simulate::Model;
 
-/// Gauss–Legendre nodes per panel in `exact` mode.
+/// Half-width of the convolution window, in units of τ (the logistic weight is below 1.4e-11
+/// beyond it).
+pub const WINDOW_TAUS: f64 = crate::logistic_gauss::Y_MAX;
+
+/// Gauss–Legendre nodes per panel where a narrow allowed interval lies within the window.
 pub const EXACT_NODES: usize = 6;
 
-/// Panel edges of the `exact` convolution in y = (T − t)/τ (symmetric; the last is the cut-off of
-/// the tails, where the logistic weight is below 1.4e-11).
+/// Panel edges in y = (T − t)/τ for that case (symmetric), at most 4 wide: six nodes integrate
+/// e^(−y) on such a panel to 1e-8 of the panel's own mass.
 pub const PANEL_EDGES: [f64; 9] = [0.0, 1.0, 2.5, 5.0, 9.0, 13.0, 17.0, 21.0, WINDOW_TAUS];
 
 /// The first panel edge above `y` (−25 … 25).
@@ -64,17 +70,6 @@ fn next_panel_edge(y: f64) -> f64 {
         PANEL_EDGES.iter().copied().find(|&p| p > y).unwrap_or(f64::INFINITY)
     }
 }
-/// Half-width of the convolution window, in units of τ (the logistic weight is below 1.4e-11
-/// beyond it).
-pub const WINDOW_TAUS: f64 = 25.0;
-
-/// Three-point Gauss rule for the logistic weight δ_τ: nodes 0 and ±π √(7/5) τ, weights 16/21 and
-/// 5/42. It matches the logistic moments E[x²] = π²τ²/3 and E[x⁴] = 7π⁴τ⁴/15, so it is exact for
-/// polynomials of degree 5; for j0, smooth on ≥ 10 ms, its error is ~ (τ / 10 ms)⁶ relative.
-/// Used when no step lies within [`WINDOW_TAUS`] τ of T.
-pub const LOGISTIC_GAUSS_NODE: f64 = std::f64::consts::PI * 1.183_215_956_619_923_2; // π √1.4
-pub const LOGISTIC_GAUSS_W0: f64 = 16.0 / 21.0;
-pub const LOGISTIC_GAUSS_W1: f64 = 5.0 / 42.0;
 
 /// The g-independent part of an event's current: where it is, and its allowed set A_R.
 #[derive(Debug, Clone, PartialEq)]
@@ -177,9 +172,9 @@ impl CurrentModel {
         let t = ev.t_s;
         match self.mode {
             CurrentMode::Exact if tau > 0.0 => {
-                let d = LOGISTIC_GAUSS_NODE * tau;
-                LOGISTIC_GAUSS_W0 * self.j_reflected(ev, t, g)
-                    + LOGISTIC_GAUSS_W1 * (self.j_reflected(ev, t - d, g) + self.j_reflected(ev, t + d, g))
+                let d = WHOLE_NODE * tau;
+                WHOLE_W0 * self.j_reflected(ev, t, g)
+                    + WHOLE_W1 * (self.j_reflected(ev, t - d, g) + self.j_reflected(ev, t + d, g))
             }
             _ => self.j_reflected(ev, t, g),
         }
@@ -192,40 +187,55 @@ impl CurrentModel {
         (self.j0(ev, t_s, g + h) - self.j0(ev, t_s, g - h)) / (2.0 * h)
     }
 
-    /// ∫ f(t) δ_τ(T − t) dt over the allowed `intervals` (τ > 0), the way of `exact` mode.
+    /// ∫ f(t) δ_τ(T − t) dt over the allowed `intervals` (τ > 0), the way of `exact` mode:
+    /// in y = (T − t)/τ, an interval covering the window takes the whole-line logistic Gauss rule,
+    /// one with a single end inside the window the half-line rule of [`crate::logistic_gauss`]
+    /// (three evaluations of f each, exact to degree 5), and one with both ends inside panels.
     fn convolve(&self, intervals: &[(f64, f64)], t_det: f64, f: impl Fn(f64) -> f64) -> f64 {
         let tau = self.model.photodetachment.tau_s;
-        let (w_lo, w_hi) = (t_det - WINDOW_TAUS * tau, t_det + WINDOW_TAUS * tau);
         let mut sum = 0.0;
         for &(a, b) in intervals {
-            if a <= w_lo && b >= w_hi && w_lo > 0.0 {
-                // No step within 40τ of T: the logistic Gauss rule (exact to degree 5).
-                let d = LOGISTIC_GAUSS_NODE * tau;
-                sum += LOGISTIC_GAUSS_W0 * f(t_det) + LOGISTIC_GAUSS_W1 * (f(t_det - d) + f(t_det + d));
+            // y runs opposite to t: the interval (a, b) is y ∈ (y_lo, y_hi).
+            let y_lo = (t_det - b) / tau;
+            let y_hi = (t_det - a.max(0.0)) / tau;
+            if y_lo >= WINDOW_TAUS || y_hi <= -WINDOW_TAUS || y_lo >= y_hi {
                 continue;
             }
-            // y = (T − t)/τ over the part of the interval inside the window, in fixed panels
-            // at most 4 wide (the logistic weight w(y) = e^(−|y|)/(1 + e^(−|y|))² is analytic
-            // within |Im y| < π and decays as e^(−|y|); six Gauss–Legendre nodes on a panel of
-            // width 4 integrate e^(−y) to 1e-8 relative to the panel's own mass, so even an
-            // event deep in a shadow tail keeps that accuracy), never across a step.
-            let y_lo = ((t_det - b) / tau).max(-PANEL_EDGES[PANEL_EDGES.len() - 1]);
-            let y_hi = ((t_det - a.max(0.0)) / tau).min(PANEL_EDGES[PANEL_EDGES.len() - 1]);
-            if y_lo >= y_hi {
-                continue;
-            }
-            let mut lo = y_lo;
-            while lo < y_hi {
-                let next = next_panel_edge(lo).min(y_hi);
-                let (c, h) = (0.5 * (lo + next), 0.5 * (next - lo));
-                for &(x, w) in &self.nodes {
-                    let y = c + h * x;
-                    let e = (-y.abs()).exp();
-                    let weight = e / ((1.0 + e) * (1.0 + e));
-                    sum += w * h * weight * f(t_det - tau * y);
+            let (lo_in, hi_in) = (y_lo > -WINDOW_TAUS, y_hi < WINDOW_TAUS);
+            let rule = match (lo_in, hi_in) {
+                (false, false) => {
+                    let d = WHOLE_NODE * tau;
+                    sum += WHOLE_W0 * f(t_det) + WHOLE_W1 * (f(t_det - d) + f(t_det + d));
+                    continue;
                 }
-                lo = next;
+                (true, false) => crate::logistic_gauss::upper_rule(y_lo),
+                (false, true) => crate::logistic_gauss::lower_rule(y_hi),
+                (true, true) => {
+                    sum += self.panels(y_lo, y_hi, t_det, &f);
+                    continue;
+                }
+            };
+            let (nodes, weights) = rule;
+            for k in 0..3 {
+                sum += weights[k] * f(t_det - tau * nodes[k]);
             }
+        }
+        sum
+    }
+
+    /// ∫ f(T − τ y) w(y) dy over (y_lo, y_hi) ⊂ (−25, 25), by Gauss–Legendre on fixed panels.
+    fn panels(&self, y_lo: f64, y_hi: f64, t_det: f64, f: &impl Fn(f64) -> f64) -> f64 {
+        let tau = self.model.photodetachment.tau_s;
+        let mut sum = 0.0;
+        let mut lo = y_lo;
+        while lo < y_hi {
+            let next = next_panel_edge(lo).min(y_hi);
+            let (c, h) = (0.5 * (lo + next), 0.5 * (next - lo));
+            for &(x, w) in &self.nodes {
+                let y = c + h * x;
+                sum += w * h * crate::logistic_gauss::weight(y) * f(t_det - tau * y);
+            }
+            lo = next;
         }
         sum
     }
@@ -259,6 +269,73 @@ impl CurrentModel {
             }
         };
         direct + self.reflected_current(ev, g) + self.background_per_m2_s
+    }
+
+    /// The direct current where no step lies within the convolution window of T: the
+    /// whole-line rule (`exact`) or j0(T) (`fast`), a smooth function of g.
+    fn direct_without_steps(&self, ev: &PreparedEvent, g: f64) -> f64 {
+        let tau = self.model.photodetachment.tau_s;
+        let t = ev.t_s;
+        match self.mode {
+            CurrentMode::Exact if tau > 0.0 => {
+                let d = WHOLE_NODE * tau;
+                WHOLE_W0 * self.j0(ev, t, g) + WHOLE_W1 * (self.j0(ev, t - d, g) + self.j0(ev, t + d, g))
+            }
+            _ => self.j0(ev, t, g),
+        }
+    }
+
+    /// log J(R, T; g_k) for every point of `grid` into `out` (−∞ where J = 0): the same values as
+    /// [`Self::current`] (to ~1e-10 relative), computed faster. The step-free part of the direct
+    /// current is smooth in g, so its logarithm is interpolated across the grid by a Chebyshev
+    /// series fitted once per event (checked against direct evaluation to 1e-10 at the
+    /// midpoints; where the fit fails, every point is evaluated directly). Points with a step
+    /// within the window, the reflected terms and the background are added point by point.
+    pub fn log_current_on_grid(
+        &self,
+        ev: &PreparedEvent,
+        grid: &[f64],
+        out: &mut [f64],
+        scratch: &mut Vec<(f64, f64)>,
+    ) {
+        let tau = self.model.photodetachment.tau_s;
+        let (g_lo, g_hi) = (grid[0], grid[grid.len() - 1]);
+        let smooth = if tau > 0.0 && grid.len() > 32 {
+            crate::numerics::Chebyshev::fit_checked(g_lo, g_hi, 1e-10, |g| self.direct_without_steps(ev, g).ln())
+        } else {
+            None
+        };
+        let Some(smooth) = smooth else {
+            for (o, &g) in out.iter_mut().zip(grid) {
+                let j = self.current(ev, g, scratch);
+                *o = if j > 0.0 { j.ln() } else { f64::NEG_INFINITY };
+            }
+            return;
+        };
+        smooth.eval_many(grid, out);
+        let t_det = ev.t_s;
+        let (w_lo, w_hi) = (t_det - WINDOW_TAUS * tau, t_det + WINDOW_TAUS * tau);
+        for (o, &g) in out.iter_mut().zip(grid) {
+            ev.allowed.time_intervals(g, scratch);
+            // The interpolant holds when one allowed interval covers the whole window.
+            let covered = scratch.iter().any(|&(a, b)| a <= w_lo && b >= w_hi && w_lo > 0.0);
+            let direct = match self.mode {
+                // Covered: J = the interpolated step-free current (for `fast`, Λ = 1 to e^−25).
+                _ if covered => o.exp(),
+                CurrentMode::Exact => self.convolve(scratch, t_det, |t| self.j0(ev, t, g)),
+                CurrentMode::Fast => {
+                    // J_τ = j0(T) Λ: Λ from the logistic steps (also their far tails, as in
+                    // `current`).
+                    let lambda: f64 = scratch
+                        .iter()
+                        .map(|&(a, b)| logistic_cdf(t_det - a, tau) - logistic_cdf(t_det - b, tau))
+                        .sum();
+                    if lambda > 0.0 { o.exp() * lambda } else { 0.0 }
+                }
+            };
+            let j = direct + self.reflected_current(ev, g) + self.background_per_m2_s;
+            *o = if j > 0.0 { j.ln() } else { f64::NEG_INFINITY };
+        }
     }
 
     /// J(R, T; g) and ∂J/∂g, for the Fisher information. The step times move exactly as

@@ -66,6 +66,45 @@ pub fn splitmix64(mut z: u64) -> u64 {
     z ^ (z >> 31)
 }
 
+/// Real roots of a x³ + b x² + c x + d = 0 (a ≠ 0), polished by Newton steps.
+pub fn cubic_roots(a: f64, b: f64, c: f64, d: f64) -> ([f64; 3], usize) {
+    let (p, q, r) = (b / a, c / a, d / a);
+    // Depressed cubic x = y − p/3: y³ + P y + Q = 0.
+    let big_p = q - p * p / 3.0;
+    let big_q = 2.0 * p * p * p / 27.0 - p * q / 3.0 + r;
+    let shift = -p / 3.0;
+    let mut roots = [0.0; 3];
+    let disc = (big_q / 2.0).powi(2) + (big_p / 3.0).powi(3);
+    let n = if disc > 0.0 {
+        let s = disc.sqrt();
+        roots[0] = (-big_q / 2.0 + s).cbrt() + (-big_q / 2.0 - s).cbrt() + shift;
+        1
+    } else {
+        // Three real roots (trigonometric form).
+        let m = 2.0 * (-big_p / 3.0).max(0.0).sqrt();
+        let arg = if m == 0.0 {
+            0.0
+        } else {
+            (3.0 * big_q / (big_p * m)).clamp(-1.0, 1.0)
+        };
+        let theta = arg.acos() / 3.0;
+        for (k, root) in roots.iter_mut().enumerate() {
+            *root = m * (theta - 2.0 * std::f64::consts::PI * k as f64 / 3.0).cos() + shift;
+        }
+        3
+    };
+    for x in roots[..n].iter_mut() {
+        for _ in 0..3 {
+            let f = ((a * *x + b) * *x + c) * *x + d;
+            let df = (3.0 * a * *x + 2.0 * b) * *x + c;
+            if df != 0.0 {
+                *x -= f / df;
+            }
+        }
+    }
+    (roots, n)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -80,6 +119,113 @@ mod tests {
                 let want = if k % 2 == 0 { 2.0 / (k as f64 + 1.0) } else { 0.0 };
                 assert!((got - want).abs() < 1e-13, "n={n} k={k}: {got} vs {want}");
             }
+        }
+    }
+}
+
+/// A Chebyshev interpolant of a smooth function on [a, b]: f(x) ≈ Σ_k c_k T_k(u),
+/// u = (2x − a − b)/(b − a).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Chebyshev {
+    a: f64,
+    b: f64,
+    coeffs: Vec<f64>,
+}
+
+impl Chebyshev {
+    /// Interpolate `f` at `n` Chebyshev points of the first kind; `None` if a value is not finite.
+    pub fn fit(a: f64, b: f64, n: usize, f: impl Fn(f64) -> f64) -> Option<Chebyshev> {
+        let nf = n as f64;
+        let mut values = Vec::with_capacity(n);
+        for k in 0..n {
+            let u = (std::f64::consts::PI * (k as f64 + 0.5) / nf).cos();
+            let v = f(0.5 * (a + b) + 0.5 * (b - a) * u);
+            if !v.is_finite() {
+                return None;
+            }
+            values.push(v);
+        }
+        let coeffs = (0..n)
+            .map(|j| {
+                let s: f64 = (0..n)
+                    .map(|k| values[k] * (std::f64::consts::PI * j as f64 * (k as f64 + 0.5) / nf).cos())
+                    .sum();
+                s * if j == 0 { 1.0 } else { 2.0 } / nf
+            })
+            .collect();
+        Some(Chebyshev { a, b, coeffs })
+    }
+
+    /// Fit with 8, 16, 32 points until the interpolant matches `f` to `tolerance` (absolute) at
+    /// the midpoints between nodes; `None` when 32 points do not suffice or `f` is not finite.
+    pub fn fit_checked(a: f64, b: f64, tolerance: f64, f: impl Fn(f64) -> f64) -> Option<Chebyshev> {
+        for n in [8usize, 16, 32] {
+            let c = Chebyshev::fit(a, b, n, &f)?;
+            let ok = (0..n).all(|k| {
+                let u = (std::f64::consts::PI * (k as f64 + 1.0) / n as f64).cos();
+                let x = 0.5 * (a + b) + 0.5 * (b - a) * u;
+                let v = f(x);
+                v.is_finite() && (c.eval(x) - v).abs() <= tolerance
+            });
+            if ok {
+                return Some(c);
+            }
+        }
+        None
+    }
+
+    /// Value at x (Clenshaw recurrence).
+    #[inline]
+    pub fn eval(&self, x: f64) -> f64 {
+        let u = (2.0 * x - self.a - self.b) / (self.b - self.a);
+        let (mut b1, mut b2) = (0.0, 0.0);
+        for &c in self.coeffs[1..].iter().rev() {
+            let b0 = 2.0 * u * b1 - b2 + c;
+            b2 = b1;
+            b1 = b0;
+        }
+        u * b1 - b2 + self.coeffs[0]
+    }
+
+    /// Values at every point of `xs` into `out` (the recurrence runs over all points at once,
+    /// which the compiler vectorises).
+    pub fn eval_many(&self, xs: &[f64], out: &mut [f64]) {
+        let n = xs.len();
+        let scale = 2.0 / (self.b - self.a);
+        let shift = (self.a + self.b) / (self.b - self.a);
+        let mut u = vec![0.0; n];
+        let mut b1 = vec![0.0; n];
+        let mut b2 = vec![0.0; n];
+        for i in 0..n {
+            u[i] = xs[i] * scale - shift;
+        }
+        for &c in self.coeffs[1..].iter().rev() {
+            for i in 0..n {
+                let b0 = 2.0 * u[i] * b1[i] - b2[i] + c;
+                b2[i] = b1[i];
+                b1[i] = b0;
+            }
+        }
+        for i in 0..n {
+            out[i] = u[i] * b1[i] - b2[i] + self.coeffs[0];
+        }
+    }
+}
+
+#[cfg(test)]
+mod chebyshev_tests {
+    use super::*;
+
+    #[test]
+    fn chebyshev_interpolates_a_smooth_function() {
+        let f = |x: f64| (-(x - 9.8).powi(2) / 0.5).exp() + x.ln();
+        let c = Chebyshev::fit_checked(8.81, 10.81, 1e-11, f).expect("smooth");
+        let xs: Vec<f64> = (0..601).map(|k| 8.81 + 2.0 * k as f64 / 600.0).collect();
+        let mut out = vec![0.0; xs.len()];
+        c.eval_many(&xs, &mut out);
+        for (x, y) in xs.iter().zip(&out) {
+            assert!((y - f(*x)).abs() < 1e-10, "{x}: {y} vs {}", f(*x));
+            assert!((c.eval(*x) - y).abs() < 1e-13);
         }
     }
 }

@@ -41,45 +41,6 @@ pub struct ReflectedPath {
     pub inverse_jacobian: f64,
 }
 
-/// Real roots of a x³ + b x² + c x + d = 0 (a ≠ 0), polished by Newton steps.
-pub fn cubic_roots(a: f64, b: f64, c: f64, d: f64) -> ([f64; 3], usize) {
-    let (p, q, r) = (b / a, c / a, d / a);
-    // Depressed cubic x = y − p/3: y³ + P y + Q = 0.
-    let big_p = q - p * p / 3.0;
-    let big_q = 2.0 * p * p * p / 27.0 - p * q / 3.0 + r;
-    let shift = -p / 3.0;
-    let mut roots = [0.0; 3];
-    let disc = (big_q / 2.0).powi(2) + (big_p / 3.0).powi(3);
-    let n = if disc > 0.0 {
-        let s = disc.sqrt();
-        roots[0] = (-big_q / 2.0 + s).cbrt() + (-big_q / 2.0 - s).cbrt() + shift;
-        1
-    } else {
-        // Three real roots (trigonometric form).
-        let m = 2.0 * (-big_p / 3.0).max(0.0).sqrt();
-        let arg = if m == 0.0 {
-            0.0
-        } else {
-            (3.0 * big_q / (big_p * m)).clamp(-1.0, 1.0)
-        };
-        let theta = arg.acos() / 3.0;
-        for (k, root) in roots.iter_mut().enumerate() {
-            *root = m * (theta - 2.0 * std::f64::consts::PI * k as f64 / 3.0).cos() + shift;
-        }
-        3
-    };
-    for x in roots[..n].iter_mut() {
-        for _ in 0..3 {
-            let f = ((a * *x + b) * *x + c) * *x + d;
-            let df = (3.0 * a * *x + 2.0 * b) * *x + c;
-            if df != 0.0 {
-                *x -= f / df;
-            }
-        }
-    }
-    (roots, n)
-}
-
 /// Follow v0 from the source: it must meet `bounce_surface` first (near `t_bounce` when given),
 /// then, reflected, meet `target` at R at time t.
 fn follow(
@@ -182,7 +143,7 @@ pub fn reflected_paths(model: &Model, surface: Surface, r: &Vec3, t: f64, g: f64
                 ([h * t / denom, 0.0, 0.0], 1)
             }
         } else {
-            cubic_roots(g, -1.5 * g * t, -(2.0 * h - z - 0.5 * g * t * t), h * t)
+            crate::numerics::cubic_roots(g, -1.5 * g * t, -(2.0 * h - z - 0.5 * g * t * t), h * t)
         };
         for &tb in &roots[..n] {
             if !(tb > 0.0 && tb < t) {

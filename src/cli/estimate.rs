@@ -37,20 +37,34 @@ pub fn run(a: Args) -> Result<(), Failure> {
     let reader = EventReader::new(BufReader::new(file))
         .map_err(|e| bad_input(anyhow::anyhow!("{}: {e}", a.events.display())))?;
     let name = a.events.display().to_string();
+    // Events are folded in batches (parallel evaluation, same result as one by one).
+    let mut batch: Vec<(u64, gbar::event::Event)> = Vec::new();
+    let flush = |acc: &mut Accumulator, batch: &mut Vec<(u64, gbar::event::Event)>| {
+        let events: Vec<_> = batch.iter().map(|(_, e)| *e).collect();
+        for ((line, e), outcome) in batch.iter().zip(acc.add_batch(&events)) {
+            if let gbar::estimate::Outcome::Rejected(r) = outcome {
+                eprintln!("{name}: line {line}: event {} rejected: {r}", e.event_id);
+            }
+        }
+        batch.clear();
+    };
     for row in reader {
         match row {
             Ok((line, event)) => {
-                if let gbar::estimate::Outcome::Rejected(r) = acc.add(&event) {
-                    eprintln!("{name}: line {line}: event {} rejected: {r}", event.event_id);
+                batch.push((line, event));
+                if batch.len() == 4096 {
+                    flush(&mut acc, &mut batch);
                 }
             }
             Err(e) if e.is_row_error() => {
+                flush(&mut acc, &mut batch);
                 eprintln!("{name}: {e}: rejected");
                 acc.reject_malformed();
             }
             Err(e) => return Err(anyhow::anyhow!("{name}: {e}").into()),
         }
     }
+    flush(&mut acc, &mut batch);
 
     let estimate = acc.estimate();
     if a.json {

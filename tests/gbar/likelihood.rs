@@ -648,3 +648,46 @@ fn the_adaptive_grid_gives_the_estimate_of_a_fixed_fine_grid() {
     }
     assert_eq!(adaptive.counts(), fixed.counts());
 }
+
+#[test]
+fn grid_evaluation_equals_pointwise_current_and_batches_equal_single_adds() {
+    // log_current_on_grid interpolates the step-free part in g (checked to 1e-10 at build):
+    // every grid value must equal ln J from `current` to 1e-9, in both modes and every preset.
+    for name in ["paper-walls.toml", "paper-chamber.toml", "paper-chamber-qr.toml"] {
+        let config = preset(name);
+        let sim = Simulator::from_config(&config);
+        let (events, _) = sim.simulate(61, 300);
+        let grid = Grid::from_config(&config);
+        for mode in [CurrentMode::Exact, CurrentMode::Fast] {
+            let cm = CurrentModel::from_config_with_mode(&config, mode);
+            let mut scratch = Vec::new();
+            let mut out = vec![0.0; grid.len()];
+            for e in events.iter().filter(|e| e.event.surface.is_chamber()).take(40) {
+                let p = cm.prepare(&e.event);
+                cm.log_current_on_grid(&p, &grid.g_m_s2, &mut out, &mut scratch);
+                for (k, &g) in grid.g_m_s2.iter().enumerate() {
+                    let j = cm.current(&p, g, &mut scratch);
+                    let want = if j > 0.0 { j.ln() } else { f64::NEG_INFINITY };
+                    let ok = if want == f64::NEG_INFINITY {
+                        out[k] == want
+                    } else {
+                        (out[k] - want).abs() < 1e-9
+                    };
+                    assert!(
+                        ok,
+                        "{name} {mode}: event {} g {g}: grid {} vs pointwise {want}",
+                        e.event.event_id, out[k]
+                    );
+                }
+            }
+            // A batch gives bit for bit the accumulator of single adds.
+            let all: Vec<Event> = events.iter().map(|e| e.event).collect();
+            let mut single = Accumulator::new(cm.clone(), grid.clone());
+            let outcomes: Vec<_> = all.iter().map(|e| single.add(e)).collect();
+            let mut batch = Accumulator::new(cm.clone(), grid.clone());
+            assert_eq!(batch.add_batch(&all), outcomes);
+            assert_eq!(batch.log_likelihood(), single.log_likelihood());
+            assert_eq!(batch.counts(), single.counts());
+        }
+    }
+}
