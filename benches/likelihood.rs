@@ -5,6 +5,9 @@
 //! (event, grid point), the floor of any mode. Evaluations per second = events × 601 / time.
 //! The targets: fast ≥ 2e7 evaluations/s per core; exact draw < 17 ms.
 //!
+//! `per_event_update_1000_points`: one `Accumulator::add` (a live estimator's update, on one
+//! thread) at 1000 grid points, in both modes, without and with quantum reflection.
+//!
 //! Run: `cargo bench --bench likelihood`.
 
 use std::path::PathBuf;
@@ -54,6 +57,31 @@ fn bench(c: &mut Criterion) {
                 acc.estimate().unwrap().g_mean_m_s2
             })
         });
+    }
+    g.finish();
+
+    // Per-event update cost of a live accumulator (one `add`), 1000 grid points, each mode, with
+    // and without quantum reflection (closed chamber presets).
+    let mut g = c.benchmark_group("per_event_update_1000_points");
+    for (preset, label) in [("paper-chamber.toml", "no_qr"), ("paper-chamber-qr.toml", "qr")] {
+        let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("launch_configs").join(preset);
+        let config = Config::load(&path).unwrap();
+        let sim = Simulator::from_config(&config);
+        let (events, _) = sim.simulate(2, 2000);
+        let chamber: Vec<_> = events.iter().filter(|e| e.event.surface.is_chamber()).map(|e| e.event).collect();
+        let grid = Grid::uniform(8.81, 10.81, 1000);
+        g.throughput(Throughput::Elements(1000));
+        for mode in [CurrentMode::Fast, CurrentMode::Exact] {
+            let current = CurrentModel::from_config_with_mode(&config, mode);
+            let mut acc = Accumulator::new(current, grid.clone());
+            let mut i = 0;
+            g.bench_function(format!("{mode}_{label}"), |b| {
+                b.iter(|| {
+                    i = (i + 1) % chamber.len();
+                    acc.add(&chamber[i])
+                })
+            });
+        }
     }
     g.finish();
 }
