@@ -64,11 +64,17 @@ fn bench(c: &mut Criterion) {
     // and without quantum reflection (closed chamber presets).
     let mut g = c.benchmark_group("per_event_update_1000_points");
     for (preset, label) in [("paper-chamber.toml", "no_qr"), ("paper-chamber-qr.toml", "qr")] {
-        let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("launch_configs").join(preset);
+        let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+            .join("launch_configs")
+            .join(preset);
         let config = Config::load(&path).unwrap();
         let sim = Simulator::from_config(&config);
         let (events, _) = sim.simulate(2, 2000);
-        let chamber: Vec<_> = events.iter().filter(|e| e.event.surface.is_chamber()).map(|e| e.event).collect();
+        let chamber: Vec<_> = events
+            .iter()
+            .filter(|e| e.event.surface.is_chamber())
+            .map(|e| e.event)
+            .collect();
         let grid = Grid::uniform(8.81, 10.81, 1000);
         g.throughput(Throughput::Elements(1000));
         for mode in [CurrentMode::Fast, CurrentMode::Exact] {

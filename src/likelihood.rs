@@ -22,9 +22,8 @@
 //! Quantum reflection (seed Section V): with `physics.quantum_reflection = true`, J = J_dir +
 //! Σ_s J_QR^(s). Every term carries the probability 1 − |r|²(v⊥ at R) that the atom annihilates
 //! at R, and each reflected term (see [`crate::reflected`]) the probability |r|² at its bounce.
-//! The reflected terms are convolved with δ_τ by the three-point logistic rule (their own steps
-//! are not located: a documented approximation of the exact mode, small since they make up
-//! ~20 % of the events and their edges are smoothed by the spread of reflection geometries).
+//! In `exact` mode the reflected terms' own steps are located (sampled, then bisected) and the
+//! pieces convolved separately; in `fast` mode they are taken at T.
 //! Paths with two or more reflections are not modelled: an event that only they can explain has
 //! J = 0 for every g of the grid and is refused as impossible (counted by the accumulator, never
 //! folded in as −∞), unless a background density is configured, which then explains it.
@@ -70,6 +69,9 @@ fn next_panel_edge(y: f64) -> f64 {
         PANEL_EDGES.iter().copied().find(|&p| p > y).unwrap_or(f64::INFINITY)
     }
 }
+
+/// Times sampled across the convolution window to find the steps of the reflected terms.
+pub const REFLECTED_SAMPLES: usize = 11;
 
 /// The g-independent part of an event's current: where it is, and its allowed set A_R.
 #[derive(Debug, Clone, PartialEq)]
@@ -161,23 +163,51 @@ impl CurrentModel {
         crate::reflected::j_reflected(&self.model, ev.surface, &ev.r_m, &ev.normal, t_s, g)
     }
 
-    /// J_QR(R, T; g): the single-reflection current convolved with δ_τ by the logistic Gauss
-    /// rule (`exact`), or taken at T (`fast`). Its own shadow steps are not resolved: the
-    /// reflected terms are a correction of ~20 % of the events, see the module documentation.
-    fn reflected_current(&self, ev: &PreparedEvent, g: f64) -> f64 {
+    /// J_QR(R, T; g): the single-reflection current convolved with δ_τ (`exact`), or taken at T
+    /// (`fast`). In `exact` mode the steps of the reflected terms (where a path starts or stops
+    /// existing) are located first: the set of existing paths is sampled at
+    /// [`REFLECTED_SAMPLES`] times across the window and each change is bisected to 1e-12 s; the
+    /// pieces are then convolved like the direct term, never across a step. (A piece narrower than
+    /// the sampling step, 5τ, can be missed.)
+    pub fn reflected_current(&self, ev: &PreparedEvent, g: f64) -> f64 {
         if !self.model.reflection.enabled {
             return 0.0;
         }
         let tau = self.model.photodetachment.tau_s;
-        let t = ev.t_s;
-        match self.mode {
-            CurrentMode::Exact if tau > 0.0 => {
-                let d = WHOLE_NODE * tau;
-                WHOLE_W0 * self.j_reflected(ev, t, g)
-                    + WHOLE_W1 * (self.j_reflected(ev, t - d, g) + self.j_reflected(ev, t + d, g))
-            }
-            _ => self.j_reflected(ev, t, g),
+        let t_det = ev.t_s;
+        if self.mode == CurrentMode::Fast || tau == 0.0 {
+            return self.j_reflected(ev, t_det, g);
         }
+        let m = &self.model;
+        let sig = |t: f64| crate::reflected::signature(m, ev.surface, &ev.r_m, t, g);
+        let (w_lo, w_hi) = (t_det - WINDOW_TAUS * tau, t_det + WINDOW_TAUS * tau);
+        let h = (w_hi - w_lo) / (REFLECTED_SAMPLES - 1) as f64;
+        let mut pieces: Vec<(f64, f64)> = Vec::new();
+        let mut start = f64::NEG_INFINITY;
+        let mut t_prev = w_lo;
+        let mut s_prev = sig(w_lo);
+        for k in 1..REFLECTED_SAMPLES {
+            let t = w_lo + h * k as f64;
+            let s = sig(t);
+            if s != s_prev {
+                // Bisect the change between t_prev and t.
+                let (mut a, mut b) = (t_prev, t);
+                while b - a > 1e-12 {
+                    let mid = 0.5 * (a + b);
+                    if sig(mid) == s_prev { a = mid } else { b = mid }
+                }
+                if s_prev != 0 {
+                    pieces.push((start, a));
+                }
+                start = a;
+                s_prev = s;
+            }
+            t_prev = t;
+        }
+        if s_prev != 0 {
+            pieces.push((start, f64::INFINITY));
+        }
+        self.convolve(&pieces, t_det, |t| self.j_reflected(ev, t, g))
     }
 
     /// ∂j0/∂g at fixed (R, t), by a central difference (j0 is smooth in g at fixed t).

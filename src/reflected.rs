@@ -229,3 +229,22 @@ pub fn j_reflected(model: &Model, surface: Surface, r: &Vec3, normal: &Vec3, t: 
         })
         .sum()
 }
+
+/// Which reflected paths exist at a time of flight: 4 bits per bounce face (wall, floor,
+/// ceiling, top and bottom of each disk). Constant between the steps of the reflected terms.
+pub fn signature(model: &Model, surface: Surface, r: &Vec3, t: f64, g: f64) -> u64 {
+    let mut sig = 0u64;
+    for p in reflected_paths(model, surface, r, t, g).as_slice() {
+        let slot = match p.bounce {
+            Face::Wall => 0,
+            Face::Floor => 1,
+            Face::Ceiling => 2,
+            Face::DiskTop(Surface::DiskUpper) => 3,
+            Face::DiskBottom(Surface::DiskUpper) => 4,
+            Face::DiskTop(_) => 5,
+            Face::DiskBottom(_) => 6,
+        };
+        sig += 1 << (4 * slot);
+    }
+    sig
+}

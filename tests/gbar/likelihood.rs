@@ -691,3 +691,48 @@ fn grid_evaluation_equals_pointwise_current_and_batches_equal_single_adds() {
         }
     }
 }
+
+#[test]
+fn exact_reflected_current_matches_brute_force_convolution() {
+    // Reflected events: J_QR in `exact` mode, with its own steps located and the pieces convolved
+    // separately, against a trapezoid of j_QR δ_τ on 1e5 points over ±25τ (its error at a step
+    // is below h j_QR/4τ per step, h = 50τ/1e5, i.e. 1.25e-4 of j_QR; the tails beyond 25τ
+    // weigh 1.4e-11).
+    let config = preset("paper-chamber-qr.toml");
+    let sim = Simulator::from_config(&config);
+    let tau = config.source().tau_s();
+    let cm = CurrentModel::new(sim.model, CurrentMode::Exact, 0.0);
+    let (events, _) = sim.simulate(901, 3000);
+    let pd = Photodetachment { tau_s: tau };
+    let mut tested = 0;
+    for e in events
+        .iter()
+        .filter(|e| e.event.surface.is_chamber() && e.reflections == 1)
+        .take(12)
+    {
+        let p = cm.prepare(&e.event);
+        for g in [9.81, 9.6] {
+            let exact = cm.reflected_current(&p, g);
+            let n = 100_000;
+            let (a, b) = (e.event.t_s - 25.0 * tau, e.event.t_s + 25.0 * tau);
+            let h = (b - a) / n as f64;
+            let (mut brute, mut jmax) = (0.0, 0.0f64);
+            for k in 0..=n {
+                let t = a + k as f64 * h;
+                let w = if k == 0 || k == n { 0.5 } else { 1.0 };
+                let j = cm.j_reflected(&p, t, g);
+                jmax = jmax.max(j);
+                brute += w * j * pd.density(e.event.t_s - t);
+            }
+            brute *= h;
+            let tolerance = 4.0 * h * jmax / (4.0 * tau) + 1e-6 * brute + 1e-12;
+            assert!(
+                (exact - brute).abs() < tolerance,
+                "event {} g {g}: exact J_QR {exact} vs brute {brute} (tolerance {tolerance})",
+                e.event.event_id
+            );
+            tested += 1;
+        }
+    }
+    assert!(tested >= 20);
+}
