@@ -191,6 +191,9 @@ pub struct RawEstimator {
     /// reflections, m⁻² s⁻¹ per atom; no key = computed from the model (see `likelihood`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub multiple_reflection_density_per_m2_s: Option<f64>,
+    /// Add N_disk ln P_disk(g) to the likelihood (number of atoms known; no quantum reflection).
+    #[serde(default)]
+    pub disk_count_term: bool,
 }
 
 impl Default for RawEstimator {
@@ -203,6 +206,7 @@ impl Default for RawEstimator {
             background_per_m2_s: 0.0,
             adaptive: false,
             multiple_reflection_density_per_m2_s: None,
+            disk_count_term: false,
         }
     }
 }
@@ -363,6 +367,7 @@ pub struct EstimatorConfig {
     background_per_m2_s: f64,
     adaptive: bool,
     multiple_reflection_density_per_m2_s: Option<f64>,
+    disk_count_term: bool,
 }
 
 impl EstimatorConfig {
@@ -386,6 +391,10 @@ impl EstimatorConfig {
     }
     pub fn multiple_reflection_density_per_m2_s(&self) -> Option<f64> {
         self.multiple_reflection_density_per_m2_s
+    }
+    /// Whether disk events add ln P_disk(g) to the likelihood.
+    pub fn disk_count_term(&self) -> bool {
+        self.disk_count_term
     }
 }
 
@@ -577,6 +586,28 @@ impl Config {
             e.background_per_m2_s.is_finite() && e.background_per_m2_s >= 0.0,
             "expected a finite density >= 0",
         )?;
+        if let Some(f) = e.multiple_reflection_density_per_m2_s {
+            v.check(
+                "estimator.multiple_reflection_density_per_m2_s",
+                f,
+                f.is_finite() && f >= 0.0,
+                "expected a finite density >= 0",
+            )?;
+        }
+        if e.disk_count_term {
+            v.check(
+                "estimator.disk_count_term",
+                "true",
+                !p.quantum_reflection,
+                "the disk-count term is modelled without quantum reflection only (set physics.quantum_reflection = false)",
+            )?;
+            v.check(
+                "estimator.disk_count_term",
+                "true",
+                d.radius_m > 0.0,
+                "the disk-count term needs disks (disks.radius_m > 0)",
+            )?;
+        }
 
         Ok(Config {
             chamber: ChamberConfig {
@@ -608,6 +639,7 @@ impl Config {
                 background_per_m2_s: e.background_per_m2_s,
                 adaptive: e.adaptive,
                 multiple_reflection_density_per_m2_s: e.multiple_reflection_density_per_m2_s,
+                disk_count_term: e.disk_count_term,
             },
             raw,
         })

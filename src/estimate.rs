@@ -160,6 +160,8 @@ pub struct Accumulator {
     scratch_intervals: Vec<(f64, f64)>,
     /// With the adaptive grid: the accepted events and the configured range.
     adaptive: Option<Adaptive>,
+    /// With the disk-count term: ln P_disk(g_k) on the current grid.
+    disk_log_p: Option<Vec<f64>>,
 }
 
 /// State of the adaptive grid: every accepted event is kept (g-independent part only), so that
@@ -184,7 +186,18 @@ impl Accumulator {
             scratch_log_j: vec![0.0; n],
             scratch_intervals: Vec::new(),
             adaptive: None,
+            disk_log_p: None,
         }
+    }
+
+    /// Add N_disk ln P_disk(g) to the likelihood (see [`crate::disk_count`]); call before adding
+    /// events.
+    pub fn with_disk_count_term(mut self) -> Accumulator {
+        self.disk_log_p = Some(crate::disk_count::log_disk_probability(
+            &self.current.model,
+            &self.grid.g_m_s2,
+        ));
+        self
     }
 
     /// An accumulator whose grid follows the posterior: it starts on `grid` and, when the region
@@ -210,10 +223,15 @@ impl Accumulator {
     /// The accumulator of a configuration with another evaluation mode.
     pub fn from_config_with_mode(config: &Config, mode: crate::config::CurrentMode) -> Accumulator {
         let current = CurrentModel::from_config_with_mode(config, mode);
-        if config.estimator().adaptive() {
+        let acc = if config.estimator().adaptive() {
             Accumulator::new_adaptive(current, Grid::from_config(config))
         } else {
             Accumulator::new(current, Grid::from_config(config))
+        };
+        if config.estimator().disk_count_term() {
+            acc.with_disk_count_term()
+        } else {
+            acc
         }
     }
 
@@ -304,11 +322,7 @@ impl Accumulator {
                         Outcome::Used
                     }
                 };
-                match outcome {
-                    Outcome::Used => self.counts.used += 1,
-                    Outcome::Disk => self.counts.disk += 1,
-                    Outcome::Rejected(r) => self.counts.rejected_by[r as usize] += 1,
-                }
+                self.count(outcome);
                 outcomes.push(outcome);
             }
         }
@@ -323,12 +337,24 @@ impl Accumulator {
             Ok(()) if !e.surface.is_chamber() => Outcome::Disk,
             Ok(()) => self.fold(e),
         };
+        self.count(outcome);
+        outcome
+    }
+
+    /// Count an outcome; a disk event adds its ln P_disk(g) when the disk-count term is on.
+    fn count(&mut self, outcome: Outcome) {
         match outcome {
             Outcome::Used => self.counts.used += 1,
-            Outcome::Disk => self.counts.disk += 1,
+            Outcome::Disk => {
+                self.counts.disk += 1;
+                if let Some(d) = &self.disk_log_p {
+                    for (l, x) in self.log_l.iter_mut().zip(d) {
+                        *l += x;
+                    }
+                }
+            }
             Outcome::Rejected(r) => self.counts.rejected_by[r as usize] += 1,
         }
-        outcome
     }
 
     /// log J of one prepared event on every point of `grid`, into `out`; whether any is finite.
@@ -413,6 +439,13 @@ impl Accumulator {
         let Some(adaptive) = self.adaptive.take() else { return };
         self.grid = Grid::uniform(a, b, self.grid.len());
         self.log_l.iter_mut().for_each(|l| *l = 0.0);
+        if self.disk_log_p.is_some() {
+            let d = crate::disk_count::log_disk_probability(&self.current.model, &self.grid.g_m_s2);
+            for (l, x) in self.log_l.iter_mut().zip(&d) {
+                *l += self.counts.disk as f64 * x;
+            }
+            self.disk_log_p = Some(d);
+        }
         for p in &adaptive.kept {
             Self::log_j_on_grid(
                 &self.current,
@@ -432,6 +465,9 @@ impl Accumulator {
     pub fn merge(&mut self, other: &Accumulator) -> Result<(), MergeError> {
         if self.grid != other.grid {
             return Err(MergeError::GridMismatch);
+        }
+        if self.disk_log_p.is_some() != other.disk_log_p.is_some() {
+            return Err(MergeError::TermMismatch);
         }
         for (a, b) in self.log_l.iter_mut().zip(&other.log_l) {
             *a += b;
@@ -463,6 +499,8 @@ impl Accumulator {
 pub enum MergeError {
     #[error("the two accumulators have different g grids")]
     GridMismatch,
+    #[error("one accumulator has the disk-count term and the other has not")]
+    TermMismatch,
 }
 
 /// ℓ = L / ∫ L dg on a uniform grid of step `step`, from log L.

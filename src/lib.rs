@@ -25,6 +25,7 @@
 //! - [`likelihood`]: the current J(R, T; g) convolved with the photodetachment spread, `exact`
 //!   and `fast` modes.
 //! - [`reflected`]: the paths with one quantum reflection to a chamber point, and their current.
+//! - [`disk_count`]: the optional disk-count term N_disk ln P_disk(g).
 //! - [`estimate`]: the running log-likelihood on a g grid, event validation, and the estimators
 //!   (ǧ, σ, maximum, credible intervals, support).
 //! - [`fisher`]: Fisher information, Cramér–Rao bound, the edge term I2 and the min-max model.
@@ -36,6 +37,7 @@
 pub mod config;
 pub mod constants;
 pub mod current;
+pub mod disk_count;
 pub mod estimate;
 pub mod event;
 pub mod fisher;

@@ -118,3 +118,22 @@ fn per_axis_trap_frequencies_are_accepted() {
     assert!(!c.source().is_isotropic());
     assert_eq!(c.source().trap_frequencies_hz(), [1e6, 1e6, 2e6]);
 }
+
+#[test]
+fn estimator_keys_are_validated() {
+    for (section, key) in [
+        ("g_min_m_s2 = 10.0\ng_max_m_s2 = 9.0", "estimator.g_max_m_s2"),
+        ("grid_points = 1", "estimator.grid_points"),
+        ("background_per_m2_s = -1.0", "estimator.background_per_m2_s"),
+        (
+            "multiple_reflection_density_per_m2_s = -1.0",
+            "estimator.multiple_reflection_density_per_m2_s",
+        ),
+    ] {
+        let msg = error_of(&format!("{GOOD}\n[estimator]\n{section}\n")).to_string();
+        assert!(msg.contains(key) && msg.contains("bad.toml"), "{key}: {msg}");
+    }
+    let with_qr = GOOD.replacen("quantum_reflection = false", "quantum_reflection = true", 1);
+    let msg = error_of(&format!("{with_qr}\n[estimator]\ndisk_count_term = true\n")).to_string();
+    assert!(msg.contains("estimator.disk_count_term"), "{msg}");
+}

@@ -736,3 +736,52 @@ fn exact_reflected_current_matches_brute_force_convolution() {
     }
     assert!(tested >= 20);
 }
+
+#[test]
+fn disk_probability_matches_the_simulated_disk_fraction_at_several_g() {
+    // P_disk(g) from the closed-form pass intervals of 2e6 common samples against independent
+    // simulations (4e5 atoms each): 4 combined binomial σ.
+    let config = preset("paper-walls.toml");
+    let model = Model::from_config(&config);
+    let grid = [-9.81, 5.0, 9.81, 15.0];
+    let log_p = gbar::disk_count::log_disk_probability(&model, &grid);
+    for (k, &g) in grid.iter().enumerate() {
+        let mut m = model;
+        m.g_m_s2 = g;
+        let (_, s) = Simulator::new(m).simulate(3131, 400_000);
+        let sim = (s.count(Surface::DiskUpper) + s.count(Surface::DiskLower)) as f64 / s.atoms as f64;
+        let p = log_p[k].exp();
+        let sigma = (sim * (1.0 - sim) / 4e5 + p * (1.0 - p) / 2e6).sqrt();
+        assert!(
+            (p - sim).abs() < 4.0 * sigma,
+            "g {g}: P_disk {p} vs simulated {sim} ± {sigma}"
+        );
+    }
+}
+
+#[test]
+fn the_disk_count_term_adds_n_disk_ln_p_disk() {
+    let config = preset("paper-walls.toml");
+    let mut raw = config.raw().clone();
+    raw.estimator.disk_count_term = true;
+    let with = gbar::config::Config::from_raw(raw.clone(), gbar::config::Origin::Inline).unwrap();
+    let sim = Simulator::from_config(&config);
+    let (events, _) = sim.simulate(8, 500);
+    let all: Vec<Event> = events.iter().map(|e| e.event).collect();
+    let mut plain = Accumulator::from_config_with_mode(&config, CurrentMode::Fast);
+    let mut term = Accumulator::from_config_with_mode(&with, CurrentMode::Fast);
+    plain.add_batch(&all);
+    term.add_batch(&all);
+    let grid = Grid::from_config(&config);
+    let log_p = gbar::disk_count::log_disk_probability(&sim.model, &grid.g_m_s2);
+    let n_disk = plain.counts().disk as f64;
+    assert!(n_disk > 100.0);
+    for k in 0..grid.len() {
+        let want = plain.log_likelihood()[k] + n_disk * log_p[k];
+        assert!((term.log_likelihood()[k] - want).abs() < 1e-9 * want.abs().max(1.0));
+    }
+    // Refused with quantum reflection.
+    raw.physics.quantum_reflection = true;
+    let e = gbar::config::Config::from_raw(raw, gbar::config::Origin::Inline).unwrap_err();
+    assert!(e.to_string().contains("estimator.disk_count_term"));
+}
