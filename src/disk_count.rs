@@ -14,6 +14,7 @@
 //! - at t_d: g ∈ (2(v_z t_d − H_d)/t_d², 2(v_z t_d + H_d)/t_d²);
 //! - the apex, if reached before t_d (v_z > 0, g > v_z/t_d), must stay below H_d: g > v_z²/2H_d
 //!   (and the lowest point, for v_z < 0 and g < v_z/t_d, above −H_d: g < −v_z²/2H_d).
+//!
 //! The floor, ceiling and wall lie beyond the disks and do not matter.
 
 use crate::simulate::{Model, atom_rng};
