@@ -776,9 +776,9 @@ fn the_disk_count_term_adds_n_disk_ln_p_disk() {
     let log_p = gbar::disk_count::log_disk_probability(&sim.model, &grid.g_m_s2);
     let n_disk = plain.counts().disk as f64;
     assert!(n_disk > 100.0);
-    for k in 0..grid.len() {
-        let want = plain.log_likelihood()[k] + n_disk * log_p[k];
-        assert!((term.log_likelihood()[k] - want).abs() < 1e-9 * want.abs().max(1.0));
+    for ((&t, &p), &lp) in term.log_likelihood().iter().zip(plain.log_likelihood()).zip(&log_p) {
+        let want = p + n_disk * lp;
+        assert!((t - want).abs() < 1e-9 * want.abs().max(1.0));
     }
     // Refused with quantum reflection.
     raw.physics.quantum_reflection = true;
