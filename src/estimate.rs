@@ -131,6 +131,9 @@ pub struct Estimate {
     pub ci95_m_s2: (f64, f64),
     /// Lowest and highest grid points where L > 0.
     pub support_m_s2: (f64, f64),
+    /// Whether ℓ at an end of the grid exceeds 1e-6 of its maximum: the grid cuts the
+    /// likelihood, and the estimates are biased towards the grid's centre (widen the grid).
+    pub truncated: bool,
 }
 
 /// Counts kept by the accumulator.
@@ -552,5 +555,6 @@ pub fn estimate_from_log_likelihood(grid: &Grid, log_l: &[f64]) -> Option<Estima
         ci68_m_s2: (quantile(0.16), quantile(0.84)),
         ci95_m_s2: (quantile(0.025), quantile(0.975)),
         support_m_s2: (g[k_lo], g[k_hi]),
+        truncated: ell[0].max(ell[n - 1]) > 1e-6 * ell[k_max],
     })
 }

@@ -137,7 +137,11 @@ pub fn fisher(model: &Model, mode: CurrentMode, atoms: u64, seed: u64) -> Fisher
             }
             s
         })
-        .reduce(Sums::default, |a, b| Sums {
+        // Collected in chunk order and summed sequentially: the result does not depend on how
+        // rayon splits the work (a parallel reduce would associate the sums differently).
+        .collect::<Vec<Sums>>()
+        .into_iter()
+        .fold(Sums::default(), |a, b| Sums {
             s1: a.s1 + b.s1,
             s2: a.s2 + b.s2,
             chamber: a.chamber + b.chamber,
@@ -249,18 +253,17 @@ fn edge_quantities(model: &Model, atoms: u64, seed: u64) -> Edge {
             }
             a
         })
-        .reduce(
-            || zero,
-            |mut a, b| {
-                a.0 += b.0;
-                a.1 += b.1;
-                for k in 0..MINMAX_STEPS {
-                    a.2[k] += b.2[k];
-                    a.3[k] += b.3[k];
-                }
-                a
-            },
-        );
+        .collect::<Vec<Acc>>()
+        .into_iter()
+        .fold(zero, |mut a, b| {
+            a.0 += b.0;
+            a.1 += b.1;
+            for k in 0..MINMAX_STEPS {
+                a.2[k] += b.2[k];
+                a.3[k] += b.3[k];
+            }
+            a
+        });
     let n = atoms as f64;
     let m = acc.0 / n;
     let se = ((acc.1 / n - m * m).max(0.0) / n).sqrt();

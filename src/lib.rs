@@ -30,6 +30,7 @@
 //!   (ǧ, σ, maximum, credible intervals, support).
 //! - [`fisher`]: Fisher information, Cramér–Rao bound, the edge term I2 and the min-max model.
 //! - [`logistic_gauss`]: Gauss rules for the logistic weight, whole and truncated at a step.
+//! - [`study`]: Monte Carlo studies of the estimator (per-draw seeding, shards, summaries).
 //! - [`numerics`]: quadrature and small numerical helpers.
 //! - [`io`]: adapters to files (event CSV). The binary `gbar` (src/main.rs) only parses flags and
 //!   wires these together; the core never prints.
@@ -49,3 +50,4 @@ pub mod physics;
 pub mod reflected;
 pub mod shadow;
 pub mod simulate;
+pub mod study;

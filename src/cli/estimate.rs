@@ -94,6 +94,7 @@ fn to_json(acc: &Accumulator, e: Option<&Estimate>, mode: CurrentMode) -> serde_
         "ci68_m_s2": e.map(|e| [e.ci68_m_s2.0, e.ci68_m_s2.1]),
         "ci95_m_s2": e.map(|e| [e.ci95_m_s2.0, e.ci95_m_s2.1]),
         "support_m_s2": e.map(|e| [e.support_m_s2.0, e.support_m_s2.1]),
+        "truncated_by_grid": e.map(|e| e.truncated),
         "grid": { "min": g[0], "max": g[g.len() - 1], "points": g.len() },
         "mode": mode.to_string(),
         "adaptive": acc.is_adaptive(),
@@ -124,6 +125,9 @@ fn to_text(acc: &Accumulator, e: Option<&Estimate>, mode: CurrentMode) -> String
             s += &format!("68 % interval [{:.6}, {:.6}] m/s²\n", e.ci68_m_s2.0, e.ci68_m_s2.1);
             s += &format!("95 % interval [{:.6}, {:.6}] m/s²\n", e.ci95_m_s2.0, e.ci95_m_s2.1);
             s += &format!("support [{:.6}, {:.6}] m/s²\n", e.support_m_s2.0, e.support_m_s2.1);
+            if e.truncated {
+                s += "warning: the likelihood does not vanish at the ends of the grid; widen estimator.g_min_m_s2 / g_max_m_s2\n";
+            }
         }
     }
     s

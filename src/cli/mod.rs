@@ -4,6 +4,7 @@
 mod estimate;
 mod fisher;
 mod simulate;
+mod study;
 
 use std::path::Path;
 
@@ -30,6 +31,9 @@ enum Command {
     Estimate(estimate::Args),
     /// Fisher information, Cramér–Rao bound, edge term and min-max model of a configuration.
     Fisher(fisher::Args),
+    /// Monte Carlo studies of the estimator.
+    #[command(subcommand)]
+    Study(study::Command),
 }
 
 /// A failure with the exit code it maps to.
@@ -78,6 +82,7 @@ pub fn main() -> i32 {
         Command::Simulate(a) => simulate::run(a),
         Command::Estimate(a) => estimate::run(a),
         Command::Fisher(a) => fisher::run(a),
+        Command::Study(c) => study::run(c),
     };
     match result {
         Ok(()) => 0,

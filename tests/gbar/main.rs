@@ -12,6 +12,7 @@ mod geometry;
 mod likelihood;
 mod reflection;
 mod simulate;
+mod study;
 mod velocity;
 
 use std::path::PathBuf;

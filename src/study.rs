@@ -1,0 +1,302 @@
+//! Monte Carlo studies of the estimator: many independent draws of N atoms, each analysed like
+//! `gbar estimate`, summarised per N (seed paper, Sections III and IV).
+//!
+//! Every draw has its own seed, derived from (study seed, N, draw index) only ([`draw_seed`]),
+//! so a study is reproducible bit for bit whatever the number of threads, and can be split into
+//! shards (`--shard K/N` takes the draws d with d mod N = K − 1) whose per-draw results merge into
+//! exactly the unsharded study: the summary of a set of draws is computed from the draws sorted
+//! by (N, index), never from partial sums.
+
+use serde::{Deserialize, Serialize};
+
+use crate::estimate::{Accumulator, Grid};
+use crate::likelihood::CurrentModel;
+use crate::numerics::splitmix64;
+use crate::simulate::{Simulator, Summary};
+
+/// The seed of draw `index` of size `atoms` in a study with seed `seed`.
+pub fn draw_seed(seed: u64, atoms: u64, index: u64) -> u64 {
+    splitmix64(
+        splitmix64(seed)
+            ^ splitmix64(atoms.wrapping_mul(0xA24B_AED4_963E_E407))
+            ^ splitmix64(index.wrapping_add(0x9FB2_1C65_1E98_DF25)),
+    )
+}
+
+/// The result of one draw.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct DrawResult {
+    pub atoms: u64,
+    pub draw: u64,
+    /// Chamber events used.
+    pub n_used: u64,
+    pub g_mean_m_s2: f64,
+    pub g_std_m_s2: f64,
+    pub g_mle_m_s2: f64,
+    /// Whether the central 68 % interval contains the simulated g.
+    pub ci68_covers: bool,
+    /// Whether the grid cut the likelihood (see [`crate::estimate::Estimate::truncated`]).
+    pub truncated: bool,
+}
+
+/// Simulates and analyses draws.
+#[derive(Debug, Clone)]
+pub struct Study {
+    pub simulator: Simulator,
+    pub current: CurrentModel,
+    pub grid: Grid,
+    pub adaptive: bool,
+    pub seed: u64,
+}
+
+impl Study {
+    /// Draw `index` of `atoms` atoms; `None` when the likelihood vanishes on the whole grid.
+    pub fn draw(&self, atoms: u64, index: u64) -> Option<DrawResult> {
+        let mut events = Vec::with_capacity(atoms as usize);
+        let seed = draw_seed(self.seed, atoms, index);
+        self.simulator
+            .simulate_range(seed, 0, atoms, &mut events, &mut Summary::default());
+        let mut acc = if self.adaptive {
+            Accumulator::new_adaptive(self.current.clone(), self.grid.clone())
+        } else {
+            Accumulator::new(self.current.clone(), self.grid.clone())
+        };
+        for e in &events {
+            acc.add(&e.event);
+        }
+        let e = acc.estimate()?;
+        let g0 = self.simulator.model.g_m_s2;
+        Some(DrawResult {
+            atoms,
+            draw: index,
+            n_used: acc.counts().used,
+            g_mean_m_s2: e.g_mean_m_s2,
+            g_std_m_s2: e.g_std_m_s2,
+            g_mle_m_s2: e.g_mle_m_s2,
+            ci68_covers: e.ci68_m_s2.0 < g0 && g0 < e.ci68_m_s2.1,
+            truncated: e.truncated,
+        })
+    }
+}
+
+/// Which draws a shard runs: `index`/`count`, 1-based index.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Shard {
+    pub index: u64,
+    pub count: u64,
+}
+
+impl Shard {
+    pub const WHOLE: Shard = Shard { index: 1, count: 1 };
+
+    pub fn takes(&self, draw: u64) -> bool {
+        draw % self.count == self.index - 1
+    }
+}
+
+impl std::str::FromStr for Shard {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Shard, String> {
+        let (k, n) = s
+            .split_once('/')
+            .ok_or_else(|| format!("`{s}`: expected K/N, e.g. 3/10"))?;
+        let index: u64 = k
+            .trim()
+            .parse()
+            .map_err(|_| format!("`{s}`: K must be a whole number"))?;
+        let count: u64 = n
+            .trim()
+            .parse()
+            .map_err(|_| format!("`{s}`: N must be a whole number"))?;
+        if count == 0 || index == 0 || index > count {
+            return Err(format!("`{s}`: expected 1 <= K <= N"));
+        }
+        Ok(Shard { index, count })
+    }
+}
+
+/// Summary of the draws of one N.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Row {
+    pub atoms: u64,
+    pub draws: u64,
+    /// Draws whose likelihood vanished on the whole grid (not in the statistics).
+    pub failed_draws: u64,
+    /// Draws whose likelihood the grid cut (their ǧ is biased towards the grid's centre).
+    pub truncated_draws: u64,
+    pub mean_chamber_events: f64,
+    pub g_mean_m_s2: f64,
+    /// Standard deviation of ǧ over the draws.
+    pub g_std_m_s2: f64,
+    /// Its standard error (normal approximation, √(1/2(D − 1)) relative).
+    pub g_std_se_m_s2: f64,
+    /// σ / g × √N.
+    pub rel_std_sqrt_n: f64,
+    /// Mean ǧ − g and its relative value.
+    pub bias_m_s2: f64,
+    pub rel_bias: f64,
+    /// Standard error of the mean ǧ.
+    pub bias_se_m_s2: f64,
+    /// E[(ǧ − μ)⁴] / σ⁴ (3 for a Gaussian, 6 for a Laplace distribution).
+    pub kurtosis: f64,
+    /// Central 95 % range of ǧ.
+    pub range95_m_s2: [f64; 2],
+    /// Fraction of draws whose 68 % interval covers g.
+    pub ci68_coverage: f64,
+    /// The Cramér–Rao relative spread times √N (the same for every N).
+    pub crb_rel_sigma_sqrt_n: f64,
+    /// The min-max model's relative spread times √N: 1/(√2 f_mm g √N).
+    pub minmax_rel_sigma_sqrt_n: f64,
+}
+
+/// Per-N summaries of a set of draws (any order; sorted here so the result does not depend on
+/// how the draws were produced).
+pub fn summarise(
+    draws: &[DrawResult],
+    failed: &[(u64, u64)],
+    g0: f64,
+    crb_rel_sigma_sqrt_n: f64,
+    minmax_rel_sigma_times_n: f64,
+) -> Vec<Row> {
+    let mut sorted = draws.to_vec();
+    sorted.sort_by_key(|d| (d.atoms, d.draw));
+    let mut sizes: Vec<u64> = sorted
+        .iter()
+        .map(|d| d.atoms)
+        .chain(failed.iter().map(|f| f.0))
+        .collect();
+    sizes.sort_unstable();
+    sizes.dedup();
+    sizes
+        .into_iter()
+        .map(|n| {
+            let these: Vec<&DrawResult> = sorted.iter().filter(|d| d.atoms == n).collect();
+            let k = these.len() as f64;
+            let g: Vec<f64> = these.iter().map(|d| d.g_mean_m_s2).collect();
+            let mean = g.iter().sum::<f64>() / k;
+            let var = g.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (k - 1.0);
+            let sd = var.sqrt();
+            let m4 = g.iter().map(|x| (x - mean).powi(4)).sum::<f64>() / k;
+            let m2 = g.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / k;
+            let mut s = g.clone();
+            s.sort_by(f64::total_cmp);
+            let q = |p: f64| {
+                let x = p * (s.len() - 1) as f64;
+                let i = x.floor() as usize;
+                let f = x - i as f64;
+                if i + 1 < s.len() {
+                    s[i] * (1.0 - f) + s[i + 1] * f
+                } else {
+                    s[i]
+                }
+            };
+            Row {
+                atoms: n,
+                draws: these.len() as u64,
+                failed_draws: failed.iter().filter(|f| f.0 == n).count() as u64,
+                truncated_draws: these.iter().filter(|d| d.truncated).count() as u64,
+                mean_chamber_events: these.iter().map(|d| d.n_used as f64).sum::<f64>() / k,
+                g_mean_m_s2: mean,
+                g_std_m_s2: sd,
+                g_std_se_m_s2: sd / (2.0 * (k - 1.0)).sqrt(),
+                rel_std_sqrt_n: sd / g0.abs() * (n as f64).sqrt(),
+                bias_m_s2: mean - g0,
+                rel_bias: (mean - g0) / g0.abs(),
+                bias_se_m_s2: sd / k.sqrt(),
+                kurtosis: m4 / (m2 * m2),
+                range95_m_s2: [q(0.025), q(0.975)],
+                ci68_coverage: these.iter().filter(|d| d.ci68_covers).count() as f64 / k,
+                crb_rel_sigma_sqrt_n,
+                minmax_rel_sigma_sqrt_n: minmax_rel_sigma_times_n / (n as f64).sqrt(),
+            }
+        })
+        .collect()
+}
+
+/// A partial (or whole) study as written to disk, to merge shards.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Partial {
+    pub seed: u64,
+    pub atoms: Vec<u64>,
+    pub draws: u64,
+    pub shard: Shard,
+    pub mode: String,
+    pub g_m_s2: f64,
+    pub crb_rel_sigma_sqrt_n: f64,
+    pub minmax_rel_sigma_times_n: f64,
+    /// The validated configuration (TOML), so that only shards of one study merge.
+    pub config_toml: String,
+    pub results: Vec<DrawResult>,
+    /// (atoms, draw) of draws whose likelihood vanished.
+    pub failed: Vec<(u64, u64)>,
+    /// Whether the run was interrupted (some draws missing).
+    pub interrupted: bool,
+}
+
+/// Why partial results do not merge.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum MergeError {
+    #[error("no partial results given")]
+    Empty,
+    #[error("part {index} is of another study ({what} differs)")]
+    Mismatch { index: usize, what: &'static str },
+    #[error("shard {shard} of {count} appears twice")]
+    Duplicate { shard: u64, count: u64 },
+    #[error("shards missing: {missing:?} of {count}")]
+    Missing { missing: Vec<u64>, count: u64 },
+}
+
+/// Merge the shards of one study into the whole (exactly the unsharded result).
+pub fn merge(parts: &[Partial]) -> Result<Partial, MergeError> {
+    let first = parts.first().ok_or(MergeError::Empty)?;
+    let count = first.shard.count;
+    let mut seen = vec![false; count as usize];
+    for (i, p) in parts.iter().enumerate() {
+        let what = if p.seed != first.seed {
+            Some("seed")
+        } else if p.atoms != first.atoms {
+            Some("atoms")
+        } else if p.draws != first.draws {
+            Some("draws")
+        } else if p.mode != first.mode {
+            Some("mode")
+        } else if p.config_toml != first.config_toml {
+            Some("configuration")
+        } else if p.shard.count != count {
+            Some("shard count")
+        } else {
+            None
+        };
+        if let Some(what) = what {
+            return Err(MergeError::Mismatch { index: i + 1, what });
+        }
+        let k = (p.shard.index - 1) as usize;
+        if seen[k] {
+            return Err(MergeError::Duplicate {
+                shard: p.shard.index,
+                count,
+            });
+        }
+        seen[k] = true;
+    }
+    let missing: Vec<u64> = seen
+        .iter()
+        .enumerate()
+        .filter(|(_, s)| !**s)
+        .map(|(i, _)| i as u64 + 1)
+        .collect();
+    if !missing.is_empty() {
+        return Err(MergeError::Missing { missing, count });
+    }
+    let mut results: Vec<DrawResult> = parts.iter().flat_map(|p| p.results.iter().copied()).collect();
+    results.sort_by_key(|d| (d.atoms, d.draw));
+    let mut failed: Vec<(u64, u64)> = parts.iter().flat_map(|p| p.failed.iter().copied()).collect();
+    failed.sort_unstable();
+    Ok(Partial {
+        shard: Shard::WHOLE,
+        results,
+        failed,
+        interrupted: parts.iter().any(|p| p.interrupted),
+        ..first.clone()
+    })
+}

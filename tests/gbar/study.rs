@@ -1,0 +1,146 @@
+//! `gbar study`: reproducibility, sharding and merging, the JSON keys, bad input.
+
+use std::process::Command;
+
+use crate::preset_path;
+
+fn gbar() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_gbar"))
+}
+
+fn dispersion(extra: &[&str]) -> std::process::Output {
+    let o = gbar()
+        .args(extra)
+        .args(["study", "dispersion", "--config"])
+        .arg(preset_path("paper-walls.toml"))
+        .args([
+            "--atoms",
+            "50,300",
+            "--draws",
+            "12",
+            "--seed",
+            "5",
+            "--mode",
+            "fast",
+            "--fisher-atoms",
+            "50000",
+            "--json",
+        ])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    o
+}
+
+#[test]
+fn a_study_is_reproducible_whatever_the_thread_count() {
+    let one = dispersion(&["--threads", "1"]).stdout;
+    let two = dispersion(&["--threads", "2"]).stdout;
+    assert_eq!(String::from_utf8_lossy(&one), String::from_utf8_lossy(&two));
+    let v: serde_json::Value = serde_json::from_slice(&one).unwrap();
+    let rows = v["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 2);
+    for key in [
+        "atoms",
+        "draws",
+        "g_mean_m_s2",
+        "g_std_m_s2",
+        "rel_std_sqrt_n",
+        "bias_m_s2",
+        "kurtosis",
+        "range95_m_s2",
+        "crb_rel_sigma_sqrt_n",
+        "minmax_rel_sigma_sqrt_n",
+        "ci68_coverage",
+    ] {
+        assert!(rows[0].get(key).is_some(), "row lacks {key}: {}", rows[0]);
+    }
+    assert_eq!(rows[1]["atoms"], 300);
+    assert_eq!(rows[1]["draws"], 12);
+    // σ√N/g at N = 300 is of the order of the seed's (0.1 to 0.5).
+    let r = rows[1]["rel_std_sqrt_n"].as_f64().unwrap();
+    assert!(r > 0.05 && r < 0.6, "{r}");
+}
+
+#[test]
+fn shards_merge_into_exactly_the_whole_study() {
+    let whole: serde_json::Value = serde_json::from_slice(&dispersion(&[]).stdout).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    for k in 1..=3 {
+        let o = gbar()
+            .args(["study", "dispersion", "--config"])
+            .arg(preset_path("paper-walls.toml"))
+            .args([
+                "--atoms",
+                "50,300",
+                "--draws",
+                "12",
+                "--seed",
+                "5",
+                "--mode",
+                "fast",
+                "--fisher-atoms",
+                "50000",
+            ])
+            .args(["--shard", &format!("{k}/3"), "--out"])
+            .arg(dir.path())
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    let parts: Vec<_> = (1..=3)
+        .map(|k| dir.path().join(format!("partial-{k}-of-3.json")))
+        .collect();
+    let merged_dir = dir.path().join("merged");
+    let o = gbar()
+        .args(["study", "merge"])
+        .args(&parts)
+        .arg("--json")
+        .arg("--out")
+        .arg(&merged_dir)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let merged: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(merged, whole, "merged shards differ from the whole study");
+    assert!(merged_dir.join("dispersion.csv").exists() && merged_dir.join("dispersion.json").exists());
+
+    // A missing shard is refused with a clear message.
+    let o = gbar().args(["study", "merge"]).args(&parts[..2]).output().unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("shards missing: [3] of 3"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
+#[test]
+fn a_study_with_a_bad_configuration_or_arguments_fails_clearly() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("bad.toml");
+    std::fs::write(
+        &cfg,
+        std::fs::read_to_string(preset_path("paper-walls.toml"))
+            .unwrap()
+            .replace("tau_s = 200e-6", "tau_s = -1"),
+    )
+    .unwrap();
+    let o = gbar()
+        .args(["study", "dispersion", "--config"])
+        .arg(&cfg)
+        .args(["--atoms", "10", "--draws", "3", "--seed", "1"])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("bad.toml") && e.contains("source.tau_s"), "{e}");
+    let o = gbar()
+        .args(["study", "dispersion", "--config"])
+        .arg(preset_path("paper-walls.toml"))
+        .args(["--atoms", "10", "--draws", "3", "--seed", "1", "--shard", "4/3"])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("1 <= K <= N"));
+}
