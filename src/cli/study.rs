@@ -23,6 +23,10 @@ use super::{Failure, bad_input, load_config};
 pub enum Command {
     /// The spread of ǧ against the number of atoms N (seed, Section IV).
     Dispersion(DispersionArgs),
+    /// σ√N against the photodetachment time scale τ for several N (seed, last figure of IV).
+    Tau(TauArgs),
+    /// The same draws with and without quantum reflection (seed, Section V).
+    Qr(QrArgs),
     /// Combine the partial results of shards into the result of the whole study.
     Merge(MergeArgs),
 }
@@ -32,21 +36,8 @@ pub struct DispersionArgs {
     /// Experiment configuration (TOML).
     #[arg(long)]
     config: PathBuf,
-    /// Numbers of atoms per draw, comma-separated (e.g. 100,1000,10000).
-    #[arg(long, value_delimiter = ',', required = true)]
-    atoms: Vec<u64>,
-    /// Independent draws per N.
-    #[arg(long)]
-    draws: u64,
-    /// Seed of the study (each draw's seed derives from it, N and the draw index).
-    #[arg(long)]
-    seed: u64,
-    /// Evaluation of the current (default: the configuration's estimator.mode).
-    #[arg(long)]
-    mode: Option<CurrentMode>,
-    /// Atoms for the Fisher information behind the Cramér–Rao and min-max columns.
-    #[arg(long, default_value_t = 1_000_000)]
-    fisher_atoms: u64,
+    #[command(flatten)]
+    common: Common,
     /// Run only the K-th of N slices of the draws (1-based), for batch clusters.
     #[arg(long)]
     shard: Option<Shard>,
@@ -55,6 +46,40 @@ pub struct DispersionArgs {
     json: bool,
     /// Directory for the results: partial-K-of-N.json (the draws), and for a whole study
     /// dispersion.json and dispersion.csv.
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct TauArgs {
+    /// Experiment configuration (TOML); its source.tau_s is replaced by each --taus value.
+    #[arg(long)]
+    config: PathBuf,
+    #[command(flatten)]
+    common: Common,
+    /// Photodetachment time scales τ, s, comma-separated.
+    #[arg(long, value_delimiter = ',', required = true)]
+    taus: Vec<f64>,
+    #[arg(long)]
+    json: bool,
+    /// Directory for tau.json.
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct QrArgs {
+    /// Experiment configuration (TOML); run with quantum reflection off and on.
+    #[arg(long)]
+    config: PathBuf,
+    #[command(flatten)]
+    common: Common,
+    /// Atoms simulated for the fractions per surface.
+    #[arg(long, default_value_t = 1_000_000)]
+    fraction_atoms: u64,
+    #[arg(long)]
+    json: bool,
+    /// Directory for qr.json.
     #[arg(long)]
     out: Option<PathBuf>,
 }
@@ -75,43 +100,70 @@ pub struct MergeArgs {
 pub fn run(c: Command) -> Result<(), Failure> {
     match c {
         Command::Dispersion(a) => dispersion(a),
+        Command::Tau(a) => tau(a),
+        Command::Qr(a) => qr(a),
         Command::Merge(a) => merge_parts(a),
     }
 }
 
 fn dispersion(a: DispersionArgs) -> Result<(), Failure> {
     let config = load_config(&a.config)?;
-    if a.atoms.contains(&0) || a.draws < 2 {
+    let partial = run_dispersion(&config, &a.common, a.shard.unwrap_or(Shard::WHOLE))?;
+    finish(&partial, a.out.as_deref(), a.json)
+}
+
+/// The flags shared by the studies.
+#[derive(Debug, Clone, clap::Args)]
+pub struct Common {
+    /// Numbers of atoms per draw, comma-separated (e.g. 100,1000,10000).
+    #[arg(long, value_delimiter = ',', required = true)]
+    atoms: Vec<u64>,
+    /// Independent draws per N.
+    #[arg(long)]
+    draws: u64,
+    /// Seed of the study (each draw's seed derives from it, N and the draw index).
+    #[arg(long)]
+    seed: u64,
+    /// Evaluation of the current (default: the configuration's estimator.mode).
+    #[arg(long)]
+    mode: Option<CurrentMode>,
+    /// Atoms for the Fisher information behind the Cramér–Rao and min-max columns.
+    #[arg(long, default_value_t = 1_000_000)]
+    fisher_atoms: u64,
+}
+
+/// Run the draws of one configuration (the shard's share), with progress and Ctrl-C handling.
+fn run_dispersion(config: &gbar::config::Config, c: &Common, shard: Shard) -> Result<Partial, Failure> {
+    if c.atoms.contains(&0) || c.draws < 2 {
         return Err(bad_input(anyhow::anyhow!(
             "--atoms must all be > 0 and --draws at least 2"
         )));
     }
-    let mode = a.mode.unwrap_or(config.estimator().mode());
-    let shard = a.shard.unwrap_or(Shard::WHOLE);
+    let mode = c.mode.unwrap_or(config.estimator().mode());
     let study = Study {
-        simulator: Simulator::from_config(&config),
-        current: CurrentModel::from_config_with_mode(&config, mode),
-        grid: Grid::from_config(&config),
+        simulator: Simulator::from_config(config),
+        current: CurrentModel::from_config_with_mode(config, mode),
+        grid: Grid::from_config(config),
         adaptive: config.estimator().adaptive(),
-        seed: a.seed,
+        seed: c.seed,
     };
-    let report = fisher(&study.simulator.model, mode, a.fisher_atoms, a.seed);
+    let report = fisher(&study.simulator.model, mode, c.fisher_atoms, c.seed);
     eprintln!(
-        "gbar study dispersion: seed {}, N = {:?}, {} draws each, mode {mode}, shard {}/{}; Cramér–Rao σ/g √N = {:.5}",
-        a.seed, a.atoms, a.draws, shard.index, shard.count, report.crb_rel_sigma_sqrt_n
+        "gbar study: seed {}, N = {:?}, {} draws each, mode {mode}, τ = {} s, shard {}/{}; Cramér–Rao σ/g √N = {:.5}",
+        c.seed,
+        c.atoms,
+        c.draws,
+        config.source().tau_s(),
+        shard.index,
+        shard.count,
+        report.crb_rel_sigma_sqrt_n
     );
-
-    let jobs: Vec<(u64, u64)> = a
+    let jobs: Vec<(u64, u64)> = c
         .atoms
         .iter()
-        .flat_map(|&n| (0..a.draws).filter(|&d| shard.takes(d)).map(move |d| (n, d)))
+        .flat_map(|&n| (0..c.draws).filter(|&d| shard.takes(d)).map(move |d| (n, d)))
         .collect();
-    let stop = Arc::new(AtomicBool::new(false));
-    {
-        let stop = stop.clone();
-        // Ctrl-C keeps what is complete: no new draw starts, the finished ones are written.
-        let _ = ctrlc::set_handler(move || stop.store(true, Ordering::SeqCst));
-    }
+    let stop = interrupt_flag();
     let progress = std::io::stderr().is_terminal().then(|| {
         let pb = ProgressBar::new(jobs.len() as u64);
         pb.set_style(
@@ -153,10 +205,10 @@ fn dispersion(a: DispersionArgs) -> Result<(), Failure> {
             jobs.len()
         );
     }
-    let partial = Partial {
-        seed: a.seed,
-        atoms: a.atoms.clone(),
-        draws: a.draws,
+    Ok(Partial {
+        seed: c.seed,
+        atoms: c.atoms.clone(),
+        draws: c.draws,
         shard,
         mode: mode.to_string(),
         g_m_s2: study.simulator.model.g_m_s2,
@@ -166,8 +218,143 @@ fn dispersion(a: DispersionArgs) -> Result<(), Failure> {
         results,
         failed,
         interrupted,
-    };
-    finish(&partial, a.out.as_deref(), a.json)
+    })
+}
+
+/// Set once by Ctrl-C (SIGINT): no new draw starts, the finished ones are kept.
+fn interrupt_flag() -> Arc<AtomicBool> {
+    static FLAG: std::sync::OnceLock<Arc<AtomicBool>> = std::sync::OnceLock::new();
+    FLAG.get_or_init(|| {
+        let flag = Arc::new(AtomicBool::new(false));
+        let f = flag.clone();
+        let _ = ctrlc::set_handler(move || f.store(true, Ordering::SeqCst));
+        flag
+    })
+    .clone()
+}
+
+fn tau(a: TauArgs) -> Result<(), Failure> {
+    let config = load_config(&a.config)?;
+    if a.taus.iter().any(|t| !(t.is_finite() && *t > 0.0)) {
+        return Err(bad_input(anyhow::anyhow!(
+            "--taus must all be finite and > 0 (seconds)"
+        )));
+    }
+    let mut rows = Vec::new();
+    for &t in &a.taus {
+        let mut raw = config.raw().clone();
+        raw.source.tau_s = t;
+        let cfg = gbar::config::Config::from_raw(raw, gbar::config::Origin::Inline).map_err(|e| bad_input(e.into()))?;
+        let p = run_dispersion(&cfg, &a.common, Shard::WHOLE)?;
+        let mode = a.common.mode.unwrap_or(cfg.estimator().mode());
+        let edge = fisher(
+            &gbar::simulate::Model::from_config(&cfg),
+            mode,
+            a.common.fisher_atoms,
+            a.common.seed,
+        );
+        for r in summarise(
+            &p.results,
+            &p.failed,
+            p.g_m_s2,
+            p.crb_rel_sigma_sqrt_n,
+            p.minmax_rel_sigma_times_n,
+        ) {
+            let mut v = serde_json::to_value(r)?;
+            v["tau_s"] = json!(t);
+            // The seed's dotted line: the Cramér–Rao bound from the edge term alone.
+            v["crb_edge_term_rel_sigma_sqrt_n"] = json!(1.0 / (p.g_m_s2.abs() * edge.edge_term.sqrt()));
+            rows.push(v);
+        }
+    }
+    let out = json!({ "study": "tau", "seed": a.common.seed, "draws": a.common.draws, "atoms": a.common.atoms, "taus_s": a.taus, "rows": rows });
+    print_and_save(&out, a.out.as_deref(), "tau.json", a.json, |v| {
+        let mut s = String::from("  τ (s)      N  σ/g·√N   CRB     CRB(I2)  kurtosis\n");
+        for r in v["rows"].as_array().into_iter().flatten() {
+            s += &format!(
+                "{:>8.1e} {:>6}  {:.4}  {:.4}  {:.4}  {:>6.2}\n",
+                r["tau_s"].as_f64().unwrap_or(f64::NAN),
+                r["atoms"],
+                r["rel_std_sqrt_n"].as_f64().unwrap_or(f64::NAN),
+                r["crb_rel_sigma_sqrt_n"].as_f64().unwrap_or(f64::NAN),
+                r["crb_edge_term_rel_sigma_sqrt_n"].as_f64().unwrap_or(f64::NAN),
+                r["kurtosis"].as_f64().unwrap_or(f64::NAN)
+            );
+        }
+        s
+    })
+}
+
+fn qr(a: QrArgs) -> Result<(), Failure> {
+    let config = load_config(&a.config)?;
+    let mut variants = Vec::new();
+    for on in [false, true] {
+        let mut raw = config.raw().clone();
+        raw.physics.quantum_reflection = on;
+        raw.estimator.disk_count_term = false;
+        let cfg = gbar::config::Config::from_raw(raw, gbar::config::Origin::Inline).map_err(|e| bad_input(e.into()))?;
+        // The same seeds: the same atoms (initial velocities and t0), reflected or not.
+        let (_, s) = Simulator::from_config(&cfg).simulate(a.common.seed, a.fraction_atoms);
+        let p = run_dispersion(&cfg, &a.common, Shard::WHOLE)?;
+        let rows = summarise(
+            &p.results,
+            &p.failed,
+            p.g_m_s2,
+            p.crb_rel_sigma_sqrt_n,
+            p.minmax_rel_sigma_times_n,
+        );
+        variants.push(json!({
+            "quantum_reflection": on,
+            "chamber_fraction": s.chamber_fraction(),
+            "chamber_reflected_fraction": s.chamber_reflected_fraction(),
+            "fraction_atoms": a.fraction_atoms,
+            "rows": rows,
+        }));
+    }
+    let out = json!({ "study": "qr", "seed": a.common.seed, "draws": a.common.draws, "atoms": a.common.atoms,
+        "without_qr": variants[0], "with_qr": variants[1] });
+    print_and_save(&out, a.out.as_deref(), "qr.json", a.json, |v| {
+        let mut s = String::new();
+        for key in ["without_qr", "with_qr"] {
+            let x = &v[key];
+            s += &format!(
+                "{key}: chamber {:.4}, reflected first {:.4}\n",
+                x["chamber_fraction"].as_f64().unwrap_or(f64::NAN),
+                x["chamber_reflected_fraction"].as_f64().unwrap_or(f64::NAN)
+            );
+            for r in x["rows"].as_array().into_iter().flatten() {
+                s += &format!(
+                    "  N {:>6}: bias/g {:+.2e}, σ/g {:.4} %, 95 % range [{:.4}, {:.4}]\n",
+                    r["atoms"],
+                    r["rel_bias"].as_f64().unwrap_or(f64::NAN),
+                    100.0 * r["g_std_m_s2"].as_f64().unwrap_or(f64::NAN)
+                        / v["with_qr"]["rows"][0]["g_mean_m_s2"].as_f64().unwrap_or(f64::NAN),
+                    r["range95_m_s2"][0].as_f64().unwrap_or(f64::NAN),
+                    r["range95_m_s2"][1].as_f64().unwrap_or(f64::NAN)
+                );
+            }
+        }
+        s
+    })
+}
+
+fn print_and_save(
+    v: &serde_json::Value,
+    out: Option<&Path>,
+    name: &str,
+    as_json: bool,
+    text: impl Fn(&serde_json::Value) -> String,
+) -> Result<(), Failure> {
+    if let Some(dir) = out {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        std::fs::write(dir.join(name), serde_json::to_string_pretty(v)?)?;
+    }
+    if as_json {
+        println!("{v}");
+    } else {
+        print!("{}", text(v));
+    }
+    Ok(())
 }
 
 fn merge_parts(a: MergeArgs) -> Result<(), Failure> {

@@ -144,3 +144,66 @@ fn a_study_with_a_bad_configuration_or_arguments_fails_clearly() {
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("1 <= K <= N"));
 }
+
+#[test]
+fn tau_and_qr_studies_report_their_rows() {
+    let o = gbar()
+        .args(["study", "tau", "--config"])
+        .arg(preset_path("paper-walls.toml"))
+        .args([
+            "--atoms",
+            "200",
+            "--draws",
+            "6",
+            "--seed",
+            "1",
+            "--mode",
+            "fast",
+            "--fisher-atoms",
+            "20000",
+            "--taus",
+            "1e-4,1e-3",
+            "--json",
+        ])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let rows = v["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 2);
+    assert_eq!(rows[1]["tau_s"], 1e-3);
+    // The Cramér–Rao spread grows with τ (the edge information scales as 1/τ).
+    assert!(
+        rows[1]["crb_rel_sigma_sqrt_n"].as_f64().unwrap() > 1.5 * rows[0]["crb_rel_sigma_sqrt_n"].as_f64().unwrap()
+    );
+
+    let o = gbar()
+        .args(["study", "qr", "--config"])
+        .arg(preset_path("paper-chamber-qr.toml"))
+        .args([
+            "--atoms",
+            "200",
+            "--draws",
+            "4",
+            "--seed",
+            "1",
+            "--mode",
+            "fast",
+            "--fisher-atoms",
+            "20000",
+            "--fraction-atoms",
+            "200000",
+            "--json",
+        ])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let with = v["with_qr"]["chamber_fraction"].as_f64().unwrap();
+    let without = v["without_qr"]["chamber_fraction"].as_f64().unwrap();
+    // Seed, Section V: about 66 % with quantum reflection; reflections bring atoms back from the
+    // disks, so more reach the chamber than without (59 %).
+    assert!((with - 0.66).abs() < 0.01 && with > without + 0.03, "{with} {without}");
+    assert_eq!(v["without_qr"]["chamber_reflected_fraction"], 0.0);
+    assert_eq!(v["with_qr"]["rows"][0]["draws"], 4);
+}
