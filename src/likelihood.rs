@@ -70,6 +70,22 @@ fn next_panel_edge(y: f64) -> f64 {
     }
 }
 
+/// Λ_τ(T) = Σ_intervals θ_τ(T − t_lo) − θ_τ(T − t_hi): the allowed windows smoothed by the
+/// spread of t0 (the seed's eq. J_tau_app).
+#[inline]
+fn smoothed_steps(intervals: &[(f64, f64)], t_det: f64, tau: f64) -> f64 {
+    intervals
+        .iter()
+        .map(|&(a, b)| logistic_cdf(t_det - a, tau) - logistic_cdf(t_det - b, tau))
+        .sum()
+}
+
+/// Whether T lies inside one of the allowed intervals (τ = 0).
+#[inline]
+fn inside(intervals: &[(f64, f64)], t_det: f64) -> bool {
+    intervals.iter().any(|&(a, b)| t_det > a && t_det < b)
+}
+
 /// Times sampled across the convolution window to find the steps of the reflected terms.
 pub const REFLECTED_SAMPLES: usize = 11;
 
@@ -277,7 +293,7 @@ impl CurrentModel {
         let tau = self.model.photodetachment.tau_s;
         let t_det = ev.t_s;
         let direct = if tau == 0.0 {
-            if scratch.iter().any(|&(a, b)| t_det > a && t_det < b) {
+            if inside(scratch, t_det) {
                 self.j0(ev, t_det, g)
             } else {
                 0.0
@@ -285,10 +301,7 @@ impl CurrentModel {
         } else {
             match self.mode {
                 CurrentMode::Fast => {
-                    let lambda: f64 = scratch
-                        .iter()
-                        .map(|&(a, b)| logistic_cdf(t_det - a, tau) - logistic_cdf(t_det - b, tau))
-                        .sum();
+                    let lambda: f64 = smoothed_steps(scratch, t_det, tau);
                     if lambda > 0.0 {
                         self.j0(ev, t_det, g) * lambda
                     } else {
@@ -356,10 +369,7 @@ impl CurrentModel {
                 CurrentMode::Fast => {
                     // J_τ = j0(T) Λ: Λ from the logistic steps (also their far tails, as in
                     // `current`).
-                    let lambda: f64 = scratch
-                        .iter()
-                        .map(|&(a, b)| logistic_cdf(t_det - a, tau) - logistic_cdf(t_det - b, tau))
-                        .sum();
+                    let lambda: f64 = smoothed_steps(scratch, t_det, tau);
                     if lambda > 0.0 { o.exp() * lambda } else { 0.0 }
                 }
             };
@@ -378,7 +388,7 @@ impl CurrentModel {
         let pd = crate::physics::photodetachment::Photodetachment { tau_s: tau };
         let dt_dg = |t: f64| if t.is_finite() && t > 0.0 { -t / (2.0 * g) } else { 0.0 };
         let d = if tau == 0.0 {
-            if scratch.iter().any(|&(a, b)| t_det > a && t_det < b) {
+            if inside(scratch, t_det) {
                 self.dj0_dg(ev, t_det, g)
             } else {
                 0.0
@@ -409,10 +419,7 @@ impl CurrentModel {
             }
             d + match self.mode {
                 CurrentMode::Fast => {
-                    let lambda: f64 = scratch
-                        .iter()
-                        .map(|&(a, b)| logistic_cdf(t_det - a, tau) - logistic_cdf(t_det - b, tau))
-                        .sum();
+                    let lambda: f64 = smoothed_steps(scratch, t_det, tau);
                     self.dj0_dg(ev, t_det, g) * lambda
                 }
                 CurrentMode::Exact => self.convolve(scratch, t_det, |t| self.dj0_dg(ev, t, g)),

@@ -41,8 +41,9 @@ pub struct ReflectedPath {
     pub inverse_jacobian: f64,
 }
 
-/// Follow v0 from the source: it must meet `bounce_surface` first (near `t_bounce` when given),
-/// then, reflected, meet `target` at R at time t.
+/// Follow v0 from the source: it must meet `bounce_surface` first, then, reflected, meet
+/// `target` at R at time t. Returns the path, its inverse Jacobian given by `jacobian(t_bounce)`.
+#[allow(clippy::too_many_arguments)]
 fn follow(
     model: &Model,
     v0: Vec3,
@@ -51,13 +52,13 @@ fn follow(
     r: &Vec3,
     t: f64,
     g: f64,
-) -> Option<(Face, f64, f64, Vec3)> {
+    jacobian: impl Fn(f64) -> f64,
+) -> Option<ReflectedPath> {
     let geo = &model.geometry;
     let first = geo.first_hit(&Vec3::zeros(), &v0, g, None)?;
     if first.face.surface() != bounce_surface || first.dt_s >= t {
         return None;
     }
-    let v_perp = first.velocity.dot(&first.normal);
     let v1 = specular(&first.velocity, &first.normal);
     let second = geo.first_hit(&first.position, &v1, g, Some(first.face))?;
     let tol = 1e-9 * t.max(1e-3);
@@ -67,7 +68,14 @@ fn follow(
     if (second.position - r).norm() > 1e-7 {
         return None;
     }
-    Some((first.face, first.dt_s, v_perp, second.velocity))
+    Some(ReflectedPath {
+        v0,
+        bounce: first.face,
+        t_bounce_s: first.dt_s,
+        v_perp_bounce_m_s: first.velocity.dot(&first.normal),
+        v_arrival: second.velocity,
+        inverse_jacobian: 1.0 / jacobian(first.dt_s),
+    })
 }
 
 /// At most this many single-reflection paths exist to one point (3 roots on each of 4 planes,
@@ -163,16 +171,9 @@ pub fn reflected_paths(model: &Model, surface: Surface, r: &Vec3, t: f64, g: f64
             if w == 0.0 {
                 continue;
             }
-            if let Some((face, t_b, v_perp, v_arr)) = follow(model, v0, plane, surface, r, t, g) {
-                let jac = t * t * (t + 2.0 * g * t_b * (t - t_b) / w).abs();
-                out.push(ReflectedPath {
-                    v0,
-                    bounce: face,
-                    t_bounce_s: t_b,
-                    v_perp_bounce_m_s: v_perp,
-                    v_arrival: v_arr,
-                    inverse_jacobian: 1.0 / jac,
-                });
+            let jacobian = |t_b: f64| t * t * (t + 2.0 * g * t_b * (t - t_b) / w).abs();
+            if let Some(path) = follow(model, v0, plane, surface, r, t, g, jacobian) {
+                out.push(path);
             }
         }
     }
@@ -193,16 +194,8 @@ pub fn reflected_paths(model: &Model, surface: Surface, r: &Vec3, t: f64, g: f64
             }
             let u = path_length / t;
             let v0 = Vec3::new(sign * dir.x * u, sign * dir.y * u, vz0);
-            if let Some((face, t_b, v_perp, v_arr)) = follow(model, v0, Surface::Wall, surface, r, t, g) {
-                let jac = t * t * rho / u;
-                out.push(ReflectedPath {
-                    v0,
-                    bounce: face,
-                    t_bounce_s: t_b,
-                    v_perp_bounce_m_s: v_perp,
-                    v_arrival: v_arr,
-                    inverse_jacobian: 1.0 / jac,
-                });
+            if let Some(path) = follow(model, v0, Surface::Wall, surface, r, t, g, |_| t * t * rho / u) {
+                out.push(path);
             }
         }
     }
