@@ -2,6 +2,8 @@
 //! configuration (exit code 2 and nothing written when it is refused), then calls the library.
 
 mod estimate;
+mod figures;
+mod paper;
 mod fisher;
 mod simulate;
 mod study;

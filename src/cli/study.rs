@@ -29,6 +29,8 @@ pub enum Command {
     Qr(QrArgs),
     /// Combine the partial results of shards into the result of the whole study.
     Merge(MergeArgs),
+    /// Every figure of the seed paper and REPORT.md.
+    Paper(super::paper::Args),
 }
 
 #[derive(Debug, clap::Args)]
@@ -103,6 +105,7 @@ pub fn run(c: Command) -> Result<(), Failure> {
         Command::Tau(a) => tau(a),
         Command::Qr(a) => qr(a),
         Command::Merge(a) => merge_parts(a),
+        Command::Paper(a) => super::paper::run(a),
     }
 }
 
