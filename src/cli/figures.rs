@@ -24,7 +24,11 @@ pub struct Series {
 
 impl Series {
     pub fn new(name: impl Into<String>, points: Vec<(f64, f64)>, style: Style) -> Series {
-        Series { name: name.into(), points, style }
+        Series {
+            name: name.into(),
+            points,
+            style,
+        }
     }
 }
 
@@ -48,8 +52,14 @@ fn register_font() {
     });
 }
 
-const COLORS: [RGBColor; 6] =
-    [RGBColor(0, 0, 0), RGBColor(200, 30, 30), RGBColor(230, 130, 0), RGBColor(30, 90, 200), RGBColor(20, 150, 60), RGBColor(140, 40, 160)];
+const COLORS: [RGBColor; 6] = [
+    RGBColor(0, 0, 0),
+    RGBColor(200, 30, 30),
+    RGBColor(230, 130, 0),
+    RGBColor(30, 90, 200),
+    RGBColor(20, 150, 60),
+    RGBColor(140, 40, 160),
+];
 
 fn range(values: impl Iterator<Item = f64>, log: bool) -> (f64, f64) {
     let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
@@ -76,7 +86,10 @@ where
     let (x0, x1) = range(f.series.iter().flat_map(|s| s.points.iter().map(|p| p.0)), f.x_log);
     let (y0, y1) = range(f.series.iter().flat_map(|s| s.points.iter().map(|p| p.1)), f.y_log);
     let mut b = ChartBuilder::on(&root);
-    b.caption(&f.caption, ("sans-serif", 15)).margin(12).x_label_area_size(45).y_label_area_size(70);
+    b.caption(&f.caption, ("sans-serif", 15))
+        .margin(12)
+        .x_label_area_size(45)
+        .y_label_area_size(70);
     macro_rules! body {
         ($chart:expr) => {{
             let mut chart = $chart;
@@ -95,7 +108,9 @@ where
                     .points
                     .iter()
                     .copied()
-                    .filter(|p| p.0.is_finite() && p.1.is_finite() && (!f.x_log || p.0 > 0.0) && (!f.y_log || p.1 > 0.0))
+                    .filter(|p| {
+                        p.0.is_finite() && p.1.is_finite() && (!f.x_log || p.0 > 0.0) && (!f.y_log || p.1 > 0.0)
+                    })
                     .collect();
                 let anno = match s.style {
                     Style::Line => chart.draw_series(LineSeries::new(pts, c.stroke_width(2))),
@@ -103,7 +118,8 @@ where
                     Style::Points => chart.draw_series(pts.into_iter().map(|p| Circle::new(p, 3, c.filled()))),
                 }
                 .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-                anno.label(s.name.clone()).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2)));
+                anno.label(s.name.clone())
+                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2)));
             }
             chart
                 .configure_series_labels()
@@ -115,10 +131,22 @@ where
         }};
     }
     match (f.x_log, f.y_log) {
-        (false, false) => body!(b.build_cartesian_2d(x0..x1, y0..y1).map_err(|e| anyhow::anyhow!("{e:?}"))?),
-        (true, false) => body!(b.build_cartesian_2d((x0..x1).log_scale(), y0..y1).map_err(|e| anyhow::anyhow!("{e:?}"))?),
-        (false, true) => body!(b.build_cartesian_2d(x0..x1, (y0..y1).log_scale()).map_err(|e| anyhow::anyhow!("{e:?}"))?),
-        (true, true) => body!(b.build_cartesian_2d((x0..x1).log_scale(), (y0..y1).log_scale()).map_err(|e| anyhow::anyhow!("{e:?}"))?),
+        (false, false) => body!(
+            b.build_cartesian_2d(x0..x1, y0..y1)
+                .map_err(|e| anyhow::anyhow!("{e:?}"))?
+        ),
+        (true, false) => body!(
+            b.build_cartesian_2d((x0..x1).log_scale(), y0..y1)
+                .map_err(|e| anyhow::anyhow!("{e:?}"))?
+        ),
+        (false, true) => body!(
+            b.build_cartesian_2d(x0..x1, (y0..y1).log_scale())
+                .map_err(|e| anyhow::anyhow!("{e:?}"))?
+        ),
+        (true, true) => body!(
+            b.build_cartesian_2d((x0..x1).log_scale(), (y0..y1).log_scale())
+                .map_err(|e| anyhow::anyhow!("{e:?}"))?
+        ),
     }
     root.present().map_err(|e| anyhow::anyhow!("{e:?}"))?;
     Ok(())
@@ -132,7 +160,11 @@ fn tick(v: f64) -> String {
     let a = v.abs();
     if (1e-3..1e5).contains(&a) {
         let s = format!("{:.*}", (3 - a.log10().floor() as i32).max(0) as usize, v);
-        if s.contains('.') { s.trim_end_matches('0').trim_end_matches('.').to_string() } else { s }
+        if s.contains('.') {
+            s.trim_end_matches('0').trim_end_matches('.').to_string()
+        } else {
+            s
+        }
     } else {
         format!("{v:.2e}")
     }
@@ -142,9 +174,11 @@ fn tick(v: f64) -> String {
 pub fn save(f: &Figure, dir: &Path, stem: &str) -> anyhow::Result<()> {
     register_font();
     let svg = dir.join(format!("{stem}.svg"));
-    draw(SVGBackend::new(&svg, (900, 600)).into_drawing_area(), f).with_context(|| format!("drawing {}", svg.display()))?;
+    draw(SVGBackend::new(&svg, (900, 600)).into_drawing_area(), f)
+        .with_context(|| format!("drawing {}", svg.display()))?;
     let png = dir.join(format!("{stem}.png"));
-    draw(BitMapBackend::new(&png, (900, 600)).into_drawing_area(), f).with_context(|| format!("drawing {}", png.display()))?;
+    draw(BitMapBackend::new(&png, (900, 600)).into_drawing_area(), f)
+        .with_context(|| format!("drawing {}", png.display()))?;
     let mut csv = format!("series,{},{}\n", csv_name(&f.x_label), csv_name(&f.y_label));
     for s in &f.series {
         for (x, y) in &s.points {
@@ -157,7 +191,16 @@ pub fn save(f: &Figure, dir: &Path, stem: &str) -> anyhow::Result<()> {
 
 /// A column name from an axis label: `time of flight t (s)` → `time_of_flight_t_s`.
 fn csv_name(label: &str) -> String {
-    let mut s: String = label.chars().map(|c| if c.is_alphanumeric() { c.to_ascii_lowercase() } else { '_' }).collect();
+    let mut s: String = label
+        .chars()
+        .map(|c| {
+            if c.is_alphanumeric() {
+                c.to_ascii_lowercase()
+            } else {
+                '_'
+            }
+        })
+        .collect();
     while s.contains("__") {
         s = s.replace("__", "_");
     }
@@ -201,7 +244,10 @@ where
         .margin(12)
         .x_label_area_size(45)
         .y_label_area_size(70)
-        .build_cartesian_2d(h.xs[0] - dx / 2.0..h.xs[h.xs.len() - 1] + dx / 2.0, h.ys[0] - dy / 2.0..h.ys[h.ys.len() - 1] + dy / 2.0)
+        .build_cartesian_2d(
+            h.xs[0] - dx / 2.0..h.xs[h.xs.len() - 1] + dx / 2.0,
+            h.ys[0] - dy / 2.0..h.ys[h.ys.len() - 1] + dy / 2.0,
+        )
         .map_err(|e| anyhow::anyhow!("{e:?}"))?;
     chart
         .configure_mesh()
@@ -215,12 +261,19 @@ where
     for (iy, row) in h.values.iter().enumerate() {
         for (ix, &v) in row.iter().enumerate() {
             let (x, y) = (h.xs[ix], h.ys[iy]);
-            cells.push(Rectangle::new([(x - dx / 2.0, y - dy / 2.0), (x + dx / 2.0, y + dy / 2.0)], heat_color(v / max).filled()));
+            cells.push(Rectangle::new(
+                [(x - dx / 2.0, y - dy / 2.0), (x + dx / 2.0, y + dy / 2.0)],
+                heat_color(v / max).filled(),
+            ));
         }
     }
     chart.draw_series(cells).map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    root.draw(&Text::new(format!("colour: {} (max {max:.3e})", h.value_label), (80, 580), ("sans-serif", 13)))
-        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    root.draw(&Text::new(
+        format!("colour: {} (max {max:.3e})", h.value_label),
+        (80, 580),
+        ("sans-serif", 13),
+    ))
+    .map_err(|e| anyhow::anyhow!("{e:?}"))?;
     root.present().map_err(|e| anyhow::anyhow!("{e:?}"))?;
     Ok(())
 }
@@ -232,7 +285,12 @@ pub fn save_heat(h: &HeatMap, dir: &Path, stem: &str) -> anyhow::Result<()> {
     draw_heat(SVGBackend::new(&svg, (900, 600)).into_drawing_area(), h)?;
     let png = dir.join(format!("{stem}.png"));
     draw_heat(BitMapBackend::new(&png, (900, 600)).into_drawing_area(), h)?;
-    let mut csv = format!("{},{},{}\n", csv_name(&h.x_label), csv_name(&h.y_label), csv_name(&h.value_label));
+    let mut csv = format!(
+        "{},{},{}\n",
+        csv_name(&h.x_label),
+        csv_name(&h.y_label),
+        csv_name(&h.value_label)
+    );
     for (iy, row) in h.values.iter().enumerate() {
         for (ix, v) in row.iter().enumerate() {
             csv += &format!("{},{},{v}\n", h.xs[ix], h.ys[iy]);

@@ -3,8 +3,8 @@
 
 mod estimate;
 mod figures;
-mod paper;
 mod fisher;
+mod paper;
 mod simulate;
 mod study;
 

@@ -36,7 +36,9 @@ pub struct Args {
 }
 
 fn preset(name: &str) -> anyhow::Result<Config> {
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("launch_configs").join(name);
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("launch_configs")
+        .join(name);
     Config::load(&path).map_err(anyhow::Error::new)
 }
 
@@ -46,6 +48,9 @@ fn variant(base: &Config, edit: impl FnOnce(&mut RawConfig)) -> anyhow::Result<C
     edit(&mut raw);
     Config::from_raw(raw, Origin::Inline).map_err(anyhow::Error::new)
 }
+
+/// One part of the paper run: writes its figures and its section of the report.
+type Step = fn(&mut Ctx, &Config, &Config) -> anyhow::Result<()>;
 
 struct Ctx {
     out: PathBuf,
@@ -63,7 +68,13 @@ impl Ctx {
 
 pub fn run(a: Args) -> Result<(), Failure> {
     std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
-    let mut ctx = Ctx { out: a.out.clone(), quick: a.quick, seed: a.seed, mode: a.mode, report: String::new() };
+    let mut ctx = Ctx {
+        out: a.out.clone(),
+        quick: a.quick,
+        seed: a.seed,
+        mode: a.mode,
+        report: String::new(),
+    };
     let start = std::time::Instant::now();
     writeln!(
         ctx.report,
@@ -76,7 +87,7 @@ pub fn run(a: Args) -> Result<(), Failure> {
     .ok();
     let walls = preset("paper-walls.toml").map_err(bad_input)?;
     let chamber_qr = preset("paper-chamber-qr.toml").map_err(bad_input)?;
-    let steps: [(&str, fn(&mut Ctx, &Config, &Config) -> anyhow::Result<()>); 8] = [
+    let steps: [(&str, Step); 8] = [
         ("wall current", fig_currents),
         ("likelihood samples", fig_likelihoods),
         ("shadow zones", fig_shadow_zones),
@@ -90,9 +101,18 @@ pub fn run(a: Args) -> Result<(), Failure> {
         eprintln!("gbar study paper: {name} ({:.0} s)", start.elapsed().as_secs_f64());
         step(&mut ctx, &walls, &chamber_qr)?;
     }
-    writeln!(ctx.report, "\nTotal time {:.0} s on this machine.", start.elapsed().as_secs_f64()).ok();
+    writeln!(
+        ctx.report,
+        "\nTotal time {:.0} s on this machine.",
+        start.elapsed().as_secs_f64()
+    )
+    .ok();
     std::fs::write(ctx.out.join("REPORT.md"), &ctx.report)?;
-    eprintln!("gbar study paper: done in {:.0} s; see {}", start.elapsed().as_secs_f64(), ctx.out.join("REPORT.md").display());
+    eprintln!(
+        "gbar study paper: done in {:.0} s; see {}",
+        start.elapsed().as_secs_f64(),
+        ctx.out.join("REPORT.md").display()
+    );
     Ok(())
 }
 
@@ -139,7 +159,11 @@ fn fig_currents(ctx: &mut Ctx, walls: &Config, _: &Config) -> anyhow::Result<()>
     let ts: Vec<f64> = (0..nt).map(|i| 0.04 + 0.46 * i as f64 / (nt - 1) as f64).collect();
     let values: Vec<Vec<f64>> = zs
         .iter()
-        .map(|&z| ts.iter().map(|&t| gbar::current::j_direct(&model, Surface::Wall, &Vec3::new(0.0, rc, z), t, g)).collect())
+        .map(|&z| {
+            ts.iter()
+                .map(|&t| gbar::current::j_direct(&model, Surface::Wall, &Vec3::new(0.0, rc, z), t, g))
+                .collect()
+        })
         .collect();
     save_heat(
         &HeatMap {
@@ -160,11 +184,19 @@ fn fig_currents(ctx: &mut Ctx, walls: &Config, _: &Config) -> anyhow::Result<()>
     let r = Vec3::new(0.0, rc, -0.17);
     let mut scratch = Vec::new();
     let ts: Vec<f64> = (0..900).map(|i| 0.06 + 0.26 * i as f64 / 899.0).collect();
-    let j: Vec<(f64, f64)> = ts.iter().map(|&t| (t, gbar::current::j_direct(&model, Surface::Wall, &r, t, g))).collect();
+    let j: Vec<(f64, f64)> = ts
+        .iter()
+        .map(|&t| (t, gbar::current::j_direct(&model, Surface::Wall, &r, t, g)))
+        .collect();
     let big_j: Vec<(f64, f64)> = ts
         .iter()
         .map(|&t| {
-            let e = gbar::event::Event { event_id: 0, position_m: r, t_s: t, surface: Surface::Wall };
+            let e = gbar::event::Event {
+                event_id: 0,
+                position_m: r,
+                t_s: t,
+                surface: Surface::Wall,
+            };
             let p = cm.prepare(&e);
             (t, cm.current(&p, g, &mut scratch))
         })
@@ -176,7 +208,10 @@ fn fig_currents(ctx: &mut Ctx, walls: &Config, _: &Config) -> anyhow::Result<()>
             y_label: "current (1/(s m²) per atom)".into(),
             x_log: false,
             y_log: false,
-            series: vec![Series::new("j(t), τ = 0", j, Style::Line), Series::new("J(T), τ = 500 µs", big_j, Style::Dashed)],
+            series: vec![
+                Series::new("j(t), τ = 0", j, Style::Line),
+                Series::new("J(T), τ = 500 µs", big_j, Style::Dashed),
+            ],
         },
         &ctx.out,
         "fig03_current_cut",
@@ -194,13 +229,23 @@ fn likelihood_samples(ctx: &Ctx, config: &Config, atoms: u64, draws: u64, seed: 
         .into_par_iter()
         .map(|d| {
             let mut events = Vec::new();
-            sim.simulate_range(draw_seed(seed, atoms, d), 0, atoms, &mut events, &mut Summary::default());
+            sim.simulate_range(
+                draw_seed(seed, atoms, d),
+                0,
+                atoms,
+                &mut events,
+                &mut Summary::default(),
+            );
             let mut acc = Accumulator::new(cm.clone(), grid.clone());
             for e in &events {
                 acc.add(&e.event);
             }
             let ell = acc.normalised().unwrap_or_else(|| vec![0.0; grid.len()]);
-            Series::new(format!("draw {d}"), grid.g_m_s2.iter().copied().zip(ell).collect(), Style::Line)
+            Series::new(
+                format!("draw {d}"),
+                grid.g_m_s2.iter().copied().zip(ell).collect(),
+                Style::Line,
+            )
         })
         .collect())
 }
@@ -211,7 +256,9 @@ fn fig_likelihoods(ctx: &mut Ctx, walls: &Config, _: &Config) -> anyhow::Result<
         let series = likelihood_samples(ctx, &cfg, n, 5, ctx.seed ^ 0x11)?;
         save(
             &Figure {
-                caption: format!("normalised likelihood ℓ(g), 5 draws of N = {n} atoms, walls only, τ = 500 µs (seed Fig. 4)"),
+                caption: format!(
+                    "normalised likelihood ℓ(g), 5 draws of N = {n} atoms, walls only, τ = 500 µs (seed Fig. 4)"
+                ),
                 x_label: "g (m/s²)".into(),
                 y_label: "ℓ(g) (s²/m)".into(),
                 x_log: false,
@@ -271,22 +318,46 @@ fn fig_shadow_zones(ctx: &mut Ctx, walls: &Config, _: &Config) -> anyhow::Result
     Ok(())
 }
 
-fn rows_for(ctx: &Ctx, config: &Config, atoms: &[u64], draws: u64, seed: u64, fisher_atoms: u64) -> anyhow::Result<(Vec<Row>, gbar::fisher::FisherReport)> {
+fn rows_for(
+    ctx: &Ctx,
+    config: &Config,
+    atoms: &[u64],
+    draws: u64,
+    seed: u64,
+    fisher_atoms: u64,
+) -> anyhow::Result<(Vec<Row>, gbar::fisher::FisherReport)> {
     let model = Model::from_config(config);
     let report = fisher(&model, ctx.mode, fisher_atoms, seed);
     let mut rows = Vec::new();
     for &n in atoms {
         let cfg = grid_for(config, n)?;
         let (res, failed) = run_draws(ctx, &cfg, &[n], draws, seed);
-        rows.extend(summarise(&res, &failed, model.g_m_s2, report.crb_rel_sigma_sqrt_n, report.minmax_rel_sigma_times_n));
+        rows.extend(summarise(
+            &res,
+            &failed,
+            model.g_m_s2,
+            report.crb_rel_sigma_sqrt_n,
+            report.minmax_rel_sigma_times_n,
+        ));
     }
     Ok((rows, report))
 }
 
 fn fig_dispersion(ctx: &mut Ctx, walls: &Config, _: &Config) -> anyhow::Result<()> {
-    let atoms: Vec<u64> = if ctx.quick { vec![20, 50, 100, 200, 500, 1000, 2000, 5000, 10000] } else { vec![20, 50, 100, 200, 500, 1000, 2000, 5000, 10000, 20000] };
+    let atoms: Vec<u64> = if ctx.quick {
+        vec![20, 50, 100, 200, 500, 1000, 2000, 5000, 10000]
+    } else {
+        vec![20, 50, 100, 200, 500, 1000, 2000, 5000, 10000, 20000]
+    };
     let draws = ctx.draws(300, 3000);
-    let (rows, report) = rows_for(ctx, walls, &atoms, draws, ctx.seed ^ 0x22, ctx.draws(1_000_000, 3_000_000))?;
+    let (rows, report) = rows_for(
+        ctx,
+        walls,
+        &atoms,
+        draws,
+        ctx.seed ^ 0x22,
+        ctx.draws(1_000_000, 3_000_000),
+    )?;
     let pts = |f: &dyn Fn(&Row) -> f64| rows.iter().map(|r| (r.atoms as f64, f(r))).collect::<Vec<_>>();
     save(
         &Figure {
@@ -359,16 +430,25 @@ fn fig_two_tau(ctx: &mut Ctx, walls: &Config, _: &Config) -> anyhow::Result<()> 
     for tau in [1e-3, 1e-4] {
         let cfg = variant(walls, |r| r.source.tau_s = tau)?;
         let (rows, _) = rows_for(ctx, &cfg, &atoms, draws, ctx.seed ^ 0x33, 200_000)?;
-        series.push(Series::new(format!("Monte Carlo, τ = {} ms", tau * 1e3), rows.iter().map(|r| (r.atoms as f64, r.g_std_m_s2 / 9.81)).collect(), Style::Points));
+        series.push(Series::new(
+            format!("Monte Carlo, τ = {} ms", tau * 1e3),
+            rows.iter().map(|r| (r.atoms as f64, r.g_std_m_s2 / 9.81)).collect(),
+            Style::Points,
+        ));
     }
     series.push(Series::new(
         "Cramér–Rao without disks",
-        atoms.iter().map(|&n| (n as f64, no_disk.crb_rel_sigma_sqrt_n / (n as f64).sqrt())).collect(),
+        atoms
+            .iter()
+            .map(|&n| (n as f64, no_disk.crb_rel_sigma_sqrt_n / (n as f64).sqrt()))
+            .collect(),
         Style::Line,
     ));
     save(
         &Figure {
-            caption: format!("relative spread σ/g against N for τ = 1 ms and 0.1 ms, walls with disks, {draws} draws (seed Fig. 5)"),
+            caption: format!(
+                "relative spread σ/g against N for τ = 1 ms and 0.1 ms, walls with disks, {draws} draws (seed Fig. 5)"
+            ),
             x_label: "initial atoms N".into(),
             y_label: "σ/g".into(),
             x_log: true,
@@ -395,7 +475,11 @@ fn fig_tau(ctx: &mut Ctx, walls: &Config, _: &Config) -> anyhow::Result<()> {
         }
         crb.push((tau, 1.0 / (9.81 * report.edge_term.sqrt())));
     }
-    let mut series: Vec<Series> = ns.iter().zip(per_n).map(|(n, p)| Series::new(format!("N = {n}"), p, Style::Points)).collect();
+    let mut series: Vec<Series> = ns
+        .iter()
+        .zip(per_n)
+        .map(|(n, p)| Series::new(format!("N = {n}"), p, Style::Points))
+        .collect();
     series.push(Series::new("Cramér–Rao from the edge term I2", crb, Style::Dashed));
     save(
         &Figure {
@@ -426,9 +510,16 @@ fn histogram_figure(values: &[f64], caption: String) -> Figure {
             counts[((u - lo) / w) as usize] += 1.0;
         }
     }
-    let hist: Vec<(f64, f64)> = counts.iter().enumerate().map(|(i, c)| (lo + (i as f64 + 0.5) * w, c / (n * w))).collect();
+    let hist: Vec<(f64, f64)> = counts
+        .iter()
+        .enumerate()
+        .map(|(i, c)| (lo + (i as f64 + 0.5) * w, c / (n * w)))
+        .collect();
     let xs: Vec<f64> = (0..201).map(|i| lo + (hi - lo) * i as f64 / 200.0).collect();
-    let gauss = xs.iter().map(|&x| (x, (-0.5 * x * x).exp() / (2.0 * std::f64::consts::PI).sqrt())).collect();
+    let gauss = xs
+        .iter()
+        .map(|&x| (x, (-0.5 * x * x).exp() / (2.0 * std::f64::consts::PI).sqrt()))
+        .collect();
     let b = 1.0 / std::f64::consts::SQRT_2;
     let laplace = xs.iter().map(|&x| (x, (-x.abs() / b).exp() / (2.0 * b))).collect();
     Figure {
@@ -437,7 +528,11 @@ fn histogram_figure(values: &[f64], caption: String) -> Figure {
         y_label: "density".into(),
         x_log: false,
         y_log: true,
-        series: vec![Series::new("Monte Carlo", hist, Style::Points), Series::new("Gauss", gauss, Style::Line), Series::new("Laplace", laplace, Style::Dashed)],
+        series: vec![
+            Series::new("Monte Carlo", hist, Style::Points),
+            Series::new("Gauss", gauss, Style::Line),
+            Series::new("Laplace", laplace, Style::Dashed),
+        ],
     }
 }
 
@@ -447,7 +542,14 @@ fn fig_histograms(ctx: &mut Ctx, walls: &Config, _: &Config) -> anyhow::Result<(
         let cfg = grid_for(walls, n)?;
         let (res, _) = run_draws(ctx, &cfg, &[n], draws, ctx.seed ^ 0x55);
         let g: Vec<f64> = res.iter().map(|r| r.g_mean_m_s2).collect();
-        save(&histogram_figure(&g, format!("standardised ǧ, N = {n}, {draws} draws, walls, τ = 200 µs (seed Fig. 9)")), &ctx.out, &format!("fig09_histogram_n{n}"))?;
+        save(
+            &histogram_figure(
+                &g,
+                format!("standardised ǧ, N = {n}, {draws} draws, walls, τ = 200 µs (seed Fig. 9)"),
+            ),
+            &ctx.out,
+            &format!("fig09_histogram_n{n}"),
+        )?;
     }
     Ok(())
 }
@@ -465,10 +567,19 @@ fn fig_quantum_reflection(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Res
         .par_iter()
         .map(|&z| {
             let r = Vec3::new(0.0, rc, z);
-            let p = cm.prepare(&gbar::event::Event { event_id: 0, position_m: r, t_s: 1.0, surface: Surface::Wall });
+            let p = cm.prepare(&gbar::event::Event {
+                event_id: 0,
+                position_m: r,
+                t_s: 1.0,
+                surface: Surface::Wall,
+            });
             ts.iter()
                 .map(|&t| {
-                    let direct = if p.allowed.contains(0.5 * g * t * t) { cm.j0(&p, t, g) } else { 0.0 };
+                    let direct = if p.allowed.contains(0.5 * g * t * t) {
+                        cm.j0(&p, t, g)
+                    } else {
+                        0.0
+                    };
                     direct + cm.j_reflected(&p, t, g)
                 })
                 .collect()
@@ -476,7 +587,9 @@ fn fig_quantum_reflection(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Res
         .collect();
     save_heat(
         &HeatMap {
-            caption: "wall current with quantum reflection, closed chamber (floor −0.30 m, ceiling +0.30 m) (seed Fig. 12)".into(),
+            caption:
+                "wall current with quantum reflection, closed chamber (floor −0.30 m, ceiling +0.30 m) (seed Fig. 12)"
+                    .into(),
             x_label: "time of flight t (s)".into(),
             y_label: "height z (m)".into(),
             value_label: "j_dir + j_QR (1/(s m²) per atom)".into(),
@@ -503,7 +616,11 @@ fn fig_quantum_reflection(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Res
     // The same draws with and without quantum reflection, N = 1000.
     let draws = ctx.draws(300, 10_000);
     writeln!(ctx.report, "## Section V: quantum reflection (closed chamber, floor −0.30 m, ceiling +0.30 m, τ = 500 µs — our choices), N = 1000, {draws} draws\n").ok();
-    writeln!(ctx.report, "| quantity | seed | ours | Monte Carlo error |\n|---|---|---|---|").ok();
+    writeln!(
+        ctx.report,
+        "| quantity | seed | ours | Monte Carlo error |\n|---|---|---|---|"
+    )
+    .ok();
     let mut hist = None;
     for on in [true, false] {
         let cfg = variant(qr, |r| r.physics.quantum_reflection = on)?;
@@ -515,11 +632,32 @@ fn fig_quantum_reflection(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Res
         if on {
             let pc = s.chamber_fraction();
             let fr = s.chamber_reflected_fraction();
-            writeln!(ctx.report, "| chamber fraction, with QR | ≈ 66 % | {:.2} % | {:.2} % |", 100.0 * pc, 100.0 * (pc * (1.0 - pc) / 1e6).sqrt()).ok();
-            writeln!(ctx.report, "| reflected first (of chamber events) | ≈ 18 % | {:.2} % | {:.2} % |", 100.0 * fr, 100.0 * (fr * (1.0 - fr) / s.chamber() as f64).sqrt()).ok();
-            writeln!(ctx.report, "| relative bias, with QR | 0.03 % | {:+.3} % | {:.3} % |", 100.0 * row.rel_bias, 100.0 * row.bias_se_m_s2 / 9.81).ok();
+            writeln!(
+                ctx.report,
+                "| chamber fraction, with QR | ≈ 66 % | {:.2} % | {:.2} % |",
+                100.0 * pc,
+                100.0 * (pc * (1.0 - pc) / 1e6).sqrt()
+            )
+            .ok();
+            writeln!(
+                ctx.report,
+                "| reflected first (of chamber events) | ≈ 18 % | {:.2} % | {:.2} % |",
+                100.0 * fr,
+                100.0 * (fr * (1.0 - fr) / s.chamber() as f64).sqrt()
+            )
+            .ok();
+            writeln!(
+                ctx.report,
+                "| relative bias, with QR | 0.03 % | {:+.3} % | {:.3} % |",
+                100.0 * row.rel_bias,
+                100.0 * row.bias_se_m_s2 / 9.81
+            )
+            .ok();
             let g: Vec<f64> = res.iter().map(|r| r.g_mean_m_s2).collect();
-            hist = Some(histogram_figure(&g, format!("standardised ǧ with quantum reflection, N = 1000, {draws} draws (seed Fig. 14)")));
+            hist = Some(histogram_figure(
+                &g,
+                format!("standardised ǧ with quantum reflection, N = 1000, {draws} draws (seed Fig. 14)"),
+            ));
         }
         writeln!(
             ctx.report,
@@ -538,7 +676,12 @@ fn fig_quantum_reflection(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Res
         )
         .ok();
         if row.truncated_draws > 0 {
-            writeln!(ctx.report, "| draws cut by the grid, {label} | | {} | |", row.truncated_draws).ok();
+            writeln!(
+                ctx.report,
+                "| draws cut by the grid, {label} | | {} | |",
+                row.truncated_draws
+            )
+            .ok();
         }
     }
     if let Some(h) = hist {

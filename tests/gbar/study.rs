@@ -207,3 +207,46 @@ fn tau_and_qr_studies_report_their_rows() {
     assert_eq!(v["without_qr"]["chamber_reflected_fraction"], 0.0);
     assert_eq!(v["with_qr"]["rows"][0]["draws"], 4);
 }
+
+/// About 4.5 minutes on 2 cores: `cargo nextest run --run-ignored ignored-only paper_quick`.
+#[test]
+#[ignore = "slow: runs gbar study paper --quick"]
+fn paper_quick_writes_every_figure_and_the_report() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = gbar()
+        .args(["study", "paper", "--quick", "--out"])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    for stem in [
+        "fig02_wall_current",
+        "fig03_current_cut",
+        "fig04_likelihood_n10",
+        "fig04_likelihood_n10000",
+        "fig05_sigma_vs_n_two_tau",
+        "fig07_shadow_zones",
+        "fig08_sigma_sqrt_n_vs_n",
+        "fig09_histogram_n200",
+        "fig09_histogram_n10000",
+        "fig10_kurtosis_vs_n",
+        "fig11_sigma_vs_tau",
+        "fig12_qr_wall_current",
+        "fig13_qr_likelihoods",
+        "fig14_qr_histogram",
+    ] {
+        for ext in ["svg", "png", "csv"] {
+            let f = dir.path().join(format!("{stem}.{ext}"));
+            assert!(
+                f.metadata().map(|m| m.len() > 100).unwrap_or(false),
+                "missing or empty {}",
+                f.display()
+            );
+        }
+    }
+    let report = std::fs::read_to_string(dir.path().join("REPORT.md")).unwrap();
+    assert!(
+        report.contains("chamber fraction, with QR") && report.contains("| 10000 |"),
+        "{report}"
+    );
+}
