@@ -150,7 +150,7 @@ pub struct Row {
 }
 
 /// Per-N summaries of a set of draws (any order; sorted here so the result does not depend on
-/// how the draws were produced).
+/// how the draws were produced). Sizes with fewer than two successful draws are left out.
 pub fn summarise(
     draws: &[DrawResult],
     failed: &[(u64, u64)],
@@ -167,6 +167,8 @@ pub fn summarise(
         .collect();
     sizes.sort_unstable();
     sizes.dedup();
+    // A size needs two successful draws for a spread (an interrupted run may have fewer).
+    sizes.retain(|&n| sorted.iter().filter(|d| d.atoms == n).count() >= 2);
     sizes
         .into_iter()
         .map(|n| {

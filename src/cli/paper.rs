@@ -5,7 +5,11 @@
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
+use std::io::IsTerminal;
+use std::sync::atomic::Ordering;
+
 use anyhow::Context;
+use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 
 use gbar::config::{Config, CurrentMode, Origin, RawConfig};
@@ -97,9 +101,15 @@ pub fn run(a: Args) -> Result<(), Failure> {
         ("histograms", fig_histograms),
         ("quantum reflection", fig_quantum_reflection),
     ];
+    let stop = super::study::interrupt_flag();
     for (name, step) in steps {
         eprintln!("gbar study paper: {name} ({:.0} s)", start.elapsed().as_secs_f64());
         step(&mut ctx, &walls, &chamber_qr)?;
+        if stop.load(Ordering::SeqCst) {
+            // Ctrl-C: keep what is complete (this step's draws so far), skip the rest.
+            writeln!(ctx.report, "\n**Interrupted during \"{name}\"**: the numbers of that part use the draws completed before the interruption; later parts were not run.").ok();
+            break;
+        }
     }
     writeln!(
         ctx.report,
@@ -126,10 +136,35 @@ fn run_draws(ctx: &Ctx, config: &Config, atoms: &[u64], draws: u64, seed: u64) -
         seed,
     };
     let jobs: Vec<(u64, u64)> = atoms.iter().flat_map(|&n| (0..draws).map(move |d| (n, d))).collect();
-    let out: Vec<(u64, u64, Option<DrawResult>)> = jobs.par_iter().map(|&(n, d)| (n, d, study.draw(n, d))).collect();
+    let stop = super::study::interrupt_flag();
+    let progress = std::io::stderr().is_terminal().then(|| {
+        let pb = ProgressBar::new(jobs.len() as u64);
+        pb.set_style(
+            ProgressStyle::with_template("{elapsed_precise} [{bar:40}] {pos}/{len} draws {per_sec} eta {eta}")
+                .expect("valid template")
+                .progress_chars("=> "),
+        );
+        pb
+    });
+    let out: Vec<Option<(u64, u64, Option<DrawResult>)>> = jobs
+        .par_iter()
+        .map(|&(n, d)| {
+            if stop.load(Ordering::SeqCst) {
+                return None;
+            }
+            let r = study.draw(n, d);
+            if let Some(pb) = &progress {
+                pb.inc(1);
+            }
+            Some((n, d, r))
+        })
+        .collect();
+    if let Some(pb) = &progress {
+        pb.finish_and_clear();
+    }
     let mut results = Vec::new();
     let mut failed = Vec::new();
-    for (n, d, r) in out {
+    for (n, d, r) in out.into_iter().flatten() {
         match r {
             Some(r) => results.push(r),
             None => failed.push((n, d)),
@@ -139,14 +174,14 @@ fn run_draws(ctx: &Ctx, config: &Config, atoms: &[u64], draws: u64, seed: u64) -
 }
 
 /// A grid wide enough for N atoms: ±30/√N m/s² around g0 (at least ±0.15, at most ±5), about
-/// 12 standard deviations of ǧ for σ√N/g ≈ 0.25, in 1201 points.
+/// 12 standard deviations of ǧ for σ√N/g ≈ 0.25, in 401 points (at least 7 per σ).
 fn grid_for(config: &Config, atoms: u64) -> anyhow::Result<Config> {
     let half = (30.0 / (atoms as f64).sqrt()).clamp(0.15, 5.0);
     let g0 = config.physics().g_m_s2();
     variant(config, |r| {
         r.estimator.g_min_m_s2 = g0 - half;
         r.estimator.g_max_m_s2 = g0 + half;
-        r.estimator.grid_points = 1201;
+        r.estimator.grid_points = 401;
     })
 }
 
@@ -627,8 +662,11 @@ fn fig_quantum_reflection(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Res
         let (_, s) = Simulator::from_config(&cfg).simulate(ctx.seed, 1_000_000);
         let cfg_grid = grid_for(&cfg, 1000)?;
         let (res, failed) = run_draws(ctx, &cfg_grid, &[1000], draws, ctx.seed ^ 0x77);
-        let row = summarise(&res, &failed, 9.81, 0.0, 0.0)[0];
         let label = if on { "with QR" } else { "without QR" };
+        let Some(&row) = summarise(&res, &failed, 9.81, 0.0, 0.0).first() else {
+            writeln!(ctx.report, "| (interrupted: too few draws {label}) | | | |").ok();
+            continue;
+        };
         if on {
             let pc = s.chamber_fraction();
             let fr = s.chamber_reflected_fraction();

@@ -225,7 +225,7 @@ fn run_dispersion(config: &gbar::config::Config, c: &Common, shard: Shard) -> Re
 }
 
 /// Set once by Ctrl-C (SIGINT): no new draw starts, the finished ones are kept.
-fn interrupt_flag() -> Arc<AtomicBool> {
+pub(super) fn interrupt_flag() -> Arc<AtomicBool> {
     static FLAG: std::sync::OnceLock<Arc<AtomicBool>> = std::sync::OnceLock::new();
     FLAG.get_or_init(|| {
         let flag = Arc::new(AtomicBool::new(false));
