@@ -100,6 +100,8 @@ pub struct MergeArgs {
 }
 
 pub fn run(c: Command) -> Result<(), Failure> {
+    // Install the Ctrl-C handler before any work, so that an early interrupt is handled too.
+    interrupt_flag();
     match c {
         Command::Dispersion(a) => dispersion(a),
         Command::Tau(a) => tau(a),

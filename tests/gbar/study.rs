@@ -256,14 +256,29 @@ fn ctrl_c_keeps_the_complete_draws() {
     let child = gbar()
         .args(["study", "dispersion", "--config"])
         .arg(preset_path("paper-walls.toml"))
-        .args(["--atoms", "3000", "--draws", "100000", "--seed", "1", "--mode", "exact", "--fisher-atoms", "20000", "--json"])
+        .args([
+            "--atoms",
+            "3000",
+            "--draws",
+            "100000",
+            "--seed",
+            "1",
+            "--mode",
+            "exact",
+            "--fisher-atoms",
+            "20000",
+            "--json",
+        ])
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
     // Let some draws complete (bounded wait), then interrupt as a terminal's Ctrl-C would.
     std::thread::sleep(std::time::Duration::from_millis(2500));
-    let status = Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
+    let status = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
     assert!(status.success());
     let o = child.wait_with_output().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
