@@ -286,5 +286,5 @@ fn ctrl_c_keeps_the_complete_draws() {
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(v["interrupted"], true);
     let done = v["rows"][0]["draws"].as_u64().unwrap();
-    assert!(done >= 2 && done < 100_000, "{done} draws kept");
+    assert!((2..100_000).contains(&done), "{done} draws kept");
 }
