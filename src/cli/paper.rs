@@ -5,11 +5,9 @@
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
-use std::io::IsTerminal;
 use std::sync::atomic::Ordering;
 
 use anyhow::Context;
-use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 
 use gbar::config::{Config, CurrentMode, Origin, RawConfig};
@@ -136,40 +134,7 @@ fn run_draws(ctx: &Ctx, config: &Config, atoms: &[u64], draws: u64, seed: u64) -
         seed,
     };
     let jobs: Vec<(u64, u64)> = atoms.iter().flat_map(|&n| (0..draws).map(move |d| (n, d))).collect();
-    let stop = super::study::interrupt_flag();
-    let progress = std::io::stderr().is_terminal().then(|| {
-        let pb = ProgressBar::new(jobs.len() as u64);
-        pb.set_style(
-            ProgressStyle::with_template("{elapsed_precise} [{bar:40}] {pos}/{len} draws {per_sec} eta {eta}")
-                .expect("valid template")
-                .progress_chars("=> "),
-        );
-        pb
-    });
-    let out: Vec<Option<(u64, u64, Option<DrawResult>)>> = jobs
-        .par_iter()
-        .map(|&(n, d)| {
-            if stop.load(Ordering::SeqCst) {
-                return None;
-            }
-            let r = study.draw(n, d);
-            if let Some(pb) = &progress {
-                pb.inc(1);
-            }
-            Some((n, d, r))
-        })
-        .collect();
-    if let Some(pb) = &progress {
-        pb.finish_and_clear();
-    }
-    let mut results = Vec::new();
-    let mut failed = Vec::new();
-    for (n, d, r) in out.into_iter().flatten() {
-        match r {
-            Some(r) => results.push(r),
-            None => failed.push((n, d)),
-        }
-    }
+    let (results, failed, _) = super::study::run_jobs(&study, &jobs);
     (results, failed)
 }
 

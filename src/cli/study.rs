@@ -168,6 +168,27 @@ fn run_dispersion(config: &gbar::config::Config, c: &Common, shard: Shard) -> Re
         .iter()
         .flat_map(|&n| (0..c.draws).filter(|&d| shard.takes(d)).map(move |d| (n, d)))
         .collect();
+    let (results, failed, interrupted) = run_jobs(&study, &jobs);
+    Ok(Partial {
+        seed: c.seed,
+        atoms: c.atoms.clone(),
+        draws: c.draws,
+        shard,
+        mode: mode.to_string(),
+        g_m_s2: study.simulator.model.g_m_s2,
+        crb_rel_sigma_sqrt_n: report.crb_rel_sigma_sqrt_n,
+        minmax_rel_sigma_times_n: report.minmax_rel_sigma_times_n,
+        config_toml: config.to_toml_string(),
+        results,
+        failed,
+        interrupted,
+    })
+}
+
+/// Run the draws `jobs` = (N, draw index) in parallel, with a progress bar on a terminal; after
+/// Ctrl-C no new draw starts. Returns the results, the draws whose likelihood vanished, and
+/// whether the run was interrupted.
+pub(super) fn run_jobs(study: &Study, jobs: &[(u64, u64)]) -> (Vec<DrawResult>, Vec<(u64, u64)>, bool) {
     let stop = interrupt_flag();
     let progress = std::io::stderr().is_terminal().then(|| {
         let pb = ProgressBar::new(jobs.len() as u64);
@@ -210,20 +231,7 @@ fn run_dispersion(config: &gbar::config::Config, c: &Common, shard: Shard) -> Re
             jobs.len()
         );
     }
-    Ok(Partial {
-        seed: c.seed,
-        atoms: c.atoms.clone(),
-        draws: c.draws,
-        shard,
-        mode: mode.to_string(),
-        g_m_s2: study.simulator.model.g_m_s2,
-        crb_rel_sigma_sqrt_n: report.crb_rel_sigma_sqrt_n,
-        minmax_rel_sigma_times_n: report.minmax_rel_sigma_times_n,
-        config_toml: config.to_toml_string(),
-        results,
-        failed,
-        interrupted,
-    })
+    (results, failed, interrupted)
 }
 
 /// Set once by Ctrl-C (SIGINT): no new draw starts, the finished ones are kept.
