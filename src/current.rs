@@ -20,17 +20,22 @@ pub fn launch_velocity(r_m: &Vec3, t_s: f64, g_m_s2: f64) -> Vec3 {
 /// j0(R, t) without obstacles, in atoms m⁻² s⁻¹ per initial atom; 0 when the path would cross the
 /// surface outwards-in (v·n ≤ 0) or t ≤ 0.
 pub fn j0(model: &Model, surface: Surface, r_m: &Vec3, t_s: f64, g_m_s2: f64) -> f64 {
+    j0_through(model, r_m, &model.geometry.chamber_normal(surface, r_m), t_s, g_m_s2).0
+}
+
+/// j0(R, t) for a surface of outward normal `normal` at R, with the flux v(t)·n (the normal speed
+/// at R); (0, flux) when t ≤ 0 or the flux is not positive. The one implementation of j0.
+#[inline]
+pub fn j0_through(model: &Model, r_m: &Vec3, normal: &Vec3, t_s: f64, g_m_s2: f64) -> (f64, f64) {
     if t_s <= 0.0 {
-        return 0.0;
+        return (0.0, 0.0);
     }
     let v0 = launch_velocity(r_m, t_s, g_m_s2);
-    let v = Vec3::new(v0.x, v0.y, v0.z - g_m_s2 * t_s);
-    let n = model.geometry.chamber_normal(surface, r_m);
-    let flux = v.dot(&n);
+    let flux = v0.x * normal.x + v0.y * normal.y + (v0.z - g_m_s2 * t_s) * normal.z;
     if flux <= 0.0 {
-        return 0.0;
+        return (0.0, flux);
     }
-    model.velocity.density(&v0) * flux / (t_s * t_s * t_s)
+    (model.velocity.density(&v0) * flux / (t_s * t_s * t_s), flux)
 }
 
 /// λ_g(R, t): whether the direct path to `r_m` at `t_s` meets `surface` there first (exact, by

@@ -157,17 +157,12 @@ impl CurrentModel {
     /// j0(R, t; g) = p(v0) (v(t)·n) / t³ for the prepared point.
     #[inline]
     pub fn j0(&self, ev: &PreparedEvent, t_s: f64, g: f64) -> f64 {
-        if t_s <= 0.0 {
-            return 0.0;
-        }
-        let v0 = crate::current::launch_velocity(&ev.r_m, t_s, g);
-        let flux = v0.x * ev.normal.x + v0.y * ev.normal.y + (v0.z - g * t_s) * ev.normal.z;
-        if flux <= 0.0 {
+        let (j0, flux) = crate::current::j0_through(&self.model, &ev.r_m, &ev.normal, t_s, g);
+        if j0 == 0.0 {
             return 0.0;
         }
         // With quantum reflection the atom annihilates at R only with probability 1 − |r|².
-        let annihilation = 1.0 - self.model.reflection.probability(flux);
-        self.model.velocity.density(&v0) * flux / (t_s * t_s * t_s) * annihilation
+        j0 * (1.0 - self.model.reflection.probability(flux))
     }
 
     /// The single-reflection current j_QR(R, t; g) (0 without quantum reflection).

@@ -8,24 +8,27 @@ fn gbar() -> Command {
     Command::new(env!("CARGO_BIN_EXE_gbar"))
 }
 
+/// The small study that the whole-run and sharded tests share.
+const STUDY_ARGS: [&str; 10] = [
+    "--atoms",
+    "50,300",
+    "--draws",
+    "12",
+    "--seed",
+    "5",
+    "--mode",
+    "fast",
+    "--fisher-atoms",
+    "50000",
+];
+
 fn dispersion(extra: &[&str]) -> std::process::Output {
     let o = gbar()
         .args(extra)
         .args(["study", "dispersion", "--config"])
         .arg(preset_path("paper-walls.toml"))
-        .args([
-            "--atoms",
-            "50,300",
-            "--draws",
-            "12",
-            "--seed",
-            "5",
-            "--mode",
-            "fast",
-            "--fisher-atoms",
-            "50000",
-            "--json",
-        ])
+        .args(STUDY_ARGS)
+        .arg("--json")
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -70,18 +73,7 @@ fn shards_merge_into_exactly_the_whole_study() {
         let o = gbar()
             .args(["study", "dispersion", "--config"])
             .arg(preset_path("paper-walls.toml"))
-            .args([
-                "--atoms",
-                "50,300",
-                "--draws",
-                "12",
-                "--seed",
-                "5",
-                "--mode",
-                "fast",
-                "--fisher-atoms",
-                "50000",
-            ])
+            .args(STUDY_ARGS)
             .args(["--shard", &format!("{k}/3"), "--out"])
             .arg(dir.path())
             .output()
