@@ -230,6 +230,39 @@ fn default_mode() -> CurrentMode {
     CurrentMode::Exact
 }
 
+/// `[transport]` as written: where the live nodes talk (see `msg/README.md`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawTransport {
+    /// Prefix of every iceoryx2 file (services, nodes); different prefixes never see each other.
+    #[serde(default = "default_iox2_prefix")]
+    pub iox2_prefix: String,
+    /// ROS 2 domain id; no key = the `ROS_DOMAIN_ID` environment variable, else 0.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ros_domain_id: Option<u16>,
+    /// IP addresses of the interfaces DDS may use for discovery and traffic. The default is
+    /// loopback only: a lab machine must not multicast on its networks unasked.
+    #[serde(default = "default_dds_interfaces")]
+    pub dds_interfaces: Vec<String>,
+}
+
+impl Default for RawTransport {
+    fn default() -> Self {
+        RawTransport {
+            iox2_prefix: default_iox2_prefix(),
+            ros_domain_id: None,
+            dds_interfaces: default_dds_interfaces(),
+        }
+    }
+}
+
+fn default_iox2_prefix() -> String {
+    "gbar_".to_string()
+}
+fn default_dds_interfaces() -> Vec<String> {
+    vec!["127.0.0.1".to_string()]
+}
+
 /// The whole file as written.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -240,6 +273,8 @@ pub struct RawConfig {
     pub physics: RawPhysics,
     #[serde(default)]
     pub estimator: RawEstimator,
+    #[serde(default)]
+    pub transport: RawTransport,
 }
 
 impl RawConfig {
@@ -406,7 +441,33 @@ pub struct Config {
     source: SourceConfig,
     physics: PhysicsConfig,
     estimator: EstimatorConfig,
+    transport: TransportConfig,
     raw: RawConfig,
+}
+
+/// The largest ROS 2 / DDS domain id (the RTPS port formula overflows above it).
+pub const MAX_ROS_DOMAIN_ID: u16 = 232;
+
+/// Where the live nodes talk. Validated: a prefix usable in file names, a domain id ≤ 232,
+/// interface addresses that parse.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TransportConfig {
+    iox2_prefix: String,
+    ros_domain_id: Option<u16>,
+    dds_interfaces: Vec<std::net::IpAddr>,
+}
+
+impl TransportConfig {
+    pub fn iox2_prefix(&self) -> &str {
+        &self.iox2_prefix
+    }
+    /// The configured domain id, if the file names one.
+    pub fn ros_domain_id(&self) -> Option<u16> {
+        self.ros_domain_id
+    }
+    pub fn dds_interfaces(&self) -> &[std::net::IpAddr] {
+        &self.dds_interfaces
+    }
 }
 
 impl Config {
@@ -609,7 +670,51 @@ impl Config {
             )?;
         }
 
+        let t = &raw.transport;
+        v.check(
+            "transport.iox2_prefix",
+            &t.iox2_prefix,
+            !t.iox2_prefix.is_empty()
+                && t.iox2_prefix.len() <= 64
+                && t.iox2_prefix
+                    .bytes()
+                    .all(|b| b.is_ascii_alphanumeric() || b"_-.".contains(&b)),
+            "expected 1 to 64 characters among A-Z a-z 0-9 _ - . (it starts file names)",
+        )?;
+        if let Some(id) = t.ros_domain_id {
+            v.check(
+                "transport.ros_domain_id",
+                id,
+                id <= MAX_ROS_DOMAIN_ID,
+                &format!("expected a domain id 0..={MAX_ROS_DOMAIN_ID} (the RTPS port formula)"),
+            )?;
+        }
+        let mut dds_interfaces = Vec::with_capacity(t.dds_interfaces.len());
+        for a in &t.dds_interfaces {
+            match a.parse::<std::net::IpAddr>() {
+                Ok(ip) => dds_interfaces.push(ip),
+                Err(_) => {
+                    return Err(v.invalid(
+                        "transport.dds_interfaces",
+                        a,
+                        "expected IP addresses of local interfaces, e.g. [\"127.0.0.1\"]",
+                    ));
+                }
+            }
+        }
+        v.check(
+            "transport.dds_interfaces",
+            "[]",
+            !dds_interfaces.is_empty(),
+            "expected at least one interface address (\"127.0.0.1\" for this machine only)",
+        )?;
+
         Ok(Config {
+            transport: TransportConfig {
+                iox2_prefix: t.iox2_prefix.clone(),
+                ros_domain_id: t.ros_domain_id,
+                dds_interfaces,
+            },
             chamber: ChamberConfig {
                 radius_m: c.radius_m,
                 floor_z_m: c.floor_z_m,
@@ -659,6 +764,17 @@ impl Config {
     }
     pub fn estimator(&self) -> &EstimatorConfig {
         &self.estimator
+    }
+    pub fn transport(&self) -> &TransportConfig {
+        &self.transport
+    }
+
+    /// The part of the configuration that decides the physics and the analysis (everything but
+    /// `[transport]`), as TOML: two nodes agree on a run when these texts are equal.
+    pub fn analysis_toml_string(&self) -> String {
+        let mut raw = self.raw.clone();
+        raw.transport = RawTransport::default();
+        toml::to_string(&raw).expect("a validated configuration always serialises")
     }
 
     /// The values as written (a copy to modify and validate again, e.g. to override g).

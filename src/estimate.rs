@@ -70,17 +70,24 @@ pub enum Rejection {
     OffSurface,
     /// The current vanishes for every g of the grid.
     Impossible,
-    /// The record could not be decoded (bad number, unknown surface, wrong field count).
+    /// The record could not be decoded (bad number, unknown surface name, wrong field count,
+    /// a message of the wrong length).
     Malformed,
+    /// A message with a surface code that is none of the `SURFACE_*` constants.
+    UnknownSurface,
+    /// A message of another run than the one being estimated.
+    WrongRun,
 }
 
 impl Rejection {
-    pub const ALL: [Rejection; 5] = [
+    pub const ALL: [Rejection; 7] = [
         Rejection::NonFinite,
         Rejection::NonPositiveTime,
         Rejection::OffSurface,
         Rejection::Impossible,
         Rejection::Malformed,
+        Rejection::UnknownSurface,
+        Rejection::WrongRun,
     ];
 
     pub fn as_str(self) -> &'static str {
@@ -90,6 +97,8 @@ impl Rejection {
             Rejection::OffSurface => "off_surface",
             Rejection::Impossible => "impossible_for_every_g",
             Rejection::Malformed => "malformed",
+            Rejection::UnknownSurface => "unknown_surface",
+            Rejection::WrongRun => "wrong_run",
         }
     }
 }
@@ -102,6 +111,8 @@ impl fmt::Display for Rejection {
             Rejection::OffSurface => "the point does not lie on its declared surface",
             Rejection::Impossible => "no g of the grid can produce this event",
             Rejection::Malformed => "the record could not be decoded",
+            Rejection::UnknownSurface => "the surface code is none of the SURFACE_* constants",
+            Rejection::WrongRun => "the run id is not that of the run being estimated",
         })
     }
 }
@@ -143,7 +154,7 @@ pub struct Counts {
     pub used: u64,
     pub disk: u64,
     /// Rejections per [`Rejection`] (indexed in the order of [`Rejection::ALL`]).
-    pub rejected_by: [u64; 5],
+    pub rejected_by: [u64; Rejection::ALL.len()],
 }
 
 impl Counts {
@@ -282,8 +293,13 @@ impl Accumulator {
 
     /// Count a record that could not even be decoded into an event.
     pub fn reject_malformed(&mut self) {
+        self.reject(Rejection::Malformed);
+    }
+
+    /// Count a record refused before validation (undecodable, of another run, …).
+    pub fn reject(&mut self, reason: Rejection) {
         self.counts.received += 1;
-        self.counts.rejected_by[Rejection::Malformed as usize] += 1;
+        self.counts.rejected_by[reason as usize] += 1;
     }
 
     /// Validate and fold in many events, computing their log J on the grid in parallel (rayon)

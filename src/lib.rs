@@ -32,6 +32,9 @@
 //! - [`logistic_gauss`]: Gauss rules for the logistic weight, whole and truncated at a step.
 //! - [`study`]: Monte Carlo studies of the estimator (per-draw seeding, shards, summaries).
 //! - [`numerics`]: quadrature and small numerical helpers.
+//! - [`msg`]: the messages of the live nodes (one type per `msg/*.msg` file of `gbar_msgs`).
+//! - [`live`]: the source and estimator nodes, independent of any transport.
+//! - [`transport`]: thin adapters to iceoryx2 shared memory and ROS 2 (ros2-client / RustDDS).
 //! - [`io`]: adapters to files (event CSV). The binary `gbar` (src/main.rs) only parses flags and
 //!   wires these together; the core never prints.
 
@@ -44,10 +47,13 @@ pub mod event;
 pub mod fisher;
 pub mod io;
 pub mod likelihood;
+pub mod live;
 pub mod logistic_gauss;
+pub mod msg;
 pub mod numerics;
 pub mod physics;
 pub mod reflected;
 pub mod shadow;
 pub mod simulate;
 pub mod study;
+pub mod transport;

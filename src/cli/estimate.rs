@@ -75,7 +75,7 @@ pub fn run(a: Args) -> Result<(), Failure> {
     Ok(())
 }
 
-fn to_json(acc: &Accumulator, e: Option<&Estimate>, mode: CurrentMode) -> serde_json::Value {
+pub(super) fn to_json(acc: &Accumulator, e: Option<&Estimate>, mode: CurrentMode) -> serde_json::Value {
     let c = acc.counts();
     let g = &acc.grid().g_m_s2;
     let by: serde_json::Map<String, serde_json::Value> = Rejection::ALL
@@ -101,7 +101,7 @@ fn to_json(acc: &Accumulator, e: Option<&Estimate>, mode: CurrentMode) -> serde_
     })
 }
 
-fn to_text(acc: &Accumulator, e: Option<&Estimate>, mode: CurrentMode) -> String {
+pub(super) fn to_text(acc: &Accumulator, e: Option<&Estimate>, mode: CurrentMode) -> String {
     let c = acc.counts();
     let g = &acc.grid().g_m_s2;
     let mut s = format!(

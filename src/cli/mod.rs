@@ -4,6 +4,7 @@
 mod estimate;
 mod figures;
 mod fisher;
+mod nodes;
 mod paper;
 mod simulate;
 mod study;
@@ -36,6 +37,12 @@ enum Command {
     /// Monte Carlo studies of the estimator.
     #[command(subcommand)]
     Study(study::Command),
+    /// Live source node: publish a simulated or replayed run on iceoryx2 and ROS 2.
+    Source(nodes::SourceArgs),
+    /// Live estimator node: fold each event into the running likelihood, publish the estimate.
+    Estimator(nodes::EstimatorArgs),
+    /// Print a live stream (estimate, likelihood or events) as JSON lines.
+    Echo(nodes::EchoArgs),
 }
 
 /// A failure with the exit code it maps to.
@@ -85,6 +92,9 @@ pub fn main() -> i32 {
         Command::Estimate(a) => estimate::run(a),
         Command::Fisher(a) => fisher::run(a),
         Command::Study(c) => study::run(c),
+        Command::Source(a) => nodes::source(a),
+        Command::Estimator(a) => nodes::estimator(a),
+        Command::Echo(a) => nodes::echo(a),
     };
     match result {
         Ok(()) => 0,
@@ -98,4 +108,19 @@ pub fn main() -> i32 {
 /// `-` means standard output.
 pub fn is_stdout(path: &Path) -> bool {
     path == Path::new("-")
+}
+
+/// The flag set by SIGINT / SIGTERM (Ctrl-C, `kill`): long commands poll it and stop cleanly,
+/// keeping what is complete. The handler is installed on first use.
+pub fn interrupt_flag() -> std::sync::Arc<std::sync::atomic::AtomicBool> {
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicBool, Ordering};
+    static FLAG: std::sync::OnceLock<Arc<AtomicBool>> = std::sync::OnceLock::new();
+    FLAG.get_or_init(|| {
+        let flag = Arc::new(AtomicBool::new(false));
+        let f = flag.clone();
+        let _ = ctrlc::set_handler(move || f.store(true, Ordering::SeqCst));
+        flag
+    })
+    .clone()
 }

@@ -99,7 +99,7 @@ pub fn run(a: Args) -> Result<(), Failure> {
         ("histograms", fig_histograms),
         ("quantum reflection", fig_quantum_reflection),
     ];
-    let stop = super::study::interrupt_flag();
+    let stop = super::interrupt_flag();
     for (name, step) in steps {
         eprintln!("gbar study paper: {name} ({:.0} s)", start.elapsed().as_secs_f64());
         step(&mut ctx, &walls, &chamber_qr)?;

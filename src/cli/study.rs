@@ -2,8 +2,7 @@
 
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::Ordering;
 
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -101,7 +100,7 @@ pub struct MergeArgs {
 
 pub fn run(c: Command) -> Result<(), Failure> {
     // Install the Ctrl-C handler before any work, so that an early interrupt is handled too.
-    interrupt_flag();
+    super::interrupt_flag();
     match c {
         Command::Dispersion(a) => dispersion(a),
         Command::Tau(a) => tau(a),
@@ -189,7 +188,7 @@ fn run_dispersion(config: &gbar::config::Config, c: &Common, shard: Shard) -> Re
 /// Ctrl-C no new draw starts. Returns the results, the draws whose likelihood vanished, and
 /// whether the run was interrupted.
 pub(super) fn run_jobs(study: &Study, jobs: &[(u64, u64)]) -> (Vec<DrawResult>, Vec<(u64, u64)>, bool) {
-    let stop = interrupt_flag();
+    let stop = super::interrupt_flag();
     let progress = std::io::stderr().is_terminal().then(|| {
         let pb = ProgressBar::new(jobs.len() as u64);
         pb.set_style(
@@ -235,17 +234,6 @@ pub(super) fn run_jobs(study: &Study, jobs: &[(u64, u64)]) -> (Vec<DrawResult>, 
 }
 
 /// Set once by Ctrl-C (SIGINT): no new draw starts, the finished ones are kept.
-pub(super) fn interrupt_flag() -> Arc<AtomicBool> {
-    static FLAG: std::sync::OnceLock<Arc<AtomicBool>> = std::sync::OnceLock::new();
-    FLAG.get_or_init(|| {
-        let flag = Arc::new(AtomicBool::new(false));
-        let f = flag.clone();
-        let _ = ctrlc::set_handler(move || f.store(true, Ordering::SeqCst));
-        flag
-    })
-    .clone()
-}
-
 fn tau(a: TauArgs) -> Result<(), Failure> {
     let config = load_config(&a.config)?;
     if a.taus.iter().any(|t| !(t.is_finite() && *t > 0.0)) {

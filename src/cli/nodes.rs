@@ -1,0 +1,459 @@
+//! `gbar source`, `gbar estimator`, `gbar echo`: the live nodes on iceoryx2 and ROS 2.
+
+use std::io::{BufReader, Write};
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::Context;
+
+use gbar::config::Config;
+use gbar::estimate::Outcome;
+use gbar::io::csv::EventReader;
+use gbar::live::estimator::{LiveEstimator, LoopOptions, Received};
+use gbar::live::source::{EventStream, SourceOptions};
+use gbar::live::{EstimateInput, EstimateSink, EventInput, EventSink, Incoming};
+use gbar::transport::{Transport, iox2::Iox2, parse_list, ros2::Ros2};
+
+use super::{Failure, bad_input, load_config};
+
+/// Where the nodes talk, overriding the configuration's `[transport]`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct TransportArgs {
+    /// iceoryx2 prefix (isolates parallel setups; default `[transport] iox2_prefix`, `gbar_`).
+    #[arg(long)]
+    iox2_prefix: Option<String>,
+    /// ROS 2 domain id (default `[transport] ros_domain_id`, else ROS_DOMAIN_ID, else 0).
+    #[arg(long)]
+    domain_id: Option<u16>,
+}
+
+impl TransportArgs {
+    /// The configuration with these overrides, validated again.
+    fn apply(&self, config: Config) -> Result<Config, Failure> {
+        if self.iox2_prefix.is_none() && self.domain_id.is_none() {
+            return Ok(config);
+        }
+        let mut raw = config.raw().clone();
+        if let Some(p) = &self.iox2_prefix {
+            raw.transport.iox2_prefix = p.clone();
+        }
+        if let Some(d) = self.domain_id {
+            raw.transport.ros_domain_id = Some(d);
+        }
+        Config::from_raw(raw, gbar::config::Origin::Inline)
+            .map_err(|e| bad_input(anyhow::Error::new(e).context("--iox2-prefix / --domain-id")))
+    }
+}
+
+fn transports(s: &str, flag: &str) -> Result<Vec<Transport>, Failure> {
+    parse_list(s).map_err(|e| bad_input(anyhow::anyhow!("{flag}: {e}")))
+}
+
+fn seconds(x: f64, flag: &str) -> Result<Duration, Failure> {
+    if x.is_finite() && x >= 0.0 {
+        Ok(Duration::from_secs_f64(x))
+    } else {
+        Err(bad_input(anyhow::anyhow!(
+            "{flag}: expected a number of seconds >= 0, got {x}"
+        )))
+    }
+}
+
+#[derive(Debug, clap::Args)]
+pub struct SourceArgs {
+    /// Experiment configuration (TOML), published as RunInfo.
+    #[arg(long)]
+    config: PathBuf,
+    /// Atoms to simulate (ignored with --replay).
+    #[arg(long, default_value_t = 1000)]
+    atoms: u64,
+    /// Events per second (default: as fast as the readers take them).
+    #[arg(long)]
+    rate: Option<f64>,
+    /// Seed of the simulation: publishes exactly the events of `gbar simulate --seed S --atoms N`.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Run id stamped on every message.
+    #[arg(long, default_value_t = 1)]
+    run_id: u32,
+    /// Replay an event CSV instead of simulating.
+    #[arg(long)]
+    replay: Option<PathBuf>,
+    /// Transports to publish on.
+    #[arg(long, default_value = "iox2,ros2")]
+    transport: String,
+    /// Wait until this many readers of the events are connected on every transport first.
+    #[arg(long)]
+    wait_for_readers: Option<usize>,
+    /// How long --wait-for-readers waits at most, s.
+    #[arg(long, default_value_t = 30.0)]
+    wait_timeout: f64,
+    #[command(flatten)]
+    transport_args: TransportArgs,
+}
+
+pub fn source(a: SourceArgs) -> Result<(), Failure> {
+    let config = a.transport_args.apply(load_config(&a.config)?)?;
+    if let Some(r) = a.rate
+        && !(r.is_finite() && r > 0.0)
+    {
+        return Err(bad_input(anyhow::anyhow!(
+            "--rate: expected events per second > 0, got {r}"
+        )));
+    }
+    let wait_timeout = seconds(a.wait_timeout, "--wait-timeout")?;
+    let kinds = transports(&a.transport, "--transport")?;
+    let stop = super::interrupt_flag();
+
+    let mut sinks: Vec<Box<dyn EventSink>> = Vec::new();
+    for t in &kinds {
+        match t {
+            Transport::Iox2 => {
+                let node = Iox2::new(config.transport().iox2_prefix(), "gbar_source")?;
+                sinks.push(Box::new(IoxOwned::new(node, |n| n.event_publisher())?));
+            }
+            Transport::Ros2 => {
+                let mut node = Ros2::new(&config, "gbar_source")?;
+                let p = node.event_publisher()?;
+                sinks.push(Box::new(RosOwned { _node: node, inner: p }));
+            }
+        }
+    }
+
+    let stream = match &a.replay {
+        None => EventStream::Simulate {
+            seed: a.seed,
+            atoms: a.atoms,
+        },
+        Some(path) => {
+            let file = std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
+            let reader = EventReader::new(BufReader::new(file))
+                .map_err(|e| bad_input(anyhow::anyhow!("{}: {e}", path.display())))?;
+            let name = path.display().to_string();
+            EventStream::Replay(Box::new(reader.map(move |row| match row {
+                Ok((_, e)) => Ok(e),
+                Err(e) => Err(format!("{name}: {e}")),
+            })))
+        }
+    };
+    let names: Vec<&str> = kinds.iter().map(|t| t.as_str()).collect();
+    eprintln!(
+        "gbar source: run {} on {} ({})",
+        a.run_id,
+        names.join(", "),
+        match &a.replay {
+            Some(p) => format!("replaying {}", p.display()),
+            None => format!("simulating {} atoms, seed {}", a.atoms, a.seed),
+        }
+    );
+    let options = SourceOptions {
+        run_id: a.run_id,
+        rate_hz: a.rate,
+        wait_for_readers: a.wait_for_readers.map(|n| (n, wait_timeout)),
+        finish_timeout: Duration::from_secs(10),
+    };
+    let summary = gbar::live::source::run(&config, stream, &mut sinks, options, &stop, &mut |m| {
+        eprintln!("gbar source: {m}")
+    })
+    .map_err(anyhow::Error::new)?;
+    eprintln!(
+        "gbar source: published {} events{}",
+        summary.events,
+        if summary.interrupted { " (interrupted)" } else { "" }
+    );
+    Ok(())
+}
+
+/// An iceoryx2 port together with the node it lives on (the node must outlive it).
+struct IoxOwned<P> {
+    inner: P,
+    _node: Iox2,
+}
+
+impl<P> IoxOwned<P> {
+    fn new(node: Iox2, make: impl FnOnce(&Iox2) -> Result<P, gbar::live::TransportError>) -> Result<Self, Failure> {
+        let inner = make(&node)?;
+        Ok(IoxOwned { inner, _node: node })
+    }
+}
+
+/// A ROS 2 endpoint together with its node.
+struct RosOwned<P> {
+    inner: P,
+    _node: Ros2,
+}
+
+macro_rules! forward_sink {
+    ($owner:ident) => {
+        impl<P: EventSink> EventSink for $owner<P> {
+            fn run_info(&mut self, i: &gbar::msg::RunInfo) -> Result<(), gbar::live::TransportError> {
+                self.inner.run_info(i)
+            }
+            fn event(&mut self, e: &gbar::msg::AnnihilationEvent) -> Result<(), gbar::live::TransportError> {
+                self.inner.event(e)
+            }
+            fn flush(&mut self) -> Result<(), gbar::live::TransportError> {
+                self.inner.flush()
+            }
+            fn readers(&mut self) -> usize {
+                self.inner.readers()
+            }
+            fn finish(&mut self, t: Duration) -> Result<(), gbar::live::TransportError> {
+                self.inner.finish(t)
+            }
+        }
+        impl<P: EventInput> EventInput for $owner<P> {
+            fn wait(&mut self, t: Duration, out: &mut Vec<Incoming>) -> Result<(), gbar::live::TransportError> {
+                self.inner.wait(t, out)
+            }
+        }
+        impl<P: EstimateSink> EstimateSink for $owner<P> {
+            fn publish(
+                &mut self,
+                e: &gbar::msg::GravityEstimate,
+                l: &gbar::msg::Likelihood,
+            ) -> Result<(), gbar::live::TransportError> {
+                self.inner.publish(e, l)
+            }
+        }
+    };
+}
+forward_sink!(IoxOwned);
+forward_sink!(RosOwned);
+
+#[derive(Debug, clap::Args)]
+pub struct EstimatorArgs {
+    /// Experiment configuration (TOML): the model and the [estimator] grid and mode.
+    #[arg(long)]
+    config: PathBuf,
+    /// Transport to read the events from.
+    #[arg(long, default_value = "iox2")]
+    input: Transport,
+    /// Transports to publish the estimate and likelihood on.
+    #[arg(long, default_value = "iox2,ros2")]
+    publish: String,
+    /// Publish at most this many times a second (and always after the last event of a burst).
+    #[arg(long)]
+    max_rate: Option<f64>,
+    /// Exit after this many seconds without events.
+    #[arg(long)]
+    exit_when_idle: Option<f64>,
+    /// Follow only this run (default: the first run announced or seen).
+    #[arg(long)]
+    run_id: Option<u32>,
+    /// Print the final estimate as one JSON object (the keys of `gbar estimate --json`).
+    #[arg(long)]
+    json: bool,
+    #[command(flatten)]
+    transport_args: TransportArgs,
+}
+
+pub fn estimator(a: EstimatorArgs) -> Result<(), Failure> {
+    let config = a.transport_args.apply(load_config(&a.config)?)?;
+    if let Some(r) = a.max_rate
+        && !(r.is_finite() && r > 0.0)
+    {
+        return Err(bad_input(anyhow::anyhow!(
+            "--max-rate: expected a rate > 0 per second, got {r}"
+        )));
+    }
+    let idle = a.exit_when_idle.map(|x| seconds(x, "--exit-when-idle")).transpose()?;
+    let publish = transports(&a.publish, "--publish")?;
+    let stop = super::interrupt_flag();
+    let grid_points = config.estimator().grid_points() as usize;
+
+    // One node per transport, shared by the input and the publishers.
+    let mut iox: Option<Iox2> = None;
+    let mut ros: Option<Ros2> = None;
+    if a.input == Transport::Iox2 || publish.contains(&Transport::Iox2) {
+        iox = Some(Iox2::new(config.transport().iox2_prefix(), "gbar_estimator")?);
+    }
+    if a.input == Transport::Ros2 || publish.contains(&Transport::Ros2) {
+        ros = Some(Ros2::new(&config, "gbar_estimator")?);
+    }
+    let mut sinks: Vec<Box<dyn EstimateSink>> = Vec::new();
+    for t in &publish {
+        match t {
+            Transport::Iox2 => sinks.push(Box::new(
+                iox.as_ref().expect("created above").estimate_publisher(grid_points)?,
+            )),
+            Transport::Ros2 => sinks.push(Box::new(ros.as_mut().expect("created above").estimate_publisher()?)),
+        }
+    }
+    let mut input: Box<dyn EventInput> = match a.input {
+        Transport::Iox2 => Box::new(iox.as_ref().expect("created above").event_subscriber()?),
+        Transport::Ros2 => Box::new(ros.as_mut().expect("created above").event_subscriber()?),
+    };
+    let mut state = LiveEstimator::new(&config, a.run_id);
+    let names: Vec<&str> = publish.iter().map(|t| t.as_str()).collect();
+    eprintln!(
+        "gbar estimator: ready, reading events from {}, publishing on {}",
+        a.input,
+        names.join(", ")
+    );
+    let options = LoopOptions {
+        max_rate_hz: a.max_rate,
+        exit_when_idle: idle,
+    };
+    gbar::live::estimator::run(&mut state, &mut *input, &mut sinks, options, &stop, &mut log_received)
+        .map_err(anyhow::Error::new)?;
+    drop(input);
+    drop(sinks);
+
+    let acc = state.accumulator();
+    let estimate = acc.estimate();
+    let mode = config.estimator().mode();
+    if a.json {
+        let mut j = super::estimate::to_json(acc, estimate.as_ref(), mode);
+        j["run_id"] = serde_json::json!(state.run_id());
+        j["n_duplicate"] = serde_json::json!(state.n_duplicate());
+        j["n_missing"] = serde_json::json!(state.n_missing());
+        println!("{j}");
+    } else {
+        print!("{}", super::estimate::to_text(acc, estimate.as_ref(), mode));
+        println!("duplicates {}, missing {}", state.n_duplicate(), state.n_missing());
+    }
+    Ok(())
+}
+
+fn log_received(m: &Incoming, r: &Received) {
+    match (m, r) {
+        (Incoming::RunInfo(i), Received::RunInfo(Ok(()))) => {
+            eprintln!("gbar estimator: following run {}", i.run_id)
+        }
+        (_, Received::RunInfo(Err(why))) => eprintln!("gbar estimator: {why}"),
+        (Incoming::Event(e), Received::Rejected(why)) => {
+            eprintln!("gbar estimator: run {} event {} rejected: {why}", e.run_id, e.event_id)
+        }
+        (Incoming::Malformed { what }, _) => eprintln!("gbar estimator: undecodable sample rejected: {what}"),
+        (Incoming::Event(e), Received::Duplicate) => eprintln!(
+            "gbar estimator: run {} event {} received twice: ignored",
+            e.run_id, e.event_id
+        ),
+        (_, Received::Accepted(Outcome::Used | Outcome::Disk)) => {}
+        _ => {}
+    }
+}
+
+/// What `gbar echo` prints.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum EchoWhat {
+    Estimate,
+    Likelihood,
+    Events,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct EchoArgs {
+    /// The stream to print, one JSON object per line.
+    what: EchoWhat,
+    /// Configuration (for [transport]); default: the built-in transport defaults.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Transport to read from.
+    #[arg(long, default_value = "iox2")]
+    input: Transport,
+    /// Stop after this many messages.
+    #[arg(long)]
+    count: Option<u64>,
+    /// Stop after this many seconds.
+    #[arg(long)]
+    timeout: Option<f64>,
+    #[command(flatten)]
+    transport_args: TransportArgs,
+}
+
+/// The configuration used when a command needs only `[transport]`.
+const TRANSPORT_ONLY_CONFIG: &str = include_str!("../../launch_configs/paper-walls.toml");
+
+pub fn echo(a: EchoArgs) -> Result<(), Failure> {
+    let config = match &a.config {
+        Some(p) => load_config(p)?,
+        None => Config::from_toml_str(TRANSPORT_ONLY_CONFIG, gbar::config::Origin::Inline)
+            .expect("the built-in configuration is valid"),
+    };
+    let config = a.transport_args.apply(config)?;
+    let deadline = a
+        .timeout
+        .map(|t| seconds(t, "--timeout"))
+        .transpose()?
+        .map(|d| std::time::Instant::now() + d);
+    let stop = super::interrupt_flag();
+    let mut printed = 0u64;
+    let mut out = std::io::stdout().lock();
+    let mut emit = |v: serde_json::Value| -> bool {
+        let _ = writeln!(out, "{v}");
+        let _ = out.flush();
+        printed += 1;
+        a.count.is_some_and(|c| printed >= c)
+    };
+    let running =
+        || !stop.load(std::sync::atomic::Ordering::Relaxed) && deadline.is_none_or(|d| std::time::Instant::now() < d);
+    let slice = Duration::from_millis(100);
+    match a.what {
+        EchoWhat::Events => {
+            let (_iox, _ros, mut input): (Option<Iox2>, Option<Ros2>, Box<dyn EventInput>) = match a.input {
+                Transport::Iox2 => {
+                    let n = Iox2::new(config.transport().iox2_prefix(), "gbar_echo")?;
+                    let s = n.event_subscriber()?;
+                    (Some(n), None, Box::new(s))
+                }
+                Transport::Ros2 => {
+                    let mut n = Ros2::new(&config, "gbar_echo")?;
+                    let s = n.event_subscriber()?;
+                    (None, Some(n), Box::new(s))
+                }
+            };
+            let mut batch = Vec::new();
+            'outer: while running() {
+                batch.clear();
+                input.wait(slice, &mut batch)?;
+                for m in &batch {
+                    let v = match m {
+                        Incoming::Event(e) => serde_json::to_value(e)?,
+                        Incoming::RunInfo(_) => continue,
+                        Incoming::Malformed { what } => serde_json::json!({ "malformed": what }),
+                    };
+                    if emit(v) {
+                        break 'outer;
+                    }
+                }
+            }
+        }
+        EchoWhat::Estimate | EchoWhat::Likelihood => {
+            let (_iox, _ros, mut input): (Option<Iox2>, Option<Ros2>, Box<dyn EstimateInput>) = match a.input {
+                Transport::Iox2 => {
+                    let n = Iox2::new(config.transport().iox2_prefix(), "gbar_echo")?;
+                    let s = n.estimate_subscriber()?;
+                    (Some(n), None, Box::new(s))
+                }
+                Transport::Ros2 => {
+                    let mut n = Ros2::new(&config, "gbar_echo")?;
+                    let s = n.estimate_subscriber()?;
+                    (None, Some(n), Box::new(s))
+                }
+            };
+            'outer2: while running() {
+                let estimates = input.estimates(slice)?;
+                let values = if a.what == EchoWhat::Estimate {
+                    estimates
+                        .iter()
+                        .map(serde_json::to_value)
+                        .collect::<Result<Vec<_>, _>>()?
+                } else {
+                    input
+                        .likelihoods()?
+                        .iter()
+                        .map(serde_json::to_value)
+                        .collect::<Result<Vec<_>, _>>()?
+                };
+                for v in values {
+                    if emit(v) {
+                        break 'outer2;
+                    }
+                }
+            }
+        }
+    }
+    Ok(())
+}

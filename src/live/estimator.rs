@@ -1,0 +1,266 @@
+//! The estimator node's state and loop: each event of the run is validated like `gbar estimate`
+//! does, folded into the running likelihood once (events are identified by `(run_id,
+//! event_id)`; a second copy is counted as a duplicate and ignored), and the estimate is
+//! published after each update, or at most `max_rate_hz` times a second and always after the
+//! last event of a burst.
+
+use std::collections::BTreeSet;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use crate::config::Config;
+use crate::estimate::{Accumulator, Outcome, Rejection};
+use crate::msg::{AnnihilationEvent, GravityEstimate, Likelihood, RunInfo, Time};
+
+use super::{EstimateSink, EventInput, Incoming, TransportError};
+
+/// The set of event ids seen, kept as "all ids below `below`" plus the ids above it, so memory
+/// stays small when ids arrive nearly in order.
+#[derive(Debug, Clone, Default)]
+pub struct IdTracker {
+    below: u64,
+    above: BTreeSet<u64>,
+}
+
+impl IdTracker {
+    /// Record `id`; false when it was seen before.
+    pub fn insert(&mut self, id: u64) -> bool {
+        if id < self.below || !self.above.insert(id) {
+            return false;
+        }
+        while self.above.first() == Some(&self.below) {
+            self.above.pop_first();
+            self.below += 1;
+        }
+        true
+    }
+
+    /// Number of distinct ids seen.
+    pub fn distinct(&self) -> u64 {
+        self.below + self.above.len() as u64
+    }
+
+    /// Ids below the largest seen that were never seen (lost, or still on their way).
+    pub fn missing(&self) -> u64 {
+        match self.above.last() {
+            None => 0,
+            Some(&max) => max + 1 - self.distinct(),
+        }
+    }
+}
+
+/// What happened to one received item.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Received {
+    /// Folded in (or, for a disk event, counted).
+    Accepted(Outcome),
+    /// Refused, with the reason.
+    Rejected(Rejection),
+    /// An event already received for this run.
+    Duplicate,
+    /// A run announcement: accepted (the run is now followed), or refused with why.
+    RunInfo(Result<(), String>),
+}
+
+/// The running estimate of one run.
+#[derive(Debug, Clone)]
+pub struct LiveEstimator {
+    acc: Accumulator,
+    run_id: Option<u32>,
+    ids: IdTracker,
+    n_duplicate: u64,
+    analysis_toml: String,
+}
+
+impl LiveEstimator {
+    /// An estimator for `config`; with `run_id`, only that run is followed, otherwise the first
+    /// run announced or seen.
+    pub fn new(config: &Config, run_id: Option<u32>) -> LiveEstimator {
+        LiveEstimator {
+            acc: Accumulator::from_config(config),
+            run_id,
+            ids: IdTracker::default(),
+            n_duplicate: 0,
+            analysis_toml: config.analysis_toml_string(),
+        }
+    }
+
+    pub fn run_id(&self) -> Option<u32> {
+        self.run_id
+    }
+
+    pub fn accumulator(&self) -> &Accumulator {
+        &self.acc
+    }
+
+    pub fn n_duplicate(&self) -> u64 {
+        self.n_duplicate
+    }
+
+    pub fn n_missing(&self) -> u64 {
+        self.ids.missing()
+    }
+
+    /// A run announcement. The source's configuration must describe the same experiment and
+    /// analysis as ours (transport settings aside), else its events would be analysed with the
+    /// wrong model: such a run is refused (and its events then count as `wrong_run`).
+    pub fn on_run_info(&mut self, info: &RunInfo) -> Received {
+        if let Some(id) = self.run_id
+            && id != info.run_id
+        {
+            return Received::RunInfo(Err(format!(
+                "run {} announced while following run {id}: ignored",
+                info.run_id
+            )));
+        }
+        let theirs = match Config::from_toml_str(&info.config_toml, crate::config::Origin::Inline) {
+            Ok(c) => c.analysis_toml_string(),
+            Err(e) => return Received::RunInfo(Err(format!("run {}: its configuration is invalid: {e}", info.run_id))),
+        };
+        if theirs != self.analysis_toml {
+            return Received::RunInfo(Err(format!(
+                "run {}: the source's configuration differs from the estimator's (physics or [estimator]); its events are refused",
+                info.run_id
+            )));
+        }
+        self.run_id = Some(info.run_id);
+        Received::RunInfo(Ok(()))
+    }
+
+    /// One event: run check, exactly-once check, validation, fold.
+    pub fn on_event(&mut self, m: &AnnihilationEvent) -> Received {
+        let run = *self.run_id.get_or_insert(m.run_id);
+        if m.run_id != run {
+            self.acc.reject(Rejection::WrongRun);
+            return Received::Rejected(Rejection::WrongRun);
+        }
+        if !self.ids.insert(m.event_id) {
+            self.n_duplicate += 1;
+            return Received::Duplicate;
+        }
+        let Some(event) = m.to_event() else {
+            self.acc.reject(Rejection::UnknownSurface);
+            return Received::Rejected(Rejection::UnknownSurface);
+        };
+        match self.acc.add(&event) {
+            Outcome::Rejected(r) => Received::Rejected(r),
+            o => Received::Accepted(o),
+        }
+    }
+
+    /// A sample that could not be decoded.
+    pub fn on_malformed(&mut self) -> Received {
+        self.acc.reject(Rejection::Malformed);
+        Received::Rejected(Rejection::Malformed)
+    }
+
+    pub fn on_incoming(&mut self, m: &Incoming) -> Received {
+        match m {
+            Incoming::Event(e) => self.on_event(e),
+            Incoming::RunInfo(i) => self.on_run_info(i),
+            Incoming::Malformed { .. } => self.on_malformed(),
+        }
+    }
+
+    /// The estimate message now. `n_received` counts every event sample received (duplicates
+    /// included); `n_rejected` those refused (all reasons).
+    pub fn estimate_msg(&self, stamp: Time) -> GravityEstimate {
+        let c = self.acc.counts();
+        let mut m = GravityEstimate::empty(stamp, self.run_id.unwrap_or(0)).with_estimate(self.acc.estimate().as_ref());
+        m.n_received = c.received + self.n_duplicate;
+        m.n_used = c.used;
+        m.n_rejected = c.rejected();
+        m.n_duplicate = self.n_duplicate;
+        m.n_missing = self.ids.missing();
+        m
+    }
+
+    /// The normalised likelihood message now (uniform before any event is used; all zero if
+    /// the likelihood vanishes on the whole grid).
+    pub fn likelihood_msg(&self, stamp: Time) -> Likelihood {
+        let grid = self.acc.grid();
+        let likelihood = self.acc.normalised().unwrap_or_else(|| vec![0.0; grid.len()]);
+        Likelihood {
+            stamp,
+            run_id: self.run_id.unwrap_or(0),
+            n_used: self.acc.counts().used,
+            g_first_m_s2: grid.first(),
+            g_step_m_s2: grid.step(),
+            likelihood,
+        }
+    }
+}
+
+/// How the loop runs.
+#[derive(Debug, Clone, Copy)]
+pub struct LoopOptions {
+    /// Publish at most this often (None: after every update).
+    pub max_rate_hz: Option<f64>,
+    /// Stop after this long without any event (None: run until stopped).
+    pub exit_when_idle: Option<Duration>,
+}
+
+/// Run the estimator until `stop` is set or the input stays idle for `exit_when_idle`. Each
+/// received item and its fate go to `log`. The last estimate is always published before
+/// returning.
+pub fn run(
+    state: &mut LiveEstimator,
+    input: &mut dyn EventInput,
+    sinks: &mut [Box<dyn EstimateSink>],
+    options: LoopOptions,
+    stop: &AtomicBool,
+    log: &mut dyn FnMut(&Incoming, &Received),
+) -> Result<(), TransportError> {
+    let min_interval = options
+        .max_rate_hz
+        .filter(|r| *r > 0.0)
+        .map(|r| Duration::from_secs_f64(1.0 / r));
+    let mut last_event = Instant::now();
+    let mut last_publish: Option<Instant> = None;
+    let mut pending = true; // publish the initial state once
+    let mut batch = Vec::new();
+    while !stop.load(Ordering::Relaxed) {
+        let mut timeout = Duration::from_millis(100);
+        if let Some(idle) = options.exit_when_idle {
+            let left = idle.saturating_sub(last_event.elapsed());
+            if left.is_zero() {
+                break;
+            }
+            timeout = timeout.min(left);
+        }
+        if pending && let (Some(min), Some(last)) = (min_interval, last_publish) {
+            timeout = timeout.min(min.saturating_sub(last.elapsed()));
+        }
+        batch.clear();
+        input.wait(timeout, &mut batch)?;
+        if !batch.is_empty() {
+            last_event = Instant::now();
+        }
+        for m in &batch {
+            let r = state.on_incoming(m);
+            log(m, &r);
+            pending = true;
+        }
+        let due = match (min_interval, last_publish) {
+            (Some(min), Some(last)) => last.elapsed() >= min || batch.is_empty(),
+            _ => true,
+        };
+        if pending && due {
+            publish(state, sinks)?;
+            pending = false;
+            last_publish = Some(Instant::now());
+        }
+    }
+    publish(state, sinks)
+}
+
+/// Publish the current estimate and likelihood on every sink.
+pub fn publish(state: &LiveEstimator, sinks: &mut [Box<dyn EstimateSink>]) -> Result<(), TransportError> {
+    let stamp = Time::now();
+    let e = state.estimate_msg(stamp);
+    let l = state.likelihood_msg(stamp);
+    for s in sinks.iter_mut() {
+        s.publish(&e, &l)?;
+    }
+    Ok(())
+}

@@ -1,0 +1,77 @@
+//! The live nodes, independent of any transport: the source (events of a simulation or a
+//! recording, in order, at a rate) and the estimator (a running likelihood updated per event,
+//! exactly-once per `(run_id, event_id)`). The transports (`crate::transport`) implement the
+//! traits below; the binary wires them together.
+
+pub mod estimator;
+pub mod source;
+
+use std::time::Duration;
+
+use crate::msg::{AnnihilationEvent, GravityEstimate, Likelihood, RunInfo};
+
+/// Why a transport call failed, with what was being done.
+#[derive(Debug, thiserror::Error)]
+#[error("{transport}: {what}: {message}")]
+pub struct TransportError {
+    /// `iceoryx2` or `ROS 2`.
+    pub transport: &'static str,
+    /// What was being done, e.g. `publishing on gbar/events`.
+    pub what: String,
+    pub message: String,
+}
+
+impl TransportError {
+    pub fn new(transport: &'static str, what: impl Into<String>, message: impl std::fmt::Display) -> Self {
+        TransportError {
+            transport,
+            what: what.into(),
+            message: message.to_string(),
+        }
+    }
+}
+
+/// Where a source publishes.
+pub trait EventSink {
+    /// Announce the run (sent before its first event).
+    fn run_info(&mut self, info: &RunInfo) -> Result<(), TransportError>;
+    /// Publish one event. May block while the readers are full (backpressure), never drops.
+    fn event(&mut self, event: &AnnihilationEvent) -> Result<(), TransportError>;
+    /// Wake the readers for what was published (called after each burst).
+    fn flush(&mut self) -> Result<(), TransportError>;
+    /// Number of readers of the events currently connected.
+    fn readers(&mut self) -> usize;
+    /// Before exiting: wait (at most `timeout`) until the readers hold everything published.
+    fn finish(&mut self, timeout: Duration) -> Result<(), TransportError>;
+}
+
+/// What an estimator receives.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Incoming {
+    Event(AnnihilationEvent),
+    RunInfo(RunInfo),
+    /// A sample that could not be decoded (wrong length, garbage from a foreign writer).
+    Malformed {
+        what: String,
+    },
+}
+
+/// Where an estimator reads.
+pub trait EventInput {
+    /// Append what has arrived to `out`, waiting at most `timeout` for the first item.
+    fn wait(&mut self, timeout: Duration, out: &mut Vec<Incoming>) -> Result<(), TransportError>;
+}
+
+/// Where an estimator publishes.
+pub trait EstimateSink {
+    fn publish(&mut self, estimate: &GravityEstimate, likelihood: &Likelihood) -> Result<(), TransportError>;
+}
+
+/// Where a reader of the estimator's output (echo, monitor, recorder) reads.
+pub trait EstimateInput {
+    /// Wait at most `timeout` for new estimates; those received, oldest first.
+    fn estimates(&mut self, timeout: Duration) -> Result<Vec<GravityEstimate>, TransportError>;
+    /// The likelihoods received since the last call, oldest first, without waiting (each is
+    /// published just before its estimate).
+    fn likelihoods(&mut self) -> Result<Vec<Likelihood>, TransportError>;
+}

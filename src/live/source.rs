@@ -1,0 +1,201 @@
+//! The source node's loop: announce the run, then publish each event in order, numbered
+//! consecutively from 0, at a fixed rate or as fast as the readers take them.
+//!
+//! A simulated run publishes exactly the events `gbar simulate` writes for the same seed and
+//! number of atoms (disk events included), in the same order: both come from
+//! [`Simulator::run_ordered`].
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use crate::config::Config;
+use crate::event::Event;
+use crate::msg::{AnnihilationEvent, RunInfo, Time};
+use crate::simulate::Simulator;
+
+use super::{EventSink, TransportError};
+
+/// How the source runs.
+#[derive(Debug, Clone, Copy)]
+pub struct SourceOptions {
+    pub run_id: u32,
+    /// Events per second (None: as fast as the readers take them).
+    pub rate_hz: Option<f64>,
+    /// Before publishing, wait until this many readers are connected on every sink, for at most
+    /// the given time (then publish anyway).
+    pub wait_for_readers: Option<(usize, Duration)>,
+    /// After the last event, how long to wait at most for the readers to hold everything.
+    pub finish_timeout: Duration,
+}
+
+/// What the source published.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct SourceSummary {
+    pub events: u64,
+    /// True when stopped (signal) before the end of the run.
+    pub interrupted: bool,
+}
+
+/// Why the source stopped early.
+#[derive(Debug, thiserror::Error)]
+pub enum SourceError {
+    #[error(transparent)]
+    Transport(#[from] TransportError),
+    #[error("{0}")]
+    Input(String),
+}
+
+/// The events of a run, in order.
+pub enum EventStream<'a> {
+    /// Simulate `atoms` atoms from `seed`.
+    Simulate { seed: u64, atoms: u64 },
+    /// Replay events (e.g. from a CSV file): `Err` items are reported through the log and
+    /// leave a gap in the event ids.
+    Replay(Box<dyn Iterator<Item = Result<Event, String>> + 'a>),
+}
+
+/// Publishes events on every sink with pacing and batching of wake-ups.
+struct Publisher<'s> {
+    sinks: &'s mut [Box<dyn EventSink>],
+    options: SourceOptions,
+    start: Instant,
+    next_id: u64,
+    since_flush: u32,
+}
+
+/// Wake the readers at least every this many events when publishing as fast as possible.
+const FLUSH_EVERY: u32 = 64;
+
+impl Publisher<'_> {
+    fn publish(&mut self, event: Option<&Event>, stop: &AtomicBool) -> Result<bool, TransportError> {
+        let id = self.next_id;
+        self.next_id += 1;
+        let Some(event) = event else { return Ok(true) };
+        if let Some(rate) = self.options.rate_hz {
+            let due = self.start + Duration::from_secs_f64(id as f64 / rate);
+            loop {
+                if stop.load(Ordering::Relaxed) {
+                    return Ok(false);
+                }
+                let now = Instant::now();
+                if now >= due {
+                    break;
+                }
+                std::thread::sleep((due - now).min(Duration::from_millis(50)));
+            }
+        } else if stop.load(Ordering::Relaxed) {
+            return Ok(false);
+        }
+        let m = AnnihilationEvent::from_event(self.options.run_id, id, Time::now(), event);
+        for s in self.sinks.iter_mut() {
+            s.event(&m)?;
+        }
+        self.since_flush += 1;
+        if self.options.rate_hz.is_some() || self.since_flush >= FLUSH_EVERY {
+            self.flush()?;
+        }
+        Ok(true)
+    }
+
+    fn flush(&mut self) -> Result<(), TransportError> {
+        self.since_flush = 0;
+        for s in self.sinks.iter_mut() {
+            s.flush()?;
+        }
+        Ok(())
+    }
+}
+
+/// Wait until every sink has `n` readers, at most `timeout`; true if they all do.
+pub fn wait_for_readers(sinks: &mut [Box<dyn EventSink>], n: usize, timeout: Duration, stop: &AtomicBool) -> bool {
+    let deadline = Instant::now() + timeout;
+    loop {
+        if sinks.iter_mut().all(|s| s.readers() >= n) {
+            return true;
+        }
+        if Instant::now() >= deadline || stop.load(Ordering::Relaxed) {
+            return false;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// Run the source: RunInfo first, then the events; `log` receives warnings (skipped records).
+pub fn run(
+    config: &Config,
+    stream: EventStream<'_>,
+    sinks: &mut [Box<dyn EventSink>],
+    options: SourceOptions,
+    stop: &AtomicBool,
+    log: &mut dyn FnMut(String),
+) -> Result<SourceSummary, SourceError> {
+    if let Some((n, timeout)) = options.wait_for_readers
+        && !wait_for_readers(sinks, n, timeout, stop)
+    {
+        log(format!(
+            "fewer than {n} readers connected after {:.1} s; publishing anyway",
+            timeout.as_secs_f64()
+        ));
+    }
+    let info = RunInfo {
+        stamp: Time::now(),
+        run_id: options.run_id,
+        config_toml: config.to_toml_string(),
+    };
+    for s in sinks.iter_mut() {
+        s.run_info(&info)?;
+    }
+    let mut p = Publisher {
+        sinks,
+        options,
+        start: Instant::now(),
+        next_id: 0,
+        since_flush: 0,
+    };
+    let mut interrupted = false;
+    match stream {
+        EventStream::Simulate { seed, atoms } => {
+            let sim = Simulator::from_config(config);
+            let r = sim.run_ordered(
+                seed,
+                atoms,
+                |events| events.iter().map(|e| e.event).collect::<Vec<Event>>(),
+                |events, _| {
+                    for e in &events {
+                        if !p.publish(Some(e), stop).map_err(Some)? {
+                            return Err(None::<TransportError>);
+                        }
+                    }
+                    Ok(())
+                },
+            );
+            match r {
+                Ok(_) => {}
+                Err(None) => interrupted = true,
+                Err(Some(e)) => return Err(e.into()),
+            }
+        }
+        EventStream::Replay(rows) => {
+            for row in rows {
+                match row {
+                    Ok(e) => {
+                        if !p.publish(Some(&e), stop)? {
+                            interrupted = true;
+                            break;
+                        }
+                    }
+                    Err(message) => {
+                        log(format!("event {} not published: {message}", p.next_id));
+                        p.publish(None, stop)?;
+                    }
+                }
+            }
+        }
+    }
+    p.flush()?;
+    let events = p.next_id;
+    for s in p.sinks.iter_mut() {
+        s.finish(options.finish_timeout)?;
+    }
+    Ok(SourceSummary { events, interrupted })
+}

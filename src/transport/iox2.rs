@@ -1,0 +1,544 @@
+//! The shared-memory transport (iceoryx2): services `gbar/events`, `gbar/estimate` and
+//! `gbar/likelihood`, each with an event service of the same name that is notified after
+//! publishing, so readers block on a listener instead of polling.
+//!
+//! The payloads below are the public layouts documented in `msg/README.md` with their C and
+//! Python ctypes equivalents (`msg/include/gbar_shm.h`, `python/gbar_shm.py`); tests check the
+//! offsets against both. The service limits are the constants of this module.
+//!
+//! The event path never drops: the service is created without safe overflow and the publisher
+//! retries until delivered, so a slow estimator slows the source down instead of losing events.
+
+use std::time::{Duration, Instant};
+
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::*;
+
+use crate::live::{EstimateInput, EstimateSink, EventInput, EventSink, Incoming, TransportError};
+use crate::msg::{self, Time};
+
+const NAME: &str = "iceoryx2";
+
+/// Service names.
+pub const EVENTS_SERVICE: &str = "gbar/events";
+pub const ESTIMATE_SERVICE: &str = "gbar/estimate";
+pub const LIKELIHOOD_SERVICE: &str = "gbar/likelihood";
+
+/// `gbar/events`: the last this many events are kept for subscribers that join late.
+pub const EVENTS_HISTORY: usize = 1024;
+/// `gbar/events`: each subscriber's queue; a full queue blocks the publisher (backpressure).
+pub const EVENTS_SUBSCRIBER_BUFFER: usize = 4096;
+pub const EVENTS_MAX_SUBSCRIBERS: usize = 8;
+pub const EVENTS_MAX_PUBLISHERS: usize = 4;
+/// `gbar/estimate`, `gbar/likelihood`: the latest value only (history 1, queue 4, safe overflow).
+pub const STATE_HISTORY: usize = 1;
+pub const STATE_SUBSCRIBER_BUFFER: usize = 4;
+pub const STATE_MAX_SUBSCRIBERS: usize = 16;
+pub const STATE_MAX_PUBLISHERS: usize = 2;
+/// How long a source's publisher stays after its last event, so that every subscriber (which
+/// connects to a publisher when it next receives) holds the run before the publisher goes.
+pub const PUBLISHER_LINGER: Duration = Duration::from_millis(500);
+/// Nodes that may open one service.
+pub const MAX_NODES: usize = 32;
+
+/// `gbar::AnnihilationEvent`, 56 bytes.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("gbar::AnnihilationEvent")]
+pub struct AnnihilationEvent {
+    /// Nanoseconds since the Unix epoch.
+    pub stamp_ns: i64,
+    pub run_id: u32,
+    /// A `SURFACE_*` code of `AnnihilationEvent.msg`.
+    pub surface: u8,
+    pub _reserved: [u8; 3],
+    pub event_id: u64,
+    pub x_m: f64,
+    pub y_m: f64,
+    pub z_m: f64,
+    pub t_s: f64,
+}
+
+impl From<&msg::AnnihilationEvent> for AnnihilationEvent {
+    fn from(m: &msg::AnnihilationEvent) -> Self {
+        AnnihilationEvent {
+            stamp_ns: m.stamp.as_ns(),
+            run_id: m.run_id,
+            surface: m.surface,
+            _reserved: [0; 3],
+            event_id: m.event_id,
+            x_m: m.x_m,
+            y_m: m.y_m,
+            z_m: m.z_m,
+            t_s: m.t_s,
+        }
+    }
+}
+
+impl From<&AnnihilationEvent> for msg::AnnihilationEvent {
+    fn from(s: &AnnihilationEvent) -> Self {
+        msg::AnnihilationEvent {
+            stamp: Time::from_ns(s.stamp_ns),
+            run_id: s.run_id,
+            event_id: s.event_id,
+            x_m: s.x_m,
+            y_m: s.y_m,
+            z_m: s.z_m,
+            t_s: s.t_s,
+            surface: s.surface,
+        }
+    }
+}
+
+/// `gbar::GravityEstimate`, 128 bytes.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("gbar::GravityEstimate")]
+pub struct GravityEstimate {
+    pub stamp_ns: i64,
+    pub run_id: u32,
+    pub _reserved: u32,
+    pub n_received: u64,
+    pub n_used: u64,
+    pub n_rejected: u64,
+    pub n_duplicate: u64,
+    pub n_missing: u64,
+    pub g_mean_m_s2: f64,
+    pub g_std_m_s2: f64,
+    pub g_mle_m_s2: f64,
+    pub ci68_low_m_s2: f64,
+    pub ci68_high_m_s2: f64,
+    pub ci95_low_m_s2: f64,
+    pub ci95_high_m_s2: f64,
+}
+
+impl From<&msg::GravityEstimate> for GravityEstimate {
+    fn from(m: &msg::GravityEstimate) -> Self {
+        GravityEstimate {
+            stamp_ns: m.stamp.as_ns(),
+            run_id: m.run_id,
+            _reserved: 0,
+            n_received: m.n_received,
+            n_used: m.n_used,
+            n_rejected: m.n_rejected,
+            n_duplicate: m.n_duplicate,
+            n_missing: m.n_missing,
+            g_mean_m_s2: m.g_mean_m_s2,
+            g_std_m_s2: m.g_std_m_s2,
+            g_mle_m_s2: m.g_mle_m_s2,
+            ci68_low_m_s2: m.ci68_low_m_s2,
+            ci68_high_m_s2: m.ci68_high_m_s2,
+            ci95_low_m_s2: m.ci95_low_m_s2,
+            ci95_high_m_s2: m.ci95_high_m_s2,
+        }
+    }
+}
+
+impl From<&GravityEstimate> for msg::GravityEstimate {
+    fn from(s: &GravityEstimate) -> Self {
+        msg::GravityEstimate {
+            stamp: Time::from_ns(s.stamp_ns),
+            run_id: s.run_id,
+            n_received: s.n_received,
+            n_used: s.n_used,
+            n_rejected: s.n_rejected,
+            n_duplicate: s.n_duplicate,
+            n_missing: s.n_missing,
+            g_mean_m_s2: s.g_mean_m_s2,
+            g_std_m_s2: s.g_std_m_s2,
+            g_mle_m_s2: s.g_mle_m_s2,
+            ci68_low_m_s2: s.ci68_low_m_s2,
+            ci68_high_m_s2: s.ci68_high_m_s2,
+            ci95_low_m_s2: s.ci95_low_m_s2,
+            ci95_high_m_s2: s.ci95_high_m_s2,
+        }
+    }
+}
+
+/// `gbar::LikelihoodHeader`, the user header of the `[f64]` payload of `gbar/likelihood`
+/// (40 bytes); the slice holds the normalised ℓ(g_first + k g_step).
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("gbar::LikelihoodHeader")]
+pub struct LikelihoodHeader {
+    pub stamp_ns: i64,
+    pub run_id: u32,
+    pub _reserved: u32,
+    pub n_used: u64,
+    pub g_first_m_s2: f64,
+    pub g_step_m_s2: f64,
+}
+
+fn err(what: impl Into<String>, e: impl std::fmt::Debug) -> TransportError {
+    TransportError::new(NAME, what, format!("{e:?}"))
+}
+
+fn service_name(name: &str) -> Result<ServiceName, TransportError> {
+    ServiceName::new(name).map_err(|e| err(format!("service name {name}"), e))
+}
+
+/// An iceoryx2 node with the prefix of the configuration (`[transport] iox2_prefix`); nodes of
+/// different prefixes share nothing.
+pub struct Iox2 {
+    node: Node<ipc::Service>,
+}
+
+impl Iox2 {
+    /// Create the node `name`. Resources left by dead nodes of the same prefix (a `kill -9`)
+    /// are cleaned up first.
+    pub fn new(prefix: &str, name: &str) -> Result<Iox2, TransportError> {
+        let mut config = iceoryx2::config::Config::default();
+        config.global.prefix =
+            FileName::new(prefix.as_bytes()).map_err(|e| err(format!("iceoryx2 prefix `{prefix}`"), e))?;
+        let node = NodeBuilder::new()
+            .name(&NodeName::new(name).map_err(|e| err(format!("node name {name}"), e))?)
+            .config(&config)
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .map_err(|e| err("creating the node", e))?;
+        Node::<ipc::Service>::list(node.config(), |state| {
+            if let NodeState::Dead(view) = state {
+                let _ = view.try_remove_stale_resources();
+            }
+            CallbackProgression::Continue
+        })
+        .map_err(|e| err("listing nodes", e))?;
+        Ok(Iox2 { node })
+    }
+
+    fn events_service(
+        &self,
+    ) -> Result<
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, AnnihilationEvent, ()>,
+        TransportError,
+    > {
+        self.node
+            .service_builder(&service_name(EVENTS_SERVICE)?)
+            .publish_subscribe::<AnnihilationEvent>()
+            .history_size(EVENTS_HISTORY)
+            .subscriber_max_buffer_size(EVENTS_SUBSCRIBER_BUFFER)
+            .max_subscribers(EVENTS_MAX_SUBSCRIBERS)
+            .max_publishers(EVENTS_MAX_PUBLISHERS)
+            .max_nodes(MAX_NODES)
+            .enable_safe_overflow(false)
+            .open_or_create()
+            .map_err(|e| err(format!("opening {EVENTS_SERVICE}"), e))
+    }
+
+    fn event_service(
+        &self,
+        name: &str,
+    ) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, TransportError> {
+        self.node
+            .service_builder(&service_name(name)?)
+            .event()
+            .max_notifiers(EVENTS_MAX_PUBLISHERS.max(STATE_MAX_PUBLISHERS) * 2)
+            .max_listeners(EVENTS_MAX_SUBSCRIBERS.max(STATE_MAX_SUBSCRIBERS) * 2)
+            .max_nodes(MAX_NODES)
+            .open_or_create()
+            .map_err(|e| err(format!("opening the event service {name}"), e))
+    }
+
+    fn estimate_service(
+        &self,
+    ) -> Result<
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, GravityEstimate, ()>,
+        TransportError,
+    > {
+        self.node
+            .service_builder(&service_name(ESTIMATE_SERVICE)?)
+            .publish_subscribe::<GravityEstimate>()
+            .history_size(STATE_HISTORY)
+            .subscriber_max_buffer_size(STATE_SUBSCRIBER_BUFFER)
+            .max_subscribers(STATE_MAX_SUBSCRIBERS)
+            .max_publishers(STATE_MAX_PUBLISHERS)
+            .max_nodes(MAX_NODES)
+            .open_or_create()
+            .map_err(|e| err(format!("opening {ESTIMATE_SERVICE}"), e))
+    }
+
+    #[allow(clippy::type_complexity)]
+    fn likelihood_service(
+        &self,
+    ) -> Result<
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, [f64], LikelihoodHeader>,
+        TransportError,
+    > {
+        self.node
+            .service_builder(&service_name(LIKELIHOOD_SERVICE)?)
+            .publish_subscribe::<[f64]>()
+            .user_header::<LikelihoodHeader>()
+            .history_size(STATE_HISTORY)
+            .subscriber_max_buffer_size(STATE_SUBSCRIBER_BUFFER)
+            .max_subscribers(STATE_MAX_SUBSCRIBERS)
+            .max_publishers(STATE_MAX_PUBLISHERS)
+            .max_nodes(MAX_NODES)
+            .open_or_create()
+            .map_err(|e| err(format!("opening {LIKELIHOOD_SERVICE}"), e))
+    }
+
+    /// The publisher of `gbar/events` (and its notifier).
+    pub fn event_publisher(&self) -> Result<EventPublisher, TransportError> {
+        let service = self.events_service()?;
+        let publisher = service
+            .publisher_builder()
+            .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+            .create()
+            .map_err(|e| err(format!("creating a publisher on {EVENTS_SERVICE}"), e))?;
+        let notifier = self
+            .event_service(EVENTS_SERVICE)?
+            .notifier_builder()
+            .create()
+            .map_err(|e| err(format!("creating a notifier on {EVENTS_SERVICE}"), e))?;
+        Ok(EventPublisher {
+            service,
+            publisher,
+            notifier,
+        })
+    }
+
+    /// A subscriber of `gbar/events` (receives the history, then every event).
+    pub fn event_subscriber(&self) -> Result<EventSubscriber, TransportError> {
+        let service = self.events_service()?;
+        let subscriber = service
+            .subscriber_builder()
+            .buffer_size(EVENTS_SUBSCRIBER_BUFFER)
+            .create()
+            .map_err(|e| err(format!("creating a subscriber on {EVENTS_SERVICE}"), e))?;
+        let listener = self
+            .event_service(EVENTS_SERVICE)?
+            .listener_builder()
+            .create()
+            .map_err(|e| err(format!("creating a listener on {EVENTS_SERVICE}"), e))?;
+        Ok(EventSubscriber { subscriber, listener })
+    }
+
+    /// The publishers of `gbar/estimate` and `gbar/likelihood`, for a grid of `grid_points`.
+    pub fn estimate_publisher(&self, grid_points: usize) -> Result<EstimatePublisher, TransportError> {
+        let estimate = self
+            .estimate_service()?
+            .publisher_builder()
+            .create()
+            .map_err(|e| err(format!("creating a publisher on {ESTIMATE_SERVICE}"), e))?;
+        let likelihood = self
+            .likelihood_service()?
+            .publisher_builder()
+            .initial_max_slice_len(grid_points)
+            .allocation_strategy(AllocationStrategy::PowerOfTwo)
+            .create()
+            .map_err(|e| err(format!("creating a publisher on {LIKELIHOOD_SERVICE}"), e))?;
+        let estimate_notifier = self
+            .event_service(ESTIMATE_SERVICE)?
+            .notifier_builder()
+            .create()
+            .map_err(|e| err(format!("creating a notifier on {ESTIMATE_SERVICE}"), e))?;
+        let likelihood_notifier = self
+            .event_service(LIKELIHOOD_SERVICE)?
+            .notifier_builder()
+            .create()
+            .map_err(|e| err(format!("creating a notifier on {LIKELIHOOD_SERVICE}"), e))?;
+        Ok(EstimatePublisher {
+            estimate,
+            likelihood,
+            estimate_notifier,
+            likelihood_notifier,
+        })
+    }
+
+    /// Subscribers of `gbar/estimate` and `gbar/likelihood` (they get the latest state at once).
+    pub fn estimate_subscriber(&self) -> Result<EstimateSubscriber, TransportError> {
+        let estimate = self
+            .estimate_service()?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| err(format!("creating a subscriber on {ESTIMATE_SERVICE}"), e))?;
+        let likelihood = self
+            .likelihood_service()?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| err(format!("creating a subscriber on {LIKELIHOOD_SERVICE}"), e))?;
+        let listener = self
+            .event_service(ESTIMATE_SERVICE)?
+            .listener_builder()
+            .create()
+            .map_err(|e| err(format!("creating a listener on {ESTIMATE_SERVICE}"), e))?;
+        Ok(EstimateSubscriber {
+            estimate,
+            likelihood,
+            listener,
+        })
+    }
+}
+
+/// Publishes `gbar/events`.
+pub struct EventPublisher {
+    service: iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, AnnihilationEvent, ()>,
+    publisher: iceoryx2::port::publisher::Publisher<ipc::Service, AnnihilationEvent, ()>,
+    notifier: iceoryx2::port::notifier::Notifier<ipc::Service>,
+}
+
+impl EventSink for EventPublisher {
+    fn run_info(&mut self, _info: &msg::RunInfo) -> Result<(), TransportError> {
+        Ok(()) // the shared-memory services carry no run announcement
+    }
+
+    fn event(&mut self, event: &msg::AnnihilationEvent) -> Result<(), TransportError> {
+        self.publisher
+            .send_copy(AnnihilationEvent::from(event))
+            .map_err(|e| err(format!("publishing on {EVENTS_SERVICE}"), e))?;
+        Ok(())
+    }
+
+    fn flush(&mut self) -> Result<(), TransportError> {
+        self.notifier
+            .notify()
+            .map_err(|e| err(format!("notifying {EVENTS_SERVICE}"), e))?;
+        Ok(())
+    }
+
+    fn readers(&mut self) -> usize {
+        // Keep the connections current, so a subscriber that joined gets the history now.
+        let _ = self.publisher.update_connections();
+        self.service.dynamic_config().number_of_subscribers()
+    }
+
+    fn finish(&mut self, timeout: Duration) -> Result<(), TransportError> {
+        // A subscriber keeps the samples of a publisher that is gone only if it has connected
+        // to that publisher's data segment, which it does when it next receives; so stay
+        // alive a little (notifying) for subscribers that have not looked yet.
+        self.flush()?;
+        std::thread::sleep(timeout.min(PUBLISHER_LINGER));
+        let _ = self.publisher.update_connections();
+        self.flush()
+    }
+}
+
+/// Receives `gbar/events`.
+pub struct EventSubscriber {
+    subscriber: iceoryx2::port::subscriber::Subscriber<ipc::Service, AnnihilationEvent, ()>,
+    listener: iceoryx2::port::listener::Listener<ipc::Service>,
+}
+
+impl EventSubscriber {
+    fn drain(&mut self, out: &mut Vec<Incoming>) -> Result<usize, TransportError> {
+        let mut n = 0;
+        while let Some(sample) = self
+            .subscriber
+            .receive()
+            .map_err(|e| err(format!("receiving from {EVENTS_SERVICE}"), e))?
+        {
+            out.push(Incoming::Event(msg::AnnihilationEvent::from(&*sample)));
+            n += 1;
+        }
+        Ok(n)
+    }
+}
+
+impl EventInput for EventSubscriber {
+    fn wait(&mut self, timeout: Duration, out: &mut Vec<Incoming>) -> Result<(), TransportError> {
+        if self.drain(out)? > 0 {
+            return Ok(());
+        }
+        let deadline = Instant::now() + timeout;
+        loop {
+            // The listener wakes on a notification; the short slices bound the wait for a
+            // publisher that has not notified yet (it notifies after each burst).
+            let left = deadline.saturating_duration_since(Instant::now());
+            self.listener
+                .timed_wait(|_| {}, left.min(Duration::from_millis(20)))
+                .map_err(|e| err(format!("waiting on {EVENTS_SERVICE}"), e))?;
+            if self.drain(out)? > 0 || Instant::now() >= deadline {
+                return Ok(());
+            }
+        }
+    }
+}
+
+/// Publishes `gbar/estimate` and `gbar/likelihood`.
+pub struct EstimatePublisher {
+    estimate: iceoryx2::port::publisher::Publisher<ipc::Service, GravityEstimate, ()>,
+    likelihood: iceoryx2::port::publisher::Publisher<ipc::Service, [f64], LikelihoodHeader>,
+    estimate_notifier: iceoryx2::port::notifier::Notifier<ipc::Service>,
+    likelihood_notifier: iceoryx2::port::notifier::Notifier<ipc::Service>,
+}
+
+impl EstimateSink for EstimatePublisher {
+    fn publish(&mut self, e: &msg::GravityEstimate, l: &msg::Likelihood) -> Result<(), TransportError> {
+        let mut sample = self
+            .likelihood
+            .loan_slice_uninit(l.likelihood.len())
+            .map_err(|x| err(format!("loaning on {LIKELIHOOD_SERVICE}"), x))?;
+        *sample.user_header_mut() = LikelihoodHeader {
+            stamp_ns: l.stamp.as_ns(),
+            run_id: l.run_id,
+            _reserved: 0,
+            n_used: l.n_used,
+            g_first_m_s2: l.g_first_m_s2,
+            g_step_m_s2: l.g_step_m_s2,
+        };
+        let sample = sample.write_from_slice(&l.likelihood);
+        sample
+            .send()
+            .map_err(|x| err(format!("publishing on {LIKELIHOOD_SERVICE}"), x))?;
+        self.likelihood_notifier
+            .notify()
+            .map_err(|x| err(format!("notifying {LIKELIHOOD_SERVICE}"), x))?;
+        self.estimate
+            .send_copy(GravityEstimate::from(e))
+            .map_err(|x| err(format!("publishing on {ESTIMATE_SERVICE}"), x))?;
+        self.estimate_notifier
+            .notify()
+            .map_err(|x| err(format!("notifying {ESTIMATE_SERVICE}"), x))?;
+        Ok(())
+    }
+}
+
+/// Receives `gbar/estimate` and `gbar/likelihood`.
+pub struct EstimateSubscriber {
+    estimate: iceoryx2::port::subscriber::Subscriber<ipc::Service, GravityEstimate, ()>,
+    likelihood: iceoryx2::port::subscriber::Subscriber<ipc::Service, [f64], LikelihoodHeader>,
+    listener: iceoryx2::port::listener::Listener<ipc::Service>,
+}
+
+impl EstimateInput for EstimateSubscriber {
+    fn estimates(&mut self, timeout: Duration) -> Result<Vec<msg::GravityEstimate>, TransportError> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let mut out = Vec::new();
+            while let Some(s) = self
+                .estimate
+                .receive()
+                .map_err(|e| err(format!("receiving from {ESTIMATE_SERVICE}"), e))?
+            {
+                out.push(msg::GravityEstimate::from(&*s));
+            }
+            let left = deadline.saturating_duration_since(Instant::now());
+            if !out.is_empty() || left.is_zero() {
+                return Ok(out);
+            }
+            self.listener
+                .timed_wait(|_| {}, left.min(Duration::from_millis(20)))
+                .map_err(|e| err(format!("waiting on {ESTIMATE_SERVICE}"), e))?;
+        }
+    }
+
+    fn likelihoods(&mut self) -> Result<Vec<msg::Likelihood>, TransportError> {
+        let mut out = Vec::new();
+        while let Some(s) = self
+            .likelihood
+            .receive()
+            .map_err(|e| err(format!("receiving from {LIKELIHOOD_SERVICE}"), e))?
+        {
+            let h = *s.user_header();
+            out.push(msg::Likelihood {
+                stamp: Time::from_ns(h.stamp_ns),
+                run_id: h.run_id,
+                n_used: h.n_used,
+                g_first_m_s2: h.g_first_m_s2,
+                g_step_m_s2: h.g_step_m_s2,
+                likelihood: s.payload().to_vec(),
+            });
+        }
+        Ok(out)
+    }
+}

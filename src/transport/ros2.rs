@@ -1,0 +1,444 @@
+//! The ROS 2 transport (ros2-client on RustDDS): topics `/gbar/events`, `/gbar/estimate`,
+//! `/gbar/likelihood` and `/gbar/run_info` with the `gbar_msgs` types, under the DDS names ROS 2
+//! uses (`rt/gbar/estimate`, `gbar_msgs::msg::dds_::GravityEstimate_`), so `ros2 topic echo`,
+//! rosbag2, Foxglove and rclpy/rclcpp nodes read them.
+//!
+//! DDS is restricted to the configured interfaces (`[transport] dds_interfaces`, loopback by
+//! default): RustDDS would otherwise multicast discovery on every interface. The domain id is
+//! the configuration's, else `ROS_DOMAIN_ID`, else 0 (ros2-client does not read the variable).
+//!
+//! QoS: events reliable, keep-last [`EVENTS_DEPTH`], a full send window blocks the publisher;
+//! estimate, likelihood and run info reliable, transient local, keep-last 1, so a late joiner
+//! gets the current state at once.
+
+use std::net::IpAddr;
+use std::time::{Duration, Instant};
+
+use ros2_client::{
+    Context, MessageTypeName, Name, Node, NodeName, NodeOptions, ParameterValue, QosProfile,
+    qos::{Durability, History, WhenFull},
+};
+use rustdds::mio1::{Events, Interest, Poll, Token};
+
+use crate::config::Config;
+use crate::live::{EstimateInput, EstimateSink, EventInput, EventSink, Incoming, TransportError};
+use crate::msg::{AnnihilationEvent, GravityEstimate, Likelihood, RosMessage, RunInfo};
+
+const NAME: &str = "ROS 2";
+
+/// Topic names (ROS 2 form; DDS adds the `rt/` prefix).
+pub const EVENTS_TOPIC: &str = "/gbar/events";
+pub const ESTIMATE_TOPIC: &str = "/gbar/estimate";
+pub const LIKELIHOOD_TOPIC: &str = "/gbar/likelihood";
+pub const RUN_INFO_TOPIC: &str = "/gbar/run_info";
+
+/// Keep-last depth of `/gbar/events` (writer and reader).
+pub const EVENTS_DEPTH: usize = 4096;
+
+/// QoS of `/gbar/events`: reliable, volatile, keep-last [`EVENTS_DEPTH`]; a full send window
+/// blocks the publisher rather than dropping.
+pub fn events_qos() -> QosProfile {
+    QosProfile::publisher_default()
+        .reliability_reliable(WhenFull::Block)
+        .durability(Durability::Volatile)
+        .history(History::KeepLast { depth: EVENTS_DEPTH })
+}
+
+/// QoS of the state topics: reliable, transient local, keep-last 1 (latched).
+pub fn state_qos() -> QosProfile {
+    QosProfile::publisher_default()
+        .reliability_reliable(WhenFull::Wait(Duration::from_millis(500)))
+        .durability(Durability::TransientLocal)
+        .history(History::KeepLast { depth: 1 })
+}
+
+fn err(what: impl Into<String>, e: impl std::fmt::Debug) -> TransportError {
+    TransportError::new(NAME, what, format!("{e:?}"))
+}
+
+/// The domain id: the configuration's, else `ROS_DOMAIN_ID`, else 0.
+pub fn domain_id(config: &Config) -> Result<u16, TransportError> {
+    if let Some(id) = config.transport().ros_domain_id() {
+        return Ok(id);
+    }
+    match std::env::var("ROS_DOMAIN_ID") {
+        Err(_) => Ok(0),
+        Ok(s) if s.trim().is_empty() => Ok(0),
+        Ok(s) => match s.trim().parse::<u16>() {
+            Ok(id) if id <= crate::config::MAX_ROS_DOMAIN_ID => Ok(id),
+            _ => Err(TransportError::new(
+                NAME,
+                "reading ROS_DOMAIN_ID",
+                format!("`{s}` is not a domain id 0..={}", crate::config::MAX_ROS_DOMAIN_ID),
+            )),
+        },
+    }
+}
+
+/// The configuration as ROS 2 parameters (read-only): one per key of the TOML, named
+/// `section.key`, plus `config_toml` with the whole text.
+pub fn parameters(config: &Config) -> Vec<(String, ParameterValue)> {
+    let mut out = vec![(
+        "config_toml".to_string(),
+        ParameterValue::String(config.to_toml_string()),
+    )];
+    let value = toml::Value::try_from(config.raw()).expect("a validated configuration serialises");
+    if let toml::Value::Table(sections) = value {
+        for (section, body) in sections {
+            if let toml::Value::Table(keys) = body {
+                for (key, v) in keys {
+                    if let Some(p) = parameter_value(&v) {
+                        out.push((format!("{section}.{key}"), p));
+                    }
+                }
+            }
+        }
+    }
+    out
+}
+
+fn parameter_value(v: &toml::Value) -> Option<ParameterValue> {
+    Some(match v {
+        toml::Value::Boolean(b) => ParameterValue::Boolean(*b),
+        toml::Value::Integer(i) => ParameterValue::Integer(*i),
+        toml::Value::Float(f) => ParameterValue::Double(*f),
+        toml::Value::String(s) => ParameterValue::String(s.clone()),
+        toml::Value::Array(a) if a.iter().all(|x| x.is_float() || x.is_integer()) => ParameterValue::DoubleArray(
+            a.iter()
+                .map(|x| x.as_float().unwrap_or_else(|| x.as_integer().unwrap_or(0) as f64))
+                .collect(),
+        ),
+        toml::Value::Array(a) if a.iter().all(|x| x.is_str()) => {
+            ParameterValue::StringArray(a.iter().filter_map(|x| x.as_str().map(String::from)).collect())
+        }
+        _ => return None,
+    })
+}
+
+/// A ROS 2 node on its own DDS participant, with its spinner running (the spinner answers
+/// discovery and parameter requests; it stops when the node is dropped).
+pub struct Ros2 {
+    node: Node,
+    context: Context,
+}
+
+impl Ros2 {
+    /// Create node `name` (e.g. `gbar_estimator`) for `config`.
+    pub fn new(config: &Config, name: &str) -> Result<Ros2, TransportError> {
+        let domain = domain_id(config)?;
+        let interfaces: Vec<IpAddr> = config.transport().dds_interfaces().to_vec();
+        let participant = rustdds::DomainParticipantBuilder::new(domain)
+            .with_only_networks(interfaces.clone())
+            .build()
+            .map_err(|e| {
+                err(
+                    format!("creating a DDS participant in domain {domain} on {interfaces:?}"),
+                    e,
+                )
+            })?;
+        let context =
+            Context::from_domain_participant(participant).map_err(|e| err("creating the ROS 2 context", e))?;
+        // The parameters are declared with the node, then frozen: the configuration of a
+        // running node does not change (a changed analysis is a new run).
+        let frozen = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let is_frozen = frozen.clone();
+        let mut options = NodeOptions::new()
+            .enable_rosout(true)
+            .parameter_validator(Box::new(move |name, _| {
+                if is_frozen.load(std::sync::atomic::Ordering::SeqCst) {
+                    Err(format!(
+                        "parameter `{name}` is read-only: restart the node with another --config"
+                    ))
+                } else {
+                    Ok(())
+                }
+            }));
+        for (k, v) in parameters(config) {
+            options = options.declare_parameter(&k, v);
+        }
+        let mut node = context
+            .new_node(
+                NodeName::new("/", name).map_err(|e| err(format!("node name {name}"), e))?,
+                options,
+            )
+            .map_err(|e| err(format!("creating node {name}"), e))?;
+        frozen.store(true, std::sync::atomic::Ordering::SeqCst);
+        let spinner = node.spinner().map_err(|e| err("creating the spinner", e))?;
+        std::thread::Builder::new()
+            .name(format!("{name}-spinner"))
+            .spawn(move || {
+                let _ = futures::executor::block_on(spinner.spin());
+            })
+            .map_err(|e| err("starting the spinner thread", e))?;
+        Ok(Ros2 { node, context })
+    }
+
+    pub fn node(&self) -> &Node {
+        &self.node
+    }
+
+    fn topic<M: RosMessage>(&mut self, name: &str, qos: &QosProfile) -> Result<rustdds::Topic, TransportError> {
+        let (ns, base) = name.rsplit_once('/').expect("topic names are absolute");
+        let ns = if ns.is_empty() { "/" } else { ns };
+        self.node
+            .create_topic(
+                &Name::new(ns, base).map_err(|e| err(format!("topic name {name}"), e))?,
+                MessageTypeName::new(crate::msg::PACKAGE, M::NAME),
+                qos,
+            )
+            .map_err(|e| err(format!("creating topic {name}"), e))
+    }
+
+    /// Publisher of `/gbar/run_info` and `/gbar/events`.
+    pub fn event_publisher(&mut self) -> Result<EventPublisher, TransportError> {
+        let run_info_topic = self.topic::<RunInfo>(RUN_INFO_TOPIC, &state_qos())?;
+        let run_info = self
+            .node
+            .create_publisher(&run_info_topic, Some(state_qos()))
+            .map_err(|e| err(format!("creating a publisher on {RUN_INFO_TOPIC}"), e))?;
+        // The event writer is a RustDDS writer on the same participant (with the ROS 2 names):
+        // unlike ros2-client's publisher it can wait for the readers' acknowledgements at exit.
+        let events_topic = self.topic::<AnnihilationEvent>(EVENTS_TOPIC, &events_qos())?;
+        let dds_qos = policy_of(&events_qos());
+        let publisher = self
+            .context
+            .domain_participant()
+            .create_publisher(&dds_qos)
+            .map_err(|e| err("creating a DDS publisher", e))?;
+        let events = publisher
+            .create_datawriter_no_key_cdr::<AnnihilationEvent>(&events_topic, Some(dds_qos))
+            .map_err(|e| err(format!("creating a writer on {EVENTS_TOPIC}"), e))?;
+        Ok(EventPublisher {
+            run_info,
+            events,
+            _publisher: publisher,
+            participant: self.context.domain_participant(),
+        })
+    }
+
+    /// Subscriptions of `/gbar/events` and `/gbar/run_info`.
+    pub fn event_subscriber(&mut self) -> Result<EventSubscriber, TransportError> {
+        let events_topic = self.topic::<AnnihilationEvent>(EVENTS_TOPIC, &events_qos())?;
+        let mut events = self
+            .node
+            .create_subscription::<AnnihilationEvent>(&events_topic, Some(events_qos()))
+            .map_err(|e| err(format!("subscribing to {EVENTS_TOPIC}"), e))?;
+        let run_info_topic = self.topic::<RunInfo>(RUN_INFO_TOPIC, &state_qos())?;
+        let mut run_info = self
+            .node
+            .create_subscription::<RunInfo>(&run_info_topic, Some(state_qos()))
+            .map_err(|e| err(format!("subscribing to {RUN_INFO_TOPIC}"), e))?;
+        let poll = Poll::new().map_err(|e| err("creating a poll", e))?;
+        poll.registry()
+            .register(&mut events, Token(0), Interest::READABLE)
+            .map_err(|e| err("registering the events subscription", e))?;
+        poll.registry()
+            .register(&mut run_info, Token(1), Interest::READABLE)
+            .map_err(|e| err("registering the run-info subscription", e))?;
+        Ok(EventSubscriber {
+            events,
+            run_info,
+            poll,
+            poll_events: Events::with_capacity(8),
+        })
+    }
+
+    /// Publishers of `/gbar/estimate` and `/gbar/likelihood`.
+    pub fn estimate_publisher(&mut self) -> Result<EstimatePublisher, TransportError> {
+        let t = self.topic::<GravityEstimate>(ESTIMATE_TOPIC, &state_qos())?;
+        let estimate = self
+            .node
+            .create_publisher(&t, Some(state_qos()))
+            .map_err(|e| err(format!("creating a publisher on {ESTIMATE_TOPIC}"), e))?;
+        let t = self.topic::<Likelihood>(LIKELIHOOD_TOPIC, &state_qos())?;
+        let likelihood = self
+            .node
+            .create_publisher(&t, Some(state_qos()))
+            .map_err(|e| err(format!("creating a publisher on {LIKELIHOOD_TOPIC}"), e))?;
+        Ok(EstimatePublisher { estimate, likelihood })
+    }
+
+    /// Subscriptions of `/gbar/estimate` and `/gbar/likelihood`.
+    pub fn estimate_subscriber(&mut self) -> Result<EstimateSubscriber, TransportError> {
+        let t = self.topic::<GravityEstimate>(ESTIMATE_TOPIC, &state_qos())?;
+        let mut estimate = self
+            .node
+            .create_subscription::<GravityEstimate>(&t, Some(state_qos()))
+            .map_err(|e| err(format!("subscribing to {ESTIMATE_TOPIC}"), e))?;
+        let t = self.topic::<Likelihood>(LIKELIHOOD_TOPIC, &state_qos())?;
+        let likelihood = self
+            .node
+            .create_subscription::<Likelihood>(&t, Some(state_qos()))
+            .map_err(|e| err(format!("subscribing to {LIKELIHOOD_TOPIC}"), e))?;
+        let poll = Poll::new().map_err(|e| err("creating a poll", e))?;
+        poll.registry()
+            .register(&mut estimate, Token(0), Interest::READABLE)
+            .map_err(|e| err("registering the estimate subscription", e))?;
+        Ok(EstimateSubscriber {
+            estimate,
+            likelihood,
+            poll,
+            poll_events: Events::with_capacity(8),
+        })
+    }
+}
+
+fn policy_of(q: &QosProfile) -> rustdds::QosPolicies {
+    q.into()
+}
+
+/// Publishes `/gbar/run_info` and `/gbar/events`.
+pub struct EventPublisher {
+    run_info: ros2_client::Publisher<RunInfo>,
+    events: rustdds::no_key::DataWriterCdr<AnnihilationEvent>,
+    _publisher: rustdds::Publisher,
+    participant: rustdds::DomainParticipant,
+}
+
+impl EventSink for EventPublisher {
+    fn run_info(&mut self, info: &RunInfo) -> Result<(), TransportError> {
+        self.run_info
+            .publish(info.clone())
+            .map_err(|e| err(format!("publishing on {RUN_INFO_TOPIC}"), e))
+    }
+
+    fn event(&mut self, event: &AnnihilationEvent) -> Result<(), TransportError> {
+        self.events
+            .write(*event, None)
+            .map_err(|e| err(format!("publishing on {EVENTS_TOPIC}"), e))
+    }
+
+    fn flush(&mut self) -> Result<(), TransportError> {
+        Ok(())
+    }
+
+    fn readers(&mut self) -> usize {
+        // Readers of rt/gbar/events found by discovery (ours or any other DDS implementation's).
+        let dds_name = format!("rt{EVENTS_TOPIC}");
+        self.participant
+            .discovered_readers()
+            .iter()
+            .filter(|r| r.subscription_topic_data.topic_name == dds_name)
+            .count()
+    }
+
+    fn finish(&mut self, timeout: Duration) -> Result<(), TransportError> {
+        match self.events.wait_for_acknowledgments(timeout) {
+            Ok(true) => Ok(()),
+            Ok(false) => Err(TransportError::new(
+                NAME,
+                format!("closing {EVENTS_TOPIC}"),
+                format!(
+                    "the readers did not acknowledge every event within {:.1} s",
+                    timeout.as_secs_f64()
+                ),
+            )),
+            Err(e) => Err(err(format!("closing {EVENTS_TOPIC}"), e)),
+        }
+    }
+}
+
+/// Receives `/gbar/events` and `/gbar/run_info`.
+pub struct EventSubscriber {
+    events: ros2_client::Subscription<AnnihilationEvent>,
+    run_info: ros2_client::Subscription<RunInfo>,
+    poll: Poll,
+    poll_events: Events,
+}
+
+impl EventSubscriber {
+    fn drain(&mut self, out: &mut Vec<Incoming>) -> usize {
+        let start = out.len();
+        loop {
+            match self.run_info.take() {
+                Ok(Some((m, _))) => out.push(Incoming::RunInfo(m)),
+                Ok(None) => break,
+                Err(e) => out.push(Incoming::Malformed {
+                    what: format!("{RUN_INFO_TOPIC}: {e:?}"),
+                }),
+            }
+        }
+        loop {
+            match self.events.take() {
+                Ok(Some((m, _))) => out.push(Incoming::Event(m)),
+                Ok(None) => break,
+                Err(e) => out.push(Incoming::Malformed {
+                    what: format!("{EVENTS_TOPIC}: {e:?}"),
+                }),
+            }
+        }
+        out.len() - start
+    }
+}
+
+impl EventInput for EventSubscriber {
+    fn wait(&mut self, timeout: Duration, out: &mut Vec<Incoming>) -> Result<(), TransportError> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if self.drain(out) > 0 {
+                return Ok(());
+            }
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return Ok(());
+            }
+            // Edge-triggered readiness: a wake-up means "drain again". The short slice also
+            // covers samples that arrived between the drain and the poll.
+            self.poll
+                .poll(&mut self.poll_events, Some(left.min(Duration::from_millis(20))))
+                .map_err(|e| err(format!("waiting on {EVENTS_TOPIC}"), e))?;
+        }
+    }
+}
+
+/// Publishes `/gbar/estimate` and `/gbar/likelihood`.
+pub struct EstimatePublisher {
+    estimate: ros2_client::Publisher<GravityEstimate>,
+    likelihood: ros2_client::Publisher<Likelihood>,
+}
+
+impl EstimateSink for EstimatePublisher {
+    fn publish(&mut self, e: &GravityEstimate, l: &Likelihood) -> Result<(), TransportError> {
+        self.likelihood
+            .publish(l.clone())
+            .map_err(|x| err(format!("publishing on {LIKELIHOOD_TOPIC}"), x))?;
+        self.estimate
+            .publish(*e)
+            .map_err(|x| err(format!("publishing on {ESTIMATE_TOPIC}"), x))
+    }
+}
+
+/// Receives `/gbar/estimate` and `/gbar/likelihood`.
+pub struct EstimateSubscriber {
+    estimate: ros2_client::Subscription<GravityEstimate>,
+    likelihood: ros2_client::Subscription<Likelihood>,
+    poll: Poll,
+    poll_events: Events,
+}
+
+impl EstimateInput for EstimateSubscriber {
+    fn estimates(&mut self, timeout: Duration) -> Result<Vec<GravityEstimate>, TransportError> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let mut out = Vec::new();
+            while let Ok(Some((m, _))) = self.estimate.take() {
+                out.push(m);
+            }
+            let left = deadline.saturating_duration_since(Instant::now());
+            if !out.is_empty() || left.is_zero() {
+                return Ok(out);
+            }
+            self.poll
+                .poll(&mut self.poll_events, Some(left.min(Duration::from_millis(20))))
+                .map_err(|e| err(format!("waiting on {ESTIMATE_TOPIC}"), e))?;
+        }
+    }
+
+    fn likelihoods(&mut self) -> Result<Vec<Likelihood>, TransportError> {
+        let mut out = Vec::new();
+        while let Ok(Some((m, _))) = self.likelihood.take() {
+            out.push(m);
+        }
+        Ok(out)
+    }
+}
