@@ -356,9 +356,12 @@ pub struct EchoArgs {
     /// Stop after this many messages.
     #[arg(long)]
     count: Option<u64>,
-    /// Stop after this many seconds.
+    /// Stop after this many seconds (exit code 1 if --until-used was not reached).
     #[arg(long)]
     timeout: Option<f64>,
+    /// `estimate`: stop after the first estimate that has used at least this many events.
+    #[arg(long)]
+    until_used: Option<u64>,
     #[command(flatten)]
     transport_args: TransportArgs,
 }
@@ -433,8 +436,13 @@ pub fn echo(a: EchoArgs) -> Result<(), Failure> {
                     (None, Some(n), Box::new(s))
                 }
             };
+            let mut last_used = None;
             'outer2: while running() {
                 let estimates = input.estimates(slice)?;
+                let reached = a.until_used.is_some_and(|n| estimates.iter().any(|e| e.n_used >= n));
+                if let Some(e) = estimates.last() {
+                    last_used = Some(e.n_used);
+                }
                 let values = if a.what == EchoWhat::Estimate {
                     estimates
                         .iter()
@@ -452,6 +460,16 @@ pub fn echo(a: EchoArgs) -> Result<(), Failure> {
                         break 'outer2;
                     }
                 }
+                if reached {
+                    return Ok(());
+                }
+            }
+            if let Some(n) = a.until_used {
+                return Err(anyhow::anyhow!(
+                    "no estimate with n_used >= {n} arrived (last seen: {})",
+                    last_used.map_or("none".to_string(), |u| format!("n_used = {u}"))
+                )
+                .into());
             }
         }
     }

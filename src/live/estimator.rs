@@ -127,31 +127,40 @@ impl LiveEstimator {
         Received::RunInfo(Ok(()))
     }
 
-    /// One event: run check, exactly-once check, validation, fold.
+    /// One event: run check, decoding and validation, exactly-once check, fold. Only a valid
+    /// event fixes the run (when none was given or announced) and enters the set of ids, so
+    /// garbage cannot capture the run or fake a gap.
     pub fn on_event(&mut self, m: &AnnihilationEvent) -> Received {
-        let run = *self.run_id.get_or_insert(m.run_id);
-        if m.run_id != run {
-            self.acc.reject(Rejection::WrongRun);
-            return Received::Rejected(Rejection::WrongRun);
+        if let Some(run) = self.run_id
+            && m.run_id != run
+        {
+            return self.reject(Rejection::WrongRun);
         }
+        let Some(event) = m.to_event() else {
+            return self.reject(Rejection::UnknownSurface);
+        };
+        if let Err(r) = self.acc.validate(&event) {
+            return self.reject(r);
+        }
+        self.run_id.get_or_insert(m.run_id);
         if !self.ids.insert(m.event_id) {
             self.n_duplicate += 1;
             return Received::Duplicate;
         }
-        let Some(event) = m.to_event() else {
-            self.acc.reject(Rejection::UnknownSurface);
-            return Received::Rejected(Rejection::UnknownSurface);
-        };
         match self.acc.add(&event) {
             Outcome::Rejected(r) => Received::Rejected(r),
             o => Received::Accepted(o),
         }
     }
 
+    fn reject(&mut self, r: Rejection) -> Received {
+        self.acc.reject(r);
+        Received::Rejected(r)
+    }
+
     /// A sample that could not be decoded.
     pub fn on_malformed(&mut self) -> Received {
-        self.acc.reject(Rejection::Malformed);
-        Received::Rejected(Rejection::Malformed)
+        self.reject(Rejection::Malformed)
     }
 
     pub fn on_incoming(&mut self, m: &Incoming) -> Received {

@@ -90,7 +90,7 @@ impl From<&AnnihilationEvent> for msg::AnnihilationEvent {
     }
 }
 
-/// `gbar::GravityEstimate`, 128 bytes.
+/// `gbar::GravityEstimate`, 112 bytes.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
 #[type_name("gbar::GravityEstimate")]

@@ -10,6 +10,8 @@ mod current;
 mod fisher;
 mod geometry;
 mod likelihood;
+mod live;
+mod msg;
 mod reflection;
 mod simulate;
 mod study;

@@ -1,0 +1,100 @@
+"""The shared-memory layouts of gbar (iceoryx2 services gbar/events, gbar/estimate,
+gbar/likelihood) as Python ctypes structures, for the `iceoryx2` Python package.
+
+They mirror `src/transport/iox2.rs` and `msg/include/gbar_shm.h`; the test suite checks the
+offsets of all three against each other (tests/gbar/live.rs).
+"""
+
+import ctypes
+
+SURFACE_WALL = 0
+SURFACE_FLOOR = 1
+SURFACE_CEILING = 2
+SURFACE_DISK_UPPER = 3
+SURFACE_DISK_LOWER = 4
+
+EVENTS_SERVICE = "gbar/events"
+ESTIMATE_SERVICE = "gbar/estimate"
+LIKELIHOOD_SERVICE = "gbar/likelihood"
+
+# Service limits (must equal those the Rust nodes create the services with).
+EVENTS_HISTORY = 1024
+EVENTS_SUBSCRIBER_BUFFER = 4096
+EVENTS_MAX_SUBSCRIBERS = 8
+EVENTS_MAX_PUBLISHERS = 4
+STATE_HISTORY = 1
+STATE_SUBSCRIBER_BUFFER = 4
+STATE_MAX_SUBSCRIBERS = 16
+STATE_MAX_PUBLISHERS = 2
+MAX_NODES = 32
+
+
+class AnnihilationEvent(ctypes.Structure):
+    """gbar::AnnihilationEvent, 56 bytes."""
+
+    _fields_ = [
+        ("stamp_ns", ctypes.c_int64),
+        ("run_id", ctypes.c_uint32),
+        ("surface", ctypes.c_uint8),
+        ("_reserved", ctypes.c_uint8 * 3),
+        ("event_id", ctypes.c_uint64),
+        ("x_m", ctypes.c_double),
+        ("y_m", ctypes.c_double),
+        ("z_m", ctypes.c_double),
+        ("t_s", ctypes.c_double),
+    ]
+
+    @staticmethod
+    def type_name() -> str:
+        return "gbar::AnnihilationEvent"
+
+
+class GravityEstimate(ctypes.Structure):
+    """gbar::GravityEstimate, 112 bytes."""
+
+    _fields_ = [
+        ("stamp_ns", ctypes.c_int64),
+        ("run_id", ctypes.c_uint32),
+        ("_reserved", ctypes.c_uint32),
+        ("n_received", ctypes.c_uint64),
+        ("n_used", ctypes.c_uint64),
+        ("n_rejected", ctypes.c_uint64),
+        ("n_duplicate", ctypes.c_uint64),
+        ("n_missing", ctypes.c_uint64),
+        ("g_mean_m_s2", ctypes.c_double),
+        ("g_std_m_s2", ctypes.c_double),
+        ("g_mle_m_s2", ctypes.c_double),
+        ("ci68_low_m_s2", ctypes.c_double),
+        ("ci68_high_m_s2", ctypes.c_double),
+        ("ci95_low_m_s2", ctypes.c_double),
+        ("ci95_high_m_s2", ctypes.c_double),
+    ]
+
+    @staticmethod
+    def type_name() -> str:
+        return "gbar::GravityEstimate"
+
+
+class LikelihoodHeader(ctypes.Structure):
+    """gbar::LikelihoodHeader, 40 bytes: the user header of gbar/likelihood, whose payload is
+    a slice of doubles (the normalised likelihood on g_first + k g_step)."""
+
+    _fields_ = [
+        ("stamp_ns", ctypes.c_int64),
+        ("run_id", ctypes.c_uint32),
+        ("_reserved", ctypes.c_uint32),
+        ("n_used", ctypes.c_uint64),
+        ("g_first_m_s2", ctypes.c_double),
+        ("g_step_m_s2", ctypes.c_double),
+    ]
+
+    @staticmethod
+    def type_name() -> str:
+        return "gbar::LikelihoodHeader"
+
+
+def layout(cls) -> dict:
+    """{field: [offset, size]} and the total size, for the layout checks."""
+    out = {name: [getattr(cls, name).offset, getattr(cls, name).size] for name, _ in cls._fields_}
+    out["__size__"] = [ctypes.sizeof(cls), 0]
+    return out

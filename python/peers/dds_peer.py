@@ -1,0 +1,187 @@
+"""A ROS 2-compatible peer of the gbar nodes written with the `cyclonedds` Python package (Eclipse
+Cyclone DDS, the default middleware of several ROS 2 releases): it uses only the ROS 2 naming
+conventions (topic rt/gbar/estimate, type gbar_msgs::msg::dds_::GravityEstimate_) and the
+fields of msg/*.msg, as an rclpy node would see them.
+
+  dds_peer.py read-estimate --domain D --until-used N [--timeout S]
+        the first GravityEstimate with n_used >= N and the Likelihood of that n_used, as JSON
+  dds_peer.py publish --domain D --csv FILE --run-id R [--wait-readers N] [--garbage K]
+        publish the events of an event CSV on /gbar/events (reliable, keep-last 4096); with
+        --garbage K, first write K samples of random bytes of another type on the same topic
+
+Cyclone DDS is confined to loopback by the configuration below (interface lo, no multicast,
+unicast discovery of 127.0.0.1), which is also what finds RustDDS participants reliably.
+"""
+
+import argparse
+import csv
+import json
+import os
+import sys
+import time
+from dataclasses import dataclass
+
+LOOPBACK_CONFIG = """<CycloneDDS><Domain id="any"><General>
+<Interfaces><NetworkInterface name="lo"/></Interfaces>
+<AllowMulticast>false</AllowMulticast></General>
+<Discovery><ParticipantIndex>auto</ParticipantIndex><MaxAutoParticipantIndex>30</MaxAutoParticipantIndex>
+<Peers><Peer address="127.0.0.1"/></Peers></Discovery></Domain></CycloneDDS>"""
+os.environ.setdefault("CYCLONEDDS_URI", LOOPBACK_CONFIG)
+
+from cyclonedds.core import Policy, Qos  # noqa: E402
+from cyclonedds.domain import DomainParticipant  # noqa: E402
+from cyclonedds.idl import IdlStruct  # noqa: E402
+from cyclonedds.idl.types import float64, int32, sequence, uint8, uint32, uint64  # noqa: E402
+from cyclonedds.pub import DataWriter  # noqa: E402
+from cyclonedds.sub import DataReader  # noqa: E402
+from cyclonedds.topic import Topic  # noqa: E402
+from cyclonedds.util import duration  # noqa: E402
+
+SURFACES = {"wall": 0, "floor": 1, "ceiling": 2, "disk_upper": 3, "disk_lower": 4}
+
+
+@dataclass
+class Time_(IdlStruct, typename="builtin_interfaces::msg::dds_::Time_"):
+    sec: int32
+    nanosec: uint32
+
+
+@dataclass
+class AnnihilationEvent_(IdlStruct, typename="gbar_msgs::msg::dds_::AnnihilationEvent_"):
+    stamp: Time_
+    run_id: uint32
+    event_id: uint64
+    x_m: float64
+    y_m: float64
+    z_m: float64
+    t_s: float64
+    surface: uint8
+
+
+@dataclass
+class GravityEstimate_(IdlStruct, typename="gbar_msgs::msg::dds_::GravityEstimate_"):
+    stamp: Time_
+    run_id: uint32
+    n_received: uint64
+    n_used: uint64
+    n_rejected: uint64
+    n_duplicate: uint64
+    n_missing: uint64
+    g_mean_m_s2: float64
+    g_std_m_s2: float64
+    g_mle_m_s2: float64
+    ci68_low_m_s2: float64
+    ci68_high_m_s2: float64
+    ci95_low_m_s2: float64
+    ci95_high_m_s2: float64
+
+
+@dataclass
+class Likelihood_(IdlStruct, typename="gbar_msgs::msg::dds_::Likelihood_"):
+    stamp: Time_
+    run_id: uint32
+    n_used: uint64
+    g_first_m_s2: float64
+    g_step_m_s2: float64
+    likelihood: sequence[float64]
+
+
+@dataclass
+class Garbage_(IdlStruct, typename="gbar_msgs::msg::dds_::AnnihilationEvent_"):
+    """Same type name, wrong content: what a confused or hostile writer might send."""
+
+    junk: sequence[uint8]
+
+
+# ROS 2 QoS of gbar: events reliable keep-last 4096; state topics reliable, transient local,
+# keep-last 1. XCDR1 (plain CDR) is the representation ROS 2 uses.
+XCDR1 = Policy.DataRepresentation(use_cdrv0_representation=True)
+EVENTS_QOS = Qos(Policy.Reliability.Reliable(duration(seconds=10)), Policy.History.KeepLast(4096), Policy.Durability.Volatile, XCDR1)
+STATE_QOS = Qos(Policy.Reliability.Reliable(duration(seconds=1)), Policy.History.KeepLast(1), Policy.Durability.TransientLocal, XCDR1)
+
+
+def to_dict(m) -> dict:
+    d = {k: getattr(m, k) for k in m.__dataclass_fields__}
+    if "stamp" in d:
+        d["stamp"] = {"sec": m.stamp.sec, "nanosec": m.stamp.nanosec}
+    if "likelihood" in d:
+        d["likelihood"] = list(m.likelihood)
+    return d
+
+
+def read_estimate(a) -> int:
+    dp = DomainParticipant(a.domain)
+    est = DataReader(dp, Topic(dp, "rt/gbar/estimate", GravityEstimate_, qos=STATE_QOS), qos=STATE_QOS)
+    lik = DataReader(dp, Topic(dp, "rt/gbar/likelihood", Likelihood_, qos=STATE_QOS), qos=STATE_QOS)
+    deadline = time.monotonic() + a.timeout
+    likelihoods = {}
+    found = None
+    print("ready", file=sys.stderr, flush=True)
+    while time.monotonic() < deadline:
+        for m in lik.take(N=64):
+            likelihoods[m.n_used] = to_dict(m)
+        if found is None:
+            for m in est.take(N=64):
+                if m.n_used >= a.until_used:
+                    found = to_dict(m)
+                    break
+        if found is not None and found["n_used"] in likelihoods:
+            print(json.dumps({"estimate": found, "likelihood": likelihoods[found["n_used"]]}), flush=True)
+            return 0
+        time.sleep(0.01)
+    print(f"timeout: no estimate with n_used >= {a.until_used} (likelihoods seen: {sorted(likelihoods)[-3:]})", file=sys.stderr)
+    return 1
+
+
+def publish(a) -> int:
+    dp = DomainParticipant(a.domain)
+    topic = Topic(dp, "rt/gbar/events", AnnihilationEvent_, qos=EVENTS_QOS)
+    w = DataWriter(dp, topic, qos=EVENTS_QOS)
+    deadline = time.monotonic() + a.timeout
+    while w.get_matched_subscriptions() is not None and len(w.get_matched_subscriptions()) < a.wait_readers:
+        if time.monotonic() > deadline:
+            print("timeout waiting for readers", file=sys.stderr)
+            return 1
+        time.sleep(0.01)
+    if a.garbage:
+        gtopic = Topic(dp, "rt/gbar/events", Garbage_, qos=EVENTS_QOS)
+        gw = DataWriter(dp, gtopic, qos=EVENTS_QOS)
+        for k in range(a.garbage):
+            gw.write(Garbage_(junk=list(os.urandom(1 + k % 90))))
+    with open(a.csv, newline="") as f:
+        rows = list(csv.DictReader(f))
+    for i, row in enumerate(rows):
+        ns = time.time_ns()
+        w.write(
+            AnnihilationEvent_(
+                stamp=Time_(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000),
+                run_id=a.run_id,
+                event_id=i,
+                x_m=float(row["x_m"]),
+                y_m=float(row["y_m"]),
+                z_m=float(row["z_m"]),
+                t_s=float(row["t_s"]),
+                surface=SURFACES[row["surface"]],
+            )
+        )
+    w.wait_for_acks(duration(seconds=10))
+    print(f"published {len(rows)}", file=sys.stderr)
+    return 0
+
+
+def main() -> int:
+    p = argparse.ArgumentParser()
+    p.add_argument("mode", choices=["read-estimate", "publish"])
+    p.add_argument("--domain", type=int, required=True)
+    p.add_argument("--until-used", type=int, default=1)
+    p.add_argument("--csv")
+    p.add_argument("--run-id", type=int, default=1)
+    p.add_argument("--wait-readers", type=int, default=0)
+    p.add_argument("--garbage", type=int, default=0)
+    p.add_argument("--timeout", type=float, default=30.0)
+    a = p.parse_args()
+    return {"read-estimate": read_estimate, "publish": publish}[a.mode](a)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,193 @@
+"""A peer of the gbar nodes written against the `iceoryx2` Python package alone, with the
+layouts of python/gbar_shm.py: it is how another lab process reads and feeds the live
+analysis through shared memory.
+
+  iox2_peer.py read-events   --prefix P --count N [--timeout S]    JSON lines of gbar/events
+  iox2_peer.py read-estimate --prefix P --until-used N [--timeout S]
+                             the first estimate (and its likelihood) with n_used >= N, as JSON
+  iox2_peer.py publish       --prefix P --csv FILE --run-id R [--wait-readers N]
+                             publish the events of an event CSV on gbar/events
+
+Exit code 0 on success, 1 on a timeout (with a message on stderr).
+"""
+
+import argparse
+import csv
+import ctypes
+import json
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+
+import iceoryx2 as iox2  # noqa: E402
+
+import gbar_shm as shm  # noqa: E402
+
+SURFACES = {"wall": 0, "floor": 1, "ceiling": 2, "disk_upper": 3, "disk_lower": 4}
+
+
+def node(prefix: str, name: str):
+    iox2.set_log_level_from_env_or(iox2.LogLevel.Warn)
+    config = iox2.config.default()
+    config.global_cfg.prefix = iox2.FileName.new(prefix)
+    return (
+        iox2.NodeBuilder.new()
+        .name(iox2.NodeName.new(name))
+        .config(config)
+        .signal_handling_mode(iox2.SignalHandlingMode.Disabled)
+        .create(iox2.ServiceType.Ipc)
+    )
+
+
+def events_service(n):
+    return (
+        n.service_builder(iox2.ServiceName.new(shm.EVENTS_SERVICE))
+        .publish_subscribe(shm.AnnihilationEvent)
+        .history_size(shm.EVENTS_HISTORY)
+        .subscriber_max_buffer_size(shm.EVENTS_SUBSCRIBER_BUFFER)
+        .max_subscribers(shm.EVENTS_MAX_SUBSCRIBERS)
+        .max_publishers(shm.EVENTS_MAX_PUBLISHERS)
+        .max_nodes(shm.MAX_NODES)
+        .enable_safe_overflow(False)
+        .open_or_create()
+    )
+
+
+def event_service(n, name):
+    return (
+        n.service_builder(iox2.ServiceName.new(name))
+        .event()
+        .max_notifiers(2 * max(shm.EVENTS_MAX_PUBLISHERS, shm.STATE_MAX_PUBLISHERS))
+        .max_listeners(2 * max(shm.EVENTS_MAX_SUBSCRIBERS, shm.STATE_MAX_SUBSCRIBERS))
+        .max_nodes(shm.MAX_NODES)
+        .open_or_create()
+    )
+
+
+def state_service(n, name, payload, header=None):
+    b = n.service_builder(iox2.ServiceName.new(name)).publish_subscribe(payload)
+    if header is not None:
+        b = b.user_header(header)
+    return (
+        b.history_size(shm.STATE_HISTORY)
+        .subscriber_max_buffer_size(shm.STATE_SUBSCRIBER_BUFFER)
+        .max_subscribers(shm.STATE_MAX_SUBSCRIBERS)
+        .max_publishers(shm.STATE_MAX_PUBLISHERS)
+        .max_nodes(shm.MAX_NODES)
+        .open_or_create()
+    )
+
+
+def struct_dict(s) -> dict:
+    return {name: getattr(s, name) for name, _ in s._fields_ if not name.startswith("_")}
+
+
+def read_events(a) -> int:
+    n = node(a.prefix, "py_event_reader")
+    sub = events_service(n).subscriber_builder().buffer_size(shm.EVENTS_SUBSCRIBER_BUFFER).create()
+    listener = event_service(n, shm.EVENTS_SERVICE).listener_builder().create()
+    got = 0
+    deadline = time.monotonic() + a.timeout
+    print("ready", file=sys.stderr, flush=True)
+    while got < a.count:
+        sample = sub.receive()
+        if sample is None:
+            if time.monotonic() > deadline:
+                print(f"timeout after {got} of {a.count} events", file=sys.stderr)
+                return 1
+            listener.timed_wait(iox2.Duration.from_millis(20))
+            continue
+        print(json.dumps(struct_dict(sample.payload().contents)), flush=True)
+        got += 1
+    return 0
+
+
+def read_estimate(a) -> int:
+    n = node(a.prefix, "py_estimate_reader")
+    est = state_service(n, shm.ESTIMATE_SERVICE, shm.GravityEstimate).subscriber_builder().create()
+    lik = (
+        state_service(n, shm.LIKELIHOOD_SERVICE, iox2.Slice[ctypes.c_double], shm.LikelihoodHeader)
+        .subscriber_builder()
+        .create()
+    )
+    listener = event_service(n, shm.ESTIMATE_SERVICE).listener_builder().create()
+    deadline = time.monotonic() + a.timeout
+    last_likelihood = None
+    print("ready", file=sys.stderr, flush=True)
+    while True:
+        while True:
+            s = lik.receive()
+            if s is None:
+                break
+            h = s.user_header().contents
+            # The slice's len() counts bytes in iceoryx2 0.10: use the element count.
+            count = s.header.number_of_elements
+            values = ctypes.cast(s.payload_ptr, ctypes.POINTER(ctypes.c_double * count)).contents
+            last_likelihood = dict(struct_dict(h), likelihood=list(values))
+        s = est.receive()
+        if s is not None:
+            e = struct_dict(s.payload().contents)
+            if e["n_used"] >= a.until_used:
+                print(json.dumps({"estimate": e, "likelihood": last_likelihood}), flush=True)
+                return 0
+            continue
+        if time.monotonic() > deadline:
+            print(f"timeout: no estimate with n_used >= {a.until_used}", file=sys.stderr)
+            return 1
+        listener.timed_wait(iox2.Duration.from_millis(20))
+
+
+def publish(a) -> int:
+    n = node(a.prefix, "py_event_publisher")
+    service = events_service(n)
+    pub = service.publisher_builder().backpressure_strategy(iox2.BackpressureStrategy.RetryUntilDelivered).create()
+    notifier = event_service(n, shm.EVENTS_SERVICE).notifier_builder().create()
+    deadline = time.monotonic() + a.timeout
+    while service.dynamic_config.number_of_subscribers < a.wait_readers:
+        if time.monotonic() > deadline:
+            print("timeout waiting for readers", file=sys.stderr)
+            return 1
+        time.sleep(0.01)
+    with open(a.csv, newline="") as f:
+        rows = list(csv.DictReader(f))
+    for i, row in enumerate(rows):
+        e = shm.AnnihilationEvent(
+            stamp_ns=time.time_ns(),
+            run_id=a.run_id,
+            surface=SURFACES[row["surface"]],
+            event_id=i,
+            x_m=float(row["x_m"]),
+            y_m=float(row["y_m"]),
+            z_m=float(row["z_m"]),
+            t_s=float(row["t_s"]),
+        )
+        pub.send_copy(e)
+        if i % 64 == 63:
+            notifier.notify()
+    notifier.notify()
+    # Stay until the readers have connected to this publisher (they do when they next receive).
+    time.sleep(0.5)
+    pub.update_connections()
+    notifier.notify()
+    print(f"published {len(rows)}", file=sys.stderr)
+    return 0
+
+
+def main() -> int:
+    p = argparse.ArgumentParser()
+    p.add_argument("mode", choices=["read-events", "read-estimate", "publish"])
+    p.add_argument("--prefix", required=True)
+    p.add_argument("--count", type=int, default=1)
+    p.add_argument("--until-used", type=int, default=1)
+    p.add_argument("--csv")
+    p.add_argument("--run-id", type=int, default=1)
+    p.add_argument("--wait-readers", type=int, default=0)
+    p.add_argument("--timeout", type=float, default=30.0)
+    a = p.parse_args()
+    return {"read-events": read_events, "read-estimate": read_estimate, "publish": publish}[a.mode](a)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,530 @@
+//! The live nodes: the estimator's state (exactly-once, gaps, runs), and the real processes
+//! over the real transports: `gbar source` → `gbar estimator` over iceoryx2 and over ROS 2
+//! (DDS), and Python peers written with the `iceoryx2` and `cyclonedds` packages alone.
+//!
+//! Every DDS test enters a network namespace of its own first (`unshare(CLONE_NEWNET)`, then
+//! `ip link set lo up`), so no DDS packet can leave the machine; every iceoryx2 test uses its
+//! own prefix. Processes are bounded by timeouts; readiness is awaited (the source's
+//! `--wait-for-readers`), not slept for.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use gbar::config::Config;
+use gbar::estimate::{Accumulator, Rejection};
+use gbar::event::Event;
+use gbar::live::estimator::{LiveEstimator, Received};
+use gbar::msg::{AnnihilationEvent, RunInfo, Time};
+use gbar::simulate::Simulator;
+
+use crate::{preset, preset_path};
+
+fn gbar_bin() -> &'static str {
+    env!("CARGO_BIN_EXE_gbar")
+}
+
+/// The project venv's Python with the peers' packages (installed by ./scripts/test).
+fn python() -> PathBuf {
+    let p = std::env::var_os("GBAR_PYTHON")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python"));
+    assert!(
+        p.exists(),
+        "{} not found: run ./scripts/test, which installs the Python peers (python/requirements.txt) into .venv",
+        p.display()
+    );
+    p
+}
+
+fn peer(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("python/peers").join(name)
+}
+
+/// Move this test (and every process it starts) into a network namespace of its own with only
+/// loopback up: DDS discovery then cannot reach any real interface.
+fn enter_private_network() {
+    let r = unsafe { libc::unshare(libc::CLONE_NEWNET) };
+    assert_eq!(
+        r,
+        0,
+        "DDS tests need a network namespace of their own (unshare(CLONE_NEWNET), as root): {}",
+        std::io::Error::last_os_error()
+    );
+    let st = Command::new("ip")
+        .args(["link", "set", "lo", "up"])
+        .status()
+        .expect("ip runs");
+    assert!(st.success(), "ip link set lo up failed");
+}
+
+/// A unique iceoryx2 prefix per test and process.
+fn prefix(test: &str) -> String {
+    format!("gbt_{test}_{}_", std::process::id())
+}
+
+/// A process whose stdout and stderr go to files (no pipe can fill up and block it).
+struct Proc {
+    name: String,
+    child: Child,
+    out: PathBuf,
+    err: PathBuf,
+}
+
+impl Proc {
+    fn start(dir: &Path, name: &str, cmd: &mut Command) -> Proc {
+        let out = dir.join(format!("{name}.out"));
+        let err = dir.join(format!("{name}.err"));
+        let child = cmd
+            .stdin(Stdio::null())
+            .stdout(std::fs::File::create(&out).unwrap())
+            .stderr(std::fs::File::create(&err).unwrap())
+            .spawn()
+            .unwrap_or_else(|e| panic!("cannot start {name}: {e}"));
+        Proc {
+            name: name.to_string(),
+            child,
+            out,
+            err,
+        }
+    }
+
+    /// Wait for a successful exit within `timeout`; returns stdout. Kills and panics (with
+    /// stderr) otherwise.
+    fn finish(mut self, timeout: Duration) -> String {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if let Some(status) = self.child.try_wait().unwrap() {
+                let err = std::fs::read_to_string(&self.err).unwrap_or_default();
+                assert!(status.success(), "{} failed ({status}):\n{err}", self.name);
+                return std::fs::read_to_string(&self.out).unwrap();
+            }
+            if Instant::now() > deadline {
+                let _ = self.child.kill();
+                let _ = self.child.wait();
+                let err = std::fs::read_to_string(&self.err).unwrap_or_default();
+                panic!("{} did not finish within {timeout:?}:\n{err}", self.name);
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// The events `gbar simulate --seed S --atoms N` writes, and `gbar estimate`'s result on them.
+fn reference(config: &Config, seed: u64, atoms: u64) -> (Vec<Event>, Accumulator) {
+    let (events, _) = Simulator::from_config(config).simulate(seed, atoms);
+    let events: Vec<Event> = events.iter().map(|e| e.event).collect();
+    let mut acc = Accumulator::from_config(config);
+    acc.add_batch(&events);
+    (events, acc)
+}
+
+fn write_csv(dir: &Path, config: &Config, seed: u64, atoms: u64) -> PathBuf {
+    let (events, _) = Simulator::from_config(config).simulate(seed, atoms);
+    let path = dir.join("events.csv");
+    let mut f = std::fs::File::create(&path).unwrap();
+    gbar::io::csv::write_events(&mut f, &events).unwrap();
+    path
+}
+
+/// The estimator's final JSON equals the reference: same counts, ǧ to 1e-12.
+fn assert_same_estimate(json: &str, reference: &Accumulator) {
+    let v: serde_json::Value = serde_json::from_str(json.trim()).unwrap_or_else(|e| panic!("{e}: {json}"));
+    let c = reference.counts();
+    let e = reference.estimate().unwrap();
+    assert_eq!(v["n_used"], c.used, "{v}");
+    assert_eq!(v["n_disk"], c.disk, "{v}");
+    assert_eq!(v["n_missing"], 0, "{v}");
+    assert_eq!(v["n_duplicate"], 0, "{v}");
+    let g = v["g_mean_m_s2"].as_f64().unwrap();
+    assert!(
+        (g - e.g_mean_m_s2).abs() <= 1e-12 * e.g_mean_m_s2.abs(),
+        "{g} vs {}",
+        e.g_mean_m_s2
+    );
+    let s = v["g_std_m_s2"].as_f64().unwrap();
+    assert!(
+        (s - e.g_std_m_s2).abs() <= 1e-12 * e.g_std_m_s2,
+        "{s} vs {}",
+        e.g_std_m_s2
+    );
+}
+
+fn message(run_id: u32, event_id: u64, e: &Event) -> AnnihilationEvent {
+    AnnihilationEvent::from_event(run_id, event_id, Time::now(), e)
+}
+
+// ---- the estimator's state, without transport ----
+
+#[test]
+fn live_estimator_folds_each_event_once_reports_gaps_and_refuses_other_runs() {
+    let config = preset("paper-walls.toml");
+    let (events, _) = reference(&config, 11, 400);
+    let mut live = LiveEstimator::new(&config, None);
+
+    // Garbage first: it must neither capture the run nor enter the ids.
+    let mut garbage = message(999, u64::MAX - 3, &events[0]);
+    garbage.t_s = f64::NAN;
+    assert_eq!(live.on_event(&garbage), Received::Rejected(Rejection::NonFinite));
+    assert_eq!(live.run_id(), None);
+
+    // Ids 0..n with 10..20 missing, 30..40 sent twice, a foreign run and an unknown surface.
+    let mut expected = Accumulator::from_config(&config);
+    for (i, e) in events.iter().enumerate() {
+        if (10..20).contains(&i) {
+            continue;
+        }
+        live.on_event(&message(5, i as u64, e));
+        expected.add(e);
+        if (30..40).contains(&i) {
+            assert_eq!(live.on_event(&message(5, i as u64, e)), Received::Duplicate);
+        }
+    }
+    assert_eq!(live.run_id(), Some(5));
+    assert_eq!(
+        live.on_event(&message(6, 1000, &events[0])),
+        Received::Rejected(Rejection::WrongRun)
+    );
+    let mut bad_surface = message(5, 1001, &events[0]);
+    bad_surface.surface = 7;
+    assert_eq!(
+        live.on_event(&bad_surface),
+        Received::Rejected(Rejection::UnknownSurface)
+    );
+
+    let m = live.estimate_msg(Time::now());
+    assert_eq!(m.n_duplicate, 10);
+    assert_eq!(m.n_missing, 10);
+    assert_eq!(m.n_used, expected.counts().used);
+    assert_eq!(m.n_rejected, 3);
+    // Received: the unique events, the 10 copies and the 3 refused samples.
+    assert_eq!(m.n_received, (events.len() - 10 + 10 + 3) as u64);
+    // Folding order is the same, so the likelihood is the same to the bit.
+    assert_eq!(live.accumulator().log_likelihood(), expected.log_likelihood());
+    assert_eq!(m.g_mean_m_s2, expected.estimate().unwrap().g_mean_m_s2);
+    let l = live.likelihood_msg(Time::now());
+    let integral: f64 = l.likelihood.iter().sum::<f64>() * l.g_step_m_s2;
+    assert!((integral - 1.0).abs() < 1e-12, "{integral}");
+    assert_eq!(l.likelihood.len(), config.estimator().grid_points() as usize);
+
+    // The gap closes when its events arrive late.
+    for (i, e) in events.iter().enumerate().take(20).skip(10) {
+        live.on_event(&message(5, i as u64, e));
+    }
+    assert_eq!(live.n_missing(), 0);
+}
+
+#[test]
+fn live_estimator_refuses_a_run_announced_with_another_analysis() {
+    let config = preset("paper-walls.toml");
+    let mut live = LiveEstimator::new(&config, None);
+    let other = preset("paper-chamber.toml");
+    let r = live.on_run_info(&RunInfo {
+        stamp: Time::now(),
+        run_id: 3,
+        config_toml: other.to_toml_string(),
+    });
+    assert!(
+        matches!(r, Received::RunInfo(Err(ref why)) if why.contains("differs")),
+        "{r:?}"
+    );
+    assert_eq!(live.run_id(), None);
+    let r = live.on_run_info(&RunInfo {
+        stamp: Time::now(),
+        run_id: 3,
+        config_toml: "chamber = 1".into(),
+    });
+    assert!(
+        matches!(r, Received::RunInfo(Err(ref why)) if why.contains("invalid")),
+        "{r:?}"
+    );
+    // The same analysis with other transport settings is the same run.
+    let mut raw = config.raw().clone();
+    raw.transport.iox2_prefix = "elsewhere_".into();
+    let same = Config::from_raw(raw, gbar::config::Origin::Inline).unwrap();
+    let r = live.on_run_info(&RunInfo {
+        stamp: Time::now(),
+        run_id: 4,
+        config_toml: same.to_toml_string(),
+    });
+    assert_eq!(r, Received::RunInfo(Ok(())));
+    assert_eq!(live.run_id(), Some(4));
+}
+
+// ---- processes over iceoryx2 ----
+
+const ATOMS: u64 = 3000;
+const SEED: u64 = 77;
+
+fn estimator_cmd(input: &str, publish: &str) -> Command {
+    let mut c = Command::new(gbar_bin());
+    c.args(["estimator", "--config"])
+        .arg(preset_path("paper-walls.toml"))
+        .args([
+            "--input",
+            input,
+            "--publish",
+            publish,
+            "--exit-when-idle",
+            "2",
+            "--json",
+        ]);
+    c
+}
+
+fn source_cmd(transport: &str, readers: usize) -> Command {
+    let mut c = Command::new(gbar_bin());
+    c.args(["source", "--config"])
+        .arg(preset_path("paper-walls.toml"))
+        .args(["--atoms", &ATOMS.to_string(), "--seed", &SEED.to_string()])
+        .args(["--transport", transport, "--wait-for-readers", &readers.to_string()])
+        .args(["--wait-timeout", "20"]);
+    c
+}
+
+#[test]
+fn iox2_source_to_estimator_equals_gbar_estimate_and_late_readers_get_the_state() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = prefix("e2e");
+    let config = preset("paper-walls.toml");
+    let (_, reference) = reference(&config, SEED, ATOMS);
+    let est = Proc::start(
+        dir.path(),
+        "estimator",
+        estimator_cmd("iox2", "iox2").args(["--iox2-prefix", &p]),
+    );
+    let src = Proc::start(dir.path(), "source", source_cmd("iox2", 1).args(["--iox2-prefix", &p]));
+    src.finish(Duration::from_secs(60));
+    // A reader that joins after the run gets the latest estimate (history 1).
+    let echo = Proc::start(
+        dir.path(),
+        "echo",
+        Command::new(gbar_bin()).args([
+            "echo",
+            "estimate",
+            "--count",
+            "1",
+            "--timeout",
+            "20",
+            "--iox2-prefix",
+            &p,
+        ]),
+    );
+    let line = echo.finish(Duration::from_secs(30));
+    let v: serde_json::Value = serde_json::from_str(line.trim()).unwrap();
+    assert_eq!(v["n_used"], reference.counts().used, "{v}");
+    assert_eq!(
+        v["g_mean_m_s2"].as_f64().unwrap(),
+        reference.estimate().unwrap().g_mean_m_s2
+    );
+    assert_same_estimate(&est.finish(Duration::from_secs(60)), &reference);
+}
+
+#[test]
+fn python_iceoryx2_peer_reads_our_services_and_feeds_our_estimator() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = prefix("py");
+    let config = preset("paper-walls.toml");
+    let (events, reference) = reference(&config, SEED, ATOMS);
+    let py = python();
+
+    // 1. Python reads the events our source publishes and the estimate our estimator publishes.
+    let est = Proc::start(
+        dir.path(),
+        "estimator",
+        estimator_cmd("iox2", "iox2").args(["--iox2-prefix", &p]),
+    );
+    let py_events = Proc::start(
+        dir.path(),
+        "py_events",
+        Command::new(&py).arg(peer("iox2_peer.py")).args([
+            "read-events",
+            "--prefix",
+            &p,
+            "--count",
+            &events.len().to_string(),
+        ]),
+    );
+    let used = reference.counts().used.to_string();
+    let py_estimate = Proc::start(
+        dir.path(),
+        "py_estimate",
+        Command::new(&py)
+            .arg(peer("iox2_peer.py"))
+            .args(["read-estimate", "--prefix", &p, "--until-used", &used]),
+    );
+    Proc::start(dir.path(), "source", source_cmd("iox2", 2).args(["--iox2-prefix", &p]))
+        .finish(Duration::from_secs(60));
+    let lines = py_events.finish(Duration::from_secs(60));
+    let got: Vec<serde_json::Value> = lines.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert_eq!(got.len(), events.len());
+    for (i, (g, e)) in got.iter().zip(&events).enumerate() {
+        assert_eq!(g["event_id"], i as u64);
+        assert_eq!(g["run_id"], 1);
+        assert_eq!(g["surface"], e.surface.code());
+        // JSON floats round-trip: the values are the simulator's to the bit.
+        assert_eq!(g["x_m"].as_f64().unwrap(), e.position_m.x, "event {i}");
+        assert_eq!(g["z_m"].as_f64().unwrap(), e.position_m.z, "event {i}");
+        assert_eq!(g["t_s"].as_f64().unwrap(), e.t_s, "event {i}");
+    }
+    let v: serde_json::Value = serde_json::from_str(py_estimate.finish(Duration::from_secs(60)).trim()).unwrap();
+    let e = reference.estimate().unwrap();
+    assert_eq!(v["estimate"]["g_mean_m_s2"].as_f64().unwrap(), e.g_mean_m_s2);
+    assert_eq!(v["estimate"]["ci95_high_m_s2"].as_f64().unwrap(), e.ci95_m_s2.1);
+    let l = v["likelihood"]["likelihood"].as_array().unwrap();
+    assert_eq!(l.len(), config.estimator().grid_points() as usize);
+    let step = v["likelihood"]["g_step_m_s2"].as_f64().unwrap();
+    let integral: f64 = l.iter().map(|x| x.as_f64().unwrap()).sum::<f64>() * step;
+    assert!((integral - 1.0).abs() < 1e-9, "{integral}");
+    assert_same_estimate(&est.finish(Duration::from_secs(60)), &reference);
+
+    // 2. Python publishes a CSV's events; our estimator folds them in.
+    let csv = write_csv(dir.path(), &config, SEED, ATOMS);
+    let est = Proc::start(
+        dir.path(),
+        "estimator2",
+        estimator_cmd("iox2", "iox2").args(["--iox2-prefix", &p]),
+    );
+    Proc::start(
+        dir.path(),
+        "py_publish",
+        Command::new(&py)
+            .arg(peer("iox2_peer.py"))
+            .args([
+                "publish",
+                "--prefix",
+                &p,
+                "--run-id",
+                "9",
+                "--wait-readers",
+                "1",
+                "--csv",
+            ])
+            .arg(&csv),
+    )
+    .finish(Duration::from_secs(60));
+    assert_same_estimate(&est.finish(Duration::from_secs(60)), &reference);
+}
+
+// ---- processes over ROS 2 (DDS), each test in its own network namespace ----
+
+#[test]
+fn ros2_source_to_estimator_equals_gbar_estimate_and_late_readers_get_the_state() {
+    enter_private_network();
+    let dir = tempfile::tempdir().unwrap();
+    let config = preset("paper-walls.toml");
+    let (_, reference) = reference(&config, SEED, ATOMS);
+    let est = Proc::start(
+        dir.path(),
+        "estimator",
+        estimator_cmd("ros2", "ros2").args(["--domain-id", "21"]),
+    );
+    Proc::start(dir.path(), "source", source_cmd("ros2", 1).args(["--domain-id", "21"]))
+        .finish(Duration::from_secs(60));
+    // Transient local: a subscriber that joins after the run is sent the latest estimate at
+    // once, then each new one; the estimator may still be folding the last events in, so read
+    // until the estimate of the whole run arrives.
+    let echo = Proc::start(
+        dir.path(),
+        "echo",
+        Command::new(gbar_bin()).args([
+            "echo",
+            "estimate",
+            "--input",
+            "ros2",
+            "--until-used",
+            &reference.counts().used.to_string(),
+            "--timeout",
+            "20",
+            "--domain-id",
+            "21",
+        ]),
+    );
+    let out = echo.finish(Duration::from_secs(30));
+    let last: serde_json::Value = serde_json::from_str(out.lines().last().expect("one estimate at least")).unwrap();
+    assert_eq!(last["n_used"], reference.counts().used, "{last}");
+    assert_eq!(
+        last["g_mean_m_s2"].as_f64().unwrap(),
+        reference.estimate().unwrap().g_mean_m_s2
+    );
+    assert_same_estimate(&est.finish(Duration::from_secs(60)), &reference);
+}
+
+#[test]
+fn python_cyclonedds_peer_reads_our_topics_and_feeds_our_estimator_past_garbage() {
+    enter_private_network();
+    let dir = tempfile::tempdir().unwrap();
+    let config = preset("paper-walls.toml");
+    let (_, reference) = reference(&config, SEED, ATOMS);
+    let csv = write_csv(dir.path(), &config, SEED, ATOMS);
+    let py = python();
+    let est = Proc::start(
+        dir.path(),
+        "estimator",
+        estimator_cmd("ros2", "ros2").args(["--domain-id", "22"]),
+    );
+    let used = reference.counts().used.to_string();
+    let reader = Proc::start(
+        dir.path(),
+        "py_read",
+        Command::new(&py)
+            .arg(peer("dds_peer.py"))
+            .args(["read-estimate", "--domain", "22", "--until-used", &used]),
+    );
+    const GARBAGE: u64 = 7;
+    Proc::start(
+        dir.path(),
+        "py_publish",
+        Command::new(&py)
+            .arg(peer("dds_peer.py"))
+            .args(["publish", "--domain", "22", "--run-id", "5", "--wait-readers", "1"])
+            .args(["--garbage", &GARBAGE.to_string(), "--csv"])
+            .arg(&csv),
+    )
+    .finish(Duration::from_secs(60));
+    let v: serde_json::Value = serde_json::from_str(reader.finish(Duration::from_secs(60)).trim()).unwrap();
+    let e = reference.estimate().unwrap();
+    assert_eq!(v["estimate"]["g_mean_m_s2"].as_f64().unwrap(), e.g_mean_m_s2, "{v}");
+    assert_eq!(v["estimate"]["n_rejected"], GARBAGE, "{v}");
+    assert_eq!(v["estimate"]["run_id"], 5);
+    let l = v["likelihood"]["likelihood"].as_array().unwrap();
+    assert_eq!(l.len(), config.estimator().grid_points() as usize);
+    let json = est.finish(Duration::from_secs(60));
+    let j: serde_json::Value = serde_json::from_str(json.trim()).unwrap();
+    assert_eq!(j["n_rejected"], GARBAGE, "{j}");
+    assert_same_estimate(&json, &reference);
+}
+
+#[test]
+fn node_commands_refuse_bad_flags_with_exit_code_2() {
+    for args in [
+        vec!["source", "--transport", "iox2,carrier-pigeon"],
+        vec!["source", "--transport", "iox2,iox2"],
+        vec!["source", "--rate", "-3"],
+        vec!["source", "--iox2-prefix", "has/slash"],
+        vec!["estimator", "--publish", "udp"],
+        vec!["estimator", "--max-rate", "0"],
+        vec!["estimator", "--domain-id", "999"],
+    ] {
+        let o = Command::new(gbar_bin())
+            .args(&args)
+            .arg("--config")
+            .arg(preset_path("paper-walls.toml"))
+            .output()
+            .unwrap();
+        assert_eq!(
+            o.status.code(),
+            Some(2),
+            "{args:?}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        assert!(!o.stderr.is_empty());
+    }
+}

@@ -1,0 +1,296 @@
+//! The Rust message types and the `.msg` files of `gbar_msgs` do not drift, and the
+//! shared-memory layouts are the same in Rust, C (msg/include/gbar_shm.h) and Python ctypes
+//! (python/gbar_shm.py).
+
+use std::collections::BTreeMap;
+use std::process::Command;
+
+use gbar::msg::{self, RosMessage, parse_msg};
+use serde_reflection::{ContainerFormat, Format, Tracer, TracerConfig};
+
+/// The ROS 2 type of a serde format of our message types.
+fn ros_type(f: &Format) -> String {
+    match f {
+        Format::U8 => "uint8".into(),
+        Format::U32 => "uint32".into(),
+        Format::U64 => "uint64".into(),
+        Format::I32 => "int32".into(),
+        Format::F64 => "float64".into(),
+        Format::Str => "string".into(),
+        Format::Seq(inner) => format!("{}[]", ros_type(inner)),
+        Format::TypeName(n) if n == "Time" => "builtin_interfaces/Time".into(),
+        other => panic!("no ROS 2 type for serde format {other:?}"),
+    }
+}
+
+/// (type, name) of each field of `T` in serde order.
+fn rust_fields<T: serde::de::DeserializeOwned>() -> (Vec<(String, String)>, serde_reflection::Registry) {
+    let mut tracer = Tracer::new(TracerConfig::default());
+    tracer.trace_simple_type::<msg::Time>().unwrap();
+    let (format, _) = tracer.trace_simple_type::<T>().unwrap();
+    let registry = tracer.registry().unwrap();
+    let Format::TypeName(name) = format else {
+        panic!("not a struct")
+    };
+    let ContainerFormat::Struct(fields) = &registry[&name] else {
+        panic!("{name} is not a struct with named fields")
+    };
+    (
+        fields.iter().map(|f| (ros_type(&f.value), f.name.clone())).collect(),
+        registry,
+    )
+}
+
+fn check<T: RosMessage + serde::de::DeserializeOwned>() {
+    let (ours, registry) = rust_fields::<T>();
+    let (fields, _) = parse_msg(T::DEFINITION).unwrap();
+    let theirs: Vec<(String, String)> = fields.into_iter().map(|f| (f.type_name, f.name)).collect();
+    assert_eq!(
+        ours,
+        theirs,
+        "{}: Rust fields (left) differ from msg/msg/{}.msg (right)",
+        T::NAME,
+        T::NAME
+    );
+    // builtin_interfaces/Time is int32 sec, uint32 nanosec.
+    let ContainerFormat::Struct(time) = &registry["Time"] else {
+        panic!()
+    };
+    let time: Vec<(String, String)> = time.iter().map(|f| (ros_type(&f.value), f.name.clone())).collect();
+    assert_eq!(
+        time,
+        [
+            ("int32".to_string(), "sec".to_string()),
+            ("uint32".to_string(), "nanosec".to_string())
+        ]
+    );
+}
+
+#[test]
+fn rust_message_types_match_the_msg_files_field_by_field() {
+    check::<msg::AnnihilationEvent>();
+    check::<msg::GravityEstimate>();
+    check::<msg::Likelihood>();
+    check::<msg::RunInfo>();
+    assert_eq!(
+        msg::GravityEstimate::dds_type_name(),
+        "gbar_msgs::msg::dds_::GravityEstimate_"
+    );
+    assert_eq!(msg::RunInfo::ros_type_name(), "gbar_msgs/msg/RunInfo");
+}
+
+#[test]
+fn surface_constants_of_the_msg_file_are_the_surface_codes() {
+    let (_, constants) = parse_msg(msg::ANNIHILATION_EVENT_MSG).unwrap();
+    let names: Vec<&str> = constants.iter().map(|c| c.name.as_str()).collect();
+    assert_eq!(
+        names,
+        [
+            "SURFACE_WALL",
+            "SURFACE_FLOOR",
+            "SURFACE_CEILING",
+            "SURFACE_DISK_UPPER",
+            "SURFACE_DISK_LOWER"
+        ]
+    );
+    for (c, s) in constants.iter().zip(gbar::event::Surface::ALL) {
+        assert_eq!(c.type_name, "uint8");
+        assert_eq!(c.value.parse::<u8>().unwrap(), s.code(), "{}", c.name);
+    }
+    assert_eq!(msg::AnnihilationEvent::SURFACE_DISK_LOWER, 4);
+}
+
+#[test]
+fn msg_parser_refuses_what_it_does_not_understand() {
+    assert!(parse_msg("float64\n").is_err());
+    assert!(parse_msg("float64 x 1.0\n").is_err());
+    let (f, c) = parse_msg("# c\nuint8 A=1 # k\nfloat64[] v\n").unwrap();
+    assert_eq!((f.len(), c.len()), (1, 1));
+}
+
+#[test]
+fn time_converts_to_and_from_nanoseconds() {
+    for ns in [
+        0i64,
+        1,
+        999_999_999,
+        1_000_000_000,
+        1_797_294_930_409_637_539,
+        -1,
+        -1_500_000_000,
+    ] {
+        let t = msg::Time::from_ns(ns);
+        assert!(t.nanosec < 1_000_000_000);
+        assert_eq!(t.as_ns(), ns, "{t:?}");
+    }
+    assert_eq!(msg::Time::from_ns(i64::MAX).sec, i32::MAX);
+}
+
+/// {struct: {field: (offset, size)}, with "__size__"} of the Rust layouts.
+fn rust_layouts() -> BTreeMap<String, BTreeMap<String, (usize, usize)>> {
+    use gbar::transport::iox2::{AnnihilationEvent as E, GravityEstimate as G, LikelihoodHeader as L};
+    use std::mem::{offset_of, size_of, size_of_val};
+    macro_rules! layout {
+        ($t:ty, $($f:ident),*) => {{
+            let v: $t = unsafe { std::mem::zeroed() };
+            let mut m = BTreeMap::new();
+            $( m.insert(stringify!($f).to_string(), (offset_of!($t, $f), size_of_val(&v.$f))); )*
+            m.insert("__size__".to_string(), (size_of::<$t>(), 0));
+            m
+        }};
+    }
+    BTreeMap::from([
+        (
+            "AnnihilationEvent".to_string(),
+            layout!(E, stamp_ns, run_id, surface, _reserved, event_id, x_m, y_m, z_m, t_s),
+        ),
+        (
+            "GravityEstimate".to_string(),
+            layout!(
+                G,
+                stamp_ns,
+                run_id,
+                _reserved,
+                n_received,
+                n_used,
+                n_rejected,
+                n_duplicate,
+                n_missing,
+                g_mean_m_s2,
+                g_std_m_s2,
+                g_mle_m_s2,
+                ci68_low_m_s2,
+                ci68_high_m_s2,
+                ci95_low_m_s2,
+                ci95_high_m_s2
+            ),
+        ),
+        (
+            "LikelihoodHeader".to_string(),
+            layout!(L, stamp_ns, run_id, _reserved, n_used, g_first_m_s2, g_step_m_s2),
+        ),
+    ])
+}
+
+#[test]
+fn shared_memory_layouts_have_the_documented_sizes() {
+    let l = rust_layouts();
+    assert_eq!(l["AnnihilationEvent"]["__size__"].0, 56);
+    assert_eq!(l["GravityEstimate"]["__size__"].0, 112);
+    assert_eq!(l["LikelihoodHeader"]["__size__"].0, 40);
+}
+
+fn parse_layouts(json: &str) -> BTreeMap<String, BTreeMap<String, (usize, usize)>> {
+    let v: serde_json::Value = serde_json::from_str(json).unwrap_or_else(|e| panic!("{e}: {json}"));
+    v.as_object()
+        .unwrap()
+        .iter()
+        .map(|(s, fields)| {
+            let m = fields
+                .as_object()
+                .unwrap()
+                .iter()
+                .map(|(f, os)| {
+                    let os = os.as_array().unwrap();
+                    (
+                        f.clone(),
+                        (
+                            os[0].as_u64().unwrap() as usize,
+                            os.get(1).map_or(0, |x| x.as_u64().unwrap() as usize),
+                        ),
+                    )
+                })
+                .collect();
+            (s.clone(), m)
+        })
+        .collect()
+}
+
+#[test]
+fn c_header_layouts_equal_the_rust_layouts() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = env!("CARGO_MANIFEST_DIR");
+    let mut c = String::from("#include <stdio.h>\n#include <stddef.h>\n#include \"gbar_shm.h\"\n");
+    c += "#define F(t, f) printf(\"\\\"%s\\\": [%zu, %zu],\", #f, offsetof(t, f), sizeof(((t*)0)->f))\n";
+    c += "int main(void) { printf(\"{\");\n";
+    let structs = [
+        ("AnnihilationEvent", "gbar_annihilation_event"),
+        ("GravityEstimate", "gbar_gravity_estimate"),
+        ("LikelihoodHeader", "gbar_likelihood_header"),
+    ];
+    let rust = rust_layouts();
+    for (i, (name, c_name)) in structs.iter().enumerate() {
+        c += &format!("printf(\"\\\"{name}\\\": {{\");\n");
+        for f in rust[*name].keys().filter(|f| *f != "__size__") {
+            c += &format!("F({c_name}, {f});\n");
+        }
+        c += &format!(
+            "printf(\"\\\"__size__\\\": [%zu, 0]}}{}\", sizeof({c_name}));\n",
+            if i + 1 < structs.len() { "," } else { "" }
+        );
+    }
+    c += "printf(\"}\\n\"); return 0; }\n";
+    let src = dir.path().join("layout.c");
+    std::fs::write(&src, c).unwrap();
+    let exe = dir.path().join("layout");
+    let out = Command::new("gcc")
+        .args(["-std=c11", "-Wall", "-Werror", "-I"])
+        .arg(format!("{root}/msg/include"))
+        .arg(&src)
+        .arg("-o")
+        .arg(&exe)
+        .output()
+        .expect("gcc runs");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = Command::new(&exe).output().unwrap();
+    assert_eq!(parse_layouts(&String::from_utf8(out.stdout).unwrap()), rust);
+}
+
+#[test]
+fn python_ctypes_layouts_equal_the_rust_layouts() {
+    let root = env!("CARGO_MANIFEST_DIR");
+    let script = format!(
+        "import json, sys; sys.path.insert(0, '{root}/python'); import gbar_shm as s; \
+         print(json.dumps({{n: s.layout(getattr(s, n)) for n in ['AnnihilationEvent', 'GravityEstimate', 'LikelihoodHeader']}}))"
+    );
+    let out = Command::new("python3")
+        .args(["-c", &script])
+        .output()
+        .expect("python3 runs");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(parse_layouts(&String::from_utf8(out.stdout).unwrap()), rust_layouts());
+}
+
+#[test]
+fn python_service_limits_equal_the_rust_limits() {
+    use gbar::transport::iox2::*;
+    let root = env!("CARGO_MANIFEST_DIR");
+    let names = [
+        ("EVENTS_HISTORY", EVENTS_HISTORY),
+        ("EVENTS_SUBSCRIBER_BUFFER", EVENTS_SUBSCRIBER_BUFFER),
+        ("EVENTS_MAX_SUBSCRIBERS", EVENTS_MAX_SUBSCRIBERS),
+        ("EVENTS_MAX_PUBLISHERS", EVENTS_MAX_PUBLISHERS),
+        ("STATE_HISTORY", STATE_HISTORY),
+        ("STATE_SUBSCRIBER_BUFFER", STATE_SUBSCRIBER_BUFFER),
+        ("STATE_MAX_SUBSCRIBERS", STATE_MAX_SUBSCRIBERS),
+        ("STATE_MAX_PUBLISHERS", STATE_MAX_PUBLISHERS),
+        ("MAX_NODES", MAX_NODES),
+    ];
+    let list: Vec<String> = names.iter().map(|(n, _)| format!("s.{n}")).collect();
+    let script = format!(
+        "import sys; sys.path.insert(0, '{root}/python'); import gbar_shm as s; print(' '.join(str(x) for x in [{}]))",
+        list.join(", ")
+    );
+    let out = Command::new("python3")
+        .args(["-c", &script])
+        .output()
+        .expect("python3 runs");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let py: Vec<usize> = String::from_utf8(out.stdout)
+        .unwrap()
+        .split_whitespace()
+        .map(|x| x.parse().unwrap())
+        .collect();
+    let rust: Vec<usize> = names.iter().map(|(_, v)| *v).collect();
+    assert_eq!(py, rust, "python/gbar_shm.py limits differ from src/transport/iox2.rs");
+}
