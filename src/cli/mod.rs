@@ -4,6 +4,7 @@
 mod estimate;
 mod figures;
 mod fisher;
+mod launch;
 mod nodes;
 mod paper;
 mod simulate;
@@ -43,6 +44,8 @@ enum Command {
     Estimator(nodes::EstimatorArgs),
     /// Print a live stream (estimate, likelihood or events) as JSON lines.
     Echo(nodes::EchoArgs),
+    /// Run a ROS 2 YAML launch file (executable actions) without a ROS 2 installation.
+    Launch(launch::Args),
 }
 
 /// A failure with the exit code it maps to.
@@ -95,6 +98,7 @@ pub fn main() -> i32 {
         Command::Source(a) => nodes::source(a),
         Command::Estimator(a) => nodes::estimator(a),
         Command::Echo(a) => nodes::echo(a),
+        Command::Launch(a) => launch::run(a),
     };
     match result {
         Ok(()) => 0,

@@ -82,7 +82,7 @@ pub struct SourceArgs {
     /// Transports to publish on.
     #[arg(long, default_value = "iox2,ros2")]
     transport: String,
-    /// Wait until this many readers of the events are connected on every transport first.
+    /// Wait until this many readers of the events are connected (all transports together) first.
     #[arg(long)]
     wait_for_readers: Option<usize>,
     /// How long --wait-for-readers waits at most, s.
@@ -241,6 +241,9 @@ pub struct EstimatorArgs {
     /// Follow only this run (default: the first run announced or seen).
     #[arg(long)]
     run_id: Option<u32>,
+    /// Log the estimate on stderr at most every this many seconds (0: never).
+    #[arg(long, default_value_t = 2.0)]
+    status_every: f64,
     /// Print the final estimate as one JSON object (the keys of `gbar estimate --json`).
     #[arg(long)]
     json: bool,
@@ -295,8 +298,36 @@ pub fn estimator(a: EstimatorArgs) -> Result<(), Failure> {
         max_rate_hz: a.max_rate,
         exit_when_idle: idle,
     };
-    gbar::live::estimator::run(&mut state, &mut *input, &mut sinks, options, &stop, &mut log_received)
-        .map_err(anyhow::Error::new)?;
+    let status_every = seconds(a.status_every, "--status-every")?;
+    let mut last_status: Option<(std::time::Instant, u64)> = None;
+    let mut status = |e: &gbar::msg::GravityEstimate| {
+        let due = last_status.is_none_or(|(t, n)| n != e.n_received && t.elapsed() >= status_every);
+        if due && !status_every.is_zero() && e.n_used > 0 {
+            last_status = Some((std::time::Instant::now(), e.n_received));
+            eprintln!(
+                "gbar estimator: run {} events {} used {} rejected {} missing {}: g = {:.5} ± {:.5} m/s² (95 % [{:.5}, {:.5}])",
+                e.run_id,
+                e.n_received,
+                e.n_used,
+                e.n_rejected,
+                e.n_missing,
+                e.g_mean_m_s2,
+                e.g_std_m_s2,
+                e.ci95_low_m_s2,
+                e.ci95_high_m_s2
+            );
+        }
+    };
+    gbar::live::estimator::run(
+        &mut state,
+        &mut *input,
+        &mut sinks,
+        options,
+        &stop,
+        &mut log_received,
+        &mut status,
+    )
+    .map_err(anyhow::Error::new)?;
     drop(input);
     drop(sinks);
 

@@ -219,6 +219,7 @@ pub fn run(
     options: LoopOptions,
     stop: &AtomicBool,
     log: &mut dyn FnMut(&Incoming, &Received),
+    on_publish: &mut dyn FnMut(&GravityEstimate),
 ) -> Result<(), TransportError> {
     let min_interval = options
         .max_rate_hz
@@ -255,21 +256,22 @@ pub fn run(
             _ => true,
         };
         if pending && due {
-            publish(state, sinks)?;
+            on_publish(&publish(state, sinks)?);
             pending = false;
             last_publish = Some(Instant::now());
         }
     }
-    publish(state, sinks)
+    on_publish(&publish(state, sinks)?);
+    Ok(())
 }
 
-/// Publish the current estimate and likelihood on every sink.
-pub fn publish(state: &LiveEstimator, sinks: &mut [Box<dyn EstimateSink>]) -> Result<(), TransportError> {
+/// Publish the current estimate and likelihood on every sink; returns the estimate published.
+pub fn publish(state: &LiveEstimator, sinks: &mut [Box<dyn EstimateSink>]) -> Result<GravityEstimate, TransportError> {
     let stamp = Time::now();
     let e = state.estimate_msg(stamp);
     let l = state.likelihood_msg(stamp);
     for s in sinks.iter_mut() {
         s.publish(&e, &l)?;
     }
-    Ok(())
+    Ok(e)
 }

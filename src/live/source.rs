@@ -21,8 +21,8 @@ pub struct SourceOptions {
     pub run_id: u32,
     /// Events per second (None: as fast as the readers take them).
     pub rate_hz: Option<f64>,
-    /// Before publishing, wait until this many readers are connected on every sink, for at most
-    /// the given time (then publish anyway).
+    /// Before publishing, wait until this many readers of the events are connected (summed over
+    /// the transports), for at most the given time (then publish anyway).
     pub wait_for_readers: Option<(usize, Duration)>,
     /// After the last event, how long to wait at most for the readers to hold everything.
     pub finish_timeout: Duration,
@@ -106,11 +106,12 @@ impl Publisher<'_> {
     }
 }
 
-/// Wait until every sink has `n` readers, at most `timeout`; true if they all do.
+/// Wait until the sinks have `n` readers of the events in all (summed over the transports), at
+/// most `timeout`; true if they do.
 pub fn wait_for_readers(sinks: &mut [Box<dyn EventSink>], n: usize, timeout: Duration, stop: &AtomicBool) -> bool {
     let deadline = Instant::now() + timeout;
     loop {
-        if sinks.iter_mut().all(|s| s.readers() >= n) {
+        if sinks.iter_mut().map(|s| s.readers()).sum::<usize>() >= n {
             return true;
         }
         if Instant::now() >= deadline || stop.load(Ordering::Relaxed) {

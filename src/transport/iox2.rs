@@ -413,6 +413,18 @@ impl EventSink for EventPublisher {
     }
 }
 
+/// Wait for a notification, at most `timeout`. A signal (Ctrl-C, SIGTERM) interrupts the wait
+/// like a timeout: the caller's loop then sees its stop flag.
+fn wait(
+    listener: &iceoryx2::port::listener::Listener<ipc::Service>,
+    timeout: Duration,
+) -> Result<(), iceoryx2::port::listener::ListenerWaitError> {
+    match listener.timed_wait(|_| {}, timeout) {
+        Ok(_) | Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(()),
+        Err(e) => Err(e),
+    }
+}
+
 /// Receives `gbar/events`.
 pub struct EventSubscriber {
     subscriber: iceoryx2::port::subscriber::Subscriber<ipc::Service, AnnihilationEvent, ()>,
@@ -444,8 +456,7 @@ impl EventInput for EventSubscriber {
             // The listener wakes on a notification; the short slices bound the wait for a
             // publisher that has not notified yet (it notifies after each burst).
             let left = deadline.saturating_duration_since(Instant::now());
-            self.listener
-                .timed_wait(|_| {}, left.min(Duration::from_millis(20)))
+            wait(&self.listener, left.min(Duration::from_millis(20)))
                 .map_err(|e| err(format!("waiting on {EVENTS_SERVICE}"), e))?;
             if self.drain(out)? > 0 || Instant::now() >= deadline {
                 return Ok(());
@@ -516,8 +527,7 @@ impl EstimateInput for EstimateSubscriber {
             if !out.is_empty() || left.is_zero() {
                 return Ok(out);
             }
-            self.listener
-                .timed_wait(|_| {}, left.min(Duration::from_millis(20)))
+            wait(&self.listener, left.min(Duration::from_millis(20)))
                 .map_err(|e| err(format!("waiting on {ESTIMATE_SERVICE}"), e))?;
         }
     }

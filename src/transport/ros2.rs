@@ -287,6 +287,15 @@ fn policy_of(q: &QosProfile) -> rustdds::QosPolicies {
     q.into()
 }
 
+/// Wait for readiness, at most `timeout`; a signal (Ctrl-C, SIGTERM) interrupts the wait like a
+/// timeout, and the caller's loop then sees its stop flag.
+fn poll(poll: &mut Poll, events: &mut Events, timeout: Duration) -> std::io::Result<()> {
+    match poll.poll(events, Some(timeout)) {
+        Err(e) if e.kind() == std::io::ErrorKind::Interrupted => Ok(()),
+        r => r,
+    }
+}
+
 /// Publishes `/gbar/run_info` and `/gbar/events`.
 pub struct EventPublisher {
     run_info: ros2_client::Publisher<RunInfo>,
@@ -384,9 +393,12 @@ impl EventInput for EventSubscriber {
             }
             // Edge-triggered readiness: a wake-up means "drain again". The short slice also
             // covers samples that arrived between the drain and the poll.
-            self.poll
-                .poll(&mut self.poll_events, Some(left.min(Duration::from_millis(20))))
-                .map_err(|e| err(format!("waiting on {EVENTS_TOPIC}"), e))?;
+            poll(
+                &mut self.poll,
+                &mut self.poll_events,
+                left.min(Duration::from_millis(20)),
+            )
+            .map_err(|e| err(format!("waiting on {EVENTS_TOPIC}"), e))?;
         }
     }
 }
@@ -428,9 +440,12 @@ impl EstimateInput for EstimateSubscriber {
             if !out.is_empty() || left.is_zero() {
                 return Ok(out);
             }
-            self.poll
-                .poll(&mut self.poll_events, Some(left.min(Duration::from_millis(20))))
-                .map_err(|e| err(format!("waiting on {ESTIMATE_TOPIC}"), e))?;
+            poll(
+                &mut self.poll,
+                &mut self.poll_events,
+                left.min(Duration::from_millis(20)),
+            )
+            .map_err(|e| err(format!("waiting on {ESTIMATE_TOPIC}"), e))?;
         }
     }
 
