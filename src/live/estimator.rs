@@ -4,7 +4,7 @@
 //! published after each update, or at most `max_rate_hz` times a second and always after the
 //! last event of a burst.
 
-use std::collections::BTreeSet;
+use std::collections::{BTreeSet, VecDeque};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
@@ -209,9 +209,19 @@ pub struct LoopOptions {
     pub exit_when_idle: Option<Duration>,
 }
 
+/// Events taken from the transport but not yet folded in are queued, at most this many: beyond
+/// it the estimator stops taking, so iceoryx2's backpressure reaches the source (and a DDS
+/// reader's history is what overflows, which the event ids then show as missing).
+pub const QUEUE_CAP: usize = 16_384;
+/// Between two looks at the transport, at most this many events are folded in, so the
+/// transport's buffers are drained often even when folding is slow.
+pub const FOLD_CHUNK: usize = 256;
+
 /// Run the estimator until `stop` is set or the input stays idle for `exit_when_idle`. Each
-/// received item and its fate go to `log`. The last estimate is always published before
-/// returning.
+/// received item and its fate go to `log`, each published estimate to `on_publish`. The
+/// estimate is published after each chunk of events folded in, or with `max_rate_hz` at most
+/// that often, the last update of a burst then going out when the interval ends; the last
+/// estimate is always published before returning.
 pub fn run(
     state: &mut LiveEstimator,
     input: &mut dyn EventInput,
@@ -228,12 +238,13 @@ pub fn run(
     let mut last_event = Instant::now();
     let mut last_publish: Option<Instant> = None;
     let mut pending = true; // publish the initial state once
-    let mut batch = Vec::new();
+    let mut queue: VecDeque<Incoming> = VecDeque::new();
+    let mut arrived = Vec::new();
     while !stop.load(Ordering::Relaxed) {
         let mut timeout = Duration::from_millis(100);
         if let Some(idle) = options.exit_when_idle {
             let left = idle.saturating_sub(last_event.elapsed());
-            if left.is_zero() {
+            if left.is_zero() && queue.is_empty() {
                 break;
             }
             timeout = timeout.min(left);
@@ -241,18 +252,27 @@ pub fn run(
         if pending && let (Some(min), Some(last)) = (min_interval, last_publish) {
             timeout = timeout.min(min.saturating_sub(last.elapsed()));
         }
-        batch.clear();
-        input.wait(timeout, &mut batch)?;
-        if !batch.is_empty() {
-            last_event = Instant::now();
+        if !queue.is_empty() {
+            timeout = Duration::ZERO;
         }
-        for m in &batch {
-            let r = state.on_incoming(m);
-            log(m, &r);
+        if queue.len() < QUEUE_CAP {
+            arrived.clear();
+            input.wait(timeout, &mut arrived)?;
+            if !arrived.is_empty() {
+                last_event = Instant::now();
+            }
+            queue.extend(arrived.drain(..));
+        }
+        let n = queue.len().min(FOLD_CHUNK);
+        for m in queue.drain(..n) {
+            let r = state.on_incoming(&m);
+            log(&m, &r);
             pending = true;
         }
+        // With a rate limit, an update that arrives too soon waits for the end of the interval
+        // (the loop's timeout), so the last event of a burst is published at most 1/rate late.
         let due = match (min_interval, last_publish) {
-            (Some(min), Some(last)) => last.elapsed() >= min || batch.is_empty(),
+            (Some(min), Some(last)) => last.elapsed() >= min,
             _ => true,
         };
         if pending && due {

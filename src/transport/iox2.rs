@@ -419,7 +419,13 @@ fn wait(
     listener: &iceoryx2::port::listener::Listener<ipc::Service>,
     timeout: Duration,
 ) -> Result<(), iceoryx2::port::listener::ListenerWaitError> {
-    match listener.timed_wait(|_| {}, timeout) {
+    // A zero timeout only clears pending notifications (timed_wait(0) could block).
+    let r = if timeout.is_zero() {
+        listener.try_wait(|_| {})
+    } else {
+        listener.timed_wait(|_| {}, timeout)
+    };
+    match r {
         Ok(_) | Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(()),
         Err(e) => Err(e),
     }

@@ -702,3 +702,97 @@ fn launch_refuses_files_it_cannot_run() {
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("not declared"));
 }
+
+/// An input that hands out a fixed list of events, a few per call, then nothing.
+struct ListInput {
+    items: Vec<gbar::live::Incoming>,
+    per_call: usize,
+}
+
+impl gbar::live::EventInput for ListInput {
+    fn wait(
+        &mut self,
+        timeout: Duration,
+        out: &mut Vec<gbar::live::Incoming>,
+    ) -> Result<(), gbar::live::TransportError> {
+        if self.items.is_empty() {
+            std::thread::sleep(timeout);
+        } else {
+            let n = self.per_call.min(self.items.len());
+            out.extend(self.items.drain(..n));
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        Ok(())
+    }
+}
+
+/// Records what is published, with the time.
+struct Recorder(std::sync::Arc<std::sync::Mutex<Vec<(Instant, gbar::msg::GravityEstimate)>>>);
+
+impl gbar::live::EstimateSink for Recorder {
+    fn publish(
+        &mut self,
+        e: &gbar::msg::GravityEstimate,
+        _: &gbar::msg::Likelihood,
+    ) -> Result<(), gbar::live::TransportError> {
+        self.0.lock().unwrap().push((Instant::now(), *e));
+        Ok(())
+    }
+}
+
+#[test]
+fn estimator_loop_honours_max_rate_and_publishes_the_last_update() {
+    use gbar::live::estimator::{LoopOptions, run};
+    let config = preset("paper-walls.toml");
+    let (events, reference) = reference(&config, 3, 200);
+    let items = events
+        .iter()
+        .enumerate()
+        .map(|(i, e)| gbar::live::Incoming::Event(message(1, i as u64, e)))
+        .collect();
+    let mut input = ListInput { items, per_call: 3 };
+    let published = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+    let mut sinks: Vec<Box<dyn gbar::live::EstimateSink>> = vec![Box::new(Recorder(published.clone()))];
+    let mut state = LiveEstimator::new(&config, None);
+    let stop = std::sync::atomic::AtomicBool::new(false);
+    let rate = 20.0;
+    let start = Instant::now();
+    run(
+        &mut state,
+        &mut input,
+        &mut sinks,
+        LoopOptions {
+            max_rate_hz: Some(rate),
+            exit_when_idle: Some(Duration::from_millis(400)),
+        },
+        &stop,
+        &mut |_, _| {},
+        &mut |_| {},
+    )
+    .unwrap();
+    let elapsed = start.elapsed().as_secs_f64();
+    let p = published.lock().unwrap();
+    // At most one publication per interval (plus the initial and the final one).
+    assert!(
+        p.len() as f64 <= rate * elapsed + 2.0,
+        "{} publications in {elapsed} s",
+        p.len()
+    );
+    for w in p.windows(2).take(p.len().saturating_sub(2)) {
+        assert!(
+            w[1].0 - w[0].0 >= Duration::from_secs_f64(0.95 / rate),
+            "published too soon"
+        );
+    }
+    // The last event's update is published before the idle exit, not only by the final one.
+    let final_used = reference.counts().used;
+    let first_complete = p.iter().position(|(_, e)| e.n_used == final_used).unwrap();
+    assert!(
+        first_complete < p.len() - 1,
+        "the burst's last update waited for the exit"
+    );
+    assert_eq!(
+        p.last().unwrap().1.g_mean_m_s2,
+        reference.estimate().unwrap().g_mean_m_s2
+    );
+}
