@@ -209,9 +209,9 @@ pub struct LoopOptions {
     pub exit_when_idle: Option<Duration>,
 }
 
-/// Events taken from the transport but not yet folded in are queued, at most this many: beyond
-/// it the estimator stops taking, so iceoryx2's backpressure reaches the source (and a DDS
-/// reader's history is what overflows, which the event ids then show as missing).
+/// Events taken from the transport but not yet folded in are queued, by default at most this
+/// many (see [`super::EventInput::max_queued`]): beyond it the estimator stops taking, so
+/// iceoryx2's backpressure reaches the source.
 pub const QUEUE_CAP: usize = 16_384;
 /// Between two looks at the transport, at most this many events are folded in, so the
 /// transport's buffers are drained often even when folding is slow.
@@ -255,7 +255,7 @@ pub fn run(
         if !queue.is_empty() {
             timeout = Duration::ZERO;
         }
-        if queue.len() < QUEUE_CAP {
+        if queue.len() < input.max_queued() {
             arrived.clear();
             input.wait(timeout, &mut arrived)?;
             if !arrived.is_empty() {

@@ -60,6 +60,12 @@ pub enum Incoming {
 pub trait EventInput {
     /// Append what has arrived to `out`, waiting at most `timeout` for the first item.
     fn wait(&mut self, timeout: Duration, out: &mut Vec<Incoming>) -> Result<(), TransportError>;
+    /// How many received items the estimator may hold before it stops taking more: small where
+    /// the transport pushes back on the source (iceoryx2), large where it cannot (DDS keep-last
+    /// history, which would overflow).
+    fn max_queued(&self) -> usize {
+        estimator::QUEUE_CAP
+    }
 }
 
 /// Where an estimator publishes.

@@ -32,8 +32,20 @@ pub const ESTIMATE_TOPIC: &str = "/gbar/estimate";
 pub const LIKELIHOOD_TOPIC: &str = "/gbar/likelihood";
 pub const RUN_INFO_TOPIC: &str = "/gbar/run_info";
 
-/// Keep-last depth of `/gbar/events` (writer and reader).
+/// Keep-last depth of the `/gbar/events` writer: also its reliable send window (RustDDS blocks
+/// the publisher while this many events are unacknowledged, so the writer itself never drops).
 pub const EVENTS_DEPTH: usize = 4096;
+/// Keep-last depth of our `/gbar/events` reader: the events received but not yet taken. Much
+/// deeper than the writer's window, so that a reader busy folding events in for a while (the
+/// writer can deliver a window every few ms) never overwrites unread events.
+pub const EVENTS_READER_DEPTH: usize = 65_536;
+
+/// QoS of our `/gbar/events` reader: [`events_qos`] with the deeper history.
+pub fn events_reader_qos() -> QosProfile {
+    events_qos().history(History::KeepLast {
+        depth: EVENTS_READER_DEPTH,
+    })
+}
 
 /// QoS of `/gbar/events`: reliable, volatile, keep-last [`EVENTS_DEPTH`]; a full send window
 /// blocks the publisher rather than dropping.
@@ -221,7 +233,7 @@ impl Ros2 {
         let events_topic = self.topic::<AnnihilationEvent>(EVENTS_TOPIC, &events_qos())?;
         let mut events = self
             .node
-            .create_subscription::<AnnihilationEvent>(&events_topic, Some(events_qos()))
+            .create_subscription::<AnnihilationEvent>(&events_topic, Some(events_reader_qos()))
             .map_err(|e| err(format!("subscribing to {EVENTS_TOPIC}"), e))?;
         let run_info_topic = self.topic::<RunInfo>(RUN_INFO_TOPIC, &state_qos())?;
         let mut run_info = self
@@ -380,7 +392,18 @@ impl EventSubscriber {
     }
 }
 
+/// Events the estimator may hold from DDS before it stops taking (about 100 MB). A keep-last
+/// reader cannot push back on the writer: if the estimator stopped taking, its history would
+/// overflow and events would be lost. So it takes everything as it arrives and queues it; only
+/// a backlog beyond this (a flood far faster than the analysis, for a long time) loses events,
+/// and those show as `n_missing`.
+pub const MAX_QUEUED_EVENTS: usize = 1 << 20;
+
 impl EventInput for EventSubscriber {
+    fn max_queued(&self) -> usize {
+        MAX_QUEUED_EVENTS
+    }
+
     fn wait(&mut self, timeout: Duration, out: &mut Vec<Incoming>) -> Result<(), TransportError> {
         let deadline = Instant::now() + timeout;
         loop {
