@@ -244,18 +244,18 @@ fn measure(kind: Kind, id: &str, name: &str, dir: &Path) {
 fn pong(kind: &str, config_path: &Path, prefix: &str) {
     let text = std::fs::read_to_string(config_path).unwrap();
     let cfg = Config::from_toml_str(&text, gbar::config::Origin::Inline).unwrap();
-    let (_i, _r, mut input, mut sink): (Option<Iox2>, Option<Ros2>, Box<dyn EventInput>, Box<dyn EstimateSink>) =
-        if kind == "iox2" {
-            let n = Iox2::new(prefix, "bench_pong").unwrap();
-            let i = Box::new(n.event_subscriber().unwrap());
-            let s = Box::new(n.estimate_publisher(GRID_POINTS as usize).unwrap());
-            (Some(n), None, i, s)
-        } else {
-            let mut n = Ros2::new(&cfg, "bench_pong").unwrap();
-            let i = Box::new(n.event_subscriber().unwrap());
-            let s = Box::new(n.estimate_publisher().unwrap());
-            (None, Some(n), i, s)
-        };
+    type Ports = (Option<Iox2>, Option<Ros2>, Box<dyn EventInput>, Box<dyn EstimateSink>);
+    let (_i, _r, mut input, mut sink): Ports = if kind == "iox2" {
+        let n = Iox2::new(prefix, "bench_pong").unwrap();
+        let i = Box::new(n.event_subscriber().unwrap());
+        let s = Box::new(n.estimate_publisher(GRID_POINTS as usize).unwrap());
+        (Some(n), None, i, s)
+    } else {
+        let mut n = Ros2::new(&cfg, "bench_pong").unwrap();
+        let i = Box::new(n.event_subscriber().unwrap());
+        let s = Box::new(n.estimate_publisher().unwrap());
+        (None, Some(n), i, s)
+    };
     let mut count = 0u64;
     let mut e = GravityEstimate::empty(Time::now(), 1);
     let mut l = Likelihood {
