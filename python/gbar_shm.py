@@ -18,7 +18,7 @@ ESTIMATE_SERVICE = "gbar/estimate"
 LIKELIHOOD_SERVICE = "gbar/likelihood"
 
 # Service limits (must equal those the Rust nodes create the services with).
-EVENTS_HISTORY = 1024
+EVENTS_HISTORY = 4096
 EVENTS_SUBSCRIBER_BUFFER = 4096
 EVENTS_MAX_SUBSCRIBERS = 8
 EVENTS_MAX_PUBLISHERS = 4

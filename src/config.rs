@@ -246,6 +246,15 @@ pub struct RawTransport {
     pub dds_interfaces: Vec<String>,
 }
 
+impl RawJournal {
+    pub fn dir(&self) -> Option<&str> {
+        self.dir.as_deref()
+    }
+    pub fn fsync(&self) -> crate::live::journal::Fsync {
+        self.fsync
+    }
+}
+
 impl Default for RawTransport {
     fn default() -> Self {
         RawTransport {
@@ -263,6 +272,22 @@ fn default_dds_interfaces() -> Vec<String> {
     vec!["127.0.0.1".to_string()]
 }
 
+/// `[journal]` as written: the estimator's run journal (see `live::journal`).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawJournal {
+    /// Directory of the journal files; no key = no journal unless `--journal-dir` is given.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dir: Option<String>,
+    /// `event` (default), `burst` or `never`.
+    #[serde(default = "default_fsync")]
+    pub fsync: crate::live::journal::Fsync,
+}
+
+fn default_fsync() -> crate::live::journal::Fsync {
+    crate::live::journal::Fsync::Event
+}
+
 /// The whole file as written.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -275,6 +300,12 @@ pub struct RawConfig {
     pub estimator: RawEstimator,
     #[serde(default)]
     pub transport: RawTransport,
+    #[serde(default, skip_serializing_if = "is_default_journal")]
+    pub journal: RawJournal,
+}
+
+fn is_default_journal(j: &RawJournal) -> bool {
+    j.dir.is_none() && j.fsync == default_fsync()
 }
 
 impl RawConfig {
@@ -769,11 +800,17 @@ impl Config {
         &self.transport
     }
 
+    /// The journal settings.
+    pub fn journal(&self) -> &RawJournal {
+        &self.raw.journal
+    }
+
     /// The part of the configuration that decides the physics and the analysis (everything but
-    /// `[transport]`), as TOML: two nodes agree on a run when these texts are equal.
+    /// `[transport]` and `[journal]`), as TOML: two nodes agree on a run when these texts are equal.
     pub fn analysis_toml_string(&self) -> String {
         let mut raw = self.raw.clone();
         raw.transport = RawTransport::default();
+        raw.journal = RawJournal::default();
         toml::to_string(&raw).expect("a validated configuration always serialises")
     }
 

@@ -7,9 +7,9 @@ use std::time::Duration;
 use anyhow::Context;
 
 use gbar::config::Config;
-use gbar::estimate::Outcome;
 use gbar::io::csv::EventReader;
-use gbar::live::estimator::{LiveEstimator, LoopOptions, Received};
+use gbar::live::estimator::{Hooks, LiveEstimator, LoopOptions, Received};
+use gbar::live::journal::Fsync;
 use gbar::live::source::{EventStream, SourceOptions};
 use gbar::live::{EstimateInput, EstimateSink, EventInput, EventSink, Incoming};
 use gbar::transport::{Transport, iox2::Iox2, parse_list, ros2::Ros2};
@@ -241,6 +241,13 @@ pub struct EstimatorArgs {
     /// Follow only this run (default: the first run announced or seen).
     #[arg(long)]
     run_id: Option<u32>,
+    /// Journal every accepted event in this directory (one file per run) and replay it on start
+    /// (default: `[journal] dir`, else no journal).
+    #[arg(long)]
+    journal_dir: Option<PathBuf>,
+    /// When the journal is forced to disk: event (default), burst or never.
+    #[arg(long)]
+    fsync: Option<Fsync>,
     /// Log the estimate on stderr at most every this many seconds (0: never).
     #[arg(long, default_value_t = 2.0)]
     status_every: f64,
@@ -288,6 +295,15 @@ pub fn estimator(a: EstimatorArgs) -> Result<(), Failure> {
         Transport::Ros2 => Box::new(ros.as_mut().expect("created above").event_subscriber()?),
     };
     let mut state = LiveEstimator::new(&config, a.run_id);
+    let journal_dir = a
+        .journal_dir
+        .clone()
+        .or_else(|| config.journal().dir().map(PathBuf::from));
+    if let Some(dir) = &journal_dir {
+        let fsync = a.fsync.unwrap_or(config.journal().fsync());
+        state = state.with_journal(dir, fsync).map_err(anyhow::Error::new)?;
+        eprintln!("gbar estimator: journal in {} (fsync: {fsync})", dir.display());
+    }
     let names: Vec<&str> = publish.iter().map(|t| t.as_str()).collect();
     eprintln!(
         "gbar estimator: ready, reading events from {}, publishing on {}",
@@ -299,35 +315,12 @@ pub fn estimator(a: EstimatorArgs) -> Result<(), Failure> {
         exit_when_idle: idle,
     };
     let status_every = seconds(a.status_every, "--status-every")?;
-    let mut last_status: Option<(std::time::Instant, u64)> = None;
-    let mut status = |e: &gbar::msg::GravityEstimate| {
-        let due = last_status.is_none_or(|(t, n)| n != e.n_received && t.elapsed() >= status_every);
-        if due && !status_every.is_zero() && e.n_used > 0 {
-            last_status = Some((std::time::Instant::now(), e.n_received));
-            eprintln!(
-                "gbar estimator: run {} events {} used {} rejected {} missing {}: g = {:.5} ± {:.5} m/s² (95 % [{:.5}, {:.5}])",
-                e.run_id,
-                e.n_received,
-                e.n_used,
-                e.n_rejected,
-                e.n_missing,
-                e.g_mean_m_s2,
-                e.g_std_m_s2,
-                e.ci95_low_m_s2,
-                e.ci95_high_m_s2
-            );
-        }
+    let mut hooks = EstimatorLog {
+        status_every,
+        last_status: None,
     };
-    gbar::live::estimator::run(
-        &mut state,
-        &mut *input,
-        &mut sinks,
-        options,
-        &stop,
-        &mut log_received,
-        &mut status,
-    )
-    .map_err(anyhow::Error::new)?;
+    gbar::live::estimator::run(&mut state, &mut *input, &mut sinks, options, &stop, &mut hooks)
+        .map_err(anyhow::Error::new)?;
     drop(input);
     drop(sinks);
 
@@ -347,22 +340,55 @@ pub fn estimator(a: EstimatorArgs) -> Result<(), Failure> {
     Ok(())
 }
 
-fn log_received(m: &Incoming, r: &Received) {
-    match (m, r) {
-        (Incoming::RunInfo(i), Received::RunInfo(Ok(()))) => {
-            eprintln!("gbar estimator: following run {}", i.run_id)
+/// The estimator's log on stderr: rejections with their reason, run changes, journal
+/// recovery, and the estimate every `status_every`.
+struct EstimatorLog {
+    status_every: Duration,
+    last_status: Option<(std::time::Instant, u64)>,
+}
+
+impl Hooks for EstimatorLog {
+    fn received(&mut self, m: &Incoming, r: &Received) {
+        match (m, r) {
+            (Incoming::RunInfo(i), Received::RunInfo(Ok(()))) => {
+                eprintln!("gbar estimator: following run {}", i.run_id)
+            }
+            (_, Received::RunInfo(Err(why))) => eprintln!("gbar estimator: {why}"),
+            (Incoming::Event(e), Received::Rejected(why)) => {
+                eprintln!("gbar estimator: run {} event {} rejected: {why}", e.run_id, e.event_id)
+            }
+            (Incoming::Malformed { what }, _) => eprintln!("gbar estimator: undecodable sample rejected: {what}"),
+            (Incoming::Event(e), Received::Duplicate) => eprintln!(
+                "gbar estimator: run {} event {} received twice: ignored",
+                e.run_id, e.event_id
+            ),
+            _ => {}
         }
-        (_, Received::RunInfo(Err(why))) => eprintln!("gbar estimator: {why}"),
-        (Incoming::Event(e), Received::Rejected(why)) => {
-            eprintln!("gbar estimator: run {} event {} rejected: {why}", e.run_id, e.event_id)
+    }
+
+    fn published(&mut self, e: &gbar::msg::GravityEstimate) {
+        let due = self
+            .last_status
+            .is_none_or(|(t, n)| n != e.n_received && t.elapsed() >= self.status_every);
+        if due && !self.status_every.is_zero() && e.n_used > 0 {
+            self.last_status = Some((std::time::Instant::now(), e.n_received));
+            eprintln!(
+                "gbar estimator: run {} events {} used {} rejected {} missing {}: g = {:.5} ± {:.5} m/s² (95 % [{:.5}, {:.5}])",
+                e.run_id,
+                e.n_received,
+                e.n_used,
+                e.n_rejected,
+                e.n_missing,
+                e.g_mean_m_s2,
+                e.g_std_m_s2,
+                e.ci95_low_m_s2,
+                e.ci95_high_m_s2
+            );
         }
-        (Incoming::Malformed { what }, _) => eprintln!("gbar estimator: undecodable sample rejected: {what}"),
-        (Incoming::Event(e), Received::Duplicate) => eprintln!(
-            "gbar estimator: run {} event {} received twice: ignored",
-            e.run_id, e.event_id
-        ),
-        (_, Received::Accepted(Outcome::Used | Outcome::Disk)) => {}
-        _ => {}
+    }
+
+    fn note(&mut self, message: &str) {
+        eprintln!("gbar estimator: {message}");
     }
 }
 

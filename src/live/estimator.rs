@@ -11,6 +11,9 @@ use std::time::{Duration, Instant};
 use crate::config::Config;
 use crate::estimate::{Accumulator, Outcome, Rejection};
 use crate::msg::{AnnihilationEvent, GravityEstimate, Likelihood, RunInfo, Time};
+use std::path::{Path, PathBuf};
+
+use super::journal::{Fsync, Journal, JournalError};
 
 use super::{EstimateSink, EventInput, Incoming, TransportError};
 
@@ -54,6 +57,8 @@ impl IdTracker {
 pub enum Received {
     /// Folded in (or, for a disk event, counted).
     Accepted(Outcome),
+    /// Accepted and journaled, waiting to be folded in.
+    Queued,
     /// Refused, with the reason.
     Rejected(Rejection),
     /// An event already received for this run.
@@ -63,13 +68,27 @@ pub enum Received {
 }
 
 /// The running estimate of one run.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub struct LiveEstimator {
     acc: Accumulator,
     run_id: Option<u32>,
     ids: IdTracker,
     n_duplicate: u64,
     analysis_toml: String,
+    /// Accepted (and journaled) events waiting to be folded in, in order.
+    to_fold: VecDeque<(AnnihilationEvent, crate::event::Event)>,
+    journal_dir: Option<(PathBuf, Fsync)>,
+    journal: Option<Journal>,
+    notes: Vec<String>,
+}
+
+/// A failure that stops the estimator.
+#[derive(Debug, thiserror::Error)]
+pub enum LiveError {
+    #[error(transparent)]
+    Transport(#[from] TransportError),
+    #[error("{0}; the estimator stops rather than fold events it cannot journal")]
+    Journal(#[from] JournalError),
 }
 
 impl LiveEstimator {
@@ -82,6 +101,81 @@ impl LiveEstimator {
             ids: IdTracker::default(),
             n_duplicate: 0,
             analysis_toml: config.analysis_toml_string(),
+            to_fold: VecDeque::new(),
+            journal_dir: None,
+            journal: None,
+            notes: Vec::new(),
+        }
+    }
+
+    /// Keep a journal of the accepted events in `dir` (one file per run), and replay the run's
+    /// journal as soon as the run is known (at once when `run_id` was given).
+    pub fn with_journal(mut self, dir: &Path, fsync: Fsync) -> Result<LiveEstimator, JournalError> {
+        self.journal_dir = Some((dir.to_path_buf(), fsync));
+        self.open_journal()?;
+        Ok(self)
+    }
+
+    /// Open the run's journal if it is due, and queue its events (they fold in first).
+    fn open_journal(&mut self) -> Result<(), JournalError> {
+        let (Some((dir, fsync)), None, Some(run)) = (&self.journal_dir, &self.journal, self.run_id) else {
+            return Ok(());
+        };
+        let (journal, recovery) = Journal::open(dir, run, *fsync)?;
+        if recovery.dropped_bytes > 0 {
+            self.notes.push(format!(
+                "journal {}: dropped a torn or corrupt tail of {} bytes (a crash in mid-write); the {} records before it are kept",
+                journal.path().display(),
+                recovery.dropped_bytes,
+                recovery.events.len()
+            ));
+        }
+        if !recovery.events.is_empty() {
+            self.notes.push(format!(
+                "journal {}: replaying {} events of run {run}",
+                journal.path().display(),
+                recovery.events.len()
+            ));
+        }
+        for m in recovery.events {
+            if let Some(e) = m.to_event()
+                && self.ids.insert(m.event_id)
+            {
+                self.to_fold.push_back((m, e));
+            }
+        }
+        self.journal = Some(journal);
+        Ok(())
+    }
+
+    /// Messages for the log (journal recovery), taken once.
+    pub fn take_notes(&mut self) -> Vec<String> {
+        std::mem::take(&mut self.notes)
+    }
+
+    /// Accepted events not yet folded in.
+    pub fn pending(&self) -> usize {
+        self.to_fold.len()
+    }
+
+    /// Fold in up to `max` accepted events; returns those refused at this stage (an event no
+    /// g of the grid explains).
+    pub fn fold(&mut self, max: usize) -> Vec<(AnnihilationEvent, Rejection)> {
+        let mut refused = Vec::new();
+        for _ in 0..max.min(self.to_fold.len()) {
+            let (m, e) = self.to_fold.pop_front().expect("counted");
+            if let Outcome::Rejected(r) = self.acc.add(&e) {
+                refused.push((m, r));
+            }
+        }
+        refused
+    }
+
+    /// Sync the journal at the end of a burst (per its policy).
+    pub fn sync_journal(&mut self) -> Result<(), JournalError> {
+        match &mut self.journal {
+            Some(j) => j.sync(),
+            None => Ok(()),
         }
     }
 
@@ -127,29 +221,59 @@ impl LiveEstimator {
         Received::RunInfo(Ok(()))
     }
 
-    /// One event: run check, decoding and validation, exactly-once check, fold. Only a valid
-    /// event fixes the run (when none was given or announced) and enters the set of ids, so
-    /// garbage cannot capture the run or fake a gap.
-    pub fn on_event(&mut self, m: &AnnihilationEvent) -> Received {
+    /// [`Self::on_run_info`], opening the run's journal when it starts being followed.
+    pub fn accept_run_info(&mut self, info: &RunInfo) -> Result<Received, JournalError> {
+        let r = self.on_run_info(info);
+        self.open_journal()?;
+        Ok(r)
+    }
+
+    /// One event: run check, decoding and validation, exactly-once check, journal, then queued
+    /// for folding ([`Received::Queued`]). Only a valid event fixes the run (when none was
+    /// given or announced) and enters the set of ids, so garbage cannot capture the run or fake
+    /// a gap.
+    pub fn accept(&mut self, m: &AnnihilationEvent) -> Result<Received, JournalError> {
         if let Some(run) = self.run_id
             && m.run_id != run
         {
-            return self.reject(Rejection::WrongRun);
+            return Ok(self.reject(Rejection::WrongRun));
         }
         let Some(event) = m.to_event() else {
-            return self.reject(Rejection::UnknownSurface);
+            return Ok(self.reject(Rejection::UnknownSurface));
         };
         if let Err(r) = self.acc.validate(&event) {
-            return self.reject(r);
+            return Ok(self.reject(r));
         }
-        self.run_id.get_or_insert(m.run_id);
+        if self.run_id.is_none() {
+            self.run_id = Some(m.run_id);
+            self.open_journal()?;
+        }
         if !self.ids.insert(m.event_id) {
             self.n_duplicate += 1;
-            return Received::Duplicate;
+            return Ok(Received::Duplicate);
         }
-        match self.acc.add(&event) {
-            Outcome::Rejected(r) => Received::Rejected(r),
-            o => Received::Accepted(o),
+        if let Some(j) = &mut self.journal {
+            j.append(m)?;
+        }
+        self.to_fold.push_back((*m, event));
+        Ok(Received::Queued)
+    }
+
+    /// [`Self::accept`] and fold at once (with everything queued before it).
+    pub fn on_event(&mut self, m: &AnnihilationEvent) -> Result<Received, JournalError> {
+        match self.accept(m)? {
+            Received::Queued => {
+                let before = self.to_fold.len() - 1;
+                self.fold(before);
+                let used = self.acc.counts().used;
+                let refused = self.fold(1);
+                Ok(match refused.first() {
+                    Some((_, r)) => Received::Rejected(*r),
+                    None if self.acc.counts().used > used => Received::Accepted(Outcome::Used),
+                    None => Received::Accepted(Outcome::Disk),
+                })
+            }
+            r => Ok(r),
         }
     }
 
@@ -163,11 +287,12 @@ impl LiveEstimator {
         self.reject(Rejection::Malformed)
     }
 
-    pub fn on_incoming(&mut self, m: &Incoming) -> Received {
+    /// Accept one received item (events are queued for folding, see [`Self::fold`]).
+    pub fn on_incoming(&mut self, m: &Incoming) -> Result<Received, JournalError> {
         match m {
-            Incoming::Event(e) => self.on_event(e),
-            Incoming::RunInfo(i) => self.on_run_info(i),
-            Incoming::Malformed { .. } => self.on_malformed(),
+            Incoming::Event(e) => self.accept(e),
+            Incoming::RunInfo(i) => self.accept_run_info(i),
+            Incoming::Malformed { .. } => Ok(self.on_malformed()),
         }
     }
 
@@ -217,20 +342,33 @@ pub const QUEUE_CAP: usize = 16_384;
 /// transport's buffers are drained often even when folding is slow.
 pub const FOLD_CHUNK: usize = 256;
 
+/// What the loop reports as it goes (all optional).
+pub trait Hooks {
+    /// A received item and what became of it.
+    fn received(&mut self, _m: &Incoming, _r: &Received) {}
+    /// An estimate just published.
+    fn published(&mut self, _e: &GravityEstimate) {}
+    /// A message for the log (journal recovery).
+    fn note(&mut self, _message: &str) {}
+}
+
+/// Hooks that report nothing.
+pub struct Quiet;
+impl Hooks for Quiet {}
+
 /// Run the estimator until `stop` is set or the input stays idle for `exit_when_idle`. Each
-/// received item and its fate go to `log`, each published estimate to `on_publish`. The
-/// estimate is published after each chunk of events folded in, or with `max_rate_hz` at most
-/// that often, the last update of a burst then going out when the interval ends; the last
-/// estimate is always published before returning.
+/// received item is accepted (validated, deduplicated, journaled) as soon as it is taken from
+/// the transport, then folded in chunks of [`FOLD_CHUNK`]. The estimate is published after
+/// each chunk, or with `max_rate_hz` at most that often, the last update of a burst then going
+/// out when the interval ends; the last estimate is always published before returning.
 pub fn run(
     state: &mut LiveEstimator,
     input: &mut dyn EventInput,
     sinks: &mut [Box<dyn EstimateSink>],
     options: LoopOptions,
     stop: &AtomicBool,
-    log: &mut dyn FnMut(&Incoming, &Received),
-    on_publish: &mut dyn FnMut(&GravityEstimate),
-) -> Result<(), TransportError> {
+    hooks: &mut dyn Hooks,
+) -> Result<(), LiveError> {
     let min_interval = options
         .max_rate_hz
         .filter(|r| *r > 0.0)
@@ -238,13 +376,15 @@ pub fn run(
     let mut last_event = Instant::now();
     let mut last_publish: Option<Instant> = None;
     let mut pending = true; // publish the initial state once
-    let mut queue: VecDeque<Incoming> = VecDeque::new();
     let mut arrived = Vec::new();
+    for n in state.take_notes() {
+        hooks.note(&n);
+    }
     while !stop.load(Ordering::Relaxed) {
         let mut timeout = Duration::from_millis(100);
         if let Some(idle) = options.exit_when_idle {
             let left = idle.saturating_sub(last_event.elapsed());
-            if left.is_zero() && queue.is_empty() {
+            if left.is_zero() && state.pending() == 0 {
                 break;
             }
             timeout = timeout.min(left);
@@ -252,21 +392,29 @@ pub fn run(
         if pending && let (Some(min), Some(last)) = (min_interval, last_publish) {
             timeout = timeout.min(min.saturating_sub(last.elapsed()));
         }
-        if !queue.is_empty() {
+        if state.pending() > 0 {
             timeout = Duration::ZERO;
         }
-        if queue.len() < input.max_queued() {
+        if state.pending() < input.max_queued() {
             arrived.clear();
             input.wait(timeout, &mut arrived)?;
             if !arrived.is_empty() {
                 last_event = Instant::now();
             }
-            queue.extend(arrived.drain(..));
+            for m in &arrived {
+                let r = state.on_incoming(m)?;
+                hooks.received(m, &r);
+                pending = true;
+            }
+            for n in state.take_notes() {
+                hooks.note(&n);
+            }
         }
-        let n = queue.len().min(FOLD_CHUNK);
-        for m in queue.drain(..n) {
-            let r = state.on_incoming(&m);
-            log(&m, &r);
+        let queued = state.pending();
+        for (m, r) in state.fold(FOLD_CHUNK) {
+            hooks.received(&Incoming::Event(m), &Received::Rejected(r));
+        }
+        if state.pending() < queued {
             pending = true;
         }
         // With a rate limit, an update that arrives too soon waits for the end of the interval
@@ -276,12 +424,17 @@ pub fn run(
             _ => true,
         };
         if pending && due {
-            on_publish(&publish(state, sinks)?);
+            state.sync_journal()?;
+            let e = publish(state, sinks)?;
+            hooks.published(&e);
             pending = false;
             last_publish = Some(Instant::now());
         }
     }
-    on_publish(&publish(state, sinks)?);
+    state.fold(usize::MAX);
+    state.sync_journal()?;
+    let e = publish(state, sinks)?;
+    hooks.published(&e);
     Ok(())
 }
 

@@ -4,6 +4,7 @@
 //! traits below; the binary wires them together.
 
 pub mod estimator;
+pub mod journal;
 pub mod source;
 
 use std::time::Duration;

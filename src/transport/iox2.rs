@@ -25,9 +25,14 @@ pub const ESTIMATE_SERVICE: &str = "gbar/estimate";
 pub const LIKELIHOOD_SERVICE: &str = "gbar/likelihood";
 
 /// `gbar/events`: the last this many events are kept for subscribers that join late.
-pub const EVENTS_HISTORY: usize = 1024;
+///
+/// It equals the subscriber queue, so that an estimator killed with a full queue loses
+/// nothing: the publisher then blocks (backpressure), the queue holds exactly the last events
+/// sent, and the restarted estimator receives them again from the history (what it had taken
+/// before dying is in its journal).
+pub const EVENTS_HISTORY: usize = 4096;
 /// `gbar/events`: each subscriber's queue; a full queue blocks the publisher (backpressure).
-pub const EVENTS_SUBSCRIBER_BUFFER: usize = 4096;
+pub const EVENTS_SUBSCRIBER_BUFFER: usize = EVENTS_HISTORY;
 pub const EVENTS_MAX_SUBSCRIBERS: usize = 8;
 pub const EVENTS_MAX_PUBLISHERS: usize = 4;
 /// `gbar/estimate`, `gbar/likelihood`: the latest value only (history 1, queue 4, safe overflow).

@@ -7,7 +7,8 @@
 //! default): RustDDS would otherwise multicast discovery on every interface. The domain id is
 //! the configuration's, else `ROS_DOMAIN_ID`, else 0 (ros2-client does not read the variable).
 //!
-//! QoS: events reliable, keep-last [`EVENTS_DEPTH`], a full send window blocks the publisher;
+//! QoS: events reliable, transient local, keep-last [`EVENTS_DEPTH`], a full send window blocks
+//! the publisher;
 //! estimate, likelihood and run info reliable, transient local, keep-last 1, so a late joiner
 //! gets the current state at once.
 
@@ -40,19 +41,26 @@ pub const EVENTS_DEPTH: usize = 4096;
 /// writer can deliver a window every few ms) never overwrites unread events.
 pub const EVENTS_READER_DEPTH: usize = 65_536;
 
-/// QoS of our `/gbar/events` reader: [`events_qos`] with the deeper history.
+/// QoS of our `/gbar/events` reader: [`events_qos`] with the deeper history, and volatile, so
+/// that it matches every reliable writer (a transient-local reader would not match the
+/// volatile publishers rclpy and rclcpp create by default). A restarted estimator therefore
+/// gets only new events over ROS 2; over iceoryx2 it also gets the history back.
 pub fn events_reader_qos() -> QosProfile {
-    events_qos().history(History::KeepLast {
-        depth: EVENTS_READER_DEPTH,
-    })
+    events_qos()
+        .durability(Durability::Volatile)
+        .history(History::KeepLast {
+            depth: EVENTS_READER_DEPTH,
+        })
 }
 
-/// QoS of `/gbar/events`: reliable, volatile, keep-last [`EVENTS_DEPTH`]; a full send window
-/// blocks the publisher rather than dropping.
+/// QoS of `/gbar/events`: reliable, transient local, keep-last [`EVENTS_DEPTH`]; a full send
+/// window blocks the publisher rather than dropping, and a reader that joins late (a restarted
+/// estimator) is sent the last [`EVENTS_DEPTH`] events (volatile readers, e.g. `ros2 topic
+/// echo` by default, match too).
 pub fn events_qos() -> QosProfile {
     QosProfile::publisher_default()
         .reliability_reliable(WhenFull::Block)
-        .durability(Durability::Volatile)
+        .durability(Durability::TransientLocal)
         .history(History::KeepLast { depth: EVENTS_DEPTH })
 }
 

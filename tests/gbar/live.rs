@@ -172,7 +172,10 @@ fn live_estimator_folds_each_event_once_reports_gaps_and_refuses_other_runs() {
     // Garbage first: it must neither capture the run nor enter the ids.
     let mut garbage = message(999, u64::MAX - 3, &events[0]);
     garbage.t_s = f64::NAN;
-    assert_eq!(live.on_event(&garbage), Received::Rejected(Rejection::NonFinite));
+    assert_eq!(
+        live.on_event(&garbage).unwrap(),
+        Received::Rejected(Rejection::NonFinite)
+    );
     assert_eq!(live.run_id(), None);
 
     // Ids 0..n with 10..20 missing, 30..40 sent twice, a foreign run and an unknown surface.
@@ -181,21 +184,21 @@ fn live_estimator_folds_each_event_once_reports_gaps_and_refuses_other_runs() {
         if (10..20).contains(&i) {
             continue;
         }
-        live.on_event(&message(5, i as u64, e));
+        live.on_event(&message(5, i as u64, e)).unwrap();
         expected.add(e);
         if (30..40).contains(&i) {
-            assert_eq!(live.on_event(&message(5, i as u64, e)), Received::Duplicate);
+            assert_eq!(live.on_event(&message(5, i as u64, e)).unwrap(), Received::Duplicate);
         }
     }
     assert_eq!(live.run_id(), Some(5));
     assert_eq!(
-        live.on_event(&message(6, 1000, &events[0])),
+        live.on_event(&message(6, 1000, &events[0])).unwrap(),
         Received::Rejected(Rejection::WrongRun)
     );
     let mut bad_surface = message(5, 1001, &events[0]);
     bad_surface.surface = 7;
     assert_eq!(
-        live.on_event(&bad_surface),
+        live.on_event(&bad_surface).unwrap(),
         Received::Rejected(Rejection::UnknownSurface)
     );
 
@@ -216,7 +219,7 @@ fn live_estimator_folds_each_event_once_reports_gaps_and_refuses_other_runs() {
 
     // The gap closes when its events arrive late.
     for (i, e) in events.iter().enumerate().take(20).skip(10) {
-        live.on_event(&message(5, i as u64, e));
+        live.on_event(&message(5, i as u64, e)).unwrap();
     }
     assert_eq!(live.n_missing(), 0);
 }
@@ -280,10 +283,14 @@ fn estimator_cmd(input: &str, publish: &str) -> Command {
 }
 
 fn source_cmd(transport: &str, readers: usize) -> Command {
+    source_cmd_atoms(transport, readers, ATOMS)
+}
+
+fn source_cmd_atoms(transport: &str, readers: usize, atoms: u64) -> Command {
     let mut c = Command::new(gbar_bin());
     c.args(["source", "--config"])
         .arg(preset_path("paper-walls.toml"))
-        .args(["--atoms", &ATOMS.to_string(), "--seed", &SEED.to_string()])
+        .args(["--atoms", &atoms.to_string(), "--seed", &SEED.to_string()])
         .args(["--transport", transport, "--wait-for-readers", &readers.to_string()])
         .args(["--wait-timeout", "20"]);
     c
@@ -766,8 +773,7 @@ fn estimator_loop_honours_max_rate_and_publishes_the_last_update() {
             exit_when_idle: Some(Duration::from_millis(400)),
         },
         &stop,
-        &mut |_, _| {},
-        &mut |_| {},
+        &mut gbar::live::estimator::Quiet,
     )
     .unwrap();
     let elapsed = start.elapsed().as_secs_f64();
@@ -795,4 +801,179 @@ fn estimator_loop_honours_max_rate_and_publishes_the_last_update() {
         p.last().unwrap().1.g_mean_m_s2,
         reference.estimate().unwrap().g_mean_m_s2
     );
+}
+
+// ---- the journal, crashes and restarts ----
+
+#[test]
+fn journal_recovers_from_a_torn_last_record_and_keeps_the_rest() {
+    use gbar::live::journal::{Fsync, HEADER_BYTES, Journal, JournalError, RECORD_BYTES, path_of};
+    let dir = tempfile::tempdir().unwrap();
+    let config = preset("paper-walls.toml");
+    let (events, _) = reference(&config, 4, 100);
+    let msgs: Vec<AnnihilationEvent> = events
+        .iter()
+        .enumerate()
+        .map(|(i, e)| message(8, i as u64, e))
+        .collect();
+    {
+        let (mut j, rec) = Journal::open(dir.path(), 8, Fsync::Event).unwrap();
+        assert!(rec.events.is_empty());
+        for m in &msgs {
+            j.append(m).unwrap();
+        }
+    }
+    let path = path_of(dir.path(), 8);
+    // A crash in mid-write: half a record at the end.
+    let mut bytes = std::fs::read(&path).unwrap();
+    bytes.extend_from_slice(&gbar::live::journal::encode(&msgs[0])[..RECORD_BYTES / 2]);
+    std::fs::write(&path, &bytes).unwrap();
+    let (mut j, rec) = Journal::open(dir.path(), 8, Fsync::Burst).unwrap();
+    assert_eq!(rec.events, msgs, "every whole record is kept, in order, to the bit");
+    assert_eq!(rec.dropped_bytes, (RECORD_BYTES / 2) as u64);
+    // Appending goes on after the last good record.
+    j.append(&msgs[1]).unwrap();
+    j.sync().unwrap();
+    drop(j);
+    let (_, rec) = Journal::open(dir.path(), 8, Fsync::Never).unwrap();
+    assert_eq!(rec.events.len(), 101);
+    assert_eq!(rec.dropped_bytes, 0);
+    // A flipped bit in record 50: the records before it are kept, the rest dropped.
+    let mut bytes = std::fs::read(&path).unwrap();
+    bytes[HEADER_BYTES + 50 * RECORD_BYTES + 30] ^= 0x10;
+    std::fs::write(&path, &bytes).unwrap();
+    let (_, rec) = Journal::open(dir.path(), 8, Fsync::Never).unwrap();
+    assert_eq!(rec.events[..], msgs[..50]);
+    assert_eq!(rec.dropped_bytes, (51 * RECORD_BYTES) as u64);
+    // Not a journal: refused, not overwritten.
+    std::fs::write(path_of(dir.path(), 9), b"event_id,x_m,y_m,z_m,t_s,surface\n").unwrap();
+    assert!(matches!(
+        Journal::open(dir.path(), 9, Fsync::Event),
+        Err(JournalError::Foreign { .. })
+    ));
+}
+
+#[test]
+fn restarted_estimator_replays_its_journal_and_ignores_what_comes_again() {
+    use gbar::live::journal::Fsync;
+    let dir = tempfile::tempdir().unwrap();
+    let config = preset("paper-walls.toml");
+    let (events, reference) = reference(&config, 12, 600);
+    let msgs: Vec<AnnihilationEvent> = events
+        .iter()
+        .enumerate()
+        .map(|(i, e)| message(2, i as u64, e))
+        .collect();
+    {
+        let mut first = LiveEstimator::new(&config, None)
+            .with_journal(dir.path(), Fsync::Never)
+            .unwrap();
+        for m in &msgs[..350] {
+            first.on_event(m).unwrap();
+        }
+    } // a crash: the state is gone, the journal stays
+    let mut again = LiveEstimator::new(&config, None)
+        .with_journal(dir.path(), Fsync::Never)
+        .unwrap();
+    // The run is not known until an event of it arrives; then its journal is replayed first.
+    for m in &msgs[300..] {
+        again.on_event(m).unwrap();
+    }
+    assert!(again.take_notes().iter().any(|n| n.contains("replaying 350 events")));
+    assert_eq!(again.n_duplicate(), 50);
+    assert_eq!(again.n_missing(), 0);
+    let c = again.accumulator().counts();
+    assert_eq!(c.used, reference.counts().used);
+    // Same events in the same order: the same likelihood to the bit.
+    assert_eq!(again.accumulator().log_likelihood(), reference.log_likelihood());
+}
+
+/// The final estimate equals the reference (counts and ǧ to 1e-12), duplicates allowed.
+fn assert_same_estimate_after_restarts(json: &str, reference: &Accumulator) {
+    let v: serde_json::Value = serde_json::from_str(json.trim()).unwrap_or_else(|e| panic!("{e}: {json}"));
+    let c = reference.counts();
+    let e = reference.estimate().unwrap();
+    assert_eq!(v["n_used"], c.used, "{v}");
+    assert_eq!(v["n_disk"], c.disk, "{v}");
+    assert_eq!(v["n_missing"], 0, "{v}");
+    assert_eq!(v["n_rejected"], 0, "{v}");
+    let g = v["g_mean_m_s2"].as_f64().unwrap();
+    assert!(
+        (g - e.g_mean_m_s2).abs() <= 1e-12 * e.g_mean_m_s2.abs(),
+        "{g} vs {}",
+        e.g_mean_m_s2
+    );
+}
+
+#[test]
+fn estimator_killed_20_times_mid_stream_loses_and_double_counts_nothing() {
+    use rand::{RngExt, SeedableRng};
+    const EVENTS: u64 = 20_000;
+    let dir = tempfile::tempdir().unwrap();
+    let journal = dir.path().join("journal");
+    let p = prefix("kill");
+    let config = preset("paper-walls.toml");
+    let (events, reference) = reference(&config, SEED, EVENTS);
+    assert_eq!(events.len() as u64, EVENTS, "paper-walls: every atom meets a surface");
+    let estimator = |n: usize| {
+        Proc::start(
+            dir.path(),
+            &format!("estimator{n}"),
+            estimator_cmd("iox2", "iox2")
+                .args(["--iox2-prefix", &p, "--fsync", "never", "--journal-dir"])
+                .arg(&journal),
+        )
+    };
+    let mut est = estimator(0);
+    let src = Proc::start(
+        dir.path(),
+        "source",
+        source_cmd_atoms("iox2", 1, EVENTS).args(["--iox2-prefix", &p, "--rate", "5000"]),
+    );
+    // 20 kills at random times over the 4 s stream, each followed by a restart.
+    let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(2026);
+    for n in 1..=20 {
+        std::thread::sleep(Duration::from_millis(rng.random_range(60..200)));
+        unsafe {
+            libc::kill(est.child.id() as i32, libc::SIGKILL);
+        }
+        let _ = est.child.wait();
+        est = estimator(n);
+    }
+    src.finish(Duration::from_secs(120));
+    let json = est.finish(Duration::from_secs(120));
+    assert_same_estimate_after_restarts(&json, &reference);
+}
+
+#[test]
+fn source_killed_and_restarted_mid_run_changes_nothing() {
+    const EVENTS: u64 = 6000;
+    let dir = tempfile::tempdir().unwrap();
+    let p = prefix("srckill");
+    let config = preset("paper-walls.toml");
+    let (_, reference) = reference(&config, SEED, EVENTS);
+    let est = Proc::start(
+        dir.path(),
+        "estimator",
+        estimator_cmd("iox2", "iox2").args(["--iox2-prefix", &p]),
+    );
+    let source = |n: usize| {
+        Proc::start(
+            dir.path(),
+            &format!("source{n}"),
+            source_cmd_atoms("iox2", 1, EVENTS).args(["--iox2-prefix", &p, "--rate", "6000"]),
+        )
+    };
+    let mut src = source(0);
+    std::thread::sleep(Duration::from_millis(400));
+    unsafe {
+        libc::kill(src.child.id() as i32, libc::SIGKILL);
+    }
+    let _ = src.child.wait();
+    // The restarted source publishes the whole run again: what arrived before is duplicate.
+    source(1).finish(Duration::from_secs(60));
+    let json = est.finish(Duration::from_secs(60));
+    assert_same_estimate_after_restarts(&json, &reference);
+    let v: serde_json::Value = serde_json::from_str(json.trim()).unwrap();
+    assert!(v["n_duplicate"].as_u64().unwrap() > 0, "{v}");
 }
