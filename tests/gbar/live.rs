@@ -977,3 +977,235 @@ fn source_killed_and_restarted_mid_run_changes_nothing() {
     let v: serde_json::Value = serde_json::from_str(json.trim()).unwrap();
     assert!(v["n_duplicate"].as_u64().unwrap() > 0, "{v}");
 }
+
+// ---- bad input: property tests of the decoders and the validator, foreign writers ----
+
+mod properties {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn any_message() -> impl Strategy<Value = AnnihilationEvent> {
+        (
+            any::<u32>(),
+            any::<u64>(),
+            prop_oneof![any::<f64>(), -1.0..1.0f64, Just(f64::NAN), Just(f64::INFINITY)],
+            prop_oneof![any::<f64>(), -1.0..1.0f64],
+            prop_oneof![any::<f64>(), -1.0..1.0f64, Just(0.01), Just(-0.01)],
+            prop_oneof![any::<f64>(), -1.0..1.0f64, Just(0.0)],
+            any::<u8>(),
+        )
+            .prop_map(|(run_id, event_id, x_m, y_m, z_m, t_s, surface)| AnnihilationEvent {
+                stamp: Time::from_ns(0),
+                run_id,
+                event_id,
+                x_m,
+                y_m,
+                z_m,
+                t_s,
+                surface,
+            })
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 2000, ..ProptestConfig::default() })]
+
+        /// Random and mutated events never panic the estimator, and whatever is folded in is a
+        /// valid event: finite, t > 0, on its declared surface, a known surface code.
+        #[test]
+        fn random_events_never_panic_and_only_valid_ones_are_used(m in any_message(), first in any::<bool>()) {
+            let config = preset("paper-walls.toml");
+            let mut live = LiveEstimator::new(&config, if first { None } else { Some(m.run_id) });
+            let r = live.on_event(&m).unwrap();
+            let valid = m.to_event().map(|e| live.accumulator().validate(&e).is_ok()).unwrap_or(false);
+            match r {
+                Received::Accepted(_) => prop_assert!(valid, "{m:?} was accepted"),
+                Received::Rejected(_) => {}
+                other => prop_assert!(false, "unexpected {other:?}"),
+            }
+            let est = live.estimate_msg(Time::now());
+            prop_assert_eq!(est.n_received, 1);
+            prop_assert!(live.accumulator().log_likelihood().iter().all(|x| !x.is_nan()));
+        }
+
+        /// Journal records: any byte string either decodes to exactly what was encoded or is
+        /// refused; a flipped bit is always caught by the checksum.
+        #[test]
+        fn journal_records_survive_or_are_refused(m in any_message(), bit in 0usize..(64 * 8)) {
+            use gbar::live::journal::{decode, encode};
+            let r = encode(&m);
+            let back = decode(&r).unwrap();
+            prop_assert_eq!(encode(&back), r);
+            let mut bad = r;
+            bad[bit / 8] ^= 1 << (bit % 8);
+            prop_assert!(decode(&bad).is_none());
+        }
+
+        /// CDR bytes from a foreign writer: decoding garbage never panics.
+        #[test]
+        fn garbage_cdr_never_panics(bytes in proptest::collection::vec(any::<u8>(), 0..200)) {
+            use rustdds::no_key::DeserializerAdapter;
+            // The decoder our ROS 2 subscriptions use (RustDDS's CDR adapter).
+            let _ = rustdds::CDRDeserializerAdapter::<AnnihilationEvent>::from_bytes(
+                &bytes,
+                rustdds::RepresentationIdentifier::CDR_LE,
+            );
+        }
+    }
+}
+
+#[test]
+fn garbage_on_the_shared_memory_service_is_counted_not_folded() {
+    use rand::{Rng, SeedableRng};
+    const GARBAGE: usize = 300;
+    let dir = tempfile::tempdir().unwrap();
+    let p = prefix("garbage");
+    let config = preset("paper-walls.toml");
+    let (events, reference) = reference(&config, SEED, 500);
+    let est = Proc::start(
+        dir.path(),
+        "estimator",
+        estimator_cmd("iox2", "iox2").args(["--iox2-prefix", &p, "--run-id", "1"]),
+    );
+    let node = gbar::transport::iox2::Iox2::new(&p, "foreign_writer").unwrap();
+    let mut publisher = node.event_publisher().unwrap();
+    use gbar::live::EventSink;
+    let start = Instant::now();
+    while publisher.readers() < 1 {
+        assert!(
+            start.elapsed() < Duration::from_secs(20),
+            "the estimator did not subscribe"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    // Random bytes in the layout of gbar::AnnihilationEvent, interleaved with a real run.
+    let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(7);
+    let mut garbage = |rng: &mut rand_xoshiro::Xoshiro256PlusPlus| {
+        let mut b = [0u8; 56];
+        rng.fill_bytes(&mut b);
+        let f = |a: usize| f64::from_le_bytes(b[a..a + 8].try_into().unwrap());
+        AnnihilationEvent {
+            stamp: Time::from_ns(0),
+            run_id: u32::from_le_bytes(b[8..12].try_into().unwrap()) | 2, // never run 1
+            event_id: u64::from_le_bytes(b[16..24].try_into().unwrap()),
+            x_m: f(24),
+            y_m: f(32),
+            z_m: f(40),
+            t_s: f(48),
+            surface: b[12],
+        }
+    };
+    let mut sent_garbage = 0;
+    for (i, e) in events.iter().enumerate() {
+        if i % 2 == 0 && sent_garbage < GARBAGE {
+            publisher.event(&garbage(&mut rng)).unwrap();
+            sent_garbage += 1;
+        }
+        publisher.event(&message(1, i as u64, e)).unwrap();
+    }
+    while sent_garbage < GARBAGE {
+        publisher.event(&garbage(&mut rng)).unwrap();
+        sent_garbage += 1;
+    }
+    publisher.finish(Duration::from_secs(1)).unwrap();
+    let json = est.finish(Duration::from_secs(60));
+    let v: serde_json::Value = serde_json::from_str(json.trim()).unwrap();
+    assert_eq!(v["n_rejected"], GARBAGE as u64, "{v}");
+    assert_eq!(v["rejected_by"]["wrong_run"], GARBAGE as u64, "{v}");
+    assert_eq!(v["n_used"], reference.counts().used, "{v}");
+    let g = v["g_mean_m_s2"].as_f64().unwrap();
+    assert!((g - reference.estimate().unwrap().g_mean_m_s2).abs() < 1e-12 * g);
+}
+
+// ---- floods: a million events over each transport ----
+
+/// Peak resident memory of a process so far (VmHWM), MiB.
+fn peak_rss_mib(pid: u32) -> Option<f64> {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib / 1024.0)
+}
+
+/// Flood the estimator with 10⁶ events as fast as the source can: every one is received and
+/// used or counted (none missing), and the estimator's peak memory stays under `bound_mib`.
+fn flood(transport: &str, extra: &[&str], bound_mib: f64) {
+    const EVENTS: u64 = 1_000_000;
+    let dir = tempfile::tempdir().unwrap();
+    // A light analysis (fast mode, 101 points) so the flood takes seconds, not minutes.
+    let text = std::fs::read_to_string(preset_path("paper-walls.toml"))
+        .unwrap()
+        .replace("grid_points = 601", "grid_points = 101")
+        .replace("mode = \"exact\"", "mode = \"fast\"");
+    let cfg = dir.path().join("flood.toml");
+    std::fs::write(&cfg, text).unwrap();
+    let mut est_cmd = Command::new(gbar_bin());
+    est_cmd
+        .args(["estimator", "--config"])
+        .arg(&cfg)
+        .args([
+            "--input",
+            transport,
+            "--publish",
+            transport,
+            "--exit-when-idle",
+            "3",
+            "--json",
+        ])
+        .args(["--max-rate", "20"])
+        .args(extra);
+    let est = Proc::start(dir.path(), "estimator", &mut est_cmd);
+    let pid = est.child.id();
+    let mut src_cmd = Command::new(gbar_bin());
+    src_cmd
+        .args(["source", "--config"])
+        .arg(&cfg)
+        .args([
+            "--atoms",
+            &EVENTS.to_string(),
+            "--transport",
+            transport,
+            "--wait-for-readers",
+            "1",
+        ])
+        .args(extra);
+    let src = Proc::start(dir.path(), "source", &mut src_cmd);
+    let start = Instant::now();
+    let mut peak: f64 = 0.0;
+    let src_out = std::thread::spawn(move || src.finish(Duration::from_secs(300)));
+    while let Some(m) = peak_rss_mib(pid) {
+        peak = peak.max(m);
+        if start.elapsed() > Duration::from_secs(300) {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    src_out.join().unwrap();
+    let json = est.finish(Duration::from_secs(300));
+    let v: serde_json::Value = serde_json::from_str(json.trim()).unwrap();
+    assert_eq!(v["n_events"], EVENTS, "{v}");
+    assert_eq!(v["n_missing"], 0, "{v}");
+    assert_eq!(v["n_rejected"], 0, "{v}");
+    assert_eq!(v["n_duplicate"], 0, "{v}");
+    assert_eq!(
+        v["n_used"].as_u64().unwrap() + v["n_disk"].as_u64().unwrap(),
+        EVENTS,
+        "{v}"
+    );
+    eprintln!(
+        "{transport}: 10^6 events in {:.1} s, estimator peak RSS {peak:.0} MiB",
+        start.elapsed().as_secs_f64()
+    );
+    assert!(peak < bound_mib, "peak RSS {peak:.0} MiB above {bound_mib} MiB");
+}
+
+#[test]
+fn a_million_events_over_iceoryx2_lose_nothing_in_bounded_memory() {
+    let p = prefix("flood");
+    flood("iox2", &["--iox2-prefix", &p], 100.0);
+}
+
+#[test]
+fn a_million_events_over_ros2_lose_nothing_in_bounded_memory() {
+    enter_private_network();
+    flood("ros2", &["--domain-id", "23"], 400.0);
+}
