@@ -1079,7 +1079,7 @@ fn garbage_on_the_shared_memory_service_is_counted_not_folded() {
     }
     // Random bytes in the layout of gbar::AnnihilationEvent, interleaved with a real run.
     let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(7);
-    let mut garbage = |rng: &mut rand_xoshiro::Xoshiro256PlusPlus| {
+    let garbage = |rng: &mut rand_xoshiro::Xoshiro256PlusPlus| {
         let mut b = [0u8; 56];
         rng.fill_bytes(&mut b);
         let f = |a: usize| f64::from_le_bytes(b[a..a + 8].try_into().unwrap());
