@@ -112,21 +112,28 @@ pub fn decode(r: &[u8]) -> Option<AnnihilationEvent> {
     if r.len() != RECORD_BYTES || u32::from_le_bytes(r[0..4].try_into().ok()?) != PAYLOAD_BYTES as u32 {
         return None;
     }
-    let p = &r[4..4 + PAYLOAD_BYTES];
+    let p: &[u8; PAYLOAD_BYTES] = r[4..4 + PAYLOAD_BYTES].try_into().ok()?;
     if crc32fast::hash(p) != u32::from_le_bytes(r[4 + PAYLOAD_BYTES..].try_into().ok()?) {
         return None;
     }
+    Some(decode_payload(p))
+}
+
+/// The event of 56 bytes in the shared-memory layout (any bytes decode; validation is the
+/// estimator's).
+pub fn decode_payload(p: &[u8; PAYLOAD_BYTES]) -> AnnihilationEvent {
     let f = |a: usize| f64::from_le_bytes(p[a..a + 8].try_into().expect("8 bytes"));
-    Some(AnnihilationEvent {
-        stamp: Time::from_ns(i64::from_le_bytes(p[0..8].try_into().ok()?)),
-        run_id: u32::from_le_bytes(p[8..12].try_into().ok()?),
+    let u64_at = |a: usize| u64::from_le_bytes(p[a..a + 8].try_into().expect("8 bytes"));
+    AnnihilationEvent {
+        stamp: Time::from_ns(u64_at(0) as i64),
+        run_id: u32::from_le_bytes(p[8..12].try_into().expect("4 bytes")),
         surface: p[12],
-        event_id: u64::from_le_bytes(p[16..24].try_into().ok()?),
+        event_id: u64_at(16),
         x_m: f(24),
         y_m: f(32),
         z_m: f(40),
         t_s: f(48),
-    })
+    }
 }
 
 fn header() -> [u8; HEADER_BYTES] {

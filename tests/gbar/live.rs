@@ -307,7 +307,18 @@ fn iox2_source_to_estimator_equals_gbar_estimate_and_late_readers_get_the_state(
         "estimator",
         estimator_cmd("iox2", "iox2").args(["--iox2-prefix", &p]),
     );
-    let src = Proc::start(dir.path(), "source", source_cmd("iox2", 1).args(["--iox2-prefix", &p]));
+    // The source runs for about a second; a reader of the events that joins during the run gets
+    // it from the start (the publisher's history, 4096 ≥ 3000 events).
+    let src = Proc::start(
+        dir.path(),
+        "source",
+        source_cmd("iox2", 1).args(["--iox2-prefix", &p, "--rate", "3000"]),
+    );
+    let echo_events = Proc::start(
+        dir.path(),
+        "echo_events",
+        Command::new(gbar_bin()).args(["echo", "events", "--count", "5", "--timeout", "20", "--iox2-prefix", &p]),
+    );
     src.finish(Duration::from_secs(60));
     // A reader that joins after the run gets the latest estimate (history 1).
     let echo = Proc::start(
@@ -331,7 +342,32 @@ fn iox2_source_to_estimator_equals_gbar_estimate_and_late_readers_get_the_state(
         v["g_mean_m_s2"].as_f64().unwrap(),
         reference.estimate().unwrap().g_mean_m_s2
     );
+    let out = echo_events.finish(Duration::from_secs(30));
+    let ids: Vec<u64> = out
+        .lines()
+        .map(|l| {
+            serde_json::from_str::<serde_json::Value>(l).unwrap()["event_id"]
+                .as_u64()
+                .unwrap()
+        })
+        .collect();
+    assert_eq!(ids, [0, 1, 2, 3, 4]);
     assert_same_estimate(&est.finish(Duration::from_secs(60)), &reference);
+}
+
+#[test]
+fn a_bad_ros_domain_id_in_the_environment_is_refused() {
+    let o = Command::new(gbar_bin())
+        .args(["echo", "estimate", "--input", "ros2", "--timeout", "1"])
+        .env("ROS_DOMAIN_ID", "banana")
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("ROS_DOMAIN_ID"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
 }
 
 #[test]
@@ -428,10 +464,11 @@ fn ros2_source_to_estimator_equals_gbar_estimate_and_late_readers_get_the_state(
     let dir = tempfile::tempdir().unwrap();
     let config = preset("paper-walls.toml");
     let (_, reference) = reference(&config, SEED, ATOMS);
+    // The estimator takes its domain from ROS_DOMAIN_ID, the source from the flag.
     let est = Proc::start(
         dir.path(),
         "estimator",
-        estimator_cmd("ros2", "ros2").args(["--domain-id", "21"]),
+        estimator_cmd("ros2", "ros2").env("ROS_DOMAIN_ID", "21"),
     );
     Proc::start(dir.path(), "source", source_cmd("ros2", 1).args(["--domain-id", "21"]))
         .finish(Duration::from_secs(60));
