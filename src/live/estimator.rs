@@ -80,6 +80,8 @@ pub struct LiveEstimator {
     journal_dir: Option<(PathBuf, Fsync)>,
     journal: Option<Journal>,
     notes: Vec<String>,
+    /// Runs announced with another analysis: their events are refused.
+    refused_runs: BTreeSet<u32>,
 }
 
 /// A failure that stops the estimator.
@@ -105,6 +107,7 @@ impl LiveEstimator {
             journal_dir: None,
             journal: None,
             notes: Vec::new(),
+            refused_runs: BTreeSet::new(),
         }
     }
 
@@ -209,9 +212,13 @@ impl LiveEstimator {
         }
         let theirs = match Config::from_toml_str(&info.config_toml, crate::config::Origin::Inline) {
             Ok(c) => c.analysis_toml_string(),
-            Err(e) => return Received::RunInfo(Err(format!("run {}: its configuration is invalid: {e}", info.run_id))),
+            Err(e) => {
+                self.refused_runs.insert(info.run_id);
+                return Received::RunInfo(Err(format!("run {}: its configuration is invalid: {e}", info.run_id)));
+            }
         };
         if theirs != self.analysis_toml {
+            self.refused_runs.insert(info.run_id);
             return Received::RunInfo(Err(format!(
                 "run {}: the source's configuration differs from the estimator's (physics or [estimator]); its events are refused",
                 info.run_id
@@ -233,9 +240,7 @@ impl LiveEstimator {
     /// given or announced) and enters the set of ids, so garbage cannot capture the run or fake
     /// a gap.
     pub fn accept(&mut self, m: &AnnihilationEvent) -> Result<Received, JournalError> {
-        if let Some(run) = self.run_id
-            && m.run_id != run
-        {
+        if self.run_id.is_some_and(|run| m.run_id != run) || self.refused_runs.contains(&m.run_id) {
             return Ok(self.reject(Rejection::WrongRun));
         }
         let Some(event) = m.to_event() else {

@@ -239,6 +239,13 @@ fn live_estimator_refuses_a_run_announced_with_another_analysis() {
         "{r:?}"
     );
     assert_eq!(live.run_id(), None);
+    // The refused run's events are refused too, and do not make it the followed run.
+    let (events, _) = reference(&config, 1, 5);
+    assert_eq!(
+        live.on_event(&message(3, 0, &events[0])).unwrap(),
+        Received::Rejected(Rejection::WrongRun)
+    );
+    assert_eq!(live.run_id(), None);
     let r = live.on_run_info(&RunInfo {
         stamp: Time::now(),
         run_id: 3,
