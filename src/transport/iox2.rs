@@ -424,8 +424,9 @@ fn wait(
     listener: &iceoryx2::port::listener::Listener<ipc::Service>,
     timeout: Duration,
 ) -> Result<(), iceoryx2::port::listener::ListenerWaitError> {
-    // A zero timeout only clears pending notifications (timed_wait(0) could block).
-    let r = if timeout.is_zero() {
+    // A timeout that the socket timeout would round down to zero means "block forever" to
+    // the operating system: below a millisecond, only clear pending notifications.
+    let r = if timeout < Duration::from_millis(1) {
         listener.try_wait(|_| {})
     } else {
         listener.timed_wait(|_| {}, timeout)
