@@ -44,6 +44,8 @@ enum Command {
     Estimator(nodes::EstimatorArgs),
     /// Print a live stream (estimate, likelihood or events) as JSON lines.
     Echo(nodes::EchoArgs),
+    /// Record a live run (events, estimates, likelihoods, run info) as an MCAP file (ROS 2 profile).
+    Record(nodes::RecordArgs),
     /// Run a ROS 2 YAML launch file (executable actions) without a ROS 2 installation.
     Launch(launch::Args),
 }
@@ -98,6 +100,7 @@ pub fn main() -> i32 {
         Command::Source(a) => nodes::source(a),
         Command::Estimator(a) => nodes::estimator(a),
         Command::Echo(a) => nodes::echo(a),
+        Command::Record(a) => nodes::record(a),
         Command::Launch(a) => launch::run(a),
     };
     match result {

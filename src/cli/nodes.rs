@@ -76,9 +76,15 @@ pub struct SourceArgs {
     /// Run id stamped on every message.
     #[arg(long, default_value_t = 1)]
     run_id: u32,
-    /// Replay an event CSV instead of simulating.
+    /// Replay an event CSV or an MCAP recording (`gbar record`) instead of simulating.
     #[arg(long)]
     replay: Option<PathBuf>,
+    /// Replay a recording with its original spacing divided by X (default 1).
+    #[arg(long, conflicts_with = "as_fast_as_possible")]
+    speed: Option<f64>,
+    /// Replay a recording as fast as the readers take it.
+    #[arg(long)]
+    as_fast_as_possible: bool,
     /// Transports to publish on.
     #[arg(long, default_value = "iox2,ros2")]
     transport: String,
@@ -125,13 +131,23 @@ pub fn source(a: SourceArgs) -> Result<(), Failure> {
             seed: a.seed,
             atoms: a.atoms,
         },
+        Some(path) if path.extension().is_some_and(|e| e == "mcap") => {
+            let rec = gbar::io::mcap::read(path).map_err(|e| bad_input(e.into()))?;
+            let first = rec.events.first().map_or(0, |(t, _)| *t);
+            let name = path.display().to_string();
+            EventStream::Replay(Box::new(rec.events.into_iter().map(move |(t, m)| {
+                m.to_event()
+                    .map(|e| (e, Some(Duration::from_nanos(t.saturating_sub(first)))))
+                    .ok_or_else(|| format!("{name}: event {} has an unknown surface code {}", m.event_id, m.surface))
+            })))
+        }
         Some(path) => {
             let file = std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
             let reader = EventReader::new(BufReader::new(file))
                 .map_err(|e| bad_input(anyhow::anyhow!("{}: {e}", path.display())))?;
             let name = path.display().to_string();
             EventStream::Replay(Box::new(reader.map(move |row| match row {
-                Ok((_, e)) => Ok(e),
+                Ok((_, e)) => Ok((e, None)),
                 Err(e) => Err(format!("{name}: {e}")),
             })))
         }
@@ -146,9 +162,24 @@ pub fn source(a: SourceArgs) -> Result<(), Failure> {
             None => format!("simulating {} atoms, seed {}", a.atoms, a.seed),
         }
     );
+    if let Some(x) = a.speed
+        && !(x.is_finite() && x > 0.0)
+    {
+        return Err(bad_input(anyhow::anyhow!("--speed: expected a factor > 0, got {x}")));
+    }
+    let is_recording = a
+        .replay
+        .as_ref()
+        .is_some_and(|p| p.extension().is_some_and(|e| e == "mcap"));
+    let speed = if is_recording && !a.as_fast_as_possible && a.rate.is_none() {
+        Some(a.speed.unwrap_or(1.0))
+    } else {
+        None
+    };
     let options = SourceOptions {
         run_id: a.run_id,
         rate_hz: a.rate,
+        speed,
         wait_for_readers: a.wait_for_readers.map(|n| (n, wait_timeout)),
         finish_timeout: Duration::from_secs(10),
     };
@@ -530,5 +561,84 @@ pub fn echo(a: EchoArgs) -> Result<(), Failure> {
             }
         }
     }
+    Ok(())
+}
+
+#[derive(Debug, clap::Args)]
+pub struct RecordArgs {
+    /// The MCAP file to write (ROS 2 profile: CDR messages, ros2msg schemas).
+    #[arg(long)]
+    out: PathBuf,
+    /// Configuration (for [transport]); default: the built-in transport defaults.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Transport to read from.
+    #[arg(long, default_value = "iox2")]
+    input: Transport,
+    /// Stop after this many seconds without any message (default: on Ctrl-C / SIGTERM only).
+    #[arg(long)]
+    exit_when_idle: Option<f64>,
+    #[command(flatten)]
+    transport_args: TransportArgs,
+}
+
+/// `gbar record`: the events, estimates, likelihoods and run info of a live run, into MCAP.
+pub fn record(a: RecordArgs) -> Result<(), Failure> {
+    let config = match &a.config {
+        Some(p) => load_config(p)?,
+        None => Config::from_toml_str(TRANSPORT_ONLY_CONFIG, gbar::config::Origin::Inline)
+            .expect("the built-in configuration is valid"),
+    };
+    let config = a.transport_args.apply(config)?;
+    let idle = a.exit_when_idle.map(|x| seconds(x, "--exit-when-idle")).transpose()?;
+    let stop = super::interrupt_flag();
+    let mut rec = gbar::io::mcap::Recorder::create(&a.out)?;
+    type Inputs = (Option<Iox2>, Option<Ros2>, Box<dyn EventInput>, Box<dyn EstimateInput>);
+    let (_iox, _ros, mut events, mut estimates): Inputs = match a.input {
+        Transport::Iox2 => {
+            let n = Iox2::new(config.transport().iox2_prefix(), "gbar_record")?;
+            let e = Box::new(n.event_subscriber()?);
+            let s = Box::new(n.estimate_subscriber()?);
+            (Some(n), None, e, s)
+        }
+        Transport::Ros2 => {
+            let mut n = Ros2::new(&config, "gbar_record")?;
+            let e = Box::new(n.event_subscriber()?);
+            let s = Box::new(n.estimate_subscriber()?);
+            (None, Some(n), e, s)
+        }
+    };
+    eprintln!("gbar record: recording {} into {}", a.input, a.out.display());
+    let now = || gbar::msg::now_ns().max(0) as u64;
+    let mut last = std::time::Instant::now();
+    let mut batch = Vec::new();
+    while !stop.load(std::sync::atomic::Ordering::Relaxed) && idle.is_none_or(|i| last.elapsed() < i) {
+        batch.clear();
+        events.wait(Duration::from_millis(20), &mut batch)?;
+        let mut any = !batch.is_empty();
+        for m in &batch {
+            match m {
+                Incoming::Event(e) => rec.event(e, now()).map_err(anyhow::Error::new)?,
+                Incoming::RunInfo(i) => rec.run_info(i, now()).map_err(anyhow::Error::new)?,
+                Incoming::Malformed { what } => eprintln!("gbar record: undecodable sample not recorded: {what}"),
+            }
+        }
+        let est = estimates.estimates(Duration::ZERO)?;
+        // Each likelihood is published just before its estimate: write them in that order.
+        for l in estimates.likelihoods()? {
+            rec.likelihood(&l, now()).map_err(anyhow::Error::new)?;
+            any = true;
+        }
+        for e in &est {
+            rec.estimate(e, now()).map_err(anyhow::Error::new)?;
+            any = true;
+        }
+        if any {
+            last = std::time::Instant::now();
+        }
+    }
+    let counts: Vec<String> = rec.counts.iter().map(|(t, n)| format!("{t} {n}")).collect();
+    rec.finish().map_err(anyhow::Error::new)?;
+    eprintln!("gbar record: wrote {} ({})", a.out.display(), counts.join(", "));
     Ok(())
 }

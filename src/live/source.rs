@@ -21,6 +21,8 @@ pub struct SourceOptions {
     pub run_id: u32,
     /// Events per second (None: as fast as the readers take them).
     pub rate_hz: Option<f64>,
+    /// Replay with the recorded spacing divided by this factor (None: not by recorded times).
+    pub speed: Option<f64>,
     /// Before publishing, wait until this many readers of the events are connected (summed over
     /// the transports), for at most the given time (then publish anyway).
     pub wait_for_readers: Option<(usize, Duration)>,
@@ -49,9 +51,9 @@ pub enum SourceError {
 pub enum EventStream<'a> {
     /// Simulate `atoms` atoms from `seed`.
     Simulate { seed: u64, atoms: u64 },
-    /// Replay events (e.g. from a CSV file): `Err` items are reported through the log and
-    /// leave a gap in the event ids.
-    Replay(Box<dyn Iterator<Item = Result<Event, String>> + 'a>),
+    /// Replay events (from a CSV file or a recording), each with its time since the first one
+    /// when known: `Err` items are reported through the log and leave a gap in the event ids.
+    Replay(Box<dyn Iterator<Item = Result<(Event, Option<Duration>), String>> + 'a>),
 }
 
 /// Publishes events on every sink with pacing and batching of wake-ups.
@@ -67,12 +69,21 @@ struct Publisher<'s> {
 const FLUSH_EVERY: u32 = 64;
 
 impl Publisher<'_> {
-    fn publish(&mut self, event: Option<&Event>, stop: &AtomicBool) -> Result<bool, TransportError> {
+    fn publish(
+        &mut self,
+        event: Option<&Event>,
+        at: Option<Duration>,
+        stop: &AtomicBool,
+    ) -> Result<bool, TransportError> {
         let id = self.next_id;
         self.next_id += 1;
         let Some(event) = event else { return Ok(true) };
-        if let Some(rate) = self.options.rate_hz {
-            let due = self.start + Duration::from_secs_f64(id as f64 / rate);
+        let due = match (self.options.speed, at, self.options.rate_hz) {
+            (Some(speed), Some(t), _) => Some(self.start + t.div_f64(speed)),
+            (_, _, Some(rate)) => Some(self.start + Duration::from_secs_f64(id as f64 / rate)),
+            _ => None,
+        };
+        if let Some(due) = due {
             loop {
                 if stop.load(Ordering::Relaxed) {
                     return Ok(false);
@@ -91,7 +102,7 @@ impl Publisher<'_> {
             s.event(&m)?;
         }
         self.since_flush += 1;
-        if self.options.rate_hz.is_some() || self.since_flush >= FLUSH_EVERY {
+        if due.is_some() || self.since_flush >= FLUSH_EVERY {
             self.flush()?;
         }
         Ok(true)
@@ -163,7 +174,7 @@ pub fn run(
                 |events| events.iter().map(|e| e.event).collect::<Vec<Event>>(),
                 |events, _| {
                     for e in &events {
-                        if !p.publish(Some(e), stop).map_err(Some)? {
+                        if !p.publish(Some(e), None, stop).map_err(Some)? {
                             return Err(None::<TransportError>);
                         }
                     }
@@ -179,15 +190,15 @@ pub fn run(
         EventStream::Replay(rows) => {
             for row in rows {
                 match row {
-                    Ok(e) => {
-                        if !p.publish(Some(&e), stop)? {
+                    Ok((e, at)) => {
+                        if !p.publish(Some(&e), at, stop)? {
                             interrupted = true;
                             break;
                         }
                     }
                     Err(message) => {
                         log(format!("event {} not published: {message}", p.next_id));
-                        p.publish(None, stop)?;
+                        p.publish(None, None, stop)?;
                     }
                 }
             }
