@@ -47,13 +47,16 @@ pub enum SourceError {
     Input(String),
 }
 
+/// One replayed event with its time since the first (if recorded), or why it cannot be sent.
+pub type ReplayItem = Result<(Event, Option<Duration>), String>;
+
 /// The events of a run, in order.
 pub enum EventStream<'a> {
     /// Simulate `atoms` atoms from `seed`.
     Simulate { seed: u64, atoms: u64 },
     /// Replay events (from a CSV file or a recording), each with its time since the first one
     /// when known: `Err` items are reported through the log and leave a gap in the event ids.
-    Replay(Box<dyn Iterator<Item = Result<(Event, Option<Duration>), String>> + 'a>),
+    Replay(Box<dyn Iterator<Item = ReplayItem> + 'a>),
 }
 
 /// Publishes events on every sink with pacing and batching of wake-ups.
