@@ -7,6 +7,7 @@ mod fisher;
 mod launch;
 mod nodes;
 mod paper;
+mod plot;
 mod simulate;
 mod study;
 
@@ -46,6 +47,8 @@ enum Command {
     Echo(nodes::EchoArgs),
     /// Record a live run (events, estimates, likelihoods, run info) as an MCAP file (ROS 2 profile).
     Record(nodes::RecordArgs),
+    /// Draw the likelihood and the estimate history of a recorded run (SVG, PNG, CSV).
+    Plot(plot::Args),
     /// Run a ROS 2 YAML launch file (executable actions) without a ROS 2 installation.
     Launch(launch::Args),
 }
@@ -101,6 +104,7 @@ pub fn main() -> i32 {
         Command::Estimator(a) => nodes::estimator(a),
         Command::Echo(a) => nodes::echo(a),
         Command::Record(a) => nodes::record(a),
+        Command::Plot(a) => plot::run(a),
         Command::Launch(a) => launch::run(a),
     };
     match result {

@@ -1357,4 +1357,30 @@ print(json.dumps(out))
     let j: serde_json::Value = serde_json::from_str(est.finish(Duration::from_secs(60)).trim()).unwrap();
     assert_eq!(j["n_used"], last[0]);
     assert_eq!(j["g_mean_m_s2"].as_f64().unwrap(), last[1].as_f64().unwrap());
+
+    // gbar plot draws the recording: the likelihood's CSV is the last recorded likelihood.
+    let plots = dir.path().join("plots");
+    let o = Command::new(gbar_bin())
+        .arg("plot")
+        .arg(&mcap)
+        .arg("--out")
+        .arg(&plots)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    for f in [
+        "likelihood.svg",
+        "likelihood.png",
+        "estimate_history.svg",
+        "estimate_history.png",
+    ] {
+        assert!(std::fs::metadata(plots.join(f)).unwrap().len() > 1000, "{f}");
+    }
+    let csv = std::fs::read_to_string(plots.join("likelihood.csv")).unwrap();
+    assert_eq!(
+        csv.lines().count(),
+        1 + config.estimator().grid_points() as usize,
+        "{}",
+        &csv[..200]
+    );
 }
