@@ -48,9 +48,17 @@ pub fn run(a: Args) -> Result<(), Failure> {
         }
         batch.clear();
     };
+    // Exactly once per event id, as the live estimator does; gaps are reported.
+    let mut ids = gbar::live::estimator::IdTracker::default();
+    let mut n_duplicate = 0u64;
     for row in reader {
         match row {
             Ok((line, event)) => {
+                if !ids.insert(event.event_id) {
+                    eprintln!("{name}: line {line}: event {} appears again: ignored", event.event_id);
+                    n_duplicate += 1;
+                    continue;
+                }
                 batch.push((line, event));
                 if batch.len() == 4096 {
                     flush(&mut acc, &mut batch);
@@ -68,9 +76,13 @@ pub fn run(a: Args) -> Result<(), Failure> {
 
     let estimate = acc.estimate();
     if a.json {
-        println!("{}", to_json(&acc, estimate.as_ref(), mode));
+        let mut j = to_json(&acc, estimate.as_ref(), mode);
+        j["n_duplicate"] = json!(n_duplicate);
+        j["n_missing"] = json!(ids.missing());
+        println!("{j}");
     } else {
         print!("{}", to_text(&acc, estimate.as_ref(), mode));
+        println!("duplicates {n_duplicate}, missing {}", ids.missing());
     }
     Ok(())
 }

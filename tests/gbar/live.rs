@@ -1384,3 +1384,37 @@ print(json.dumps(out))
         &csv[..200]
     );
 }
+
+#[test]
+fn gbar_estimate_counts_duplicate_and_missing_event_ids_like_the_estimator() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = preset("paper-walls.toml");
+    let csv = write_csv(dir.path(), &config, 5, 300);
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    // Drop rows 11..=15 (ids 10..14) and repeat rows 31..=33.
+    let mut edited: Vec<&str> = Vec::new();
+    for (i, l) in lines.iter().enumerate() {
+        if (11..=15).contains(&i) {
+            continue;
+        }
+        edited.push(l);
+        if (31..=33).contains(&i) {
+            edited.push(l);
+        }
+    }
+    let path = dir.path().join("edited.csv");
+    std::fs::write(&path, edited.join("\n") + "\n").unwrap();
+    let o = Command::new(gbar_bin())
+        .args(["estimate", "--json", "--config"])
+        .arg(preset_path("paper-walls.toml"))
+        .arg("--events")
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["n_missing"], 5, "{v}");
+    assert_eq!(v["n_duplicate"], 3, "{v}");
+    assert_eq!(v["n_events"], 295, "{v}");
+}
