@@ -35,7 +35,7 @@
 //! - [`msg`]: the messages of the live nodes (one type per `msg/*.msg` file of `gbar_msgs`).
 //! - [`live`]: the source and estimator nodes, independent of any transport.
 //! - [`transport`]: thin adapters to iceoryx2 shared memory and ROS 2 (ros2-client / RustDDS).
-//! - [`io`]: adapters to files (event CSV). The binary `gbar` (src/main.rs) only parses flags and
+//! - [`io`]: adapters to files (event CSV, MCAP recordings). The binary `gbar` (src/main.rs) only parses flags and
 //!   wires these together; the core never prints.
 
 pub mod config;
