@@ -536,8 +536,14 @@ pub fn normalise(log_l: &[f64], step: f64) -> Option<Vec<f64>> {
 
 /// Read the estimators from log L on a grid.
 pub fn estimate_from_log_likelihood(grid: &Grid, log_l: &[f64]) -> Option<Estimate> {
+    let ell = normalise(log_l, grid.step())?;
+    Some(estimate_from_normalised(grid, log_l, &ell))
+}
+
+/// The estimate from log L and its normalised ℓ (from [`normalise`]), for a caller that needs ℓ
+/// as well and should not compute it twice.
+pub fn estimate_from_normalised(grid: &Grid, log_l: &[f64], ell: &[f64]) -> Estimate {
     let h = grid.step();
-    let ell = normalise(log_l, h)?;
     let g = &grid.g_m_s2;
     let n = g.len();
     let w = |k: usize| if k == 0 || k == n - 1 { 0.5 * h } else { h };
@@ -564,7 +570,7 @@ pub fn estimate_from_log_likelihood(grid: &Grid, log_l: &[f64]) -> Option<Estima
         let f = if c1 > c0 { (target - c0) / (c1 - c0) } else { 0.0 };
         g[k - 1] + f * h
     };
-    Some(Estimate {
+    Estimate {
         g_mean_m_s2: mean,
         g_std_m_s2: var.max(0.0).sqrt(),
         g_mle_m_s2: g[k_max],
@@ -572,5 +578,5 @@ pub fn estimate_from_log_likelihood(grid: &Grid, log_l: &[f64]) -> Option<Estima
         ci95_m_s2: (quantile(0.025), quantile(0.975)),
         support_m_s2: (g[k_lo], g[k_hi]),
         truncated: ell[0].max(ell[n - 1]) > 1e-6 * ell[k_max],
-    })
+    }
 }

@@ -28,6 +28,17 @@ pub struct TransportArgs {
 }
 
 impl TransportArgs {
+    /// For a command that needs only `[transport]`: the given configuration (or the built-in
+    /// defaults) with these overrides.
+    fn transport_config(&self, path: Option<&std::path::Path>) -> Result<Config, Failure> {
+        let config = match path {
+            Some(p) => load_config(p)?,
+            None => Config::from_toml_str(TRANSPORT_ONLY_CONFIG, gbar::config::Origin::Inline)
+                .expect("the built-in configuration is valid"),
+        };
+        self.apply(config)
+    }
+
     /// The configuration with these overrides, validated again.
     fn apply(&self, config: Config) -> Result<Config, Failure> {
         if self.iox2_prefix.is_none() && self.domain_id.is_none() {
@@ -458,12 +469,7 @@ pub struct EchoArgs {
 const TRANSPORT_ONLY_CONFIG: &str = include_str!("../../launch_configs/paper-walls.toml");
 
 pub fn echo(a: EchoArgs) -> Result<(), Failure> {
-    let config = match &a.config {
-        Some(p) => load_config(p)?,
-        None => Config::from_toml_str(TRANSPORT_ONLY_CONFIG, gbar::config::Origin::Inline)
-            .expect("the built-in configuration is valid"),
-    };
-    let config = a.transport_args.apply(config)?;
+    let config = a.transport_args.transport_config(a.config.as_deref())?;
     let deadline = a
         .timeout
         .map(|t| seconds(t, "--timeout"))
@@ -584,12 +590,7 @@ pub struct RecordArgs {
 
 /// `gbar record`: the events, estimates, likelihoods and run info of a live run, into MCAP.
 pub fn record(a: RecordArgs) -> Result<(), Failure> {
-    let config = match &a.config {
-        Some(p) => load_config(p)?,
-        None => Config::from_toml_str(TRANSPORT_ONLY_CONFIG, gbar::config::Origin::Inline)
-            .expect("the built-in configuration is valid"),
-    };
-    let config = a.transport_args.apply(config)?;
+    let config = a.transport_args.transport_config(a.config.as_deref())?;
     let idle = a.exit_when_idle.map(|x| seconds(x, "--exit-when-idle")).transpose()?;
     let stop = super::interrupt_flag();
     let mut rec = gbar::io::mcap::Recorder::create(&a.out)?;

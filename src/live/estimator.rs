@@ -9,7 +9,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use crate::config::Config;
-use crate::estimate::{Accumulator, Outcome, Rejection};
+use crate::estimate::{Accumulator, Outcome, Rejection, estimate_from_normalised, normalise};
 use crate::msg::{AnnihilationEvent, GravityEstimate, Likelihood, RunInfo, Time};
 use std::path::{Path, PathBuf};
 
@@ -301,32 +301,42 @@ impl LiveEstimator {
         }
     }
 
-    /// The estimate message now. `n_received` counts every event sample received (duplicates
-    /// included); `n_rejected` those refused (all reasons).
-    pub fn estimate_msg(&self, stamp: Time) -> GravityEstimate {
+    /// The estimate and likelihood messages now, normalising ℓ once for both. `n_received`
+    /// counts every event sample received (duplicates included), `n_rejected` those refused
+    /// (all reasons). ℓ is uniform before any event is used, all zero if the likelihood vanishes
+    /// on the whole grid (the estimates are then NaN).
+    pub fn messages(&self, stamp: Time) -> (GravityEstimate, Likelihood) {
+        let grid = self.acc.grid();
+        let log_l = self.acc.log_likelihood();
+        let ell = normalise(log_l, grid.step());
+        let estimate = ell.as_ref().map(|ell| estimate_from_normalised(grid, log_l, ell));
         let c = self.acc.counts();
-        let mut m = GravityEstimate::empty(stamp, self.run_id.unwrap_or(0)).with_estimate(self.acc.estimate().as_ref());
+        let run_id = self.run_id.unwrap_or(0);
+        let mut m = GravityEstimate::empty(stamp, run_id).with_estimate(estimate.as_ref());
         m.n_received = c.received + self.n_duplicate;
         m.n_used = c.used;
         m.n_rejected = c.rejected();
         m.n_duplicate = self.n_duplicate;
         m.n_missing = self.ids.missing();
-        m
-    }
-
-    /// The normalised likelihood message now (uniform before any event is used; all zero if
-    /// the likelihood vanishes on the whole grid).
-    pub fn likelihood_msg(&self, stamp: Time) -> Likelihood {
-        let grid = self.acc.grid();
-        let likelihood = self.acc.normalised().unwrap_or_else(|| vec![0.0; grid.len()]);
-        Likelihood {
+        let l = Likelihood {
             stamp,
-            run_id: self.run_id.unwrap_or(0),
-            n_used: self.acc.counts().used,
+            run_id,
+            n_used: c.used,
             g_first_m_s2: grid.first(),
             g_step_m_s2: grid.step(),
-            likelihood,
-        }
+            likelihood: ell.unwrap_or_else(|| vec![0.0; grid.len()]),
+        };
+        (m, l)
+    }
+
+    /// The estimate message now (see [`Self::messages`]).
+    pub fn estimate_msg(&self, stamp: Time) -> GravityEstimate {
+        self.messages(stamp).0
+    }
+
+    /// The normalised likelihood message now (see [`Self::messages`]).
+    pub fn likelihood_msg(&self, stamp: Time) -> Likelihood {
+        self.messages(stamp).1
     }
 }
 
@@ -445,9 +455,7 @@ pub fn run(
 
 /// Publish the current estimate and likelihood on every sink; returns the estimate published.
 pub fn publish(state: &LiveEstimator, sinks: &mut [Box<dyn EstimateSink>]) -> Result<GravityEstimate, TransportError> {
-    let stamp = Time::now();
-    let e = state.estimate_msg(stamp);
-    let l = state.likelihood_msg(stamp);
+    let (e, l) = state.messages(Time::now());
     for s in sinks.iter_mut() {
         s.publish(&e, &l)?;
     }

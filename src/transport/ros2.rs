@@ -219,7 +219,7 @@ impl Ros2 {
         // The event writer is a RustDDS writer on the same participant (with the ROS 2 names):
         // unlike ros2-client's publisher it can wait for the readers' acknowledgements at exit.
         let events_topic = self.topic::<AnnihilationEvent>(EVENTS_TOPIC, &events_qos())?;
-        let dds_qos = policy_of(&events_qos());
+        let dds_qos: rustdds::QosPolicies = (&events_qos()).into();
         let publisher = self
             .context
             .domain_participant()
@@ -301,10 +301,6 @@ impl Ros2 {
             poll_events: Events::with_capacity(8),
         })
     }
-}
-
-fn policy_of(q: &QosProfile) -> rustdds::QosPolicies {
-    q.into()
 }
 
 /// Wait for readiness, at most `timeout`; a signal (Ctrl-C, SIGTERM) interrupts the wait like a

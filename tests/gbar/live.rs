@@ -134,21 +134,29 @@ fn write_csv(dir: &Path, config: &Config, seed: u64, atoms: u64) -> PathBuf {
     path
 }
 
-/// The estimator's final JSON equals the reference: same counts, ǧ to 1e-12.
-fn assert_same_estimate(json: &str, reference: &Accumulator) {
+/// The checks every final estimate passes against its reference: the counts of used and disk
+/// events, nothing missing, ǧ to 1e-12. Returns the JSON for further checks.
+fn assert_estimate_matches(json: &str, reference: &Accumulator) -> serde_json::Value {
     let v: serde_json::Value = serde_json::from_str(json.trim()).unwrap_or_else(|e| panic!("{e}: {json}"));
     let c = reference.counts();
     let e = reference.estimate().unwrap();
     assert_eq!(v["n_used"], c.used, "{v}");
     assert_eq!(v["n_disk"], c.disk, "{v}");
     assert_eq!(v["n_missing"], 0, "{v}");
-    assert_eq!(v["n_duplicate"], 0, "{v}");
     let g = v["g_mean_m_s2"].as_f64().unwrap();
     assert!(
         (g - e.g_mean_m_s2).abs() <= 1e-12 * e.g_mean_m_s2.abs(),
         "{g} vs {}",
         e.g_mean_m_s2
     );
+    v
+}
+
+/// The estimator's final JSON equals the reference: same counts, no duplicate, ǧ and σ to 1e-12.
+fn assert_same_estimate(json: &str, reference: &Accumulator) {
+    let v = assert_estimate_matches(json, reference);
+    let e = reference.estimate().unwrap();
+    assert_eq!(v["n_duplicate"], 0, "{v}");
     let s = v["g_std_m_s2"].as_f64().unwrap();
     assert!(
         (s - e.g_std_m_s2).abs() <= 1e-12 * e.g_std_m_s2,
@@ -932,21 +940,11 @@ fn restarted_estimator_replays_its_journal_and_ignores_what_comes_again() {
     assert_eq!(again.accumulator().log_likelihood(), reference.log_likelihood());
 }
 
-/// The final estimate equals the reference (counts and ǧ to 1e-12), duplicates allowed.
+/// The final estimate equals the reference (counts and ǧ to 1e-12), nothing refused,
+/// duplicates allowed.
 fn assert_same_estimate_after_restarts(json: &str, reference: &Accumulator) {
-    let v: serde_json::Value = serde_json::from_str(json.trim()).unwrap_or_else(|e| panic!("{e}: {json}"));
-    let c = reference.counts();
-    let e = reference.estimate().unwrap();
-    assert_eq!(v["n_used"], c.used, "{v}");
-    assert_eq!(v["n_disk"], c.disk, "{v}");
-    assert_eq!(v["n_missing"], 0, "{v}");
+    let v = assert_estimate_matches(json, reference);
     assert_eq!(v["n_rejected"], 0, "{v}");
-    let g = v["g_mean_m_s2"].as_f64().unwrap();
-    assert!(
-        (g - e.g_mean_m_s2).abs() <= 1e-12 * e.g_mean_m_s2.abs(),
-        "{g} vs {}",
-        e.g_mean_m_s2
-    );
 }
 
 #[test]
