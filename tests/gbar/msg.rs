@@ -294,3 +294,28 @@ fn python_service_limits_equal_the_rust_limits() {
     let rust: Vec<usize> = names.iter().map(|(_, v)| *v).collect();
     assert_eq!(py, rust, "python/gbar_shm.py limits differ from src/transport/iox2.rs");
 }
+
+#[test]
+fn journal_payload_is_the_shared_memory_layout_byte_for_byte() {
+    use gbar::live::journal::{PAYLOAD_BYTES, decode_payload, encode};
+    let m = msg::AnnihilationEvent {
+        stamp: msg::Time::from_ns(1_797_294_930_409_637_539),
+        run_id: 0xA1B2_C3D4,
+        event_id: 0x0102_0304_0506_0708,
+        x_m: 0.25,
+        y_m: -1.5e-3,
+        z_m: 0.0123,
+        t_s: 0.0421,
+        surface: msg::AnnihilationEvent::SURFACE_CEILING,
+    };
+    let shm = gbar::transport::iox2::AnnihilationEvent::from(&m);
+    let bytes: &[u8] = unsafe {
+        std::slice::from_raw_parts(
+            (&shm as *const gbar::transport::iox2::AnnihilationEvent).cast::<u8>(),
+            PAYLOAD_BYTES,
+        )
+    };
+    assert_eq!(std::mem::size_of_val(&shm), PAYLOAD_BYTES);
+    assert_eq!(&encode(&m)[4..4 + PAYLOAD_BYTES], bytes);
+    assert_eq!(decode_payload(bytes.try_into().unwrap()), m);
+}
