@@ -61,6 +61,14 @@ pub struct FisherReport {
     pub n_star: f64,
 }
 
+impl FisherReport {
+    /// The Cramér–Rao bound per chamber event: after N events (not atoms) σ(ǧ) ≥ this / √N,
+    /// m/s². N events come from N / chamber_fraction atoms, each carrying `information`.
+    pub fn crb_sigma_sqrt_events_m_s2(&self) -> f64 {
+        (self.chamber_fraction / self.information).sqrt()
+    }
+}
+
 /// Sum of the per-atom Fisher contributions and their squares over chunks.
 #[derive(Default, Clone, Copy)]
 struct Sums {

@@ -33,7 +33,8 @@
 //! - [`study`]: Monte Carlo studies of the estimator (per-draw seeding, shards, summaries).
 //! - [`numerics`]: quadrature and small numerical helpers.
 //! - [`msg`]: the messages of the live nodes (one type per `msg/*.msg` file of `gbar_msgs`).
-//! - [`live`]: the source and estimator nodes, independent of any transport.
+//! - [`live`]: the source and estimator nodes, independent of any transport, and what the
+//!   monitor shows (`live::monitor`).
 //! - [`transport`]: thin adapters to iceoryx2 shared memory and ROS 2 (ros2-client / RustDDS).
 //! - [`io`]: adapters to files (event CSV, MCAP recordings). The binary `gbar` (src/main.rs) only parses flags and
 //!   wires these together; the core never prints.

@@ -5,6 +5,7 @@ mod estimate;
 mod figures;
 mod fisher;
 mod launch;
+mod monitor;
 mod nodes;
 mod paper;
 mod plot;
@@ -47,6 +48,8 @@ enum Command {
     Echo(nodes::EchoArgs),
     /// Record a live run (events, estimates, likelihoods, run info) as an MCAP file (ROS 2 profile).
     Record(nodes::RecordArgs),
+    /// The shift crew's live dashboard: estimate, intervals, counts, rate, ℓ(g), history.
+    Monitor(monitor::Args),
     /// Draw the likelihood and the estimate history of a recorded run (SVG, PNG, CSV).
     Plot(plot::Args),
     /// Run a ROS 2 YAML launch file (executable actions) without a ROS 2 installation.
@@ -104,6 +107,7 @@ pub fn main() -> i32 {
         Command::Estimator(a) => nodes::estimator(a),
         Command::Echo(a) => nodes::echo(a),
         Command::Record(a) => nodes::record(a),
+        Command::Monitor(a) => monitor::run(a),
         Command::Plot(a) => plot::run(a),
         Command::Launch(a) => launch::run(a),
     };

@@ -30,7 +30,7 @@ pub struct TransportArgs {
 impl TransportArgs {
     /// For a command that needs only `[transport]`: the given configuration (or the built-in
     /// defaults) with these overrides.
-    fn transport_config(&self, path: Option<&std::path::Path>) -> Result<Config, Failure> {
+    pub(super) fn transport_config(&self, path: Option<&std::path::Path>) -> Result<Config, Failure> {
         let config = match path {
             Some(p) => load_config(p)?,
             None => Config::from_toml_str(TRANSPORT_ONLY_CONFIG, gbar::config::Origin::Inline)
@@ -518,18 +518,8 @@ pub fn echo(a: EchoArgs) -> Result<(), Failure> {
             }
         }
         EchoWhat::Estimate | EchoWhat::Likelihood => {
-            let (_iox, _ros, mut input): (Option<Iox2>, Option<Ros2>, Box<dyn EstimateInput>) = match a.input {
-                Transport::Iox2 => {
-                    let n = Iox2::new(config.transport().iox2_prefix(), "gbar_echo")?;
-                    let s = n.estimate_subscriber()?;
-                    (Some(n), None, Box::new(s))
-                }
-                Transport::Ros2 => {
-                    let mut n = Ros2::new(&config, "gbar_echo")?;
-                    let s = n.estimate_subscriber()?;
-                    (None, Some(n), Box::new(s))
-                }
-            };
+            let mut reader = estimate_reader(&config, a.input, "gbar_echo")?;
+            let input = &mut reader.input;
             let mut last_used = None;
             'outer2: while running() {
                 let estimates = input.estimates(slice)?;
@@ -568,6 +558,36 @@ pub fn echo(a: EchoArgs) -> Result<(), Failure> {
         }
     }
     Ok(())
+}
+
+/// A reader of the estimator's output on one transport, with the node that owns it (dropped
+/// after the reader).
+pub struct EstimateReader {
+    pub input: Box<dyn EstimateInput>,
+    _iox: Option<Iox2>,
+    _ros: Option<Ros2>,
+}
+
+/// Subscribe to the estimate and likelihood as node `node`.
+pub fn estimate_reader(config: &Config, transport: Transport, node: &str) -> Result<EstimateReader, Failure> {
+    Ok(match transport {
+        Transport::Iox2 => {
+            let n = Iox2::new(config.transport().iox2_prefix(), node)?;
+            EstimateReader {
+                input: Box::new(n.estimate_subscriber()?),
+                _iox: Some(n),
+                _ros: None,
+            }
+        }
+        Transport::Ros2 => {
+            let mut n = Ros2::new(config, node)?;
+            EstimateReader {
+                input: Box::new(n.estimate_subscriber()?),
+                _iox: None,
+                _ros: Some(n),
+            }
+        }
+    })
 }
 
 #[derive(Debug, clap::Args)]

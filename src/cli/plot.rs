@@ -81,19 +81,12 @@ pub fn run(a: Args) -> Result<(), Failure> {
         let model = gbar::simulate::Model::from_config(&config);
         let report = gbar::fisher::fisher(&model, config.estimator().mode(), 300_000, 1);
         let g0 = model.g_m_s2;
-        let sigma = |n: f64| 1.0 / (n * report.information).sqrt();
+        let c = report.crb_sigma_sqrt_events_m_s2();
         series.push(Series::new(
-            format!(
-                "g0 ± g0·{:.4}/√N (Cramér–Rao bound, N chamber events)",
-                (report.chamber_fraction / report.information).sqrt() / g0
-            ),
+            format!("g0 ± g0·{:.4}/√N (Cramér–Rao bound, N chamber events)", c / g0),
             est.iter()
-                .map(|e| (n(e), g0 + sigma(n(e) / report.chamber_fraction.max(1e-12))))
-                .chain(
-                    est.iter()
-                        .rev()
-                        .map(|e| (n(e), g0 - sigma(n(e) / report.chamber_fraction.max(1e-12)))),
-                )
+                .map(|e| (n(e), g0 + c / n(e).sqrt()))
+                .chain(est.iter().rev().map(|e| (n(e), g0 - c / n(e).sqrt())))
                 .collect(),
             Style::Points,
         ));

@@ -5,6 +5,7 @@
 
 pub mod estimator;
 pub mod journal;
+pub mod monitor;
 pub mod source;
 
 use std::time::Duration;
@@ -81,4 +82,10 @@ pub trait EstimateInput {
     /// The likelihoods received since the last call, oldest first, without waiting (each is
     /// published just before its estimate).
     fn likelihoods(&mut self) -> Result<Vec<Likelihood>, TransportError>;
+    /// How many estimators publish now (None where the transport cannot tell). An estimator
+    /// that died without closing its ports stops counting once the transport notices: at the
+    /// next call for iceoryx2 (dead nodes are cleaned up), after the DDS lease for ROS 2.
+    fn publishers(&mut self) -> Option<usize> {
+        None
+    }
 }

@@ -201,13 +201,7 @@ impl Iox2 {
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
             .map_err(|e| err("creating the node", e))?;
-        Node::<ipc::Service>::list(node.config(), |state| {
-            if let NodeState::Dead(view) = state {
-                let _ = view.try_remove_stale_resources();
-            }
-            CallbackProgression::Continue
-        })
-        .map_err(|e| err("listing nodes", e))?;
+        remove_dead_nodes(node.config())?;
         Ok(Iox2 { node })
     }
 
@@ -352,8 +346,8 @@ impl Iox2 {
 
     /// Subscribers of `gbar/estimate` and `gbar/likelihood` (they get the latest state at once).
     pub fn estimate_subscriber(&self) -> Result<EstimateSubscriber, TransportError> {
-        let estimate = self
-            .estimate_service()?
+        let estimate_service = self.estimate_service()?;
+        let estimate = estimate_service
             .subscriber_builder()
             .create()
             .map_err(|e| err(format!("creating a subscriber on {ESTIMATE_SERVICE}"), e))?;
@@ -371,8 +365,22 @@ impl Iox2 {
             estimate,
             likelihood,
             listener,
+            estimate_service,
+            config: self.node.config().clone(),
         })
     }
+}
+
+/// Remove what nodes of this configuration's prefix that died without closing (a `kill -9`)
+/// left behind: their ports then stop counting as publishers or subscribers.
+fn remove_dead_nodes(config: &iceoryx2::config::Config) -> Result<(), TransportError> {
+    Node::<ipc::Service>::list(config, |state| {
+        if let NodeState::Dead(view) = state {
+            let _ = view.try_remove_stale_resources();
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| err("listing nodes", e))
 }
 
 /// Publishes `gbar/events`.
@@ -521,9 +529,17 @@ pub struct EstimateSubscriber {
     estimate: iceoryx2::port::subscriber::Subscriber<ipc::Service, GravityEstimate, ()>,
     likelihood: iceoryx2::port::subscriber::Subscriber<ipc::Service, [f64], LikelihoodHeader>,
     listener: iceoryx2::port::listener::Listener<ipc::Service>,
+    estimate_service:
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, GravityEstimate, ()>,
+    config: iceoryx2::config::Config,
 }
 
 impl EstimateInput for EstimateSubscriber {
+    fn publishers(&mut self) -> Option<usize> {
+        remove_dead_nodes(&self.config).ok()?;
+        Some(self.estimate_service.dynamic_config().number_of_publishers())
+    }
+
     fn estimates(&mut self, timeout: Duration) -> Result<Vec<msg::GravityEstimate>, TransportError> {
         let deadline = Instant::now() + timeout;
         loop {

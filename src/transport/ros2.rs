@@ -299,6 +299,7 @@ impl Ros2 {
             likelihood,
             poll,
             poll_events: Events::with_capacity(8),
+            participant: self.context.domain_participant(),
         })
     }
 }
@@ -453,9 +454,22 @@ pub struct EstimateSubscriber {
     likelihood: ros2_client::Subscription<Likelihood>,
     poll: Poll,
     poll_events: Events,
+    participant: rustdds::DomainParticipant,
 }
 
 impl EstimateInput for EstimateSubscriber {
+    fn publishers(&mut self) -> Option<usize> {
+        // Writers of rt/gbar/estimate found by discovery (any DDS implementation's).
+        let dds_name = format!("rt{ESTIMATE_TOPIC}");
+        Some(
+            self.participant
+                .discovered_writers()
+                .iter()
+                .filter(|w| w.publication_topic_data.topic_name == dds_name)
+                .count(),
+        )
+    }
+
     fn estimates(&mut self, timeout: Duration) -> Result<Vec<GravityEstimate>, TransportError> {
         let deadline = Instant::now() + timeout;
         loop {

@@ -20,7 +20,7 @@ use gbar::simulate::Simulator;
 
 use crate::{preset, preset_path};
 
-fn gbar_bin() -> &'static str {
+pub(crate) fn gbar_bin() -> &'static str {
     env!("CARGO_BIN_EXE_gbar")
 }
 
@@ -43,7 +43,7 @@ fn peer(name: &str) -> PathBuf {
 
 /// Move this test (and every process it starts) into a network namespace of its own with only
 /// loopback up: DDS discovery then cannot reach any real interface.
-fn enter_private_network() {
+pub(crate) fn enter_private_network() {
     let r = unsafe { libc::unshare(libc::CLONE_NEWNET) };
     assert_eq!(
         r,
@@ -59,12 +59,12 @@ fn enter_private_network() {
 }
 
 /// A unique iceoryx2 prefix per test and process.
-fn prefix(test: &str) -> String {
+pub(crate) fn prefix(test: &str) -> String {
     format!("gbt_{test}_{}_", std::process::id())
 }
 
 /// A process whose stdout and stderr go to files (no pipe can fill up and block it).
-struct Proc {
+pub(crate) struct Proc {
     name: String,
     child: Child,
     out: PathBuf,
@@ -72,7 +72,7 @@ struct Proc {
 }
 
 impl Proc {
-    fn start(dir: &Path, name: &str, cmd: &mut Command) -> Proc {
+    pub(crate) fn start(dir: &Path, name: &str, cmd: &mut Command) -> Proc {
         let out = dir.join(format!("{name}.out"));
         let err = dir.join(format!("{name}.err"));
         let child = cmd
@@ -91,7 +91,7 @@ impl Proc {
 
     /// Wait for a successful exit within `timeout`; returns stdout. Kills and panics (with
     /// stderr) otherwise.
-    fn finish(mut self, timeout: Duration) -> String {
+    pub(crate) fn finish(mut self, timeout: Duration) -> String {
         let deadline = Instant::now() + timeout;
         loop {
             if let Some(status) = self.child.try_wait().unwrap() {
@@ -118,7 +118,7 @@ impl Drop for Proc {
 }
 
 /// The events `gbar simulate --seed S --atoms N` writes, and `gbar estimate`'s result on them.
-fn reference(config: &Config, seed: u64, atoms: u64) -> (Vec<Event>, Accumulator) {
+pub(crate) fn reference(config: &Config, seed: u64, atoms: u64) -> (Vec<Event>, Accumulator) {
     let (events, _) = Simulator::from_config(config).simulate(seed, atoms);
     let events: Vec<Event> = events.iter().map(|e| e.event).collect();
     let mut acc = Accumulator::from_config(config);
@@ -747,6 +747,19 @@ fn launch_refuses_files_it_cannot_run() {
             "launch:\n- executable: {cmd: \"sleep $(find-pkg-share x)\"}\n",
             "unsupported substitution",
         ),
+        (
+            "launch:\n- executable: {cmd: sleep 1, output: journal}\n",
+            "expected screen, log or both",
+        ),
+        (
+            "launch:\n- executable: {cmd: sleep 1, on_exit: restart}\n",
+            "supports `on_exit: shutdown` only",
+        ),
+        (
+            "launch:\n- executable: {cmd: sleep 1, name: a, emulate_tty: true}\n\
+             - executable: {cmd: sleep 1, name: b, emulate_tty: true}\n",
+            "only one process can have the terminal",
+        ),
     ] {
         let file = dir.path().join("bad.launch.yaml");
         std::fs::write(&file, text).unwrap();
@@ -760,6 +773,44 @@ fn launch_refuses_files_it_cannot_run() {
     let o = launch_cmd(&file).arg("undeclared:=1").output().unwrap();
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("not declared"));
+}
+
+#[test]
+fn launch_writes_log_outputs_to_ros_log_dir_and_ends_when_an_on_exit_shutdown_process_exits() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("l.launch.yaml");
+    std::fs::write(
+        &file,
+        "launch:\n\
+         - executable: {name: quiet, cmd: \"sh -c 'echo to-the-log; sleep 60'\", output: log}\n\
+         - executable: {name: loud, cmd: \"sh -c 'echo to-both'\", output: both}\n\
+         - executable: {name: last, cmd: \"sh -c 'sleep 0.5'\", on_exit: shutdown}\n",
+    )
+    .unwrap();
+    let started = Instant::now();
+    let o = launch_cmd(&file)
+        .env("ROS_LOG_DIR", dir.path().join("logs"))
+        .stdin(Stdio::null())
+        .output()
+        .unwrap();
+    let (out, err) = (String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    assert!(o.status.success(), "{out}{err}");
+    // `quiet` sleeps 60 s: the launch ended when `last` exited, stopping it.
+    assert!(started.elapsed() < Duration::from_secs(30), "{err}");
+    assert!(err.contains("last has on_exit: shutdown"), "{err}");
+    assert!(!out.contains("to-the-log") && out.contains("[loud ] to-both"), "{out}");
+    let run_dir = std::fs::read_dir(dir.path().join("logs"))
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap()
+        .path();
+    assert_eq!(
+        std::fs::read_to_string(run_dir.join("quiet.log")).unwrap(),
+        "to-the-log\n"
+    );
+    assert_eq!(std::fs::read_to_string(run_dir.join("loud.log")).unwrap(), "to-both\n");
+    assert!(!run_dir.join("last.log").exists());
 }
 
 /// An input that hands out a fixed list of events, a few per call, then nothing.

@@ -11,6 +11,7 @@ mod fisher;
 mod geometry;
 mod likelihood;
 mod live;
+mod monitor;
 mod msg;
 mod reflection;
 mod simulate;

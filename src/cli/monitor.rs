@@ -1,0 +1,524 @@
+//! `gbar monitor`: the shift crew's dashboard (ratatui), fed by the estimator's estimate and
+//! likelihood streams over iceoryx2 or ROS 2. What it shows is computed by
+//! [`gbar::live::monitor::MonitorState`]; this file only reads the transport and draws.
+//!
+//! Without a terminal (or with `--plain`) it prints one status line per second instead and
+//! exits once the estimator is gone, so a launch file with a monitor also runs unattended.
+
+use std::io::{IsTerminal, Write};
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use ratatui::Frame;
+use ratatui::crossterm::event::{self, Event, KeyCode, KeyEventKind, KeyModifiers};
+use ratatui::layout::{Constraint, Direction, Layout, Rect};
+use ratatui::style::{Color, Modifier, Style};
+use ratatui::symbols::Marker;
+use ratatui::text::{Line, Span};
+use ratatui::widgets::{Axis, Block, Chart, Dataset, GraphType, LegendPosition, Paragraph};
+
+use gbar::constants::G0_M_S2;
+use gbar::live::monitor::{Expectation, MonitorState, Status};
+use gbar::msg::GravityEstimate;
+use gbar::transport::Transport;
+
+use super::Failure;
+use super::nodes::{TransportArgs, estimate_reader};
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Transport to read the estimator's output from.
+    #[arg(long, default_value = "iox2")]
+    input: Transport,
+    /// The run's configuration: its [transport], and the Cramér–Rao expectation drawn with the
+    /// history (Fisher information by Monte Carlo, about a second, computed in the background).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// One status line per second on standard output instead of the dashboard (the default
+    /// when standard output is not a terminal); exits once the estimator is gone.
+    #[arg(long)]
+    plain: bool,
+    #[command(flatten)]
+    transport_args: TransportArgs,
+}
+
+/// How often the dashboard is redrawn, and the transport asked whether the estimator is there.
+const REDRAW: Duration = Duration::from_millis(250);
+const PRESENCE_EVERY: Duration = Duration::from_secs(1);
+
+pub fn run(a: Args) -> Result<(), Failure> {
+    let config = a.transport_args.transport_config(a.config.as_deref())?;
+    let source = match a.input {
+        Transport::Iox2 => format!("iceoryx2, prefix {}", config.transport().iox2_prefix()),
+        Transport::Ros2 => format!(
+            "ROS 2, domain {}",
+            gbar::transport::ros2::domain_id(&config).map_err(anyhow::Error::new)?
+        ),
+    };
+    // The Cramér–Rao expectation, computed while the monitor already shows the estimate.
+    let mut crb = a.config.as_ref().map(|_| {
+        let config = config.clone();
+        std::thread::spawn(move || Expectation::of(&config))
+    });
+    let mut reader = estimate_reader(&config, a.input, "gbar_monitor")?;
+    let stop = super::interrupt_flag();
+    let plain = a.plain || !std::io::stdout().is_terminal();
+    let mut state = MonitorState::new();
+    let mut terminal = if plain { None } else { Some(TerminalGuard::new()?) };
+    let mut last_presence: Option<Instant> = None;
+    let mut last_draw: Option<Instant> = None;
+    let mut last_key = None;
+    while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+        let estimates = reader.input.estimates(Duration::from_millis(50))?;
+        let likelihoods = reader.input.likelihoods()?;
+        let now = wall_s();
+        for l in likelihoods {
+            state.on_likelihood(l);
+        }
+        for e in &estimates {
+            state.on_estimate(e, now);
+        }
+        if last_presence.is_none_or(|t| t.elapsed() >= PRESENCE_EVERY) {
+            state.set_publishers(reader.input.publishers());
+            last_presence = Some(Instant::now());
+        }
+        if crb.as_ref().is_some_and(|h| h.is_finished()) {
+            state.expectation = crb.take().and_then(|h| h.join().ok());
+        }
+        let view = View {
+            state: &state,
+            now_s: now,
+            source: &source,
+            computing_crb: crb.is_some(),
+            has_config: a.config.is_some(),
+        };
+        match &mut terminal {
+            Some(t) => {
+                let mut quit = false;
+                let mut resized = false;
+                while event::poll(Duration::ZERO)? {
+                    match event::read()? {
+                        Event::Key(k) if k.kind == KeyEventKind::Press => {
+                            quit |= matches!(k.code, KeyCode::Char('q') | KeyCode::Char('Q') | KeyCode::Esc)
+                                || (k.code == KeyCode::Char('c') && k.modifiers.contains(KeyModifiers::CONTROL));
+                        }
+                        Event::Resize(_, _) => resized = true,
+                        _ => {}
+                    }
+                }
+                if quit {
+                    break;
+                }
+                if resized || !estimates.is_empty() || last_draw.is_none_or(|d| d.elapsed() >= REDRAW) {
+                    t.terminal.draw(|f| draw(f, &view))?;
+                    last_draw = Some(Instant::now());
+                }
+            }
+            None => {
+                // A line per second at most, when the status or the estimate changed; the
+                // last line when the estimator is gone.
+                let gone = state.status(now) == Status::Gone;
+                let key = (std::mem::discriminant(&state.status(now)), state.n_messages);
+                if (gone || last_draw.is_none_or(|d| d.elapsed() >= Duration::from_secs(1))) && last_key != Some(key) {
+                    let mut out = std::io::stdout().lock();
+                    writeln!(out, "{}", plain_line(&view))?;
+                    out.flush()?;
+                    last_key = Some(key);
+                    last_draw = Some(Instant::now());
+                }
+                if gone {
+                    break;
+                }
+            }
+        }
+    }
+    drop(terminal);
+    if let Some(e) = state.latest() {
+        eprintln!("gbar monitor: last estimate: {}", summary(e));
+    }
+    Ok(())
+}
+
+/// Raw mode and the alternate screen while the dashboard runs; the terminal is restored when
+/// this is dropped, whatever the exit path (ratatui also restores it on a panic).
+struct TerminalGuard {
+    terminal: ratatui::DefaultTerminal,
+}
+
+impl TerminalGuard {
+    fn new() -> std::io::Result<Self> {
+        Ok(TerminalGuard {
+            terminal: ratatui::try_init()?,
+        })
+    }
+}
+
+impl Drop for TerminalGuard {
+    fn drop(&mut self) {
+        let _ = self.terminal.show_cursor();
+        ratatui::restore();
+    }
+}
+
+fn wall_s() -> f64 {
+    gbar::msg::now_ns() as f64 * 1e-9
+}
+
+/// What one frame shows.
+struct View<'a> {
+    state: &'a MonitorState,
+    now_s: f64,
+    source: &'a str,
+    computing_crb: bool,
+    has_config: bool,
+}
+
+fn status_text(v: &View) -> (String, Color) {
+    let s = v.state;
+    match s.status(v.now_s) {
+        Status::Waiting => (
+            "WAITING: no estimator publishes yet (start `gbar estimator`)".into(),
+            Color::Yellow,
+        ),
+        Status::Live => ("LIVE".into(), Color::Green),
+        Status::Silent { for_s } => (
+            match s.publishers() {
+                Some(_) => format!("SILENT: no estimate for {for_s:.0} s (the estimator is there; no new event)"),
+                None => format!("SILENT: no estimate for {for_s:.0} s"),
+            },
+            Color::Yellow,
+        ),
+        Status::Gone => (
+            "GONE: the estimator has stopped; its last state is shown".into(),
+            Color::Red,
+        ),
+    }
+}
+
+fn summary(e: &GravityEstimate) -> String {
+    format!(
+        "run {} · {} · ǧ = {:.4} ± {:.4} m/s² ({:.5} ± {:.5} × 9.81)",
+        e.run_id,
+        counts(e),
+        e.g_mean_m_s2,
+        e.g_std_m_s2,
+        e.g_mean_m_s2 / G0_M_S2,
+        e.g_std_m_s2 / G0_M_S2
+    )
+}
+
+fn counts(e: &GravityEstimate) -> String {
+    format!(
+        "received {} · used {} · rejected {} · duplicate {} · missing {}",
+        e.n_received, e.n_used, e.n_rejected, e.n_duplicate, e.n_missing
+    )
+}
+
+fn rate_text(v: &View) -> String {
+    let rate = v
+        .state
+        .event_rate_hz(v.now_s)
+        .map_or("rate –".to_string(), |r| format!("{r:.1} events/s"));
+    let last = v
+        .state
+        .since_last_event_s(v.now_s)
+        .map_or("no event yet".to_string(), |s| {
+            format!("last event {} ago", duration(s))
+        });
+    format!("{rate} · {last}")
+}
+
+fn duration(s: f64) -> String {
+    if s < 60.0 {
+        format!("{s:.1} s")
+    } else if s < 3600.0 {
+        format!("{:.0} min {:02.0} s", (s / 60.0).floor(), s % 60.0)
+    } else {
+        format!("{:.0} h {:02.0} min", (s / 3600.0).floor(), (s % 3600.0) / 60.0)
+    }
+}
+
+fn plain_line(v: &View) -> String {
+    let (status, _) = status_text(v);
+    match v.state.latest() {
+        None => format!("gbar monitor · {status} · {}", v.source),
+        Some(e) => format!("gbar monitor · {status} · {} · {}", summary(e), rate_text(v)),
+    }
+}
+
+fn interval(lo: f64, hi: f64) -> String {
+    format!(
+        "[{lo:.4}, {hi:.4}] m/s²   [{:.5}, {:.5}] × 9.81",
+        lo / G0_M_S2,
+        hi / G0_M_S2
+    )
+}
+
+fn draw(f: &mut Frame, v: &View) {
+    let area = f.area();
+    let rows = Layout::default()
+        .direction(Direction::Vertical)
+        .constraints([
+            Constraint::Length(3),
+            Constraint::Length(7),
+            Constraint::Length(4),
+            Constraint::Min(0),
+            Constraint::Length(1),
+        ])
+        .split(area);
+    let (status, colour) = status_text(v);
+    let run = v
+        .state
+        .latest()
+        .map_or(String::new(), |e| format!(" · run {}", e.run_id));
+    f.render_widget(
+        Paragraph::new(Line::from(vec![Span::styled(
+            status,
+            Style::default().fg(colour).add_modifier(Modifier::BOLD),
+        )]))
+        .block(Block::bordered().title(format!(" gbar monitor · {}{run} ", v.source))),
+        rows[0],
+    );
+
+    let bold = Style::default().add_modifier(Modifier::BOLD);
+    let estimate_lines: Vec<Line> = match v.state.latest().filter(|e| e.n_used > 0 && e.g_mean_m_s2.is_finite()) {
+        None => vec![Line::from("no estimate yet: no event used")],
+        Some(e) => {
+            let crb = match (v.state.expectation, v.computing_crb, v.has_config) {
+                (Some(x), _, _) => {
+                    let s = x.sigma_m_s2(e.n_used);
+                    format!(
+                        "Cramér–Rao σ ≥ {s:.4} m/s² at N = {} (σ/σ_CR = {:.2})",
+                        e.n_used,
+                        e.g_std_m_s2 / s
+                    )
+                }
+                (None, true, _) => "Cramér–Rao bound: computing…".into(),
+                (None, false, true) => "Cramér–Rao bound: not available".into(),
+                (None, false, false) => "Cramér–Rao bound: give --config".into(),
+            };
+            vec![
+                Line::from(vec![
+                    Span::styled(format!("ǧ = {:.4} ± {:.4} m/s²", e.g_mean_m_s2, e.g_std_m_s2), bold),
+                    Span::raw(format!(
+                        "   ǧ/9.81 = {:.5} ± {:.5}",
+                        e.g_mean_m_s2 / G0_M_S2,
+                        e.g_std_m_s2 / G0_M_S2
+                    )),
+                ]),
+                Line::from(format!("68 %  {}", interval(e.ci68_low_m_s2, e.ci68_high_m_s2))),
+                Line::from(format!("95 %  {}", interval(e.ci95_low_m_s2, e.ci95_high_m_s2))),
+                Line::from(format!("maximum of the likelihood {:.4} m/s²", e.g_mle_m_s2)),
+                Line::from(crb),
+            ]
+        }
+    };
+    f.render_widget(
+        Paragraph::new(estimate_lines).block(Block::bordered().title(" estimate of g ")),
+        rows[1],
+    );
+
+    let event_lines = match v.state.latest() {
+        None => vec![Line::from("no estimate received yet")],
+        Some(e) => vec![Line::from(counts(e)), Line::from(rate_text(v))],
+    };
+    f.render_widget(
+        Paragraph::new(event_lines).block(Block::bordered().title(" events ")),
+        rows[2],
+    );
+
+    let plots = rows[3];
+    if plots.height < 8 || plots.width < 30 {
+        f.render_widget(Paragraph::new("(enlarge the terminal to see the plots)"), plots);
+    } else {
+        let direction = if plots.width >= 2 * plots.height * 2 {
+            Direction::Horizontal
+        } else {
+            Direction::Vertical
+        };
+        let halves = Layout::default()
+            .direction(direction)
+            .constraints([Constraint::Percentage(50), Constraint::Percentage(50)])
+            .split(plots);
+        draw_likelihood(f, halves[0], v);
+        draw_history(f, halves[1], v);
+    }
+    f.render_widget(
+        Paragraph::new(Line::from(Span::styled(
+            " q or Ctrl-C: quit ",
+            Style::default().fg(Color::DarkGray),
+        ))),
+        rows[4],
+    );
+}
+
+fn draw_likelihood(f: &mut Frame, area: Rect, v: &View) {
+    let block = Block::bordered().title(" normalised likelihood ℓ(g) ");
+    let Some(l) = v.state.likelihood().filter(|l| !l.likelihood.is_empty()) else {
+        f.render_widget(Paragraph::new("no likelihood yet").block(block), area);
+        return;
+    };
+    let points: Vec<(f64, f64)> = l
+        .likelihood
+        .iter()
+        .enumerate()
+        .map(|(k, y)| (l.g_first_m_s2 + k as f64 * l.g_step_m_s2, *y))
+        .collect();
+    let max = points.iter().map(|p| p.1).fold(0.0, f64::max);
+    // Zoom on where ℓ is above 1e-3 of its peak.
+    let mut inside = points.iter().filter(|p| p.1 >= 1e-3 * max).map(|p| p.0);
+    let first = inside.next().unwrap_or(points[0].0);
+    let last = inside.next_back().unwrap_or(first);
+    let pad = 0.1 * (last - first).max(4.0 * l.g_step_m_s2);
+    let (x0, x1) = (first - pad, last + pad);
+    let y1 = if max > 0.0 { 1.05 * max } else { 1.0 };
+    let mean_line;
+    let mut datasets = vec![
+        Dataset::default()
+            .name("ℓ(g)")
+            .marker(Marker::Braille)
+            .graph_type(GraphType::Line)
+            .style(Style::default().fg(Color::Cyan))
+            .data(&points),
+    ];
+    if let Some(e) = v
+        .state
+        .latest()
+        .filter(|e| e.g_mean_m_s2.is_finite() && e.run_id == l.run_id)
+    {
+        mean_line = [(e.g_mean_m_s2, 0.0), (e.g_mean_m_s2, y1)];
+        datasets.push(
+            Dataset::default()
+                .name("ǧ")
+                .marker(Marker::Braille)
+                .graph_type(GraphType::Line)
+                .style(Style::default().fg(Color::Yellow))
+                .data(&mean_line),
+        );
+    }
+    let chart = Chart::new(datasets)
+        .block(block.title_bottom(format!(" after {} events used ", l.n_used)))
+        .legend_position(Some(LegendPosition::TopRight))
+        .hidden_legend_constraints((Constraint::Ratio(1, 2), Constraint::Ratio(1, 2)))
+        .x_axis(Axis::default().title("g (m/s²)").bounds([x0, x1]).labels([
+            format!("{x0:.3}"),
+            format!("{:.3}", 0.5 * (x0 + x1)),
+            format!("{x1:.3}"),
+        ]))
+        .y_axis(
+            Axis::default()
+                .title("ℓ (s²/m)")
+                .bounds([0.0, y1])
+                .labels(["0".to_string(), format!("{:.3}", y1)]),
+        );
+    f.render_widget(chart, area);
+}
+
+/// `10^k` as `1`, `10`, `100`, `1k`, … for the history's logarithmic axis.
+fn decade(k: i32) -> String {
+    match k {
+        0..=2 => format!("{}", 10u64.pow(k as u32)),
+        3..=5 => format!("{}k", 10u64.pow(k as u32 - 3)),
+        _ => format!("{}M", 10u64.pow((k - 6).max(0) as u32)),
+    }
+}
+
+fn draw_history(f: &mut Frame, area: Rect, v: &View) {
+    let block = Block::bordered().title(" ǧ ± σ against the events used N ");
+    let h = v.state.history();
+    if h.len() < 2 {
+        f.render_widget(
+            Paragraph::new("waiting for two estimates with events").block(block),
+            area,
+        );
+        return;
+    }
+    let x = |n: u64| (n as f64).log10();
+    let mean: Vec<(f64, f64)> = h.iter().map(|p| (x(p.n_used), p.g_mean_m_s2)).collect();
+    let upper: Vec<(f64, f64)> = h.iter().map(|p| (x(p.n_used), p.g_mean_m_s2 + p.g_std_m_s2)).collect();
+    let lower: Vec<(f64, f64)> = h.iter().map(|p| (x(p.n_used), p.g_mean_m_s2 - p.g_std_m_s2)).collect();
+    let n_last = h.last().expect("two points").n_used;
+    // Vertical range: the band over the upper half (in log N) of the run, so that the first
+    // few events' wide band does not flatten the rest.
+    let from = (n_last as f64).sqrt() as u64;
+    let mut y0 = f64::INFINITY;
+    let mut y1 = f64::NEG_INFINITY;
+    for p in h.iter().filter(|p| p.n_used >= from) {
+        y0 = y0.min(p.g_mean_m_s2 - 1.5 * p.g_std_m_s2);
+        y1 = y1.max(p.g_mean_m_s2 + 1.5 * p.g_std_m_s2);
+    }
+    type Points = Vec<(f64, f64)>;
+    let (crb_hi, crb_lo): (Points, Points) = match v.state.expectation {
+        Some(e) => h
+            .iter()
+            .map(|p| {
+                let s = e.sigma_m_s2(p.n_used);
+                ((x(p.n_used), e.g_m_s2 + s), (x(p.n_used), e.g_m_s2 - s))
+            })
+            .unzip(),
+        None => (Vec::new(), Vec::new()),
+    };
+    if let Some(e) = v.state.expectation {
+        let s = e.sigma_m_s2(n_last);
+        y0 = y0.min(e.g_m_s2 - 1.5 * s);
+        y1 = y1.max(e.g_m_s2 + 1.5 * s);
+    }
+    if !(y0.is_finite() && y1.is_finite() && y1 > y0) {
+        (y0, y1) = (mean[0].1 - 1.0, mean[0].1 + 1.0);
+    }
+    let decades = x(n_last).ceil().max(1.0) as i32;
+    let grey = Style::default().fg(Color::Gray);
+    let mut datasets = vec![
+        Dataset::default()
+            .name("ǧ")
+            .marker(Marker::Braille)
+            .graph_type(GraphType::Line)
+            .style(Style::default().fg(Color::Cyan))
+            .data(&mean),
+        Dataset::default()
+            .name("ǧ ± σ")
+            .marker(Marker::Braille)
+            .graph_type(GraphType::Line)
+            .style(grey)
+            .data(&upper),
+        Dataset::default()
+            .marker(Marker::Braille)
+            .graph_type(GraphType::Line)
+            .style(grey)
+            .data(&lower),
+    ];
+    if !crb_hi.is_empty() {
+        let yellow = Style::default().fg(Color::Yellow);
+        datasets.push(
+            Dataset::default()
+                .name("g ± Cramér–Rao")
+                .marker(Marker::Dot)
+                .graph_type(GraphType::Scatter)
+                .style(yellow)
+                .data(&crb_hi),
+        );
+        datasets.push(
+            Dataset::default()
+                .marker(Marker::Dot)
+                .graph_type(GraphType::Scatter)
+                .style(yellow)
+                .data(&crb_lo),
+        );
+    }
+    let chart = Chart::new(datasets)
+        .block(block)
+        .legend_position(Some(LegendPosition::TopRight))
+        .hidden_legend_constraints((Constraint::Ratio(1, 2), Constraint::Ratio(1, 2)))
+        .x_axis(
+            Axis::default()
+                .title("N (log)")
+                .bounds([0.0, decades as f64])
+                .labels((0..=decades).map(decade)),
+        )
+        .y_axis(Axis::default().title("g (m/s²)").bounds([y0, y1]).labels([
+            format!("{y0:.3}"),
+            format!("{:.3}", 0.5 * (y0 + y1)),
+            format!("{y1:.3}"),
+        ]));
+    f.render_widget(chart, area);
+}

@@ -1,0 +1,416 @@
+//! `gbar monitor` in a real terminal: tmux runs it in a pane (a private tmux server per test),
+//! real nodes feed it over iceoryx2 or ROS 2, and the pane's text is compared with what the
+//! estimator itself printed. The pane's shell records the monitor's exit code and `stty -a`
+//! after it, so "the terminal is left clean" is checked, not assumed.
+
+use std::path::Path;
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use gbar::constants::G0_M_S2;
+use gbar::live::monitor::Expectation;
+
+use crate::live::{Proc, enter_private_network, gbar_bin, prefix, reference};
+use crate::{preset, preset_path};
+
+/// A tmux server of its own (socket `-L name`) with one session running `command`.
+struct Tmux {
+    socket: String,
+}
+
+impl Tmux {
+    fn start(name: &str, width: u16, height: u16, command: &str) -> Tmux {
+        let t = Tmux {
+            socket: format!("gbar-test-{name}-{}", std::process::id()),
+        };
+        t.run(&[
+            "new-session",
+            "-d",
+            "-s",
+            "main",
+            "-x",
+            &width.to_string(),
+            "-y",
+            &height.to_string(),
+            command,
+        ]);
+        t
+    }
+
+    fn run(&self, args: &[&str]) -> String {
+        let out = Command::new("tmux")
+            .args(["-L", &self.socket, "-f", "/dev/null"])
+            .args(args)
+            .output()
+            .expect("tmux runs (./scripts/test installs it)");
+        assert!(
+            out.status.success(),
+            "tmux {args:?} failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8_lossy(&out.stdout).into_owned()
+    }
+
+    fn screen(&self) -> String {
+        self.run(&["capture-pane", "-p", "-t", "main"])
+    }
+
+    /// Poll the pane until `ok` holds; panic with the last screen after `timeout`.
+    fn wait_for(&self, what: &str, timeout: Duration, ok: impl Fn(&str) -> bool) -> String {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let s = self.screen();
+            if ok(&s) {
+                return s;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "the monitor did not show {what} within {timeout:?}; the pane shows:\n{s}"
+            );
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+
+    fn resize(&self, width: u16, height: u16) {
+        self.run(&[
+            "resize-window",
+            "-t",
+            "main",
+            "-x",
+            &width.to_string(),
+            "-y",
+            &height.to_string(),
+        ]);
+    }
+
+    fn keys(&self, keys: &str) {
+        self.run(&["send-keys", "-t", "main", keys]);
+    }
+
+    fn format(&self, f: &str) -> String {
+        self.run(&["display-message", "-p", "-t", "main", f]).trim().to_string()
+    }
+}
+
+impl Drop for Tmux {
+    fn drop(&mut self) {
+        let _ = Command::new("tmux").args(["-L", &self.socket, "kill-server"]).output();
+    }
+}
+
+/// The pane's command: the monitor, then its exit code and the terminal's modes.
+fn pane_command(dir: &Path, monitor_args: &str) -> String {
+    format!(
+        "{} monitor {monitor_args}; echo \"monitor exited with $?\"; stty -a > {}; sleep 600",
+        gbar_bin(),
+        dir.join("stty.txt").display()
+    )
+}
+
+/// What the estimator printed (`--json`), as the monitor must show it.
+fn expected_lines(v: &serde_json::Value) -> Vec<String> {
+    let f = |k: &str| v[k].as_f64().unwrap_or_else(|| panic!("{k} in {v}"));
+    let ci = |k: &str, i: usize| v[k][i].as_f64().unwrap();
+    vec![
+        format!(
+            "received {} · used {} · rejected {} · duplicate {} · missing {}",
+            v["n_events"], v["n_used"], v["n_rejected"], v["n_duplicate"], v["n_missing"]
+        ),
+        format!("ǧ = {:.4} ± {:.4} m/s²", f("g_mean_m_s2"), f("g_std_m_s2")),
+        format!(
+            "ǧ/9.81 = {:.5} ± {:.5}",
+            f("g_mean_m_s2") / G0_M_S2,
+            f("g_std_m_s2") / G0_M_S2
+        ),
+        format!("68 %  [{:.4}, {:.4}] m/s²", ci("ci68_m_s2", 0), ci("ci68_m_s2", 1)),
+        format!("95 %  [{:.4}, {:.4}] m/s²", ci("ci95_m_s2", 0), ci("ci95_m_s2", 1)),
+        format!(
+            "[{:.5}, {:.5}] × 9.81",
+            ci("ci95_m_s2", 0) / G0_M_S2,
+            ci("ci95_m_s2", 1) / G0_M_S2
+        ),
+        format!("maximum of the likelihood {:.4} m/s²", f("g_mle_m_s2")),
+    ]
+}
+
+fn assert_shows(screen: &str, lines: &[String]) {
+    for l in lines {
+        assert!(
+            screen.contains(l.as_str()),
+            "the monitor does not show `{l}`:\n{screen}"
+        );
+    }
+}
+
+/// The pane's width as drawn: the top border line's length.
+fn drawn_width(screen: &str) -> usize {
+    screen.lines().next().map_or(0, |l| l.chars().count())
+}
+
+/// After the monitor exited: code 0, the normal screen back, cursor shown, cooked mode with echo.
+fn assert_left_clean(tmux: &Tmux, dir: &Path) {
+    tmux.wait_for("its exit code", Duration::from_secs(10), |s| {
+        s.contains("monitor exited with")
+    });
+    let s = tmux.screen();
+    assert!(s.contains("monitor exited with 0"), "{s}");
+    assert_eq!(tmux.format("#{alternate_on}"), "0", "still on the alternate screen");
+    assert_eq!(tmux.format("#{cursor_flag}"), "1", "cursor left hidden");
+    let stty_path = dir.join("stty.txt");
+    let deadline = Instant::now() + Duration::from_secs(5);
+    while !stty_path.exists() && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_millis(100));
+    let stty = std::fs::read_to_string(&stty_path).unwrap();
+    let modes: Vec<&str> = stty.split_whitespace().collect();
+    for m in ["icanon", "echo", "isig", "icrnl", "opost"] {
+        assert!(modes.contains(&m), "terminal left with -{m} (raw mode):\n{stty}");
+    }
+}
+
+#[test]
+fn monitor_under_tmux_shows_the_estimators_numbers_silent_and_gone_follows_resizes_and_quits_on_q() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = prefix("monitor");
+    let config_path = preset_path("paper-walls.toml");
+    let config = preset("paper-walls.toml");
+    // Started before the estimator: it waits.
+    let tmux = Tmux::start(
+        "iox2",
+        120,
+        40,
+        &pane_command(
+            dir.path(),
+            &format!("--iox2-prefix {p} --config {}", config_path.display()),
+        ),
+    );
+    tmux.wait_for("that it waits for an estimator", Duration::from_secs(20), |s| {
+        s.contains("WAITING")
+    });
+    // The estimator stays 8 s after the last event: longer than the monitor's 5 s to "silent".
+    let est = Proc::start(
+        dir.path(),
+        "estimator",
+        Command::new(gbar_bin())
+            .args(["estimator", "--config"])
+            .arg(&config_path)
+            .args(["--input", "iox2", "--publish", "iox2", "--iox2-prefix", &p])
+            .args(["--exit-when-idle", "8", "--json"]),
+    );
+    let src = Proc::start(
+        dir.path(),
+        "source",
+        Command::new(gbar_bin())
+            .args(["source", "--config"])
+            .arg(&config_path)
+            .args(["--atoms", "600", "--seed", "31", "--rate", "300", "--transport", "iox2"])
+            .args(["--wait-for-readers", "1", "--wait-timeout", "20", "--iox2-prefix", &p]),
+    );
+    tmux.wait_for("LIVE during the run", Duration::from_secs(20), |s| s.contains("LIVE"));
+    src.finish(Duration::from_secs(60));
+    tmux.wait_for("SILENT once no estimate came for 5 s", Duration::from_secs(20), |s| {
+        s.contains("SILENT")
+    });
+    let json = est.finish(Duration::from_secs(60));
+    let v: serde_json::Value = serde_json::from_str(json.trim()).unwrap();
+    let expected = expected_lines(&v);
+    let screen = tmux.wait_for("GONE after the estimator exited", Duration::from_secs(20), |s| {
+        s.contains("GONE")
+    });
+    assert_shows(&screen, &expected);
+    // The Cramér–Rao expectation for the configuration, and both plots.
+    let n_used = v["n_used"].as_u64().unwrap();
+    let crb = Expectation::of(&config).sigma_m_s2(n_used);
+    assert_shows(
+        &screen,
+        &[
+            format!("Cramér–Rao σ ≥ {crb:.4} m/s² at N = {n_used}"),
+            format!("after {n_used} events used"),
+            "normalised likelihood ℓ(g)".into(),
+            "N (log)".into(),
+            "events/s · last event".into(),
+        ],
+    );
+    assert_eq!(drawn_width(&screen), 120, "{screen}");
+
+    // Smaller: the layout follows, the numbers stay, nothing is drawn beyond the edge.
+    tmux.resize(80, 24);
+    let small = tmux.wait_for("a redraw at 80 columns", Duration::from_secs(10), |s| {
+        drawn_width(s) == 80
+    });
+    assert!(small.lines().all(|l| l.chars().count() <= 80), "{small}");
+    assert_eq!(small.lines().count(), 24, "{small}");
+    assert_shows(&small, &expected[..2]);
+    // Larger: the plots come back.
+    tmux.resize(160, 50);
+    let large = tmux.wait_for("a redraw at 160 columns", Duration::from_secs(10), |s| {
+        drawn_width(s) == 160
+    });
+    assert_shows(&large, &expected);
+    assert!(
+        large.contains("normalised likelihood ℓ(g)") && large.contains("N (log)"),
+        "{large}"
+    );
+
+    tmux.keys("q");
+    assert_left_clean(&tmux, dir.path());
+}
+
+#[test]
+fn monitor_over_ros2_starts_after_the_run_from_the_latched_state_and_quits_on_ctrl_c() {
+    enter_private_network();
+    let dir = tempfile::tempdir().unwrap();
+    let p = prefix("monitor_ros");
+    let config_path = preset_path("paper-walls.toml");
+    let config = preset("paper-walls.toml");
+    let (_, reference) = reference(&config, 32, 400);
+    let est = Proc::start(
+        dir.path(),
+        "estimator",
+        Command::new(gbar_bin())
+            .args(["estimator", "--config"])
+            .arg(&config_path)
+            .args([
+                "--input",
+                "iox2",
+                "--publish",
+                "ros2",
+                "--iox2-prefix",
+                &p,
+                "--domain-id",
+                "24",
+            ])
+            .args(["--exit-when-idle", "6", "--json"]),
+    );
+    Proc::start(
+        dir.path(),
+        "source",
+        Command::new(gbar_bin())
+            .args(["source", "--config"])
+            .arg(&config_path)
+            .args([
+                "--atoms",
+                "400",
+                "--seed",
+                "32",
+                "--rate",
+                "4000",
+                "--transport",
+                "iox2",
+            ])
+            .args(["--wait-for-readers", "1", "--wait-timeout", "20", "--iox2-prefix", &p]),
+    )
+    .finish(Duration::from_secs(60));
+    // Both monitors join after the last event: the dashboard, and a plain one (no terminal).
+    let tmux = Tmux::start(
+        "ros2",
+        120,
+        40,
+        &pane_command(dir.path(), "--input ros2 --domain-id 24"),
+    );
+    let plain = Proc::start(
+        dir.path(),
+        "plain",
+        Command::new(gbar_bin()).args(["monitor", "--input", "ros2", "--domain-id", "24"]),
+    );
+    let used = format!("used {}", reference.counts().used);
+    let latched = tmux.wait_for("the latched final estimate", Duration::from_secs(30), |s| {
+        s.contains(&used)
+    });
+    assert!(latched.contains("ROS 2, domain 24"), "{latched}");
+    assert!(latched.contains("Cramér–Rao bound: give --config"), "{latched}");
+    let json = est.finish(Duration::from_secs(60));
+    let v: serde_json::Value = serde_json::from_str(json.trim()).unwrap();
+    assert_eq!(v["n_used"], reference.counts().used);
+    let expected = expected_lines(&v);
+    let screen = tmux.wait_for("GONE after the estimator exited", Duration::from_secs(40), |s| {
+        s.contains("GONE")
+    });
+    assert_shows(&screen, &expected);
+    // Without a terminal the monitor prints lines and ends by itself once the estimator is gone.
+    let lines = plain.finish(Duration::from_secs(40));
+    let last = lines.lines().last().unwrap_or_default();
+    assert!(last.contains("GONE"), "{lines}");
+    assert_shows(last, &expected[..2]);
+
+    tmux.keys("C-c");
+    assert_left_clean(&tmux, dir.path());
+}
+
+/// The number after `key` in `text` (`used 61` → 61).
+fn number_after(text: &str, key: &str) -> f64 {
+    let at = text.find(key).unwrap_or_else(|| panic!("no `{key}` in:\n{text}")) + key.len();
+    let s: String = text[at..]
+        .trim_start()
+        .chars()
+        .take_while(|c| c.is_ascii_digit() || *c == '.' || *c == '-')
+        .collect();
+    s.parse()
+        .unwrap_or_else(|_| panic!("no number after `{key}` in:\n{text}"))
+}
+
+#[test]
+fn the_live_demo_launch_gives_the_monitor_the_terminal_logs_the_others_and_ends_on_q() {
+    enter_private_network();
+    let dir = tempfile::tempdir().unwrap();
+    let p = prefix("demo");
+    let demo = Path::new(env!("CARGO_MANIFEST_DIR")).join("launch_configs/live-demo.launch.yaml");
+    let tmux = Tmux::start(
+        "demo",
+        120,
+        40,
+        &format!(
+            "ROS_LOG_DIR={logs} {bin} launch {demo} atoms:=150 rate:=75 prefix:={p}; \
+             echo \"launch exited with $?\"; stty -a > {stty}; sleep 600",
+            logs = dir.path().join("logs").display(),
+            bin = gbar_bin(),
+            demo = demo.display(),
+            stty = dir.path().join("stty.txt").display(),
+        ),
+    );
+    // The estimator exits 5 s after the last event; the monitor then shows its last state.
+    let screen = tmux.wait_for("the end of the demo run", Duration::from_secs(60), |s| {
+        s.contains("GONE")
+    });
+    // Nothing of the other processes is drawn over the dashboard: their lines are in the logs.
+    assert!(
+        !screen.contains("[estimator]") && !screen.contains("[launch]"),
+        "{screen}"
+    );
+    let logs: Vec<_> = std::fs::read_dir(dir.path().join("logs"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    assert_eq!(logs.len(), 1, "one directory per launch: {logs:?}");
+    let estimator_log = std::fs::read_to_string(logs[0].join("estimator.log")).unwrap();
+    let source_log = std::fs::read_to_string(logs[0].join("source.log")).unwrap();
+    assert!(source_log.contains("published 150 events"), "{source_log}");
+    let summary = estimator_log
+        .lines()
+        .rev()
+        .find(|l| l.starts_with("gbar estimator: run"))
+        .unwrap_or_else(|| panic!("no final estimate in the estimator's log:\n{estimator_log}"));
+    assert!(screen.contains("received 150 ·"), "{screen}");
+    assert_eq!(
+        number_after(&screen, "· used"),
+        number_after(summary, "used"),
+        "{summary}"
+    );
+    let g_screen = number_after(&screen, "ǧ =");
+    let g_log = number_after(summary, "g =");
+    assert!(
+        (g_screen - g_log).abs() <= 1e-4,
+        "{g_screen} on the screen, {g_log} in the log"
+    );
+    tmux.keys("q");
+    tmux.wait_for("the launch's end", Duration::from_secs(20), |s| {
+        s.contains("launch exited with")
+    });
+    let after = tmux.screen();
+    assert!(after.contains("launch exited with 0"), "{after}");
+    // The launcher's own messages come after the dashboard, not over it.
+    assert!(after.contains("[launch] monitor has on_exit: shutdown"), "{after}");
+    let stty = std::fs::read_to_string(dir.path().join("stty.txt")).unwrap_or_default();
+    assert!(stty.split_whitespace().any(|m| m == "icanon"), "{stty}");
+}
