@@ -94,10 +94,10 @@ pub fn run(a: Args) -> Result<(), Failure> {
         };
         match &mut terminal {
             Some(t) => {
-                let mut quit = false;
+                let mut quit = t.hung_up();
                 let mut resized = false;
-                while event::poll(Duration::ZERO)? {
-                    match event::read()? {
+                while let Ok(e) = t.events.try_recv() {
+                    match e {
                         Event::Key(k) if k.kind == KeyEventKind::Press => {
                             quit |= matches!(k.code, KeyCode::Char('q') | KeyCode::Char('Q') | KeyCode::Esc)
                                 || (k.code == KeyCode::Char('c') && k.modifiers.contains(KeyModifiers::CONTROL));
@@ -134,29 +134,57 @@ pub fn run(a: Args) -> Result<(), Failure> {
     }
     drop(terminal);
     if let Some(e) = state.latest() {
-        eprintln!("gbar monitor: last estimate: {}", summary(e));
+        // The terminal may be gone: do not panic on a failed write.
+        let _ = writeln!(std::io::stderr(), "gbar monitor: last estimate: {}", summary(e));
     }
     Ok(())
 }
 
 /// Raw mode and the alternate screen while the dashboard runs; the terminal is restored when
 /// this is dropped, whatever the exit path (ratatui also restores it on a panic).
+///
+/// Keys and resizes are read by a thread of their own: crossterm's reader spins without end on
+/// a terminal that has hung up (end of file on standard input), and must not take the main loop
+/// with it; the main loop notices the hang-up itself ([`Self::hung_up`]) or gets SIGHUP.
 struct TerminalGuard {
     terminal: ratatui::DefaultTerminal,
+    events: std::sync::mpsc::Receiver<Event>,
 }
 
 impl TerminalGuard {
     fn new() -> std::io::Result<Self> {
-        Ok(TerminalGuard {
-            terminal: ratatui::try_init()?,
-        })
+        let terminal = ratatui::try_init()?;
+        let (tx, events) = std::sync::mpsc::channel();
+        std::thread::Builder::new()
+            .name("gbar-monitor-keys".into())
+            .spawn(move || {
+                while let Ok(e) = event::read() {
+                    if tx.send(e).is_err() {
+                        break;
+                    }
+                }
+            })?;
+        Ok(TerminalGuard { terminal, events })
+    }
+
+    /// Whether the terminal has gone (its window closed, the ssh connection dropped).
+    fn hung_up(&self) -> bool {
+        let mut fd = libc::pollfd {
+            fd: libc::STDIN_FILENO,
+            events: libc::POLLIN,
+            revents: 0,
+        };
+        let n = unsafe { libc::poll(&mut fd, 1, 0) };
+        n > 0 && fd.revents & (libc::POLLHUP | libc::POLLERR | libc::POLLNVAL) != 0
     }
 }
 
 impl Drop for TerminalGuard {
     fn drop(&mut self) {
-        let _ = self.terminal.show_cursor();
-        ratatui::restore();
+        if !self.hung_up() {
+            let _ = self.terminal.show_cursor();
+            ratatui::restore();
+        }
     }
 }
 

@@ -414,3 +414,34 @@ fn the_live_demo_launch_gives_the_monitor_the_terminal_logs_the_others_and_ends_
     let stty = std::fs::read_to_string(dir.path().join("stty.txt")).unwrap_or_default();
     assert!(stty.split_whitespace().any(|m| m == "icanon"), "{stty}");
 }
+
+#[test]
+fn monitor_exits_when_its_terminal_hangs_up() {
+    let p = prefix("monitor_hup");
+    let tmux = Tmux::start(
+        "hup",
+        100,
+        30,
+        &format!("exec {} monitor --iox2-prefix {p}", gbar_bin()),
+    );
+    tmux.wait_for("the dashboard", Duration::from_secs(20), |s| s.contains("WAITING"));
+    let pid: i32 = tmux.format("#{pane_pid}").parse().unwrap();
+    // Closing the terminal (its tmux server) hangs up the pane.
+    drop(tmux);
+    // Running, or sleeping: not gone and not a zombie waiting to be reaped.
+    let running = || {
+        std::fs::read_to_string(format!("/proc/{pid}/stat"))
+            .ok()
+            .and_then(|s| s.rsplit(')').next().map(|r| r.trim_start().chars().next() != Some('Z')))
+            .unwrap_or(false)
+    };
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while running() && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let alive = running();
+    if alive {
+        unsafe { libc::kill(pid, libc::SIGKILL) };
+    }
+    assert!(!alive, "the monitor kept running after its terminal hung up");
+}
