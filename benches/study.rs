@@ -43,6 +43,7 @@ fn bench(c: &mut Criterion) {
             grid: Grid::from_config(&config),
             adaptive: false,
             seed: 1,
+            selection: gbar::study::Selection::All,
         };
         g.bench_function(format!("{mode}"), |b| {
             b.iter(|| {

@@ -39,6 +39,18 @@ pub struct DrawResult {
     pub truncated: bool,
 }
 
+/// Which simulated events a draw analyses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Selection {
+    /// Every event, as an experiment sees them.
+    #[default]
+    All,
+    /// Only the events of atoms reflected at most once: what the likelihood models (direct path
+    /// plus one reflection). A diagnostic only a simulation can make: with the same draws as
+    /// `All`, the difference is the effect of the paths the model leaves out.
+    AtMostOneReflection,
+}
+
 /// Simulates and analyses draws.
 #[derive(Debug, Clone)]
 pub struct Study {
@@ -47,6 +59,7 @@ pub struct Study {
     pub grid: Grid,
     pub adaptive: bool,
     pub seed: u64,
+    pub selection: Selection,
 }
 
 impl Study {
@@ -62,7 +75,9 @@ impl Study {
             Accumulator::new(self.current.clone(), self.grid.clone())
         };
         for e in &events {
-            acc.add(&e.event);
+            if self.selection == Selection::All || e.reflections <= 1 {
+                acc.add(&e.event);
+            }
         }
         let e = acc.estimate()?;
         let g0 = self.simulator.model.g_m_s2;

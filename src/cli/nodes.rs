@@ -248,6 +248,9 @@ macro_rules! forward_sink {
             fn wait(&mut self, t: Duration, out: &mut Vec<Incoming>) -> Result<(), gbar::live::TransportError> {
                 self.inner.wait(t, out)
             }
+            fn max_queued(&self) -> usize {
+                self.inner.max_queued()
+            }
         }
         impl<P: EstimateSink> EstimateSink for $owner<P> {
             fn publish(
@@ -256,6 +259,9 @@ macro_rules! forward_sink {
                 l: &gbar::msg::Likelihood,
             ) -> Result<(), gbar::live::TransportError> {
                 self.inner.publish(e, l)
+            }
+            fn finish(&mut self, t: Duration) -> Result<(), gbar::live::TransportError> {
+                EstimateSink::finish(&mut self.inner, t)
             }
         }
     };

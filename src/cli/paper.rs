@@ -17,7 +17,7 @@ use gbar::fisher::fisher;
 use gbar::likelihood::CurrentModel;
 use gbar::physics::geometry::Vec3;
 use gbar::simulate::{Model, Simulator, Summary};
-use gbar::study::{DrawResult, Row, Study, draw_seed, summarise};
+use gbar::study::{DrawResult, Row, Selection, Study, draw_seed, summarise};
 
 use super::figures::{Figure, HeatMap, Series, Style, save, save_heat};
 use super::{Failure, bad_input};
@@ -35,6 +35,10 @@ pub struct Args {
     /// Evaluation of the current for the studies.
     #[arg(long, default_value = "fast")]
     mode: CurrentMode,
+    /// Run only these parts (comma-separated: currents, likelihoods, shadow, dispersion,
+    /// two-tau, tau, histograms, qr, qr-choices, qr-bias); the report then holds only them.
+    #[arg(long, value_delimiter = ',')]
+    only: Option<Vec<String>>,
 }
 
 fn preset(name: &str) -> anyhow::Result<Config> {
@@ -89,18 +93,33 @@ pub fn run(a: Args) -> Result<(), Failure> {
     .ok();
     let walls = preset("paper-walls.toml").map_err(bad_input)?;
     let chamber_qr = preset("paper-chamber-qr.toml").map_err(bad_input)?;
-    let steps: [(&str, Step); 8] = [
-        ("wall current", fig_currents),
-        ("likelihood samples", fig_likelihoods),
-        ("shadow zones", fig_shadow_zones),
-        ("dispersion against N", fig_dispersion),
-        ("two τ", fig_two_tau),
-        ("dispersion against τ", fig_tau),
-        ("histograms", fig_histograms),
-        ("quantum reflection", fig_quantum_reflection),
+    let steps: [(&str, &str, Step); 10] = [
+        ("currents", "wall current", fig_currents),
+        ("likelihoods", "likelihood samples", fig_likelihoods),
+        ("shadow", "shadow zones", fig_shadow_zones),
+        ("dispersion", "dispersion against N", fig_dispersion),
+        ("two-tau", "two τ", fig_two_tau),
+        ("tau", "dispersion against τ", fig_tau),
+        ("histograms", "histograms", fig_histograms),
+        ("qr", "quantum reflection", fig_quantum_reflection),
+        ("qr-choices", "Section V: chamber height and τ", section5_choices),
+        ("qr-bias", "Section V: where the bias comes from", section5_bias),
     ];
+    if let Some(only) = &a.only {
+        let known: Vec<&str> = steps.iter().map(|s| s.0).collect();
+        if let Some(bad) = only.iter().find(|o| !known.contains(&o.as_str())) {
+            return Err(bad_input(anyhow::anyhow!(
+                "--only: unknown part `{bad}` (parts: {})",
+                known.join(", ")
+            )));
+        }
+        writeln!(ctx.report, "Only the parts {} were run.\n", only.join(", ")).ok();
+    }
     let stop = super::interrupt_flag();
-    for (name, step) in steps {
+    for (key, name, step) in steps {
+        if a.only.as_ref().is_some_and(|o| !o.iter().any(|k| k == key)) {
+            continue;
+        }
         eprintln!("gbar study paper: {name} ({:.0} s)", start.elapsed().as_secs_f64());
         step(&mut ctx, &walls, &chamber_qr)?;
         if stop.load(Ordering::SeqCst) {
@@ -126,12 +145,25 @@ pub fn run(a: Args) -> Result<(), Failure> {
 
 /// Run `draws` draws of each N of a configuration (parallel, per-draw seeds).
 fn run_draws(ctx: &Ctx, config: &Config, atoms: &[u64], draws: u64, seed: u64) -> (Vec<DrawResult>, Vec<(u64, u64)>) {
+    run_selected_draws(ctx, config, atoms, draws, seed, Selection::All)
+}
+
+/// [`run_draws`] analysing only the `selection` of each draw's events.
+fn run_selected_draws(
+    ctx: &Ctx,
+    config: &Config,
+    atoms: &[u64],
+    draws: u64,
+    seed: u64,
+    selection: Selection,
+) -> (Vec<DrawResult>, Vec<(u64, u64)>) {
     let study = Study {
         simulator: Simulator::from_config(config),
         current: CurrentModel::from_config_with_mode(config, ctx.mode),
         grid: Grid::from_config(config),
         adaptive: config.estimator().adaptive(),
         seed,
+        selection,
     };
     let jobs: Vec<(u64, u64)> = atoms.iter().flat_map(|&n| (0..draws).map(move |d| (n, d))).collect();
     let (results, failed, _) = super::study::run_jobs(&study, &jobs);
@@ -695,5 +727,154 @@ fn fig_quantum_reflection(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Res
         "\nThe seed gives neither its chamber height nor τ for Section V; with ours the spreads come out larger than the seed's, in about the same ratio with/without quantum reflection. Paths with two or more reflections are outside the likelihood model (a density floor stands for them).\n"
     )
     .ok();
+    Ok(())
+}
+
+/// One closed chamber of the Section V scans: floor at −h, ceiling at +h, photodetachment τ.
+fn closed_chamber(qr: &Config, half_height_m: f64, tau_s: f64, reflection: bool) -> anyhow::Result<Config> {
+    variant(qr, |r| {
+        r.chamber.floor_z_m = Some(-half_height_m);
+        r.chamber.ceiling_z_m = Some(half_height_m);
+        r.source.tau_s = tau_s;
+        r.physics.quantum_reflection = reflection;
+    })
+}
+
+/// The seed leaves Section V's chamber height and τ open: how the spreads with and without
+/// quantum reflection move with them (N = 1000; one parameter changed at a time from ours).
+fn section5_choices(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Result<()> {
+    let draws = ctx.draws(40, 600);
+    writeln!(
+        ctx.report,
+        "## Section V: the chamber height and τ the seed leaves open (N = 1000, {draws} draws per point, the same draws for each point with and without QR)\n\n\
+         | floor / ceiling (m) | τ (µs) | chamber fraction with QR | reflected first | σ/g without QR | σ/g with QR | ratio |\n|---|---|---|---|---|---|---|"
+    )
+    .ok();
+    let mut csv = String::from(
+        "half_height_m,tau_s,chamber_fraction_qr,reflected_first,rel_sigma_no_qr,rel_sigma_no_qr_se,rel_sigma_qr,rel_sigma_qr_se\n",
+    );
+    let stop = super::interrupt_flag();
+    for (h, tau_us) in [
+        (0.30, 500.0),
+        (0.20, 500.0),
+        (0.50, 500.0),
+        (0.30, 250.0),
+        (0.30, 100.0),
+    ] {
+        let tau = tau_us * 1e-6;
+        let mut sigma = [(f64::NAN, f64::NAN); 2];
+        for (k, on) in [false, true].into_iter().enumerate() {
+            let cfg = grid_for(&closed_chamber(qr, h, tau, on)?, 1000)?;
+            let (res, failed) = run_draws(ctx, &cfg, &[1000], draws, ctx.seed ^ 0x5C);
+            if let Some(row) = summarise(&res, &failed, 9.81, 0.0, 0.0).first() {
+                sigma[k] = (row.g_std_m_s2 / 9.81, row.g_std_se_m_s2 / 9.81);
+            }
+        }
+        let (_, s) = Simulator::from_config(&closed_chamber(qr, h, tau, true)?).simulate(ctx.seed, 200_000);
+        writeln!(
+            ctx.report,
+            "| ±{h:.2} | {tau_us:.0} | {:.2} % | {:.2} % | {:.3} ± {:.3} % | {:.3} ± {:.3} % | {:.2} |",
+            100.0 * s.chamber_fraction(),
+            100.0 * s.chamber_reflected_fraction(),
+            100.0 * sigma[0].0,
+            100.0 * sigma[0].1,
+            100.0 * sigma[1].0,
+            100.0 * sigma[1].1,
+            sigma[1].0 / sigma[0].0
+        )
+        .ok();
+        writeln!(
+            csv,
+            "{h},{tau},{},{},{},{},{},{}",
+            s.chamber_fraction(),
+            s.chamber_reflected_fraction(),
+            sigma[0].0,
+            sigma[0].1,
+            sigma[1].0,
+            sigma[1].1
+        )
+        .ok();
+        if stop.load(Ordering::SeqCst) {
+            break;
+        }
+    }
+    std::fs::write(ctx.out.join("section5_choices.csv"), csv)?;
+    writeln!(
+        ctx.report,
+        "\nThe seed's 0.36 % (without) and 0.54 % (with quantum reflection) set the scale: a shorter τ or a taller chamber lowers both spreads; the table shows by how much, so the seed's setting can be read off it.\n"
+    )
+    .ok();
+    Ok(())
+}
+
+/// Where the bias with quantum reflection comes from: the same draws analysed with every event,
+/// and with only the events of atoms reflected at most once (what the likelihood models).
+fn section5_bias(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Result<()> {
+    let draws = ctx.draws(60, 1500);
+    // A grid of ±2 m/s² (about 20 σ): no draw is cut.
+    let cfg = variant(qr, |r| {
+        r.estimator.g_min_m_s2 = 7.81;
+        r.estimator.g_max_m_s2 = 11.81;
+        r.estimator.grid_points = 601;
+    })?;
+    let seed = ctx.seed ^ 0xB1A5;
+    let (all, all_failed) = run_selected_draws(ctx, &cfg, &[1000], draws, seed, Selection::All);
+    let (one, one_failed) = run_selected_draws(ctx, &cfg, &[1000], draws, seed, Selection::AtMostOneReflection);
+    let (_, s) = Simulator::from_config(&cfg).simulate(ctx.seed, 200_000);
+    let (events, _) = Simulator::from_config(&cfg).simulate(ctx.seed, 200_000);
+    let multi = events
+        .iter()
+        .filter(|e| e.event.surface.is_chamber() && e.reflections >= 2)
+        .count();
+    let by_draw: std::collections::HashMap<u64, f64> = one.iter().map(|r| (r.draw, r.g_mean_m_s2)).collect();
+    let diffs: Vec<f64> = all
+        .iter()
+        .filter_map(|r| by_draw.get(&r.draw).map(|g1| (r.g_mean_m_s2 - g1) / 9.81))
+        .collect();
+    let mean_se = |x: &[f64]| {
+        let n = x.len() as f64;
+        let m = x.iter().sum::<f64>() / n;
+        let v = x.iter().map(|v| (v - m) * (v - m)).sum::<f64>() / (n - 1.0);
+        (m, (v / n).sqrt())
+    };
+    let (d, d_se) = mean_se(&diffs);
+    writeln!(
+        ctx.report,
+        "## Section V: where the bias with quantum reflection comes from (N = 1000, {draws} draws, grid ±2 m/s²)\n\n\
+         {:.2} % of the chamber events come from atoms reflected twice or more (200 000 atoms); the likelihood models the direct path and one reflection, and a uniform density floor stands for the rest.\n\n\
+         | events analysed | relative bias | ± | draws cut by the grid |\n|---|---|---|---|",
+        100.0 * multi as f64 / s.chamber().max(1) as f64
+    )
+    .ok();
+    for (label, res, failed) in [
+        ("every event (the experiment)", &all, &all_failed),
+        ("atoms reflected at most once (simulation truth)", &one, &one_failed),
+    ] {
+        if let Some(row) = summarise(res, failed, 9.81, 0.0, 0.0).first() {
+            writeln!(
+                ctx.report,
+                "| {label} | {:+.3} % | {:.3} % | {} |",
+                100.0 * row.rel_bias,
+                100.0 * row.bias_se_m_s2 / 9.81,
+                row.truncated_draws
+            )
+            .ok();
+        }
+    }
+    writeln!(
+        ctx.report,
+        "| difference, draw by draw | {:+.3} % | {:.3} % | |\n\n\
+         The difference is the shift the events outside the model cause; the second line is the bias left by the modelled terms themselves.\n",
+        100.0 * d,
+        100.0 * d_se
+    )
+    .ok();
+    let mut csv = String::from("draw,g_all_m_s2,g_at_most_one_reflection_m_s2\n");
+    for r in &all {
+        if let Some(g1) = by_draw.get(&r.draw) {
+            writeln!(csv, "{},{},{}", r.draw, r.g_mean_m_s2, g1).ok();
+        }
+    }
+    std::fs::write(ctx.out.join("section5_bias.csv"), csv)?;
     Ok(())
 }

@@ -150,6 +150,7 @@ fn run_dispersion(config: &gbar::config::Config, c: &Common, shard: Shard) -> Re
         grid: Grid::from_config(config),
         adaptive: config.estimator().adaptive(),
         seed: c.seed,
+        selection: gbar::study::Selection::All,
     };
     let report = fisher(&study.simulator.model, mode, c.fisher_atoms, c.seed);
     eprintln!(

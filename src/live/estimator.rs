@@ -450,8 +450,16 @@ pub fn run(
     state.sync_journal()?;
     let e = publish(state, sinks)?;
     hooks.published(&e);
+    for s in sinks.iter_mut() {
+        if let Err(e) = s.finish(FINISH_TIMEOUT) {
+            hooks.note(&format!("the final estimate may not have reached every reader: {e}"));
+        }
+    }
     Ok(())
 }
+
+/// How long the estimator waits at exit for its readers to hold the final estimate.
+pub const FINISH_TIMEOUT: Duration = Duration::from_secs(2);
 
 /// Publish the current estimate and likelihood on every sink; returns the estimate published.
 pub fn publish(state: &LiveEstimator, sinks: &mut [Box<dyn EstimateSink>]) -> Result<GravityEstimate, TransportError> {

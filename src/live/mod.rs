@@ -73,6 +73,11 @@ pub trait EventInput {
 /// Where an estimator publishes.
 pub trait EstimateSink {
     fn publish(&mut self, estimate: &GravityEstimate, likelihood: &Likelihood) -> Result<(), TransportError>;
+    /// Before exiting: wait (at most `timeout`) until the readers hold the last estimate, so a
+    /// reader that joined late or lost a datagram still gets the final state.
+    fn finish(&mut self, _timeout: Duration) -> Result<(), TransportError> {
+        Ok(())
+    }
 }
 
 /// Where a reader of the estimator's output (echo, monitor, recorder) reads.

@@ -263,19 +263,29 @@ impl Ros2 {
         })
     }
 
-    /// Publishers of `/gbar/estimate` and `/gbar/likelihood`.
+    /// Publishers of `/gbar/estimate` and `/gbar/likelihood`: RustDDS writers on the node's
+    /// participant with the ROS 2 names (like the events writer), so that the estimator can wait
+    /// for the readers' acknowledgements of the final estimate before it exits.
     pub fn estimate_publisher(&mut self) -> Result<EstimatePublisher, TransportError> {
+        let dds_qos: rustdds::QosPolicies = (&state_qos()).into();
+        let publisher = self
+            .context
+            .domain_participant()
+            .create_publisher(&dds_qos)
+            .map_err(|e| err("creating a DDS publisher", e))?;
         let t = self.topic::<GravityEstimate>(ESTIMATE_TOPIC, &state_qos())?;
-        let estimate = self
-            .node
-            .create_publisher(&t, Some(state_qos()))
-            .map_err(|e| err(format!("creating a publisher on {ESTIMATE_TOPIC}"), e))?;
+        let estimate = publisher
+            .create_datawriter_no_key_cdr::<GravityEstimate>(&t, Some(dds_qos.clone()))
+            .map_err(|e| err(format!("creating a writer on {ESTIMATE_TOPIC}"), e))?;
         let t = self.topic::<Likelihood>(LIKELIHOOD_TOPIC, &state_qos())?;
-        let likelihood = self
-            .node
-            .create_publisher(&t, Some(state_qos()))
-            .map_err(|e| err(format!("creating a publisher on {LIKELIHOOD_TOPIC}"), e))?;
-        Ok(EstimatePublisher { estimate, likelihood })
+        let likelihood = publisher
+            .create_datawriter_no_key_cdr::<Likelihood>(&t, Some(dds_qos))
+            .map_err(|e| err(format!("creating a writer on {LIKELIHOOD_TOPIC}"), e))?;
+        Ok(EstimatePublisher {
+            estimate,
+            likelihood,
+            _publisher: publisher,
+        })
     }
 
     /// Subscriptions of `/gbar/estimate` and `/gbar/likelihood`.
@@ -433,18 +443,45 @@ impl EventInput for EventSubscriber {
 
 /// Publishes `/gbar/estimate` and `/gbar/likelihood`.
 pub struct EstimatePublisher {
-    estimate: ros2_client::Publisher<GravityEstimate>,
-    likelihood: ros2_client::Publisher<Likelihood>,
+    estimate: rustdds::no_key::DataWriterCdr<GravityEstimate>,
+    likelihood: rustdds::no_key::DataWriterCdr<Likelihood>,
+    _publisher: rustdds::Publisher,
 }
 
 impl EstimateSink for EstimatePublisher {
     fn publish(&mut self, e: &GravityEstimate, l: &Likelihood) -> Result<(), TransportError> {
+        let now = Some(rustdds::Timestamp::now());
         self.likelihood
-            .publish(l.clone())
+            .write(l.clone(), now)
             .map_err(|x| err(format!("publishing on {LIKELIHOOD_TOPIC}"), x))?;
         self.estimate
-            .publish(*e)
+            .write(*e, now)
             .map_err(|x| err(format!("publishing on {ESTIMATE_TOPIC}"), x))
+    }
+
+    fn finish(&mut self, timeout: Duration) -> Result<(), TransportError> {
+        let deadline = Instant::now() + timeout;
+        for (topic, acked) in [
+            (ESTIMATE_TOPIC, self.estimate.wait_for_acknowledgments(timeout)),
+            (
+                LIKELIHOOD_TOPIC,
+                self.likelihood
+                    .wait_for_acknowledgments(deadline.saturating_duration_since(Instant::now())),
+            ),
+        ] {
+            match acked {
+                Ok(true) => {}
+                Ok(false) => {
+                    return Err(TransportError::new(
+                        NAME,
+                        format!("closing {topic}"),
+                        format!("a reader did not acknowledge within {:.1} s", timeout.as_secs_f64()),
+                    ));
+                }
+                Err(e) => return Err(err(format!("closing {topic}"), e)),
+            }
+        }
+        Ok(())
     }
 }
 

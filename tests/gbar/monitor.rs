@@ -432,7 +432,7 @@ fn monitor_exits_when_its_terminal_hangs_up() {
     let running = || {
         std::fs::read_to_string(format!("/proc/{pid}/stat"))
             .ok()
-            .and_then(|s| s.rsplit(')').next().map(|r| r.trim_start().chars().next() != Some('Z')))
+            .and_then(|s| s.rsplit(')').next().map(|r| !r.trim_start().starts_with('Z')))
             .unwrap_or(false)
     };
     let deadline = Instant::now() + Duration::from_secs(10);
