@@ -211,31 +211,37 @@ impl Iox2 {
         iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, AnnihilationEvent, ()>,
         TransportError,
     > {
-        self.node
-            .service_builder(&service_name(EVENTS_SERVICE)?)
-            .publish_subscribe::<AnnihilationEvent>()
-            .history_size(EVENTS_HISTORY)
-            .subscriber_max_buffer_size(EVENTS_SUBSCRIBER_BUFFER)
-            .max_subscribers(EVENTS_MAX_SUBSCRIBERS)
-            .max_publishers(EVENTS_MAX_PUBLISHERS)
-            .max_nodes(MAX_NODES)
-            .enable_safe_overflow(false)
-            .open_or_create()
-            .map_err(|e| err(format!("opening {EVENTS_SERVICE}"), e))
+        let name = service_name(EVENTS_SERVICE)?;
+        self.retrying(|| {
+            self.node
+                .service_builder(&name)
+                .publish_subscribe::<AnnihilationEvent>()
+                .history_size(EVENTS_HISTORY)
+                .subscriber_max_buffer_size(EVENTS_SUBSCRIBER_BUFFER)
+                .max_subscribers(EVENTS_MAX_SUBSCRIBERS)
+                .max_publishers(EVENTS_MAX_PUBLISHERS)
+                .max_nodes(MAX_NODES)
+                .enable_safe_overflow(false)
+                .open_or_create()
+        })
+        .map_err(|e| err(format!("opening {EVENTS_SERVICE}"), e))
     }
 
     fn event_service(
         &self,
         name: &str,
     ) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, TransportError> {
-        self.node
-            .service_builder(&service_name(name)?)
-            .event()
-            .max_notifiers(EVENTS_MAX_PUBLISHERS.max(STATE_MAX_PUBLISHERS) * 2)
-            .max_listeners(EVENTS_MAX_SUBSCRIBERS.max(STATE_MAX_SUBSCRIBERS) * 2)
-            .max_nodes(MAX_NODES)
-            .open_or_create()
-            .map_err(|e| err(format!("opening the event service {name}"), e))
+        let name = service_name(name)?;
+        self.retrying(|| {
+            self.node
+                .service_builder(&name)
+                .event()
+                .max_notifiers(EVENTS_MAX_PUBLISHERS.max(STATE_MAX_PUBLISHERS) * 2)
+                .max_listeners(EVENTS_MAX_SUBSCRIBERS.max(STATE_MAX_SUBSCRIBERS) * 2)
+                .max_nodes(MAX_NODES)
+                .open_or_create()
+        })
+        .map_err(|e| err(format!("opening the event service {name}"), e))
     }
 
     fn estimate_service(
@@ -244,16 +250,19 @@ impl Iox2 {
         iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, GravityEstimate, ()>,
         TransportError,
     > {
-        self.node
-            .service_builder(&service_name(ESTIMATE_SERVICE)?)
-            .publish_subscribe::<GravityEstimate>()
-            .history_size(STATE_HISTORY)
-            .subscriber_max_buffer_size(STATE_SUBSCRIBER_BUFFER)
-            .max_subscribers(STATE_MAX_SUBSCRIBERS)
-            .max_publishers(STATE_MAX_PUBLISHERS)
-            .max_nodes(MAX_NODES)
-            .open_or_create()
-            .map_err(|e| err(format!("opening {ESTIMATE_SERVICE}"), e))
+        let name = service_name(ESTIMATE_SERVICE)?;
+        self.retrying(|| {
+            self.node
+                .service_builder(&name)
+                .publish_subscribe::<GravityEstimate>()
+                .history_size(STATE_HISTORY)
+                .subscriber_max_buffer_size(STATE_SUBSCRIBER_BUFFER)
+                .max_subscribers(STATE_MAX_SUBSCRIBERS)
+                .max_publishers(STATE_MAX_PUBLISHERS)
+                .max_nodes(MAX_NODES)
+                .open_or_create()
+        })
+        .map_err(|e| err(format!("opening {ESTIMATE_SERVICE}"), e))
     }
 
     #[allow(clippy::type_complexity)]
@@ -263,17 +272,35 @@ impl Iox2 {
         iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, [f64], LikelihoodHeader>,
         TransportError,
     > {
-        self.node
-            .service_builder(&service_name(LIKELIHOOD_SERVICE)?)
-            .publish_subscribe::<[f64]>()
-            .user_header::<LikelihoodHeader>()
-            .history_size(STATE_HISTORY)
-            .subscriber_max_buffer_size(STATE_SUBSCRIBER_BUFFER)
-            .max_subscribers(STATE_MAX_SUBSCRIBERS)
-            .max_publishers(STATE_MAX_PUBLISHERS)
-            .max_nodes(MAX_NODES)
-            .open_or_create()
-            .map_err(|e| err(format!("opening {LIKELIHOOD_SERVICE}"), e))
+        let name = service_name(LIKELIHOOD_SERVICE)?;
+        self.retrying(|| {
+            self.node
+                .service_builder(&name)
+                .publish_subscribe::<[f64]>()
+                .user_header::<LikelihoodHeader>()
+                .history_size(STATE_HISTORY)
+                .subscriber_max_buffer_size(STATE_SUBSCRIBER_BUFFER)
+                .max_subscribers(STATE_MAX_SUBSCRIBERS)
+                .max_publishers(STATE_MAX_PUBLISHERS)
+                .max_nodes(MAX_NODES)
+                .open_or_create()
+        })
+        .map_err(|e| err(format!("opening {LIKELIHOOD_SERVICE}"), e))
+    }
+
+    /// Open or create a service; when its creator died half-way (iceoryx2 reports
+    /// `HangsInCreation` after its creation timeout), remove the unfinished description and
+    /// try once more.
+    fn retrying<T, E: std::fmt::Debug>(&self, open: impl Fn() -> Result<T, E>) -> Result<T, E> {
+        match open() {
+            Err(e)
+                if format!("{e:?}").contains("HangsInCreation")
+                    && remove_unfinished_services(self.node.config()) > 0 =>
+            {
+                open()
+            }
+            r => r,
+        }
     }
 
     /// The publisher of `gbar/events` (and its notifier).
@@ -369,6 +396,38 @@ impl Iox2 {
             config: self.node.config().clone(),
         })
     }
+}
+
+/// Remove the unfinished descriptions of services whose creator died while creating them
+/// (iceoryx2 marks a description in creation by its permissions, owner read-write, until it is
+/// complete; one older than the creation timeout belongs to a dead creator). Returns how many.
+fn remove_unfinished_services(config: &iceoryx2::config::Config) -> usize {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = std::path::PathBuf::from(config.global.service_dir().to_string());
+    let prefix = config.global.prefix.to_string();
+    let Ok(entries) = std::fs::read_dir(&dir) else {
+        return 0;
+    };
+    let mut removed = 0;
+    for entry in entries.flatten() {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        let Ok(meta) = entry.metadata() else { continue };
+        let unfinished = meta.permissions().mode() & 0o777 == 0o600;
+        let old = meta
+            .modified()
+            .ok()
+            .and_then(|m| m.elapsed().ok())
+            .is_some_and(|age| age > config.global.creation_timeout);
+        if name.starts_with(&prefix)
+            && name.ends_with(".service")
+            && unfinished
+            && old
+            && std::fs::remove_file(entry.path()).is_ok()
+        {
+            removed += 1;
+        }
+    }
+    removed
 }
 
 /// Remove what nodes of this configuration's prefix that died without closing (a `kill -9`)

@@ -236,11 +236,58 @@ fn paper_quick_writes_every_figure_and_the_report() {
             );
         }
     }
+    for f in ["section5_choices.csv", "section5_bias.csv"] {
+        assert!(dir.path().join(f).exists(), "missing {f}");
+    }
     let report = std::fs::read_to_string(dir.path().join("REPORT.md")).unwrap();
     assert!(
         report.contains("chamber fraction, with QR") && report.contains("| 10000 |"),
         "{report}"
     );
+}
+
+#[test]
+fn paper_parts_run_alone_and_the_bias_part_pairs_the_same_draws() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = gbar()
+        .args(["study", "paper", "--quick", "--only", "nope", "--out"])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("unknown part `nope`"));
+    let o = gbar()
+        .args(["study", "paper", "--quick", "--only", "qr-bias", "--out"])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let report = std::fs::read_to_string(dir.path().join("REPORT.md")).unwrap();
+    assert!(report.contains("Only the parts qr-bias were run"), "{report}");
+    assert!(!report.contains("Section IV"), "{report}");
+    // The reported draw-by-draw difference is the mean of the CSV's pairs (60 quick draws).
+    let csv = std::fs::read_to_string(dir.path().join("section5_bias.csv")).unwrap();
+    let pairs: Vec<(f64, f64)> = csv
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let f: Vec<f64> = l.split(',').map(|x| x.parse().unwrap()).collect();
+            (f[1], f[2])
+        })
+        .collect();
+    assert_eq!(pairs.len(), 60, "{csv}");
+    // Only the events of multiply-reflected atoms differ, and not in every draw: the pairs are
+    // the same draws. (A few multiply-reflected events can move ǧ by several σ: the finding
+    // this part reports.)
+    assert!(pairs.iter().any(|(a, b)| a != b), "{csv}");
+    let close = pairs.iter().filter(|(a, b)| (a - b).abs() < 0.02).count();
+    assert!(close > pairs.len() / 2, "{csv}");
+    let mean = pairs.iter().map(|(a, b)| (a - b) / 9.81).sum::<f64>() / pairs.len() as f64;
+    let line = report
+        .lines()
+        .find(|l| l.starts_with("| difference, draw by draw"))
+        .unwrap_or_else(|| panic!("{report}"));
+    assert!(line.contains(&format!("{:+.3} %", 100.0 * mean)), "{line} vs {mean}");
 }
 
 #[test]
