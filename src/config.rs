@@ -191,6 +191,10 @@ pub struct RawEstimator {
     /// reflections, m⁻² s⁻¹ per atom; no key = computed from the model (see `likelihood`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub multiple_reflection_density_per_m2_s: Option<f64>,
+    /// With quantum reflection: that density as a map over each surface's position and the time
+    /// (simulated at the configuration's g) instead of one uniform value.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub multiple_reflection_map: bool,
     /// Add N_disk ln P_disk(g) to the likelihood (number of atoms known; no quantum reflection).
     #[serde(default)]
     pub disk_count_term: bool,
@@ -206,6 +210,7 @@ impl Default for RawEstimator {
             background_per_m2_s: 0.0,
             adaptive: false,
             multiple_reflection_density_per_m2_s: None,
+            multiple_reflection_map: false,
             disk_count_term: false,
         }
     }
@@ -433,6 +438,7 @@ pub struct EstimatorConfig {
     background_per_m2_s: f64,
     adaptive: bool,
     multiple_reflection_density_per_m2_s: Option<f64>,
+    multiple_reflection_map: bool,
     disk_count_term: bool,
 }
 
@@ -457,6 +463,10 @@ impl EstimatorConfig {
     }
     pub fn multiple_reflection_density_per_m2_s(&self) -> Option<f64> {
         self.multiple_reflection_density_per_m2_s
+    }
+    /// Whether the multiple-reflection density is a map (else uniform).
+    pub fn multiple_reflection_map(&self) -> bool {
+        self.multiple_reflection_map
     }
     /// Whether disk events add ln P_disk(g) to the likelihood.
     pub fn disk_count_term(&self) -> bool {
@@ -775,6 +785,7 @@ impl Config {
                 background_per_m2_s: e.background_per_m2_s,
                 adaptive: e.adaptive,
                 multiple_reflection_density_per_m2_s: e.multiple_reflection_density_per_m2_s,
+                multiple_reflection_map: e.multiple_reflection_map,
                 disk_count_term: e.disk_count_term,
             },
             raw,

@@ -98,6 +98,9 @@ pub struct PreparedEvent {
     /// Outward normal of the surface at R.
     pub normal: Vec3,
     pub allowed: AllowedQ,
+    /// The density added to the modelled current at this event: the configured background plus
+    /// the multiple-reflection density (uniform, or from the map at R and T).
+    pub floor_per_m2_s: f64,
 }
 
 /// Evaluates J(R, T; g) for a configuration.
@@ -106,6 +109,9 @@ pub struct CurrentModel {
     pub model: Model,
     pub mode: CurrentMode,
     pub background_per_m2_s: f64,
+    /// With quantum reflection and `estimator.multiple_reflection_map`: the density of events
+    /// with two or more reflections by position and time, added to the background per event.
+    pub multiple_reflection_map: Option<std::sync::Arc<MultipleReflectionMap>>,
     /// Gauss–Legendre nodes and weights on [−1, 1] for each panel of the `exact` convolution.
     nodes: Vec<(f64, f64)>,
 }
@@ -118,6 +124,7 @@ impl CurrentModel {
             model,
             mode,
             background_per_m2_s,
+            multiple_reflection_map: None,
             nodes,
         }
     }
@@ -139,6 +146,14 @@ impl CurrentModel {
         } else {
             0.0
         };
+        if model.reflection.enabled && e.multiple_reflection_map() {
+            let mut m = CurrentModel::new(model, mode, e.background_per_m2_s());
+            m.multiple_reflection_map = Some(std::sync::Arc::new(MultipleReflectionMap::simulate(
+                &model,
+                MAP_EMPTY_BIN_FRACTION * floor,
+            )));
+            return m;
+        }
         CurrentModel::new(model, mode, e.background_per_m2_s() + floor)
     }
 
@@ -151,6 +166,8 @@ impl CurrentModel {
             t_s: event.t_s,
             normal: geo.chamber_normal(event.surface, &event.position_m),
             allowed: geo.allowed_q(event.surface, &event.position_m),
+            floor_per_m2_s: self.background_per_m2_s
+                + self.multiple_reflection_map.as_ref().map_or(0.0, |m| m.density(event)),
         }
     }
 
@@ -306,7 +323,7 @@ impl CurrentModel {
                 CurrentMode::Exact => self.convolve(scratch, t_det, |t| self.j0(ev, t, g)),
             }
         };
-        direct + self.reflected_current(ev, g) + self.background_per_m2_s
+        direct + self.reflected_current(ev, g) + ev.floor_per_m2_s
     }
 
     /// The direct current where no step lies within the convolution window of T: the
@@ -368,7 +385,7 @@ impl CurrentModel {
                     if lambda > 0.0 { o.exp() * lambda } else { 0.0 }
                 }
             };
-            let j = direct + self.reflected_current(ev, g) + self.background_per_m2_s;
+            let j = direct + self.reflected_current(ev, g) + ev.floor_per_m2_s;
             *o = if j > 0.0 { j.ln() } else { f64::NEG_INFINITY };
         }
     }
@@ -428,6 +445,152 @@ impl CurrentModel {
             0.0
         };
         (j, d + d_reflected)
+    }
+}
+
+/// Atoms simulated for the multiple-reflection map.
+pub const MAP_ATOMS: u64 = 2_000_000;
+/// Bins of the map: along the surface (z on the wall, r² on floor and ceiling) and in time.
+pub const MAP_BINS: (usize, usize) = (24, 40);
+/// Where the map has no simulated event: this fraction of the uniform floor.
+pub const MAP_EMPTY_BIN_FRACTION: f64 = 0.25;
+
+/// The density of chamber events with two or more reflections by surface, position and time:
+/// histograms of [`MAP_ATOMS`] simulated atoms at the model's g (fixed seed), in m⁻² s⁻¹ per
+/// atom. Where a multiply-reflected event falls, the uniform floor can be far below the real
+/// density of such events, and the modelled terms at some other g then pull ǧ towards that g
+/// (the study `gbar study paper --only qr-bias` shows it); the map puts the density where these
+/// events are. It is computed at the configuration's g, not at each g of the grid.
+#[derive(Debug, Clone)]
+pub struct MultipleReflectionMap {
+    /// Wall, floor, ceiling.
+    surfaces: [Option<SurfaceHistogram>; 3],
+    empty_bin_per_m2_s: f64,
+}
+
+#[derive(Debug, Clone)]
+struct SurfaceHistogram {
+    u_min: f64,
+    u_step: f64,
+    t_min: f64,
+    t_step: f64,
+    /// Densities, `MAP_BINS.1` per u bin.
+    density: Vec<f64>,
+}
+
+impl MultipleReflectionMap {
+    /// Simulate the map for a model (with quantum reflection); `empty_bin_per_m2_s` where a bin
+    /// holds no event.
+    pub fn simulate(model: &Model, empty_bin_per_m2_s: f64) -> MultipleReflectionMap {
+        use rayon::prelude::*;
+        let sim = crate::simulate::Simulator::new(*model);
+        const CHUNK: u64 = 100_000;
+        let multi: Vec<crate::event::Event> = (0..MAP_ATOMS.div_ceil(CHUNK))
+            .into_par_iter()
+            .flat_map_iter(|c| {
+                let mut out = Vec::new();
+                let mut summary = crate::simulate::Summary::default();
+                sim.simulate_range(
+                    FLOOR_SEED ^ 0x004D_4150,
+                    c * CHUNK,
+                    ((c + 1) * CHUNK).min(MAP_ATOMS),
+                    &mut out,
+                    &mut summary,
+                );
+                out.into_iter()
+                    .filter(|e| e.event.surface.is_chamber() && e.reflections >= 2)
+                    .map(|e| e.event)
+            })
+            .collect();
+        let rc = model.geometry.chamber_radius_m;
+        let surfaces = [Surface::Wall, Surface::Floor, Surface::Ceiling].map(|surface| {
+            let on: Vec<_> = multi.iter().filter(|e| e.surface == surface).collect();
+            if on.len() < 2 {
+                return None;
+            }
+            let u = |e: &crate::event::Event| Self::coordinate(surface, e);
+            let span = |f: &dyn Fn(&crate::event::Event) -> f64| {
+                let lo = on.iter().map(|e| f(e)).fold(f64::INFINITY, f64::min);
+                let hi = on.iter().map(|e| f(e)).fold(f64::NEG_INFINITY, f64::max);
+                (lo, (hi - lo).max(1e-6))
+            };
+            let (u_min, u_span) = span(&u);
+            let (t_min, t_span) = span(&|e| e.t_s);
+            let (nu, nt) = MAP_BINS;
+            // Widen by half a bin on each side so the extreme events fall inside.
+            let (u_step, t_step) = (u_span / (nu as f64 - 1.0), t_span / (nt as f64 - 1.0));
+            let (u_min, t_min) = (u_min - 0.5 * u_step, t_min - 0.5 * t_step);
+            let mut counts = vec![0u64; nu * nt];
+            for e in &on {
+                let i = (((u(e) - u_min) / u_step) as usize).min(nu - 1);
+                let k = (((e.t_s - t_min) / t_step) as usize).min(nt - 1);
+                counts[i * nt + k] += 1;
+            }
+            let area = bin_area(surface, rc, u_step);
+            let per = 1.0 / (MAP_ATOMS as f64 * area * t_step);
+            Some(SurfaceHistogram {
+                u_min,
+                u_step,
+                t_min,
+                t_step,
+                density: counts.iter().map(|&c| c as f64 * per).collect(),
+            })
+        });
+        MultipleReflectionMap {
+            surfaces,
+            empty_bin_per_m2_s,
+        }
+    }
+
+    /// The probability per atom of a multiply-reflected event on `surface` that the map holds
+    /// (the sum of its bins; empty bins count 0): the simulated fraction, by construction.
+    pub fn probability(&self, surface: Surface, chamber_radius_m: f64) -> f64 {
+        let slot = match surface {
+            Surface::Wall => 0,
+            Surface::Floor => 1,
+            Surface::Ceiling => 2,
+            _ => return 0.0,
+        };
+        let Some(h) = &self.surfaces[slot] else {
+            return 0.0;
+        };
+        h.density.iter().sum::<f64>() * bin_area(surface, chamber_radius_m, h.u_step) * h.t_step
+    }
+
+    fn coordinate(surface: Surface, e: &crate::event::Event) -> f64 {
+        match surface {
+            Surface::Wall => e.position_m.z,
+            _ => e.position_m.x * e.position_m.x + e.position_m.y * e.position_m.y,
+        }
+    }
+
+    /// The density at a chamber event, m⁻² s⁻¹ per atom.
+    pub fn density(&self, e: &crate::event::Event) -> f64 {
+        let slot = match e.surface {
+            Surface::Wall => 0,
+            Surface::Floor => 1,
+            Surface::Ceiling => 2,
+            _ => return self.empty_bin_per_m2_s,
+        };
+        let Some(h) = &self.surfaces[slot] else {
+            return self.empty_bin_per_m2_s;
+        };
+        let (nu, nt) = MAP_BINS;
+        let i = (Self::coordinate(e.surface, e) - h.u_min) / h.u_step;
+        let k = (e.t_s - h.t_min) / h.t_step;
+        if !(i >= 0.0 && k >= 0.0 && (i as usize) < nu && (k as usize) < nt) {
+            return self.empty_bin_per_m2_s;
+        }
+        h.density[i as usize * nt + k as usize].max(self.empty_bin_per_m2_s)
+    }
+}
+
+/// The area of a map bin `u_step` wide: a band of the wall 2π R_c dz high, or an annulus
+/// π d(r²) of the floor or ceiling.
+fn bin_area(surface: Surface, chamber_radius_m: f64, u_step: f64) -> f64 {
+    match surface {
+        Surface::Wall => 2.0 * std::f64::consts::PI * chamber_radius_m * u_step,
+        _ => std::f64::consts::PI * u_step,
     }
 }
 

@@ -820,6 +820,9 @@ fn section5_bias(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Result<()> {
     let seed = ctx.seed ^ 0xB1A5;
     let (all, all_failed) = run_selected_draws(ctx, &cfg, &[1000], draws, seed, Selection::All);
     let (one, one_failed) = run_selected_draws(ctx, &cfg, &[1000], draws, seed, Selection::AtMostOneReflection);
+    // The same draws with the multiple-reflection density as a map (`estimator.multiple_reflection_map`).
+    let map_cfg = variant(&cfg, |r| r.estimator.multiple_reflection_map = true)?;
+    let (map, map_failed) = run_selected_draws(ctx, &map_cfg, &[1000], draws, seed, Selection::All);
     let (_, s) = Simulator::from_config(&cfg).simulate(ctx.seed, 200_000);
     let (events, _) = Simulator::from_config(&cfg).simulate(ctx.seed, 200_000);
     let multi = events
@@ -827,10 +830,13 @@ fn section5_bias(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Result<()> {
         .filter(|e| e.event.surface.is_chamber() && e.reflections >= 2)
         .count();
     let by_draw: std::collections::HashMap<u64, f64> = one.iter().map(|r| (r.draw, r.g_mean_m_s2)).collect();
-    let diffs: Vec<f64> = all
-        .iter()
-        .filter_map(|r| by_draw.get(&r.draw).map(|g1| (r.g_mean_m_s2 - g1) / 9.81))
-        .collect();
+    let paired = |res: &[DrawResult]| -> Vec<f64> {
+        res.iter()
+            .filter_map(|r| by_draw.get(&r.draw).map(|g1| (r.g_mean_m_s2 - g1) / 9.81))
+            .collect()
+    };
+    let diffs = paired(&all);
+    let map_diffs = paired(&map);
     let mean_se = |x: &[f64]| {
         let n = x.len() as f64;
         let m = x.iter().sum::<f64>() / n;
@@ -838,6 +844,7 @@ fn section5_bias(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Result<()> {
         (m, (v / n).sqrt())
     };
     let (d, d_se) = mean_se(&diffs);
+    let (dm, dm_se) = mean_se(&map_diffs);
     writeln!(
         ctx.report,
         "## Section V: where the bias with quantum reflection comes from (N = 1000, {draws} draws, grid ±2 m/s²)\n\n\
@@ -849,6 +856,7 @@ fn section5_bias(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Result<()> {
     for (label, res, failed) in [
         ("every event (the experiment)", &all, &all_failed),
         ("atoms reflected at most once (simulation truth)", &one, &one_failed),
+        ("every event, multiple-reflection map", &map, &map_failed),
     ] {
         if let Some(row) = summarise(res, failed, 9.81, 0.0, 0.0).first() {
             writeln!(
@@ -863,16 +871,21 @@ fn section5_bias(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Result<()> {
     }
     writeln!(
         ctx.report,
-        "| difference, draw by draw | {:+.3} % | {:.3} % | |\n\n\
-         The difference is the shift the events outside the model cause; the second line is the bias left by the modelled terms themselves.\n",
+        "| difference, draw by draw | {:+.3} % | {:.3} % | |\n\
+         | difference with the map, draw by draw | {:+.3} % | {:.3} % | |\n\n\
+         The difference is the shift the events outside the model cause; the second line is the bias left by the modelled terms themselves. \
+         The map (`estimator.multiple_reflection_map = true`: the density of multiply-reflected events by surface, position and time, simulated at the configuration's g) puts the density where those events fall, and most of their pull goes.\n",
         100.0 * d,
-        100.0 * d_se
+        100.0 * d_se,
+        100.0 * dm,
+        100.0 * dm_se
     )
     .ok();
-    let mut csv = String::from("draw,g_all_m_s2,g_at_most_one_reflection_m_s2\n");
+    let map_by_draw: std::collections::HashMap<u64, f64> = map.iter().map(|r| (r.draw, r.g_mean_m_s2)).collect();
+    let mut csv = String::from("draw,g_all_m_s2,g_at_most_one_reflection_m_s2,g_all_map_m_s2\n");
     for r in &all {
-        if let Some(g1) = by_draw.get(&r.draw) {
-            writeln!(csv, "{},{},{}", r.draw, r.g_mean_m_s2, g1).ok();
+        if let (Some(g1), Some(gm)) = (by_draw.get(&r.draw), map_by_draw.get(&r.draw)) {
+            writeln!(csv, "{},{},{},{}", r.draw, r.g_mean_m_s2, g1, gm).ok();
         }
     }
     std::fs::write(ctx.out.join("section5_bias.csv"), csv)?;

@@ -785,3 +785,66 @@ fn the_disk_count_term_adds_n_disk_ln_p_disk() {
     let e = gbar::config::Config::from_raw(raw, gbar::config::Origin::Inline).unwrap_err();
     assert!(e.to_string().contains("estimator.disk_count_term"));
 }
+
+#[test]
+fn the_multiple_reflection_map_holds_the_simulated_fraction_of_multiply_reflected_events() {
+    use gbar::likelihood::{MAP_ATOMS, MultipleReflectionMap};
+    let model = gbar::simulate::Model::from_config(&crate::preset("paper-chamber-qr.toml"));
+    let map = MultipleReflectionMap::simulate(&model, 0.0);
+    // An independent simulation (another seed): the fraction of chamber events with two or
+    // more reflections per surface against the map's integral, within 4 σ of both samples.
+    const ATOMS: u64 = 1_000_000;
+    let (events, _) = gbar::simulate::Simulator::new(model).simulate(99, ATOMS);
+    let rc = model.geometry.chamber_radius_m;
+    for surface in [Surface::Wall, Surface::Floor, Surface::Ceiling] {
+        let n = events
+            .iter()
+            .filter(|e| e.event.surface == surface && e.reflections >= 2)
+            .count() as f64;
+        let p_sim = n / ATOMS as f64;
+        let p_map = map.probability(surface, rc);
+        let se = (p_sim / ATOMS as f64 + p_map / MAP_ATOMS as f64).sqrt();
+        // Almost nothing reaches the ceiling after two reflections: only the wall and the floor
+        // have enough events to check.
+        if surface == Surface::Ceiling {
+            assert!(n < 100.0, "{n} events on the ceiling: check them too");
+            continue;
+        }
+        assert!(
+            n > 100.0,
+            "{surface:?}: too few multiply-reflected events ({n}) to check"
+        );
+        assert!(
+            (p_map - p_sim).abs() < 4.0 * se,
+            "{surface:?}: map {p_map:.6} vs simulated {p_sim:.6} ± {se:.6}"
+        );
+    }
+    // Where such events fall, the map's density is above the uniform floor on average: it puts
+    // the density where they are.
+    let floor = gbar::likelihood::multiple_reflection_density(&model);
+    let multi: Vec<_> = events
+        .iter()
+        .filter(|e| e.event.surface.is_chamber() && e.reflections >= 2)
+        .collect();
+    let empty = multi.iter().filter(|e| map.density(&e.event) == 0.0).count();
+    eprintln!(
+        "{empty} of {} independent multiply-reflected events in empty map bins",
+        multi.len()
+    );
+    assert!(
+        empty * 20 < multi.len(),
+        "{empty} of {} events fall in empty map bins",
+        multi.len()
+    );
+    let filled = MultipleReflectionMap::simulate(&model, gbar::likelihood::MAP_EMPTY_BIN_FRACTION * floor);
+    let mean_log_ratio = multi
+        .iter()
+        .map(|e| (filled.density(&e.event) / floor).ln())
+        .sum::<f64>()
+        / multi.len() as f64;
+    // (That mean is the Kullback–Leibler divergence of their distribution from uniform: > 0.)
+    assert!(
+        mean_log_ratio > 0.0,
+        "mean ln(map / floor) at the events: {mean_log_ratio}"
+    );
+}
