@@ -310,6 +310,8 @@ impl Ros2 {
             poll,
             poll_events: Events::with_capacity(8),
             participant: self.context.domain_participant(),
+            last_estimate_ns: i64::MIN,
+            last_likelihood_ns: i64::MIN,
         })
     }
 }
@@ -492,6 +494,11 @@ pub struct EstimateSubscriber {
     poll: Poll,
     poll_events: Events,
     participant: rustdds::DomainParticipant,
+    /// Stamps of the newest estimate and likelihood handed out: an older sample is dropped.
+    /// RustDDS was seen to deliver a transient-local sample to a reader that joined during a
+    /// run after newer live samples; the state topics only ever move forward.
+    last_estimate_ns: i64,
+    last_likelihood_ns: i64,
 }
 
 impl EstimateInput for EstimateSubscriber {
@@ -512,7 +519,10 @@ impl EstimateInput for EstimateSubscriber {
         loop {
             let mut out = Vec::new();
             while let Ok(Some((m, _))) = self.estimate.take() {
-                out.push(m);
+                if m.stamp.as_ns() >= self.last_estimate_ns {
+                    self.last_estimate_ns = m.stamp.as_ns();
+                    out.push(m);
+                }
             }
             let left = deadline.saturating_duration_since(Instant::now());
             if !out.is_empty() || left.is_zero() {
@@ -530,7 +540,10 @@ impl EstimateInput for EstimateSubscriber {
     fn likelihoods(&mut self) -> Result<Vec<Likelihood>, TransportError> {
         let mut out = Vec::new();
         while let Ok(Some((m, _))) = self.likelihood.take() {
-            out.push(m);
+            if m.stamp.as_ns() >= self.last_likelihood_ns {
+                self.last_likelihood_ns = m.stamp.as_ns();
+                out.push(m);
+            }
         }
         Ok(out)
     }

@@ -479,40 +479,65 @@ fn ros2_source_to_estimator_equals_gbar_estimate_and_late_readers_get_the_state(
     let dir = tempfile::tempdir().unwrap();
     let config = preset("paper-walls.toml");
     let (_, reference) = reference(&config, SEED, ATOMS);
-    // The estimator takes its domain from ROS_DOMAIN_ID, the source from the flag.
+    // The estimator takes its domain from ROS_DOMAIN_ID, the source from the flag. It stays 10 s
+    // after the last event, for the late reader below.
     let est = Proc::start(
         dir.path(),
         "estimator",
-        estimator_cmd("ros2", "ros2").env("ROS_DOMAIN_ID", "21"),
+        Command::new(gbar_bin())
+            .args(["estimator", "--config"])
+            .arg(preset_path("paper-walls.toml"))
+            .args([
+                "--input",
+                "ros2",
+                "--publish",
+                "ros2",
+                "--exit-when-idle",
+                "10",
+                "--json",
+                "--max-rate",
+                "4",
+            ])
+            .env("ROS_DOMAIN_ID", "21"),
     );
+    let used = reference.counts().used.to_string();
+    let echo = |name: &str, args: &[&str]| {
+        Proc::start(
+            dir.path(),
+            name,
+            Command::new(gbar_bin())
+                .args([
+                    "echo",
+                    "estimate",
+                    "--input",
+                    "ros2",
+                    "--domain-id",
+                    "21",
+                    "--timeout",
+                    "40",
+                ])
+                .args(args),
+        )
+    };
+    // A reader there from the start follows the estimate until the whole run is in it.
+    let early = echo("echo_early", &["--until-used", &used]);
     Proc::start(dir.path(), "source", source_cmd("ros2", 1).args(["--domain-id", "21"]))
         .finish(Duration::from_secs(60));
-    // Transient local: a subscriber that joins after the run is sent the latest estimate at
-    // once, then each new one; the estimator may still be folding the last events in, so read
-    // until the estimate of the whole run arrives.
-    let echo = Proc::start(
-        dir.path(),
-        "echo",
-        Command::new(gbar_bin()).args([
-            "echo",
-            "estimate",
-            "--input",
-            "ros2",
-            "--until-used",
-            &reference.counts().used.to_string(),
-            "--timeout",
-            "20",
-            "--domain-id",
-            "21",
-        ]),
-    );
-    let out = echo.finish(Duration::from_secs(30));
+    let out = early.finish(Duration::from_secs(60));
     let last: serde_json::Value = serde_json::from_str(out.lines().last().expect("one estimate at least")).unwrap();
     assert_eq!(last["n_used"], reference.counts().used, "{last}");
     assert_eq!(
         last["g_mean_m_s2"].as_f64().unwrap(),
         reference.estimate().unwrap().g_mean_m_s2
     );
+    // Transient local: a reader that joins after the run gets the state. RustDDS's writer keeps
+    // every sample no reader has acknowledged, so a late reader is sent the earlier estimates
+    // first (in order), then the final one: read until it arrives. `--max-rate` keeps that
+    // history short.
+    let late = echo("echo_late", &["--until-used", &used]).finish(Duration::from_secs(60));
+    let v: serde_json::Value = serde_json::from_str(late.lines().last().expect("an estimate")).unwrap();
+    assert_eq!(v["n_used"], reference.counts().used, "{v}");
+    assert_eq!(v["g_mean_m_s2"], last["g_mean_m_s2"], "{v}");
     assert_same_estimate(&est.finish(Duration::from_secs(60)), &reference);
 }
 
