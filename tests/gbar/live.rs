@@ -1256,6 +1256,9 @@ fn flood(transport: &str, extra: &[&str], bound_mib: f64) {
         .replace("mode = \"exact\"", "mode = \"fast\"");
     let cfg = dir.path().join("flood.toml");
     std::fs::write(&cfg, text).unwrap();
+    // Over DDS a loaded machine can stall delivery for seconds (repairs wait for heartbeats):
+    // the estimator must not take such a pause for the end of the run.
+    let idle = if transport == "ros2" { "10" } else { "3" };
     let mut est_cmd = Command::new(gbar_bin());
     est_cmd
         .args(["estimator", "--config"])
@@ -1266,7 +1269,7 @@ fn flood(transport: &str, extra: &[&str], bound_mib: f64) {
             "--publish",
             transport,
             "--exit-when-idle",
-            "3",
+            idle,
             "--json",
         ])
         .args(["--max-rate", "20"])
