@@ -452,6 +452,8 @@ impl CurrentModel {
 pub const MAP_ATOMS: u64 = 2_000_000;
 /// Bins of the map: along the surface (z on the wall, r² on floor and ceiling) and in time.
 pub const MAP_BINS: (usize, usize) = (24, 40);
+/// The surfaces of the map, in the order of its histograms.
+const MAP_SURFACES: [Surface; 3] = [Surface::Wall, Surface::Floor, Surface::Ceiling];
 /// Where the map has no simulated event: this fraction of the uniform floor.
 pub const MAP_EMPTY_BIN_FRACTION: f64 = 0.25;
 
@@ -463,7 +465,7 @@ pub const MAP_EMPTY_BIN_FRACTION: f64 = 0.25;
 /// events are. It is computed at the configuration's g, not at each g of the grid.
 #[derive(Debug, Clone)]
 pub struct MultipleReflectionMap {
-    /// Wall, floor, ceiling.
+    /// One per [`MAP_SURFACES`].
     surfaces: [Option<SurfaceHistogram>; 3],
     empty_bin_per_m2_s: f64,
 }
@@ -503,7 +505,7 @@ impl MultipleReflectionMap {
             })
             .collect();
         let rc = model.geometry.chamber_radius_m;
-        let surfaces = [Surface::Wall, Surface::Floor, Surface::Ceiling].map(|surface| {
+        let surfaces = MAP_SURFACES.map(|surface| {
             let on: Vec<_> = multi.iter().filter(|e| e.surface == surface).collect();
             if on.len() < 2 {
                 return None;
@@ -545,16 +547,16 @@ impl MultipleReflectionMap {
     /// The probability per atom of a multiply-reflected event on `surface` that the map holds
     /// (the sum of its bins; empty bins count 0): the simulated fraction, by construction.
     pub fn probability(&self, surface: Surface, chamber_radius_m: f64) -> f64 {
-        let slot = match surface {
-            Surface::Wall => 0,
-            Surface::Floor => 1,
-            Surface::Ceiling => 2,
-            _ => return 0.0,
-        };
-        let Some(h) = &self.surfaces[slot] else {
+        let Some(h) = self.histogram(surface) else {
             return 0.0;
         };
         h.density.iter().sum::<f64>() * bin_area(surface, chamber_radius_m, h.u_step) * h.t_step
+    }
+
+    /// The histogram of a chamber surface (None elsewhere, or with too few events).
+    fn histogram(&self, surface: Surface) -> Option<&SurfaceHistogram> {
+        let slot = MAP_SURFACES.iter().position(|s| *s == surface)?;
+        self.surfaces[slot].as_ref()
     }
 
     fn coordinate(surface: Surface, e: &crate::event::Event) -> f64 {
@@ -566,13 +568,7 @@ impl MultipleReflectionMap {
 
     /// The density at a chamber event, m⁻² s⁻¹ per atom.
     pub fn density(&self, e: &crate::event::Event) -> f64 {
-        let slot = match e.surface {
-            Surface::Wall => 0,
-            Surface::Floor => 1,
-            Surface::Ceiling => 2,
-            _ => return self.empty_bin_per_m2_s,
-        };
-        let Some(h) = &self.surfaces[slot] else {
+        let Some(h) = self.histogram(e.surface) else {
             return self.empty_bin_per_m2_s;
         };
         let (nu, nt) = MAP_BINS;

@@ -212,6 +212,17 @@ pub struct Likelihood {
     pub likelihood: Vec<f64>,
 }
 
+impl Likelihood {
+    /// (g, ℓ(g)) for each grid point, g in m/s².
+    pub fn points(&self) -> Vec<(f64, f64)> {
+        self.likelihood
+            .iter()
+            .enumerate()
+            .map(|(k, l)| (self.g_first_m_s2 + k as f64 * self.g_step_m_s2, *l))
+            .collect()
+    }
+}
+
 impl RosMessage for Likelihood {
     const NAME: &'static str = "Likelihood";
     const DEFINITION: &'static str = LIKELIHOOD_MSG;

@@ -117,8 +117,9 @@ pub fn run(a: Args) -> Result<(), Failure> {
             None => {
                 // A line per second at most, when the status or the estimate changed; the
                 // last line when the estimator is gone.
-                let gone = state.status(now) == Status::Gone;
-                let key = (std::mem::discriminant(&state.status(now)), state.n_messages);
+                let status = state.status(now);
+                let gone = status == Status::Gone;
+                let key = (std::mem::discriminant(&status), state.n_messages);
                 if (gone || last_draw.is_none_or(|d| d.elapsed() >= Duration::from_secs(1))) && last_key != Some(key) {
                     let mut out = std::io::stdout().lock();
                     writeln!(out, "{}", plain_line(&view))?;
@@ -386,12 +387,7 @@ fn draw_likelihood(f: &mut Frame, area: Rect, v: &View) {
         f.render_widget(Paragraph::new("no likelihood yet").block(block), area);
         return;
     };
-    let points: Vec<(f64, f64)> = l
-        .likelihood
-        .iter()
-        .enumerate()
-        .map(|(k, y)| (l.g_first_m_s2 + k as f64 * l.g_step_m_s2, *y))
-        .collect();
+    let points = l.points();
     let max = points.iter().map(|p| p.1).fold(0.0, f64::max);
     // Zoom on where ℓ is above 1e-3 of its peak.
     let mut inside = points.iter().filter(|p| p.1 >= 1e-3 * max).map(|p| p.0);
@@ -401,45 +397,62 @@ fn draw_likelihood(f: &mut Frame, area: Rect, v: &View) {
     let (x0, x1) = (first - pad, last + pad);
     let y1 = if max > 0.0 { 1.05 * max } else { 1.0 };
     let mean_line;
-    let mut datasets = vec![
-        Dataset::default()
-            .name("ℓ(g)")
-            .marker(Marker::Braille)
-            .graph_type(GraphType::Line)
-            .style(Style::default().fg(Color::Cyan))
-            .data(&points),
-    ];
+    let mut datasets = vec![line(Some("ℓ(g)"), &points, Color::Cyan)];
     if let Some(e) = v
         .state
         .latest()
         .filter(|e| e.g_mean_m_s2.is_finite() && e.run_id == l.run_id)
     {
         mean_line = [(e.g_mean_m_s2, 0.0), (e.g_mean_m_s2, y1)];
-        datasets.push(
-            Dataset::default()
-                .name("ǧ")
-                .marker(Marker::Braille)
-                .graph_type(GraphType::Line)
-                .style(Style::default().fg(Color::Yellow))
-                .data(&mean_line),
-        );
+        datasets.push(line(Some("ǧ"), &mean_line, Color::Yellow));
     }
-    let chart = Chart::new(datasets)
-        .block(block.title_bottom(format!(" after {} events used ", l.n_used)))
+    let chart = chart(
+        datasets,
+        block.title_bottom(format!(" after {} events used ", l.n_used)),
+    )
+    .x_axis(
+        Axis::default()
+            .title("g (m/s²)")
+            .bounds([x0, x1])
+            .labels(three_labels(x0, x1)),
+    )
+    .y_axis(
+        Axis::default()
+            .title("ℓ (s²/m)")
+            .bounds([0.0, y1])
+            .labels(["0".to_string(), format!("{:.3}", y1)]),
+    );
+    f.render_widget(chart, area);
+}
+
+/// A line through `data` (Braille resolution), in the legend when it has a name.
+fn line<'a>(name: Option<&'a str>, data: &'a [(f64, f64)], colour: Color) -> Dataset<'a> {
+    let d = Dataset::default()
+        .marker(Marker::Braille)
+        .graph_type(GraphType::Line)
+        .style(Style::default().fg(colour))
+        .data(data);
+    match name {
+        Some(n) => d.name(n),
+        None => d,
+    }
+}
+
+/// A chart with the legend at the top right (hidden when it would cover half the plot).
+fn chart<'a>(datasets: Vec<Dataset<'a>>, block: Block<'a>) -> Chart<'a> {
+    Chart::new(datasets)
+        .block(block)
         .legend_position(Some(LegendPosition::TopRight))
         .hidden_legend_constraints((Constraint::Ratio(1, 2), Constraint::Ratio(1, 2)))
-        .x_axis(Axis::default().title("g (m/s²)").bounds([x0, x1]).labels([
-            format!("{x0:.3}"),
-            format!("{:.3}", 0.5 * (x0 + x1)),
-            format!("{x1:.3}"),
-        ]))
-        .y_axis(
-            Axis::default()
-                .title("ℓ (s²/m)")
-                .bounds([0.0, y1])
-                .labels(["0".to_string(), format!("{:.3}", y1)]),
-        );
-    f.render_widget(chart, area);
+}
+
+/// Axis labels at both ends and the middle.
+fn three_labels(lo: f64, hi: f64) -> [String; 3] {
+    [
+        format!("{lo:.3}"),
+        format!("{:.3}", 0.5 * (lo + hi)),
+        format!("{hi:.3}"),
+    ]
 }
 
 /// `10^k` as `1`, `10`, `100`, `1k`, … for the history's logarithmic axis.
@@ -477,43 +490,27 @@ fn draw_history(f: &mut Frame, area: Rect, v: &View) {
     }
     type Points = Vec<(f64, f64)>;
     let (crb_hi, crb_lo): (Points, Points) = match v.state.expectation {
-        Some(e) => h
-            .iter()
-            .map(|p| {
-                let s = e.sigma_m_s2(p.n_used);
-                ((x(p.n_used), e.g_m_s2 + s), (x(p.n_used), e.g_m_s2 - s))
-            })
-            .unzip(),
+        Some(e) => {
+            let s = e.sigma_m_s2(n_last);
+            y0 = y0.min(e.g_m_s2 - 1.5 * s);
+            y1 = y1.max(e.g_m_s2 + 1.5 * s);
+            h.iter()
+                .map(|p| {
+                    let s = e.sigma_m_s2(p.n_used);
+                    ((x(p.n_used), e.g_m_s2 + s), (x(p.n_used), e.g_m_s2 - s))
+                })
+                .unzip()
+        }
         None => (Vec::new(), Vec::new()),
     };
-    if let Some(e) = v.state.expectation {
-        let s = e.sigma_m_s2(n_last);
-        y0 = y0.min(e.g_m_s2 - 1.5 * s);
-        y1 = y1.max(e.g_m_s2 + 1.5 * s);
-    }
     if !(y0.is_finite() && y1.is_finite() && y1 > y0) {
         (y0, y1) = (mean[0].1 - 1.0, mean[0].1 + 1.0);
     }
     let decades = x(n_last).ceil().max(1.0) as i32;
-    let grey = Style::default().fg(Color::Gray);
     let mut datasets = vec![
-        Dataset::default()
-            .name("ǧ")
-            .marker(Marker::Braille)
-            .graph_type(GraphType::Line)
-            .style(Style::default().fg(Color::Cyan))
-            .data(&mean),
-        Dataset::default()
-            .name("ǧ ± σ")
-            .marker(Marker::Braille)
-            .graph_type(GraphType::Line)
-            .style(grey)
-            .data(&upper),
-        Dataset::default()
-            .marker(Marker::Braille)
-            .graph_type(GraphType::Line)
-            .style(grey)
-            .data(&lower),
+        line(Some("ǧ"), &mean, Color::Cyan),
+        line(Some("ǧ ± σ"), &upper, Color::Gray),
+        line(None, &lower, Color::Gray),
     ];
     if !crb_hi.is_empty() {
         let yellow = Style::default().fg(Color::Yellow);
@@ -533,20 +530,18 @@ fn draw_history(f: &mut Frame, area: Rect, v: &View) {
                 .data(&crb_lo),
         );
     }
-    let chart = Chart::new(datasets)
-        .block(block)
-        .legend_position(Some(LegendPosition::TopRight))
-        .hidden_legend_constraints((Constraint::Ratio(1, 2), Constraint::Ratio(1, 2)))
+    let chart = chart(datasets, block)
         .x_axis(
             Axis::default()
                 .title("N (log)")
                 .bounds([0.0, decades as f64])
                 .labels((0..=decades).map(decade)),
         )
-        .y_axis(Axis::default().title("g (m/s²)").bounds([y0, y1]).labels([
-            format!("{y0:.3}"),
-            format!("{:.3}", 0.5 * (y0 + y1)),
-            format!("{y1:.3}"),
-        ]));
+        .y_axis(
+            Axis::default()
+                .title("g (m/s²)")
+                .bounds([y0, y1])
+                .labels(three_labels(y0, y1)),
+        );
     f.render_widget(chart, area);
 }

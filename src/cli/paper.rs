@@ -823,8 +823,7 @@ fn section5_bias(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Result<()> {
     // The same draws with the multiple-reflection density as a map (`estimator.multiple_reflection_map`).
     let map_cfg = variant(&cfg, |r| r.estimator.multiple_reflection_map = true)?;
     let (map, map_failed) = run_selected_draws(ctx, &map_cfg, &[1000], draws, seed, Selection::All);
-    let (_, s) = Simulator::from_config(&cfg).simulate(ctx.seed, 200_000);
-    let (events, _) = Simulator::from_config(&cfg).simulate(ctx.seed, 200_000);
+    let (events, s) = Simulator::from_config(&cfg).simulate(ctx.seed, 200_000);
     let multi = events
         .iter()
         .filter(|e| e.event.surface.is_chamber() && e.reflections >= 2)

@@ -29,12 +29,7 @@ pub fn run(a: Args) -> Result<(), Failure> {
     };
     std::fs::create_dir_all(&a.out)?;
     let run = last.run_id;
-    let points: Vec<(f64, f64)> = last
-        .likelihood
-        .iter()
-        .enumerate()
-        .map(|(k, l)| (last.g_first_m_s2 + k as f64 * last.g_step_m_s2, *l))
-        .collect();
+    let points = last.points();
     save(
         &Figure {
             caption: format!(

@@ -82,7 +82,7 @@ pub struct MonitorState {
     samples: VecDeque<(f64, u64)>,
     /// Stamp of the estimate where n_received last grew.
     last_event_s: Option<f64>,
-    /// Arrival time of the last estimate.
+    /// Arrival time of the last estimate (set with `latest`).
     last_message_s: Option<f64>,
     /// Publishers of estimates, where the transport tells.
     publishers: Option<usize>,
@@ -179,14 +179,14 @@ impl MonitorState {
         if self.seen_publisher && self.publishers == Some(0) {
             return Status::Gone;
         }
-        if self.latest.is_none() {
+        // No estimate yet (whether or not a publisher is there).
+        let Some(t) = self.last_message_s else {
             return Status::Waiting;
-        }
-        match self.last_message_s {
-            Some(t) if now_s - t > SILENT_AFTER.as_secs_f64() => Status::Silent { for_s: now_s - t },
-            Some(_) => Status::Live,
-            // A publisher is there but nothing arrived yet.
-            None => Status::Waiting,
+        };
+        if now_s - t > SILENT_AFTER.as_secs_f64() {
+            Status::Silent { for_s: now_s - t }
+        } else {
+            Status::Live
         }
     }
 

@@ -211,10 +211,9 @@ impl Iox2 {
         iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, AnnihilationEvent, ()>,
         TransportError,
     > {
-        let name = service_name(EVENTS_SERVICE)?;
-        self.retrying(|| {
+        self.open_service(EVENTS_SERVICE, EVENTS_SERVICE, |name| {
             self.node
-                .service_builder(&name)
+                .service_builder(name)
                 .publish_subscribe::<AnnihilationEvent>()
                 .history_size(EVENTS_HISTORY)
                 .subscriber_max_buffer_size(EVENTS_SUBSCRIBER_BUFFER)
@@ -224,24 +223,21 @@ impl Iox2 {
                 .enable_safe_overflow(false)
                 .open_or_create()
         })
-        .map_err(|e| err(format!("opening {EVENTS_SERVICE}"), e))
     }
 
     fn event_service(
         &self,
         name: &str,
     ) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, TransportError> {
-        let name = service_name(name)?;
-        self.retrying(|| {
+        self.open_service(name, &format!("the event service {name}"), |name| {
             self.node
-                .service_builder(&name)
+                .service_builder(name)
                 .event()
                 .max_notifiers(EVENTS_MAX_PUBLISHERS.max(STATE_MAX_PUBLISHERS) * 2)
                 .max_listeners(EVENTS_MAX_SUBSCRIBERS.max(STATE_MAX_SUBSCRIBERS) * 2)
                 .max_nodes(MAX_NODES)
                 .open_or_create()
         })
-        .map_err(|e| err(format!("opening the event service {name}"), e))
     }
 
     fn estimate_service(
@@ -250,10 +246,9 @@ impl Iox2 {
         iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, GravityEstimate, ()>,
         TransportError,
     > {
-        let name = service_name(ESTIMATE_SERVICE)?;
-        self.retrying(|| {
+        self.open_service(ESTIMATE_SERVICE, ESTIMATE_SERVICE, |name| {
             self.node
-                .service_builder(&name)
+                .service_builder(name)
                 .publish_subscribe::<GravityEstimate>()
                 .history_size(STATE_HISTORY)
                 .subscriber_max_buffer_size(STATE_SUBSCRIBER_BUFFER)
@@ -262,7 +257,6 @@ impl Iox2 {
                 .max_nodes(MAX_NODES)
                 .open_or_create()
         })
-        .map_err(|e| err(format!("opening {ESTIMATE_SERVICE}"), e))
     }
 
     #[allow(clippy::type_complexity)]
@@ -272,10 +266,9 @@ impl Iox2 {
         iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, [f64], LikelihoodHeader>,
         TransportError,
     > {
-        let name = service_name(LIKELIHOOD_SERVICE)?;
-        self.retrying(|| {
+        self.open_service(LIKELIHOOD_SERVICE, LIKELIHOOD_SERVICE, |name| {
             self.node
-                .service_builder(&name)
+                .service_builder(name)
                 .publish_subscribe::<[f64]>()
                 .user_header::<LikelihoodHeader>()
                 .history_size(STATE_HISTORY)
@@ -285,22 +278,28 @@ impl Iox2 {
                 .max_nodes(MAX_NODES)
                 .open_or_create()
         })
-        .map_err(|e| err(format!("opening {LIKELIHOOD_SERVICE}"), e))
     }
 
-    /// Open or create a service; when its creator died half-way (iceoryx2 reports
-    /// `HangsInCreation` after its creation timeout), remove the unfinished description and
-    /// try once more.
-    fn retrying<T, E: std::fmt::Debug>(&self, open: impl Fn() -> Result<T, E>) -> Result<T, E> {
-        match open() {
+    /// Open or create the service `name` with `open` (`what` names it in errors); when its creator died half-way (iceoryx2
+    /// reports `HangsInCreation` after its creation timeout), remove the unfinished description
+    /// and try once more.
+    fn open_service<T, E: std::fmt::Debug>(
+        &self,
+        name: &str,
+        what: &str,
+        open: impl Fn(&ServiceName) -> Result<T, E>,
+    ) -> Result<T, TransportError> {
+        let service = service_name(name)?;
+        match open(&service) {
             Err(e)
                 if format!("{e:?}").contains("HangsInCreation")
                     && remove_unfinished_services(self.node.config()) > 0 =>
             {
-                open()
+                open(&service)
             }
             r => r,
         }
+        .map_err(|e| err(format!("opening {what}"), e))
     }
 
     /// The publisher of `gbar/events` (and its notifier).

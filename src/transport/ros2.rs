@@ -219,12 +219,7 @@ impl Ros2 {
         // The event writer is a RustDDS writer on the same participant (with the ROS 2 names):
         // unlike ros2-client's publisher it can wait for the readers' acknowledgements at exit.
         let events_topic = self.topic::<AnnihilationEvent>(EVENTS_TOPIC, &events_qos())?;
-        let dds_qos: rustdds::QosPolicies = (&events_qos()).into();
-        let publisher = self
-            .context
-            .domain_participant()
-            .create_publisher(&dds_qos)
-            .map_err(|e| err("creating a DDS publisher", e))?;
+        let (publisher, dds_qos) = dds_publisher(&self.context, &events_qos())?;
         let events = publisher
             .create_datawriter_no_key_cdr::<AnnihilationEvent>(&events_topic, Some(dds_qos))
             .map_err(|e| err(format!("creating a writer on {EVENTS_TOPIC}"), e))?;
@@ -267,12 +262,7 @@ impl Ros2 {
     /// participant with the ROS 2 names (like the events writer), so that the estimator can wait
     /// for the readers' acknowledgements of the final estimate before it exits.
     pub fn estimate_publisher(&mut self) -> Result<EstimatePublisher, TransportError> {
-        let dds_qos: rustdds::QosPolicies = (&state_qos()).into();
-        let publisher = self
-            .context
-            .domain_participant()
-            .create_publisher(&dds_qos)
-            .map_err(|e| err("creating a DDS publisher", e))?;
+        let (publisher, dds_qos) = dds_publisher(&self.context, &state_qos())?;
         let t = self.topic::<GravityEstimate>(ESTIMATE_TOPIC, &state_qos())?;
         let estimate = publisher
             .create_datawriter_no_key_cdr::<GravityEstimate>(&t, Some(dds_qos.clone()))
@@ -314,6 +304,42 @@ impl Ros2 {
             last_likelihood_ns: i64::MIN,
         })
     }
+}
+
+/// A writer's wait for its readers' acknowledgements of `what` it wrote on `topic` (within
+/// `timeout`), as our error.
+fn acknowledged<E: std::fmt::Debug>(
+    topic: &str,
+    what: &str,
+    r: Result<bool, E>,
+    timeout: Duration,
+) -> Result<(), TransportError> {
+    match r {
+        Ok(true) => Ok(()),
+        Ok(false) => Err(TransportError::new(
+            NAME,
+            format!("closing {topic}"),
+            format!(
+                "the readers did not acknowledge {what} within {:.1} s",
+                timeout.as_secs_f64()
+            ),
+        )),
+        Err(e) => Err(err(format!("closing {topic}"), e)),
+    }
+}
+
+/// A RustDDS publisher on the node's participant with `qos`, and `qos` in RustDDS's form, for
+/// writers that must wait for acknowledgements (ros2-client's publishers cannot).
+fn dds_publisher(
+    context: &Context,
+    qos: &QosProfile,
+) -> Result<(rustdds::Publisher, rustdds::QosPolicies), TransportError> {
+    let dds_qos: rustdds::QosPolicies = qos.into();
+    let publisher = context
+        .domain_participant()
+        .create_publisher(&dds_qos)
+        .map_err(|e| err("creating a DDS publisher", e))?;
+    Ok((publisher, dds_qos))
 }
 
 /// Wait for readiness, at most `timeout`; a signal (Ctrl-C, SIGTERM) interrupts the wait like a
@@ -361,18 +387,12 @@ impl EventSink for EventPublisher {
     }
 
     fn finish(&mut self, timeout: Duration) -> Result<(), TransportError> {
-        match self.events.wait_for_acknowledgments(timeout) {
-            Ok(true) => Ok(()),
-            Ok(false) => Err(TransportError::new(
-                NAME,
-                format!("closing {EVENTS_TOPIC}"),
-                format!(
-                    "the readers did not acknowledge every event within {:.1} s",
-                    timeout.as_secs_f64()
-                ),
-            )),
-            Err(e) => Err(err(format!("closing {EVENTS_TOPIC}"), e)),
-        }
+        acknowledged(
+            EVENTS_TOPIC,
+            "every event",
+            self.events.wait_for_acknowledgments(timeout),
+            timeout,
+        )
     }
 }
 
@@ -463,27 +483,19 @@ impl EstimateSink for EstimatePublisher {
 
     fn finish(&mut self, timeout: Duration) -> Result<(), TransportError> {
         let deadline = Instant::now() + timeout;
-        for (topic, acked) in [
-            (ESTIMATE_TOPIC, self.estimate.wait_for_acknowledgments(timeout)),
-            (
-                LIKELIHOOD_TOPIC,
-                self.likelihood
-                    .wait_for_acknowledgments(deadline.saturating_duration_since(Instant::now())),
-            ),
-        ] {
-            match acked {
-                Ok(true) => {}
-                Ok(false) => {
-                    return Err(TransportError::new(
-                        NAME,
-                        format!("closing {topic}"),
-                        format!("a reader did not acknowledge within {:.1} s", timeout.as_secs_f64()),
-                    ));
-                }
-                Err(e) => return Err(err(format!("closing {topic}"), e)),
-            }
-        }
-        Ok(())
+        acknowledged(
+            ESTIMATE_TOPIC,
+            "the final estimate",
+            self.estimate.wait_for_acknowledgments(timeout),
+            timeout,
+        )?;
+        let left = deadline.saturating_duration_since(Instant::now());
+        acknowledged(
+            LIKELIHOOD_TOPIC,
+            "the final likelihood",
+            self.likelihood.wait_for_acknowledgments(left),
+            timeout,
+        )
     }
 }
 

@@ -107,6 +107,13 @@ fn pane_command(dir: &Path, monitor_args: &str) -> String {
     )
 }
 
+/// `gbar <command> --config paper-walls.toml`, the configuration of every run here.
+fn node(command: &str) -> Command {
+    let mut c = Command::new(gbar_bin());
+    c.args([command, "--config"]).arg(preset_path("paper-walls.toml"));
+    c
+}
+
 /// What the estimator printed (`--json`), as the monitor must show it.
 fn expected_lines(v: &serde_json::Value) -> Vec<String> {
     let f = |k: &str| v[k].as_f64().unwrap_or_else(|| panic!("{k} in {v}"));
@@ -192,18 +199,14 @@ fn monitor_under_tmux_shows_the_estimators_numbers_silent_and_gone_follows_resiz
     let est = Proc::start(
         dir.path(),
         "estimator",
-        Command::new(gbar_bin())
-            .args(["estimator", "--config"])
-            .arg(&config_path)
+        node("estimator")
             .args(["--input", "iox2", "--publish", "iox2", "--iox2-prefix", &p])
             .args(["--exit-when-idle", "8", "--json"]),
     );
     let src = Proc::start(
         dir.path(),
         "source",
-        Command::new(gbar_bin())
-            .args(["source", "--config"])
-            .arg(&config_path)
+        node("source")
             .args(["--atoms", "600", "--seed", "31", "--rate", "300", "--transport", "iox2"])
             .args(["--wait-for-readers", "1", "--wait-timeout", "20", "--iox2-prefix", &p]),
     );
@@ -262,15 +265,12 @@ fn monitor_over_ros2_starts_after_the_run_from_the_latched_state_and_quits_on_ct
     enter_private_network();
     let dir = tempfile::tempdir().unwrap();
     let p = prefix("monitor_ros");
-    let config_path = preset_path("paper-walls.toml");
     let config = preset("paper-walls.toml");
     let (_, reference) = reference(&config, 32, 400);
     let est = Proc::start(
         dir.path(),
         "estimator",
-        Command::new(gbar_bin())
-            .args(["estimator", "--config"])
-            .arg(&config_path)
+        node("estimator")
             .args([
                 "--input",
                 "iox2",
@@ -286,9 +286,7 @@ fn monitor_over_ros2_starts_after_the_run_from_the_latched_state_and_quits_on_ct
     Proc::start(
         dir.path(),
         "source",
-        Command::new(gbar_bin())
-            .args(["source", "--config"])
-            .arg(&config_path)
+        node("source")
             .args([
                 "--atoms",
                 "400",
