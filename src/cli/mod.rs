@@ -92,6 +92,10 @@ pub fn bad_input(error: anyhow::Error) -> Failure {
 
 pub fn main() -> i32 {
     let cli = Cli::parse();
+    // Diagnostics of the libraries (RustDDS, ros2-client, iceoryx2's log crate users) on stderr,
+    // only when asked for with RUST_LOG (e.g. `RUST_LOG=rustdds=debug`): the default prints
+    // nothing, so a dashboard or a JSON stdout stays clean.
+    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("off")).init();
     if let Some(n) = cli.threads
         && let Err(e) = rayon::ThreadPoolBuilder::new().num_threads(n).build_global()
     {

@@ -19,6 +19,7 @@ use ros2_client::{
     Context, MessageTypeName, Name, Node, NodeName, NodeOptions, ParameterValue, QosProfile,
     qos::{Durability, History, WhenFull},
 };
+use rustdds::StatusEvented;
 use rustdds::mio1::{Events, Interest, Poll, Token};
 
 use crate::config::Config;
@@ -227,7 +228,7 @@ impl Ros2 {
             run_info,
             events,
             _publisher: publisher,
-            participant: self.context.domain_participant(),
+            matched: 0,
         })
     }
 
@@ -356,7 +357,8 @@ pub struct EventPublisher {
     run_info: ros2_client::Publisher<RunInfo>,
     events: rustdds::no_key::DataWriterCdr<AnnihilationEvent>,
     _publisher: rustdds::Publisher,
-    participant: rustdds::DomainParticipant,
+    /// Readers the events writer itself has matched (its latest PublicationMatched status).
+    matched: usize,
 }
 
 impl EventSink for EventPublisher {
@@ -377,13 +379,19 @@ impl EventSink for EventPublisher {
     }
 
     fn readers(&mut self) -> usize {
-        // Readers of rt/gbar/events found by discovery (ours or any other DDS implementation's).
-        let dds_name = format!("rt{EVENTS_TOPIC}");
-        self.participant
-            .discovered_readers()
-            .iter()
-            .filter(|r| r.subscription_topic_data.topic_name == dds_name)
-            .count()
+        // Readers the events *writer* has matched (ours or any other DDS implementation's), not
+        // those the participant's discovery knows of: a reader is in discovery before the
+        // writer has matched it, and RustDDS's writer neither holds back for nor keeps samples
+        // for a reader it has not matched yet (with no reliable reader its send window is
+        // open and `wait_for_acknowledgments` returns at once). Waiting on discovery let a
+        // source write a whole run before its writer matched the estimator, which then got
+        // only the tail of it (seen in CI; reproduced with datagrams dropped on loopback).
+        while let Some(status) = self.events.try_recv_status() {
+            if let rustdds::dds::statusevents::DataWriterStatus::PublicationMatched { current, .. } = status {
+                self.matched = usize::try_from(current.count()).unwrap_or(0);
+            }
+        }
+        self.matched
     }
 
     fn finish(&mut self, timeout: Duration) -> Result<(), TransportError> {

@@ -1325,6 +1325,80 @@ fn a_million_events_over_iceoryx2_lose_nothing_in_bounded_memory() {
     flood("iox2", &["--iox2-prefix", &p], 100.0);
 }
 
+/// `tests/fixtures/lossy_udp.c` built as an LD_PRELOAD library in `dir`.
+fn lossy_udp_library(dir: &Path) -> PathBuf {
+    let lib = dir.join("lossy_udp.so");
+    let out = Command::new("gcc")
+        .args(["-shared", "-fPIC", "-O2", "-Wall", "-Werror", "-o"])
+        .arg(&lib)
+        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/lossy_udp.c"))
+        .arg("-ldl")
+        .output()
+        .expect("gcc runs");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    lib
+}
+
+/// RTPS's reliable protocol must repair lost datagrams: here the source and the estimator each
+/// drop 20 % of the data, heartbeats and acknowledgements they send (discovery is spared; see
+/// the fixture), and the estimator must still get every event exactly once, whatever was lost.
+/// (On loopback RustDDS packs up to 64 kB, about a thousand events, in one datagram: a lost
+/// datagram is a lost thousand.)
+#[test]
+fn events_over_ros2_lose_nothing_when_datagrams_are_lost() {
+    enter_private_network();
+    let dir = tempfile::tempdir().unwrap();
+    let lib = lossy_udp_library(dir.path());
+    let config = preset("paper-walls.toml");
+    const LOSSY_ATOMS: u64 = 20_000;
+    let (_, reference) = reference(&config, SEED, LOSSY_ATOMS);
+    let lossy = |c: &mut Command, seed: &str| {
+        c.env("LD_PRELOAD", &lib)
+            .env("LOSSY_UDP_PERCENT", "20")
+            .env("LOSSY_UDP_DOMAIN", "25")
+            .env("LOSSY_UDP_SEED", seed);
+    };
+    let mut e = Command::new(gbar_bin());
+    e.args(["estimator", "--config"])
+        .arg(preset_path("paper-walls.toml"))
+        .args([
+            "--input",
+            "ros2",
+            "--publish",
+            "ros2",
+            "--exit-when-idle",
+            "10",
+            "--json",
+        ])
+        .args(["--domain-id", "25"]);
+    lossy(&mut e, "1");
+    let est = Proc::start(dir.path(), "estimator", &mut e);
+    let mut s = source_cmd_atoms("ros2", 1, LOSSY_ATOMS);
+    s.args(["--domain-id", "25"]);
+    lossy(&mut s, "2");
+    Proc::start(dir.path(), "source", &mut s).finish(Duration::from_secs(60));
+    let src = std::fs::read_to_string(dir.path().join("source.err")).unwrap();
+    assert!(
+        !src.contains("fewer than"),
+        "the source did not see the estimator: {src}"
+    );
+    let json = est.finish(Duration::from_secs(60));
+    let v: serde_json::Value = serde_json::from_str(json.trim()).unwrap();
+    // Both sides did lose datagrams (the shim reports at exit).
+    for name in ["source", "estimator"] {
+        let err = std::fs::read_to_string(dir.path().join(format!("{name}.err"))).unwrap();
+        let dropped: u64 = err
+            .lines()
+            .find_map(|l| l.strip_prefix("lossy_udp: dropped "))
+            .and_then(|r| r.split(' ').next()?.parse().ok())
+            .unwrap_or_else(|| panic!("no lossy_udp report from the {name}: {err}"));
+        assert!(dropped > 0, "the {name} dropped no datagram: {err}");
+    }
+    assert_eq!(v["n_events"], LOSSY_ATOMS, "{v}");
+    assert_eq!(v["n_missing"], 0, "{v}");
+    assert_same_estimate(&json, &reference);
+}
+
 #[test]
 fn a_million_events_over_ros2_lose_nothing_in_bounded_memory() {
     enter_private_network();
