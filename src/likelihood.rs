@@ -98,9 +98,12 @@ pub struct PreparedEvent {
     /// Outward normal of the surface at R.
     pub normal: Vec3,
     pub allowed: AllowedQ,
-    /// The density added to the modelled current at this event: the configured background plus
-    /// the multiple-reflection density (uniform, or from the map at R and T).
+    /// The g-independent density added to the modelled current at this event: the configured
+    /// background, plus the uniform multiple-reflection floor when there is no map.
     pub floor_per_m2_s: f64,
+    /// With the multiple-reflection map: its density at R and T (at the map's g; scaled with g
+    /// by [`MultipleReflectionMap::weight`]). 0 without a map.
+    pub map_per_m2_s: f64,
 }
 
 /// Evaluates J(R, T; g) for a configuration.
@@ -166,8 +169,18 @@ impl CurrentModel {
             t_s: event.t_s,
             normal: geo.chamber_normal(event.surface, &event.position_m),
             allowed: geo.allowed_q(event.surface, &event.position_m),
-            floor_per_m2_s: self.background_per_m2_s
-                + self.multiple_reflection_map.as_ref().map_or(0.0, |m| m.density(event)),
+            floor_per_m2_s: self.background_per_m2_s,
+            map_per_m2_s: self.multiple_reflection_map.as_ref().map_or(0.0, |m| m.density(event)),
+        }
+    }
+
+    /// The density added to the modelled terms at g: the floor, plus the map's density scaled by
+    /// the map's weight at g (so that the total probability of a chamber event follows g).
+    #[inline]
+    fn unmodelled(&self, ev: &PreparedEvent, g: f64) -> f64 {
+        match &self.multiple_reflection_map {
+            Some(m) if ev.map_per_m2_s > 0.0 => ev.floor_per_m2_s + ev.map_per_m2_s * m.weight(g),
+            _ => ev.floor_per_m2_s,
         }
     }
 
@@ -323,7 +336,7 @@ impl CurrentModel {
                 CurrentMode::Exact => self.convolve(scratch, t_det, |t| self.j0(ev, t, g)),
             }
         };
-        direct + self.reflected_current(ev, g) + ev.floor_per_m2_s
+        direct + self.reflected_current(ev, g) + self.unmodelled(ev, g)
     }
 
     /// The direct current where no step lies within the convolution window of T: the
@@ -385,7 +398,7 @@ impl CurrentModel {
                     if lambda > 0.0 { o.exp() * lambda } else { 0.0 }
                 }
             };
-            let j = direct + self.reflected_current(ev, g) + ev.floor_per_m2_s;
+            let j = direct + self.reflected_current(ev, g) + self.unmodelled(ev, g);
             *o = if j > 0.0 { j.ln() } else { f64::NEG_INFINITY };
         }
     }
@@ -444,7 +457,11 @@ impl CurrentModel {
         } else {
             0.0
         };
-        (j, d + d_reflected)
+        let d_map = match &self.multiple_reflection_map {
+            Some(m) => ev.map_per_m2_s * m.weight_derivative(g),
+            None => 0.0,
+        };
+        (j, d + d_reflected + d_map)
     }
 }
 
@@ -456,19 +473,34 @@ pub const MAP_BINS: (usize, usize) = (24, 40);
 const MAP_SURFACES: [Surface; 3] = [Surface::Wall, Surface::Floor, Surface::Ceiling];
 /// Where the map has no simulated event: this fraction of the uniform floor.
 pub const MAP_EMPTY_BIN_FRACTION: f64 = 0.25;
+/// The smallest weight of the map (far from g0, where the linear P₂(g) would reach zero).
+const MAP_MIN_WEIGHT: f64 = 0.05;
 
 /// The density of chamber events with two or more reflections by surface, position and time:
 /// histograms of [`MAP_ATOMS`] simulated atoms at the model's g (fixed seed), in m⁻² s⁻¹ per
 /// atom. Where a multiply-reflected event falls, the uniform floor can be far below the real
 /// density of such events, and the modelled terms at some other g then pull ǧ towards that g
 /// (the study `gbar study paper --only qr-bias` shows it); the map puts the density where these
-/// events are. It is computed at the configuration's g, not at each g of the grid.
+/// events are. Its shape is computed at the configuration's g0; its size follows g, as
+/// P₂(g)/P₂(g0) ≈ 1 + κ (g − g0) with P₂ the probability of a multiply-reflected chamber event
+/// and κ = d ln P₂/dg from paired simulations (the same atoms at g0 ± [`MAP_SLOPE_STEP_M_S2`]).
+/// Without that factor the likelihood's total probability of a chamber event, ∫ J + P₂, would
+/// lack the g-dependence of P₂ (about −6 % per m/s² in `paper-chamber-qr.toml`), and the
+/// modelled terms, which integrate to P_chamber(g) − P₂(g), would pull ǧ upwards by the
+/// expected score N dP₂/dg / I(g).
 #[derive(Debug, Clone)]
 pub struct MultipleReflectionMap {
     /// One per [`MAP_SURFACES`].
     surfaces: [Option<SurfaceHistogram>; 3],
     empty_bin_per_m2_s: f64,
+    /// The g the map was simulated at, m/s².
+    g0_m_s2: f64,
+    /// κ = d ln P₂/dg, per m/s².
+    dln_probability_dg: f64,
 }
+
+/// Half the step of the paired simulations that give κ = d ln P₂/dg, m/s².
+pub const MAP_SLOPE_STEP_M_S2: f64 = 0.5;
 
 #[derive(Debug, Clone)]
 struct SurfaceHistogram {
@@ -538,9 +570,62 @@ impl MultipleReflectionMap {
                 density: counts.iter().map(|&c| c as f64 * per).collect(),
             })
         });
+        // κ from the same atoms at g0 ± δ: only atoms whose number of reflections changes
+        // differ between the two runs, so the difference is far less noisy than two
+        // independent fractions would be.
+        let count_at = |g: f64| -> usize {
+            let sim = crate::simulate::Simulator::new(Model { g_m_s2: g, ..*model });
+            (0..MAP_ATOMS.div_ceil(CHUNK))
+                .into_par_iter()
+                .map(|c| {
+                    let mut out = Vec::new();
+                    let mut summary = crate::simulate::Summary::default();
+                    sim.simulate_range(
+                        FLOOR_SEED ^ 0x004D_4150,
+                        c * CHUNK,
+                        ((c + 1) * CHUNK).min(MAP_ATOMS),
+                        &mut out,
+                        &mut summary,
+                    );
+                    out.iter()
+                        .filter(|e| e.event.surface.is_chamber() && e.reflections >= 2)
+                        .count()
+                })
+                .sum()
+        };
+        let g0 = model.g_m_s2;
+        let (lo, hi) = (count_at(g0 - MAP_SLOPE_STEP_M_S2), count_at(g0 + MAP_SLOPE_STEP_M_S2));
+        let dln_probability_dg = if lo > 0 && hi > 0 {
+            ((hi as f64).ln() - (lo as f64).ln()) / (2.0 * MAP_SLOPE_STEP_M_S2)
+        } else {
+            0.0
+        };
         MultipleReflectionMap {
             surfaces,
             empty_bin_per_m2_s,
+            g0_m_s2: g0,
+            dln_probability_dg,
+        }
+    }
+
+    /// κ = d ln P₂/dg at the map's g, per m/s².
+    pub fn dln_probability_dg(&self) -> f64 {
+        self.dln_probability_dg
+    }
+
+    /// The map's size at g relative to its g0: 1 + κ (g − g0), kept positive.
+    #[inline]
+    pub fn weight(&self, g: f64) -> f64 {
+        (1.0 + self.dln_probability_dg * (g - self.g0_m_s2)).max(MAP_MIN_WEIGHT)
+    }
+
+    /// d weight / dg.
+    #[inline]
+    pub fn weight_derivative(&self, g: f64) -> f64 {
+        if 1.0 + self.dln_probability_dg * (g - self.g0_m_s2) > MAP_MIN_WEIGHT {
+            self.dln_probability_dg
+        } else {
+            0.0
         }
     }
 

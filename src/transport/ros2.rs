@@ -229,6 +229,7 @@ impl Ros2 {
             events,
             _publisher: publisher,
             matched: 0,
+            first_acknowledged: false,
         })
     }
 
@@ -359,6 +360,23 @@ pub struct EventPublisher {
     _publisher: rustdds::Publisher,
     /// Readers the events writer itself has matched (its latest PublicationMatched status).
     matched: usize,
+    /// Whether the first event was written and acknowledged (or waited for).
+    first_acknowledged: bool,
+}
+
+/// How long the first event waits for the readers' acknowledgement (see [`EventPublisher`]'s
+/// `event`).
+pub const FIRST_EVENT_ACK_TIMEOUT: Duration = Duration::from_secs(10);
+
+impl EventPublisher {
+    /// Take the events writer's PublicationMatched statuses.
+    fn update_matched(&mut self) {
+        while let Some(status) = self.events.try_recv_status() {
+            if let rustdds::dds::statusevents::DataWriterStatus::PublicationMatched { current, .. } = status {
+                self.matched = usize::try_from(current.count()).unwrap_or(0);
+            }
+        }
+    }
 }
 
 impl EventSink for EventPublisher {
@@ -371,7 +389,20 @@ impl EventSink for EventPublisher {
     fn event(&mut self, event: &AnnihilationEvent) -> Result<(), TransportError> {
         self.events
             .write(*event, None)
-            .map_err(|e| err(format!("publishing on {EVENTS_TOPIC}"), e))
+            .map_err(|e| err(format!("publishing on {EVENTS_TOPIC}"), e))?;
+        // The first event waits until the matched readers acknowledge it. A reader can be
+        // matched by our writer before it has matched the writer itself (discovery of each side
+        // by the other is separate); what the writer sends meanwhile the reader drops, and it
+        // is recovered only by repair, a few hundred samples per heartbeat round: a run written
+        // at full speed into that window reached a loaded estimator over tens of seconds (CI).
+        // An acknowledgement proves the reader has matched us; then the run flows at full speed.
+        if !self.first_acknowledged {
+            self.first_acknowledged = true;
+            if self.readers() > 0 {
+                let _ = self.events.wait_for_acknowledgments(FIRST_EVENT_ACK_TIMEOUT);
+            }
+        }
+        Ok(())
     }
 
     fn flush(&mut self) -> Result<(), TransportError> {
@@ -386,11 +417,7 @@ impl EventSink for EventPublisher {
         // open and `wait_for_acknowledgments` returns at once). Waiting on discovery let a
         // source write a whole run before its writer matched the estimator, which then got
         // only the tail of it (seen in CI; reproduced with datagrams dropped on loopback).
-        while let Some(status) = self.events.try_recv_status() {
-            if let rustdds::dds::statusevents::DataWriterStatus::PublicationMatched { current, .. } = status {
-                self.matched = usize::try_from(current.count()).unwrap_or(0);
-            }
-        }
+        self.update_matched();
         self.matched
     }
 

@@ -786,6 +786,40 @@ fn the_disk_count_term_adds_n_disk_ln_p_disk() {
     assert!(e.to_string().contains("estimator.disk_count_term"));
 }
 
+/// The map's size follows g as P₂(g), the probability of a chamber event with two or more
+/// reflections: its slope κ = d ln P₂/dg against independent simulations (another seed, g0 ± 1
+/// m/s², 10⁶ atoms each; σ of ln(P₂⁺/P₂⁻) from the two counts, as if unpaired: conservative).
+#[test]
+fn the_multiple_reflection_map_scales_with_g_as_the_multiply_reflected_fraction() {
+    use gbar::likelihood::MultipleReflectionMap;
+    let model = gbar::simulate::Model::from_config(&crate::preset("paper-chamber-qr.toml"));
+    let map = MultipleReflectionMap::simulate(&model, 0.0);
+    const ATOMS: u64 = 1_000_000;
+    const STEP: f64 = 1.0;
+    let count = |g: f64| {
+        let m = gbar::simulate::Model { g_m_s2: g, ..model };
+        let (events, _) = gbar::simulate::Simulator::new(m).simulate(99, ATOMS);
+        events
+            .iter()
+            .filter(|e| e.event.surface.is_chamber() && e.reflections >= 2)
+            .count() as f64
+    };
+    let (lo, hi) = (count(model.g_m_s2 - STEP), count(model.g_m_s2 + STEP));
+    let kappa = (hi / lo).ln() / (2.0 * STEP);
+    let se = (1.0 / hi + 1.0 / lo).sqrt() / (2.0 * STEP);
+    let k = map.dln_probability_dg();
+    eprintln!("kappa: map {k:.5}, independent {kappa:.5} ± {se:.5} per m/s²");
+    // The slope is resolved (not a test of zero against zero) ...
+    assert!(kappa.abs() > 4.0 * se, "independent slope {kappa} ± {se} not resolved");
+    // ... and the map's equals it.
+    assert!((k - kappa).abs() < 4.0 * se, "map {k} vs independent {kappa} ± {se}");
+    // The weight is linear around g0 with that slope, and its derivative is κ.
+    let g0 = model.g_m_s2;
+    assert!((map.weight(g0) - 1.0).abs() < 1e-15);
+    assert!((map.weight(g0 + 0.3) - (1.0 + 0.3 * k)).abs() < 1e-12);
+    assert_eq!(map.weight_derivative(g0), k);
+}
+
 #[test]
 fn the_multiple_reflection_map_holds_the_simulated_fraction_of_multiply_reflected_events() {
     use gbar::likelihood::{MAP_ATOMS, MultipleReflectionMap};

@@ -96,7 +96,12 @@ impl Proc {
         loop {
             if let Some(status) = self.child.try_wait().unwrap() {
                 let err = std::fs::read_to_string(&self.err).unwrap_or_default();
-                assert!(status.success(), "{} failed ({status}):\n{err}", self.name);
+                assert!(
+                    status.success(),
+                    "{} failed ({status}):\n{err}{}",
+                    self.name,
+                    self.others_stderr()
+                );
                 return std::fs::read_to_string(&self.out).unwrap();
             }
             if Instant::now() > deadline {
@@ -107,6 +112,33 @@ impl Proc {
             }
             std::thread::sleep(Duration::from_millis(20));
         }
+    }
+}
+
+impl Proc {
+    /// The stderr so far of the other processes started in the same directory (for a failure
+    /// message: what the peers saw).
+    fn others_stderr(&self) -> String {
+        let mut out = String::new();
+        let Some(dir) = self.err.parent() else { return out };
+        let Ok(entries) = std::fs::read_dir(dir) else {
+            return out;
+        };
+        let mut paths: Vec<PathBuf> = entries
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.extension().is_some_and(|x| x == "err") && *p != self.err)
+            .collect();
+        paths.sort();
+        for p in paths {
+            let text = std::fs::read_to_string(&p).unwrap_or_default();
+            let tail: Vec<&str> = text.lines().rev().take(12).collect();
+            out += &format!("\n--- {} (last lines) ---\n", p.display());
+            for l in tail.iter().rev() {
+                out += l;
+                out += "\n";
+            }
+        }
+        out
     }
 }
 
@@ -1397,6 +1429,50 @@ fn events_over_ros2_lose_nothing_when_datagrams_are_lost() {
     assert_eq!(v["n_events"], LOSSY_ATOMS, "{v}");
     assert_eq!(v["n_missing"], 0, "{v}");
     assert_same_estimate(&json, &reference);
+}
+
+/// The estimator learns of the source's events writer late: the first three datagrams the
+/// source sends that name the topic (its discovery announcements) are lost, so they come only
+/// with the discovery repair while the writer may already be sending. Every event must still
+/// reach the estimator's application side. (RustDDS 0.15.1 lost part of a run in about one round
+/// in seven here, acknowledging events its DataReader never delivered; four rounds.)
+#[test]
+fn events_over_ros2_arrive_whole_when_the_writer_is_discovered_late() {
+    enter_private_network();
+    let dir = tempfile::tempdir().unwrap();
+    let lib = lossy_udp_library(dir.path());
+    let config = preset("paper-walls.toml");
+    let (_, reference) = reference(&config, SEED, ATOMS);
+    for round in 0..4 {
+        let domain = (27 + round).to_string();
+        // Idle 5 s: discovery here can take a few seconds (the repair of what was lost).
+        let mut e = Command::new(gbar_bin());
+        e.args(["estimator", "--config"])
+            .arg(preset_path("paper-walls.toml"))
+            .args([
+                "--input",
+                "ros2",
+                "--publish",
+                "ros2",
+                "--exit-when-idle",
+                "5",
+                "--json",
+            ])
+            .args(["--domain-id", &domain]);
+        let est = Proc::start(dir.path(), &format!("estimator{round}"), &mut e);
+        let mut s = source_cmd("ros2", 1);
+        s.args(["--domain-id", &domain])
+            .env("LD_PRELOAD", &lib)
+            .env("LOSSY_UDP_DROP_FIRST_WITH", "rt/gbar/events")
+            .env("LOSSY_UDP_DROP_FIRST_COUNT", "3");
+        Proc::start(dir.path(), &format!("source{round}"), &mut s).finish(Duration::from_secs(60));
+        let err = std::fs::read_to_string(dir.path().join(format!("source{round}.err"))).unwrap();
+        assert!(err.contains("lossy_udp: dropped 3 "), "round {round}: {err}");
+        let json = est.finish(Duration::from_secs(60));
+        let v: serde_json::Value = serde_json::from_str(json.trim()).unwrap();
+        assert_eq!(v["n_events"], ATOMS, "round {round}: {v}");
+        assert_same_estimate(&json, &reference);
+    }
 }
 
 #[test]
