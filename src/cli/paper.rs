@@ -873,7 +873,7 @@ fn section5_bias(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Result<()> {
         "| difference, draw by draw | {:+.3} % | {:.3} % | |\n\
          | difference with the map, draw by draw | {:+.3} % | {:.3} % | |\n\n\
          The difference is the shift the events outside the model cause; the second line is the bias left by the modelled terms themselves. \
-         The map (`estimator.multiple_reflection_map = true`: the density of multiply-reflected events by surface, position and time, simulated at the configuration's g) puts the density where those events fall, and most of their pull goes.\n",
+         The map (`estimator.multiple_reflection_map = true`: the density of multiply-reflected events by surface, position and time, simulated at the configuration's g and scaled with g as their probability P₂(g), so that the likelihood's total probability of a chamber event follows g) puts the density where those events fall and restores the normalisation the modelled terms lack.\n",
         100.0 * d,
         100.0 * d_se,
         100.0 * dm,
