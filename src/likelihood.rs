@@ -336,7 +336,15 @@ impl CurrentModel {
                 CurrentMode::Exact => self.convolve(scratch, t_det, |t| self.j0(ev, t, g)),
             }
         };
-        direct + self.reflected_current(ev, g) + self.unmodelled(ev, g)
+        (direct + self.reflected_current(ev, g) + self.unmodelled(ev, g)) / self.chamber_weight(g)
+    }
+
+    /// With the map: P_c(g)/P_c(g0), which the current is divided by (1 without the map).
+    #[inline]
+    fn chamber_weight(&self, g: f64) -> f64 {
+        self.multiple_reflection_map
+            .as_ref()
+            .map_or(1.0, |m| m.chamber_weight(g))
     }
 
     /// The direct current where no step lies within the convolution window of T: the
@@ -398,7 +406,7 @@ impl CurrentModel {
                     if lambda > 0.0 { o.exp() * lambda } else { 0.0 }
                 }
             };
-            let j = direct + self.reflected_current(ev, g) + self.unmodelled(ev, g);
+            let j = (direct + self.reflected_current(ev, g) + self.unmodelled(ev, g)) / self.chamber_weight(g);
             *o = if j > 0.0 { j.ln() } else { f64::NEG_INFINITY };
         }
     }
@@ -457,11 +465,19 @@ impl CurrentModel {
         } else {
             0.0
         };
-        let d_map = match &self.multiple_reflection_map {
-            Some(m) => ev.map_per_m2_s * m.weight_derivative(g),
-            None => 0.0,
+        // j is J/w_c (w_c = P_c(g)/P_c(g0), 1 without the map); d, d_reflected are of J.
+        let (d_map, w, dw) = match &self.multiple_reflection_map {
+            Some(m) => {
+                let dw = if m.chamber_weight(g) > MAP_MIN_WEIGHT {
+                    m.dln_chamber_probability_dg()
+                } else {
+                    0.0
+                };
+                (ev.map_per_m2_s * m.weight_derivative(g), m.chamber_weight(g), dw)
+            }
+            None => (0.0, 1.0, 0.0),
         };
-        (j, d + d_reflected + d_map)
+        (j, (d + d_reflected + d_map) / w - j * dw / w)
     }
 }
 
@@ -497,6 +513,8 @@ pub struct MultipleReflectionMap {
     g0_m_s2: f64,
     /// κ = d ln P₂/dg, per m/s².
     dln_probability_dg: f64,
+    /// κ_c = d ln P_c/dg, per m/s², P_c the probability of a chamber event.
+    dln_chamber_probability_dg: f64,
 }
 
 /// Half the step of the paired simulations that give κ = d ln P₂/dg, m/s².
@@ -573,7 +591,8 @@ impl MultipleReflectionMap {
         // κ from the same atoms at g0 ± δ: only atoms whose number of reflections changes
         // differ between the two runs, so the difference is far less noisy than two
         // independent fractions would be.
-        let count_at = |g: f64| -> usize {
+        // (chamber events with two or more reflections, all chamber events) at g
+        let count_at = |g: f64| -> (usize, usize) {
             let sim = crate::simulate::Simulator::new(Model { g_m_s2: g, ..*model });
             (0..MAP_ATOMS.div_ceil(CHUNK))
                 .into_par_iter()
@@ -587,25 +606,40 @@ impl MultipleReflectionMap {
                         &mut out,
                         &mut summary,
                     );
-                    out.iter()
-                        .filter(|e| e.event.surface.is_chamber() && e.reflections >= 2)
-                        .count()
+                    let chamber = out.iter().filter(|e| e.event.surface.is_chamber());
+                    (chamber.clone().filter(|e| e.reflections >= 2).count(), chamber.count())
                 })
-                .sum()
+                .reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1))
         };
         let g0 = model.g_m_s2;
         let (lo, hi) = (count_at(g0 - MAP_SLOPE_STEP_M_S2), count_at(g0 + MAP_SLOPE_STEP_M_S2));
-        let dln_probability_dg = if lo > 0 && hi > 0 {
-            ((hi as f64).ln() - (lo as f64).ln()) / (2.0 * MAP_SLOPE_STEP_M_S2)
-        } else {
-            0.0
+        let slope = |lo: usize, hi: usize| {
+            if lo > 0 && hi > 0 {
+                ((hi as f64).ln() - (lo as f64).ln()) / (2.0 * MAP_SLOPE_STEP_M_S2)
+            } else {
+                0.0
+            }
         };
         MultipleReflectionMap {
             surfaces,
             empty_bin_per_m2_s,
             g0_m_s2: g0,
-            dln_probability_dg,
+            dln_probability_dg: slope(lo.0, hi.0),
+            dln_chamber_probability_dg: slope(lo.1, hi.1),
         }
+    }
+
+    /// κ_c = d ln P_c/dg at the map's g, per m/s²: P_c is the probability of a chamber event.
+    pub fn dln_chamber_probability_dg(&self) -> f64 {
+        self.dln_chamber_probability_dg
+    }
+
+    /// P_c(g)/P_c(g0) ≈ 1 + κ_c (g − g0): with the map, the likelihood of a chamber event is the
+    /// conditional density J(R, T; g)/P_c(g), normalised over the chamber at every g (with
+    /// quantum reflection the disks' count term is not available to do it).
+    #[inline]
+    pub fn chamber_weight(&self, g: f64) -> f64 {
+        (1.0 + self.dln_chamber_probability_dg * (g - self.g0_m_s2)).max(MAP_MIN_WEIGHT)
     }
 
     /// κ = d ln P₂/dg at the map's g, per m/s².

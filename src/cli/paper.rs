@@ -873,7 +873,7 @@ fn section5_bias(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Result<()> {
         "| difference, draw by draw | {:+.3} % | {:.3} % | |\n\
          | difference with the map, draw by draw | {:+.3} % | {:.3} % | |\n\n\
          The difference is the shift the events outside the model cause; the second line is the bias left by the modelled terms themselves. \
-         The map (`estimator.multiple_reflection_map = true`: the density of multiply-reflected events by surface, position and time, simulated at the configuration's g and scaled with g as their probability P₂(g), so that the likelihood's total probability of a chamber event follows g) puts the density where those events fall and restores the normalisation the modelled terms lack.\n",
+         The map (`estimator.multiple_reflection_map = true`: the density of multiply-reflected events by surface, position and time, simulated at the configuration's g and scaled with g as their probability P₂(g), the current divided by P_c(g)/P_c(g0), P_c the chamber probability, so that the likelihood is normalised over the chamber at every g) puts the density where those events fall and restores the normalisation the modelled terms lack.\n",
         100.0 * d,
         100.0 * d_se,
         100.0 * dm,

@@ -485,6 +485,52 @@ fn the_convolved_derivative_matches_the_finite_difference_of_the_current() {
     }
 }
 
+/// With quantum reflection and the multiple-reflection map the current is
+/// (J_model + w₂(g) J_map)/w_c(g); its derivative (for the Fisher information) against a central
+/// difference, as above (fast mode). The reflected terms' own derivative is a difference with a
+/// far smaller step, which a 3e-4 step does not reproduce next to their steps: events where the
+/// model without the map already disagrees so are skipped (and counted), the map's terms are
+/// checked on the rest.
+#[test]
+fn with_the_map_the_derivative_matches_the_finite_difference_of_the_current() {
+    let config = preset("paper-chamber-qr.toml");
+    let mut raw = config.raw().clone();
+    raw.estimator.multiple_reflection_map = true;
+    let config = gbar::config::Config::from_raw(raw, gbar::config::Origin::Inline).unwrap();
+    let cm = CurrentModel::from_config_with_mode(&config, CurrentMode::Fast);
+    let mut plain = cm.clone();
+    plain.multiple_reflection_map = None;
+    let map = cm.multiple_reflection_map.clone().expect("the map is on");
+    assert!(map.dln_chamber_probability_dg() != 0.0 && map.dln_probability_dg() != 0.0);
+    let (events, _) = Simulator::from_config(&config).simulate(56, 1500);
+    let mut scratch = Vec::new();
+    let (mut tested, mut skipped) = (0, 0);
+    let h = 3e-4;
+    for e in events.iter().filter(|e| e.event.surface.is_chamber()) {
+        let p = cm.prepare(&e.event);
+        for g in [9.81, 10.3] {
+            let (j0, dj0) = plain.current_and_derivative(&p, g, &mut scratch);
+            let fd0 = (plain.current(&p, g + h, &mut scratch) - plain.current(&p, g - h, &mut scratch)) / (2.0 * h);
+            if (dj0 - fd0).abs() >= 1e-4 * (dj0.abs() + j0) {
+                skipped += 1;
+                continue;
+            }
+            let (j, dj) = cm.current_and_derivative(&p, g, &mut scratch);
+            let fd = (cm.current(&p, g + h, &mut scratch) - cm.current(&p, g - h, &mut scratch)) / (2.0 * h);
+            assert!(
+                (dj - fd).abs() < 1e-4 * (dj.abs() + j),
+                "event {} g {g}: dJ/dg {dj} vs finite difference {fd} (J = {j})",
+                e.event.event_id
+            );
+            tested += 1;
+        }
+    }
+    assert!(
+        tested > 1000 && skipped * 20 < tested,
+        "{tested} tested, {skipped} skipped"
+    );
+}
+
 /// ∫ dS dt of the single-reflection current per chamber surface: panels of 4 ms in t (3 nodes;
 /// the reflected terms' own steps are not located, so the quadrature error is estimated by the
 /// caller from two resolutions), 8 azimuths.
@@ -796,15 +842,17 @@ fn the_multiple_reflection_map_scales_with_g_as_the_multiply_reflected_fraction(
     let map = MultipleReflectionMap::simulate(&model, 0.0);
     const ATOMS: u64 = 1_000_000;
     const STEP: f64 = 1.0;
+    // (multiply-reflected chamber events, chamber events) at g
     let count = |g: f64| {
         let m = gbar::simulate::Model { g_m_s2: g, ..model };
         let (events, _) = gbar::simulate::Simulator::new(m).simulate(99, ATOMS);
-        events
-            .iter()
-            .filter(|e| e.event.surface.is_chamber() && e.reflections >= 2)
-            .count() as f64
+        let chamber = events.iter().filter(|e| e.event.surface.is_chamber());
+        (
+            chamber.clone().filter(|e| e.reflections >= 2).count() as f64,
+            chamber.count() as f64,
+        )
     };
-    let (lo, hi) = (count(model.g_m_s2 - STEP), count(model.g_m_s2 + STEP));
+    let ((lo, lo_c), (hi, hi_c)) = (count(model.g_m_s2 - STEP), count(model.g_m_s2 + STEP));
     let kappa = (hi / lo).ln() / (2.0 * STEP);
     let se = (1.0 / hi + 1.0 / lo).sqrt() / (2.0 * STEP);
     let k = map.dln_probability_dg();
@@ -818,6 +866,17 @@ fn the_multiple_reflection_map_scales_with_g_as_the_multiply_reflected_fraction(
     assert!((map.weight(g0) - 1.0).abs() < 1e-15);
     assert!((map.weight(g0 + 0.3) - (1.0 + 0.3 * k)).abs() < 1e-12);
     assert_eq!(map.weight_derivative(g0), k);
+    // The chamber probability's slope κ_c (the likelihood's normalisation with the map): the
+    // same check; it is small here, so only the agreement is asserted.
+    let kappa_c = (hi_c / lo_c).ln() / (2.0 * STEP);
+    let se_c = (1.0 / hi_c + 1.0 / lo_c).sqrt() / (2.0 * STEP);
+    let kc = map.dln_chamber_probability_dg();
+    eprintln!("kappa_c: map {kc:.5}, independent {kappa_c:.5} ± {se_c:.5} per m/s²");
+    assert!(
+        (kc - kappa_c).abs() < 4.0 * se_c,
+        "map {kc} vs independent {kappa_c} ± {se_c}"
+    );
+    assert!((map.chamber_weight(g0 + 0.3) - (1.0 + 0.3 * kc)).abs() < 1e-12);
 }
 
 #[test]
