@@ -192,7 +192,8 @@ pub struct RawEstimator {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub multiple_reflection_density_per_m2_s: Option<f64>,
     /// With quantum reflection: that density as a map over each surface's position and the time
-    /// (simulated at the configuration's g) instead of one uniform value.
+    /// (simulated at the configuration's g, scaled with g; see `likelihood::MultipleReflectionMap`)
+    /// instead of one uniform value.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub multiple_reflection_map: bool,
     /// Add N_disk ln P_disk(g) to the likelihood (number of atoms known; no quantum reflection).
