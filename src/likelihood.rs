@@ -467,14 +467,11 @@ impl CurrentModel {
         };
         // j is J/w_c (w_c = P_c(g)/P_c(g0), 1 without the map); d, d_reflected are of J.
         let (d_map, w, dw) = match &self.multiple_reflection_map {
-            Some(m) => {
-                let dw = if m.chamber_weight(g) > MAP_MIN_WEIGHT {
-                    m.dln_chamber_probability_dg()
-                } else {
-                    0.0
-                };
-                (ev.map_per_m2_s * m.weight_derivative(g), m.chamber_weight(g), dw)
-            }
+            Some(m) => (
+                ev.map_per_m2_s * m.weight_derivative(g),
+                m.chamber_weight(g),
+                m.chamber_weight_derivative(g),
+            ),
             None => (0.0, 1.0, 0.0),
         };
         (j, (d + d_reflected + d_map) / w - j * dw / w)
@@ -483,6 +480,9 @@ impl CurrentModel {
 
 /// Atoms simulated for the multiple-reflection map.
 pub const MAP_ATOMS: u64 = 2_000_000;
+/// The map's atoms are simulated in parallel chunks of this many.
+const MAP_CHUNK: u64 = 100_000;
+const MAP_CHUNKS: u64 = MAP_ATOMS.div_ceil(MAP_CHUNK);
 /// Bins of the map: along the surface (z on the wall, r² on floor and ceiling) and in time.
 pub const MAP_BINS: (usize, usize) = (24, 40);
 /// The surfaces of the map, in the order of its histograms.
@@ -536,20 +536,11 @@ impl MultipleReflectionMap {
     pub fn simulate(model: &Model, empty_bin_per_m2_s: f64) -> MultipleReflectionMap {
         use rayon::prelude::*;
         let sim = crate::simulate::Simulator::new(*model);
-        const CHUNK: u64 = 100_000;
-        let multi: Vec<crate::event::Event> = (0..MAP_ATOMS.div_ceil(CHUNK))
+        let multi: Vec<crate::event::Event> = (0..MAP_CHUNKS)
             .into_par_iter()
             .flat_map_iter(|c| {
-                let mut out = Vec::new();
-                let mut summary = crate::simulate::Summary::default();
-                sim.simulate_range(
-                    FLOOR_SEED ^ 0x004D_4150,
-                    c * CHUNK,
-                    ((c + 1) * CHUNK).min(MAP_ATOMS),
-                    &mut out,
-                    &mut summary,
-                );
-                out.into_iter()
+                Self::simulate_chunk(&sim, c)
+                    .into_iter()
                     .filter(|e| e.event.surface.is_chamber() && e.reflections >= 2)
                     .map(|e| e.event)
             })
@@ -588,24 +579,15 @@ impl MultipleReflectionMap {
                 density: counts.iter().map(|&c| c as f64 * per).collect(),
             })
         });
-        // κ from the same atoms at g0 ± δ: only atoms whose number of reflections changes
-        // differ between the two runs, so the difference is far less noisy than two
-        // independent fractions would be.
-        // (chamber events with two or more reflections, all chamber events) at g
+        // κ and κ_c from the same atoms at g0 ± δ: only atoms whose path changes differ between
+        // the two runs, so the difference is far less noisy than two independent fractions
+        // would be. count_at(g) = (chamber events with two or more reflections, chamber events).
         let count_at = |g: f64| -> (usize, usize) {
             let sim = crate::simulate::Simulator::new(Model { g_m_s2: g, ..*model });
-            (0..MAP_ATOMS.div_ceil(CHUNK))
+            (0..MAP_CHUNKS)
                 .into_par_iter()
                 .map(|c| {
-                    let mut out = Vec::new();
-                    let mut summary = crate::simulate::Summary::default();
-                    sim.simulate_range(
-                        FLOOR_SEED ^ 0x004D_4150,
-                        c * CHUNK,
-                        ((c + 1) * CHUNK).min(MAP_ATOMS),
-                        &mut out,
-                        &mut summary,
-                    );
+                    let out = Self::simulate_chunk(&sim, c);
                     let chamber = out.iter().filter(|e| e.event.surface.is_chamber());
                     (chamber.clone().filter(|e| e.reflections >= 2).count(), chamber.count())
                 })
@@ -627,6 +609,20 @@ impl MultipleReflectionMap {
             dln_probability_dg: slope(lo.0, hi.0),
             dln_chamber_probability_dg: slope(lo.1, hi.1),
         }
+    }
+
+    /// Chunk `c` of the map's [`MAP_ATOMS`] atoms (fixed seed: the same atoms at every g).
+    fn simulate_chunk(sim: &crate::simulate::Simulator, c: u64) -> Vec<crate::event::SimEvent> {
+        let mut out = Vec::new();
+        let mut summary = crate::simulate::Summary::default();
+        sim.simulate_range(
+            FLOOR_SEED ^ 0x004D_4150,
+            c * MAP_CHUNK,
+            ((c + 1) * MAP_CHUNK).min(MAP_ATOMS),
+            &mut out,
+            &mut summary,
+        );
+        out
     }
 
     /// κ_c = d ln P_c/dg at the map's g, per m/s²: P_c is the probability of a chamber event.
@@ -656,8 +652,20 @@ impl MultipleReflectionMap {
     /// d weight / dg.
     #[inline]
     pub fn weight_derivative(&self, g: f64) -> f64 {
-        if 1.0 + self.dln_probability_dg * (g - self.g0_m_s2) > MAP_MIN_WEIGHT {
-            self.dln_probability_dg
+        self.linear_weight_derivative(self.dln_probability_dg, g)
+    }
+
+    /// d chamber_weight / dg.
+    #[inline]
+    pub fn chamber_weight_derivative(&self, g: f64) -> f64 {
+        self.linear_weight_derivative(self.dln_chamber_probability_dg, g)
+    }
+
+    /// The slope of max(1 + κ (g − g0), [`MAP_MIN_WEIGHT`]).
+    #[inline]
+    fn linear_weight_derivative(&self, kappa: f64, g: f64) -> f64 {
+        if 1.0 + kappa * (g - self.g0_m_s2) > MAP_MIN_WEIGHT {
+            kappa
         } else {
             0.0
         }

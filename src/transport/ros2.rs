@@ -368,17 +368,6 @@ pub struct EventPublisher {
 /// `event`).
 pub const FIRST_EVENT_ACK_TIMEOUT: Duration = Duration::from_secs(10);
 
-impl EventPublisher {
-    /// Take the events writer's PublicationMatched statuses.
-    fn update_matched(&mut self) {
-        while let Some(status) = self.events.try_recv_status() {
-            if let rustdds::dds::statusevents::DataWriterStatus::PublicationMatched { current, .. } = status {
-                self.matched = usize::try_from(current.count()).unwrap_or(0);
-            }
-        }
-    }
-}
-
 impl EventSink for EventPublisher {
     fn run_info(&mut self, info: &RunInfo) -> Result<(), TransportError> {
         self.run_info
@@ -417,7 +406,11 @@ impl EventSink for EventPublisher {
         // open and `wait_for_acknowledgments` returns at once). Waiting on discovery let a
         // source write a whole run before its writer matched the estimator, which then got
         // only the tail of it (seen in CI; reproduced with datagrams dropped on loopback).
-        self.update_matched();
+        while let Some(status) = self.events.try_recv_status() {
+            if let rustdds::dds::statusevents::DataWriterStatus::PublicationMatched { current, .. } = status {
+                self.matched = usize::try_from(current.count()).unwrap_or(0);
+            }
+        }
         self.matched
     }
 

@@ -314,6 +314,11 @@ const ATOMS: u64 = 3000;
 const SEED: u64 = 77;
 
 fn estimator_cmd(input: &str, publish: &str) -> Command {
+    estimator_cmd_idle(input, publish, "2")
+}
+
+/// [`estimator_cmd`] that leaves after `idle_s` seconds without events.
+fn estimator_cmd_idle(input: &str, publish: &str, idle_s: &str) -> Command {
     let mut c = Command::new(gbar_bin());
     c.args(["estimator", "--config"])
         .arg(preset_path("paper-walls.toml"))
@@ -323,7 +328,7 @@ fn estimator_cmd(input: &str, publish: &str) -> Command {
             "--publish",
             publish,
             "--exit-when-idle",
-            "2",
+            idle_s,
             "--json",
         ]);
     c
@@ -516,20 +521,8 @@ fn ros2_source_to_estimator_equals_gbar_estimate_and_late_readers_get_the_state(
     let est = Proc::start(
         dir.path(),
         "estimator",
-        Command::new(gbar_bin())
-            .args(["estimator", "--config"])
-            .arg(preset_path("paper-walls.toml"))
-            .args([
-                "--input",
-                "ros2",
-                "--publish",
-                "ros2",
-                "--exit-when-idle",
-                "10",
-                "--json",
-                "--max-rate",
-                "4",
-            ])
+        estimator_cmd_idle("ros2", "ros2", "10")
+            .args(["--max-rate", "4"])
             .env("ROS_DOMAIN_ID", "21"),
     );
     let used = reference.counts().used.to_string();
@@ -1390,19 +1383,8 @@ fn events_over_ros2_lose_nothing_when_datagrams_are_lost() {
             .env("LOSSY_UDP_DOMAIN", "25")
             .env("LOSSY_UDP_SEED", seed);
     };
-    let mut e = Command::new(gbar_bin());
-    e.args(["estimator", "--config"])
-        .arg(preset_path("paper-walls.toml"))
-        .args([
-            "--input",
-            "ros2",
-            "--publish",
-            "ros2",
-            "--exit-when-idle",
-            "10",
-            "--json",
-        ])
-        .args(["--domain-id", "25"]);
+    let mut e = estimator_cmd_idle("ros2", "ros2", "10");
+    e.args(["--domain-id", "25"]);
     lossy(&mut e, "1");
     let est = Proc::start(dir.path(), "estimator", &mut e);
     let mut s = source_cmd_atoms("ros2", 1, LOSSY_ATOMS);
@@ -1446,19 +1428,8 @@ fn events_over_ros2_arrive_whole_when_the_writer_is_discovered_late() {
     for round in 0..4 {
         let domain = (27 + round).to_string();
         // Idle 5 s: discovery here can take a few seconds (the repair of what was lost).
-        let mut e = Command::new(gbar_bin());
-        e.args(["estimator", "--config"])
-            .arg(preset_path("paper-walls.toml"))
-            .args([
-                "--input",
-                "ros2",
-                "--publish",
-                "ros2",
-                "--exit-when-idle",
-                "5",
-                "--json",
-            ])
-            .args(["--domain-id", &domain]);
+        let mut e = estimator_cmd_idle("ros2", "ros2", "5");
+        e.args(["--domain-id", &domain]);
         let est = Proc::start(dir.path(), &format!("estimator{round}"), &mut e);
         let mut s = source_cmd("ros2", 1);
         s.args(["--domain-id", &domain])
