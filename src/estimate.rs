@@ -77,10 +77,14 @@ pub enum Rejection {
     UnknownSurface,
     /// A message of another run than the one being estimated.
     WrongRun,
+    /// An event id at or beyond the end of its run (the source said how many events the run
+    /// has), or more than [`crate::live::estimator::ID_WINDOW`] beyond the ids received so far
+    /// (a foreign writer: it could otherwise fake millions of missing events).
+    IdOutOfRange,
 }
 
 impl Rejection {
-    pub const ALL: [Rejection; 7] = [
+    pub const ALL: [Rejection; 8] = [
         Rejection::NonFinite,
         Rejection::NonPositiveTime,
         Rejection::OffSurface,
@@ -88,6 +92,7 @@ impl Rejection {
         Rejection::Malformed,
         Rejection::UnknownSurface,
         Rejection::WrongRun,
+        Rejection::IdOutOfRange,
     ];
 
     pub fn as_str(self) -> &'static str {
@@ -99,6 +104,7 @@ impl Rejection {
             Rejection::Malformed => "malformed",
             Rejection::UnknownSurface => "unknown_surface",
             Rejection::WrongRun => "wrong_run",
+            Rejection::IdOutOfRange => "event_id_out_of_range",
         }
     }
 }
@@ -113,6 +119,9 @@ impl fmt::Display for Rejection {
             Rejection::Malformed => "the record could not be decoded",
             Rejection::UnknownSurface => "the surface code is none of the SURFACE_* constants",
             Rejection::WrongRun => "the run id is not that of the run being estimated",
+            Rejection::IdOutOfRange => {
+                "the event id is beyond the end of the run, or implausibly far beyond the ids received"
+            }
         })
     }
 }

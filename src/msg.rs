@@ -141,7 +141,7 @@ impl RosMessage for AnnihilationEvent {
 }
 
 /// `GravityEstimate.msg`: the current estimate of g. Before any event is used the estimates
-/// are NaN.
+/// are NaN. See [`GravityEstimate::state`] for what the counts say of the run.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct GravityEstimate {
     pub stamp: Time,
@@ -150,7 +150,16 @@ pub struct GravityEstimate {
     pub n_used: u64,
     pub n_rejected: u64,
     pub n_duplicate: u64,
+    /// Second copies of an id whose content differs from the first (the first is kept).
+    pub n_conflicting: u64,
+    /// Ids never received: below the largest seen while the run is open, exact once ended.
     pub n_missing: u64,
+    /// The source's end of run was received.
+    pub run_ended: bool,
+    /// When `run_ended`: the run's events are the ids `0..n_run_events`.
+    pub n_run_events: u64,
+    /// The likelihood does not vanish at an end of the grid: the intervals are cut there.
+    pub truncated: bool,
     pub g_mean_m_s2: f64,
     pub g_std_m_s2: f64,
     pub g_mle_m_s2: f64,
@@ -183,7 +192,11 @@ impl GravityEstimate {
             n_used: 0,
             n_rejected: 0,
             n_duplicate: 0,
+            n_conflicting: 0,
             n_missing: 0,
+            run_ended: false,
+            n_run_events: 0,
+            truncated: false,
             g_mean_m_s2: 0.0,
             g_std_m_s2: 0.0,
             g_mle_m_s2: 0.0,
@@ -193,6 +206,75 @@ impl GravityEstimate {
             ci95_high_m_s2: 0.0,
         }
         .with_estimate(None)
+    }
+}
+
+/// What a [`GravityEstimate`] says of its run, most serious first: the one line a shift crew
+/// reads before the numbers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RunState {
+    /// No event used yet: there is no estimate (the estimate fields are NaN).
+    NoEstimate,
+    /// Two different events carried the same id (two sources on one run id?).
+    Conflict { n_conflicting: u64 },
+    /// The run ended, and this many of its events never arrived.
+    Incomplete { n_missing: u64, n_run_events: u64 },
+    /// The run ended and every one of its events arrived.
+    Complete { n_run_events: u64 },
+    /// The run is going on (no end of run received); `n_missing` ids below the largest seen
+    /// have not arrived (yet).
+    Open { n_missing: u64 },
+}
+
+impl RunState {
+    /// A short label: `COMPLETE`, `INCOMPLETE: 3 of 5000 events missing`, …
+    pub fn label(&self) -> String {
+        match *self {
+            RunState::NoEstimate => "NO ESTIMATE: no event used yet".to_string(),
+            RunState::Conflict { n_conflicting } => format!(
+                "CONFLICT: {n_conflicting} event id(s) received with different contents (two sources on one run id?)"
+            ),
+            RunState::Incomplete {
+                n_missing,
+                n_run_events,
+            } => format!("INCOMPLETE: {n_missing} of the run's {n_run_events} events missing"),
+            RunState::Complete { n_run_events } => format!("COMPLETE: all {n_run_events} events of the run"),
+            RunState::Open { n_missing: 0 } => "RUN OPEN: no end of run received yet".to_string(),
+            RunState::Open { n_missing } => {
+                format!("RUN OPEN: no end of run received yet; {n_missing} earlier id(s) not received")
+            }
+        }
+    }
+
+    /// Whether the estimate is that of the whole run, with nothing missing or mixed in.
+    pub fn is_complete(&self) -> bool {
+        matches!(self, RunState::Complete { .. })
+    }
+}
+
+impl GravityEstimate {
+    /// What the counts and flags say of the run.
+    pub fn state(&self) -> RunState {
+        if self.n_conflicting > 0 {
+            RunState::Conflict {
+                n_conflicting: self.n_conflicting,
+            }
+        } else if self.run_ended && self.n_missing > 0 {
+            RunState::Incomplete {
+                n_missing: self.n_missing,
+                n_run_events: self.n_run_events,
+            }
+        } else if self.n_used == 0 {
+            RunState::NoEstimate
+        } else if self.run_ended {
+            RunState::Complete {
+                n_run_events: self.n_run_events,
+            }
+        } else {
+            RunState::Open {
+                n_missing: self.n_missing,
+            }
+        }
     }
 }
 
@@ -228,12 +310,44 @@ impl RosMessage for Likelihood {
     const DEFINITION: &'static str = LIKELIHOOD_MSG;
 }
 
-/// `RunInfo.msg`: announces a run and its validated configuration.
+/// `RunInfo.msg`: announces a run and its validated configuration (before its first event),
+/// and ends it (after its last event, `ended`, with the number of events).
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct RunInfo {
     pub stamp: Time,
     pub run_id: u32,
     pub config_toml: String,
+    /// The source has published its last event.
+    pub ended: bool,
+    /// When `ended`: the run's events are the ids `0..n_events`.
+    pub n_events: u64,
+    /// When `ended`: the source was stopped before the end of its input.
+    pub interrupted: bool,
+}
+
+impl RunInfo {
+    /// The announcement of run `run_id` (before its first event).
+    pub fn start(stamp: Time, run_id: u32, config_toml: String) -> RunInfo {
+        RunInfo {
+            stamp,
+            run_id,
+            config_toml,
+            ended: false,
+            n_events: 0,
+            interrupted: false,
+        }
+    }
+
+    /// The end of the run this announced, after `n_events` events.
+    pub fn end(&self, stamp: Time, n_events: u64, interrupted: bool) -> RunInfo {
+        RunInfo {
+            stamp,
+            ended: true,
+            n_events,
+            interrupted,
+            ..self.clone()
+        }
+    }
 }
 
 impl RosMessage for RunInfo {

@@ -1,13 +1,32 @@
 # Current estimate of the antimatter gravity acceleration g from the events of a run.
 # g_mean is the mean of the normalised likelihood (the seed paper's estimator), m/s^2.
+#
+# A number here is exact or flagged: the estimate is that of the whole run only when
+# run_ended is true and n_missing and n_conflicting are 0. Before any event is used
+# (n_used == 0) every estimate field is NaN: no data, no estimate.
 
 builtin_interfaces/Time stamp
 uint32 run_id
+# Event samples received (duplicates included).
 uint64 n_received
+# Events folded into the likelihood.
 uint64 n_used
+# Events refused (invalid, another run, undecodable, no g of the grid explains them).
 uint64 n_rejected
+# Second copies of an event id, identical to the first: ignored.
 uint64 n_duplicate
+# Second copies of an event id whose content differs from the first (two sources on one run
+# id): the first copy is kept, and the run's estimate is suspect.
+uint64 n_conflicting
+# Event ids of the run never received. While the run is open: the ids below the largest id
+# seen. Once the source's end of run is received: exact, the ids 0 .. n_run_events-1 missing.
 uint64 n_missing
+# The source's end of run was received: the run has n_run_events events (ids 0 ..
+# n_run_events-1) and n_missing is exact.
+bool run_ended
+uint64 n_run_events
+# The likelihood does not vanish at an end of the g grid: the intervals are cut there.
+bool truncated
 float64 g_mean_m_s2
 float64 g_std_m_s2
 float64 g_mle_m_s2

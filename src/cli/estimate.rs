@@ -54,7 +54,9 @@ pub fn run(a: Args) -> Result<(), Failure> {
     for row in reader {
         match row {
             Ok((line, event)) => {
-                if !ids.insert(event.event_id) {
+                if ids.insert(event.event_id, gbar::live::estimator::event_fingerprint(&event))
+                    != gbar::live::estimator::Seen::New
+                {
                     eprintln!("{name}: line {line}: event {} appears again: ignored", event.event_id);
                     n_duplicate += 1;
                     continue;

@@ -73,6 +73,11 @@ impl<E: Into<anyhow::Error>> From<E> for Failure {
 
 /// Exit code of a refused configuration or input (as for a usage error).
 pub const EXIT_BAD_INPUT: i32 = 2;
+/// Exit code when no event was used: there is no estimate.
+pub const EXIT_NO_ESTIMATE: i32 = 3;
+/// Exit code of an estimator that stopped on its own with a run that is not whole: events
+/// missing, conflicting copies, or no end of run received.
+pub const EXIT_RUN_INCOMPLETE: i32 = 4;
 
 /// Load and validate a configuration; a refusal is a [`Failure`] with exit code 2.
 pub fn load_config(path: &Path) -> Result<Config, Failure> {

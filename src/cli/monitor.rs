@@ -238,9 +238,41 @@ fn summary(e: &GravityEstimate) -> String {
 
 fn counts(e: &GravityEstimate) -> String {
     format!(
-        "received {} · used {} · rejected {} · duplicate {} · missing {}",
-        e.n_received, e.n_used, e.n_rejected, e.n_duplicate, e.n_missing
+        "received {} · used {} · rejected {} · duplicate {} · conflicting {} · missing {}",
+        e.n_received, e.n_used, e.n_rejected, e.n_duplicate, e.n_conflicting, e.n_missing
     )
+}
+
+/// The run's state (complete, k missing, conflict, open, no estimate) and the grid flag, in
+/// the colour it deserves: what a number on the monitor can be trusted for.
+fn run_state_line(e: &GravityEstimate) -> Line<'static> {
+    use gbar::msg::RunState;
+    let state = e.state();
+    let colour = match state {
+        RunState::Complete { .. } => Color::Green,
+        RunState::Open { n_missing: 0 } => Color::Cyan,
+        RunState::Open { .. } | RunState::NoEstimate => Color::Yellow,
+        RunState::Conflict { .. } | RunState::Incomplete { .. } => Color::Red,
+    };
+    let mut spans = vec![Span::styled(
+        state.label(),
+        Style::default().fg(colour).add_modifier(Modifier::BOLD),
+    )];
+    if e.truncated {
+        spans.push(Span::styled(
+            "  ·  TRUNCATED: the grid cuts the likelihood, the intervals are cut",
+            Style::default().fg(Color::Red).add_modifier(Modifier::BOLD),
+        ));
+    }
+    Line::from(spans)
+}
+
+fn run_state_text(e: &GravityEstimate) -> String {
+    let mut t = e.state().label();
+    if e.truncated {
+        t += " · TRUNCATED: the grid cuts the likelihood";
+    }
+    t
 }
 
 fn rate_text(v: &View) -> String {
@@ -271,7 +303,19 @@ fn plain_line(v: &View) -> String {
     let (status, _) = status_text(v);
     match v.state.latest() {
         None => format!("gbar monitor · {status} · {}", v.source),
-        Some(e) => format!("gbar monitor · {status} · {} · {}", summary(e), rate_text(v)),
+        Some(e) if e.n_used == 0 => format!(
+            "gbar monitor · {status} · run {} · {} · {} · {}",
+            e.run_id,
+            run_state_text(e),
+            counts(e),
+            rate_text(v)
+        ),
+        Some(e) => format!(
+            "gbar monitor · {status} · {} · {} · {}",
+            run_state_text(e),
+            summary(e),
+            rate_text(v)
+        ),
     }
 }
 
@@ -290,7 +334,7 @@ fn draw(f: &mut Frame, v: &View) {
         .constraints([
             Constraint::Length(3),
             Constraint::Length(7),
-            Constraint::Length(4),
+            Constraint::Length(5),
             Constraint::Min(0),
             Constraint::Length(1),
         ])
@@ -349,7 +393,7 @@ fn draw(f: &mut Frame, v: &View) {
 
     let event_lines = match v.state.latest() {
         None => vec![Line::from("no estimate received yet")],
-        Some(e) => vec![Line::from(counts(e)), Line::from(rate_text(v))],
+        Some(e) => vec![run_state_line(e), Line::from(counts(e)), Line::from(rate_text(v))],
     };
     f.render_widget(
         Paragraph::new(event_lines).block(Block::bordered().title(" events ")),

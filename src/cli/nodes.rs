@@ -263,6 +263,9 @@ macro_rules! forward_sink {
             fn finish(&mut self, t: Duration) -> Result<(), gbar::live::TransportError> {
                 EstimateSink::finish(&mut self.inner, t)
             }
+            fn poll(&mut self) -> Result<(), gbar::live::TransportError> {
+                self.inner.poll()
+            }
         }
     };
 }
@@ -373,19 +376,49 @@ pub fn estimator(a: EstimatorArgs) -> Result<(), Failure> {
     drop(sinks);
 
     let acc = state.accumulator();
-    let estimate = acc.estimate();
+    let final_msg = state.estimate_msg(gbar::msg::Time::now());
+    let run_state = final_msg.state();
+    // No event used: no estimate (the JSON's estimate fields are null), as for `gbar estimate`.
+    let estimate = acc.estimate().filter(|_| acc.counts().used > 0);
     let mode = config.estimator().mode();
     if a.json {
         let mut j = super::estimate::to_json(acc, estimate.as_ref(), mode);
         j["run_id"] = serde_json::json!(state.run_id());
         j["n_duplicate"] = serde_json::json!(state.n_duplicate());
+        j["n_conflicting"] = serde_json::json!(state.n_conflicting());
         j["n_missing"] = serde_json::json!(state.n_missing());
+        j["run_ended"] = serde_json::json!(final_msg.run_ended);
+        j["n_run_events"] = serde_json::json!(final_msg.run_ended.then_some(final_msg.n_run_events));
+        j["truncated"] = serde_json::json!(final_msg.truncated);
+        j["complete"] = serde_json::json!(run_state.is_complete());
+        j["run_state"] = serde_json::json!(run_state.label());
         println!("{j}");
     } else {
         print!("{}", super::estimate::to_text(acc, estimate.as_ref(), mode));
-        println!("duplicates {}, missing {}", state.n_duplicate(), state.n_missing());
+        println!(
+            "duplicates {}, conflicting {}, missing {}",
+            state.n_duplicate(),
+            state.n_conflicting(),
+            state.n_missing()
+        );
+        println!("run: {}", run_state.label());
     }
-    Ok(())
+    eprintln!("gbar estimator: final state of run {}: {}", final_msg.run_id, run_state.label());
+    // Stopped by a signal, the run may well be going on: the state is printed, not an error.
+    // Stopped on its own (idle), a run that is not complete is reported by the exit code.
+    let by_signal = stop.load(std::sync::atomic::Ordering::Relaxed);
+    match run_state {
+        _ if by_signal => Ok(()),
+        gbar::msg::RunState::Complete { .. } => Ok(()),
+        gbar::msg::RunState::NoEstimate => Err(Failure {
+            code: super::EXIT_NO_ESTIMATE,
+            error: anyhow::anyhow!("no event was used: no estimate"),
+        }),
+        other => Err(Failure {
+            code: super::EXIT_RUN_INCOMPLETE,
+            error: anyhow::anyhow!("the estimate is not that of a whole run: {}", other.label()),
+        }),
+    }
 }
 
 /// The estimator's log on stderr: rejections with their reason, run changes, journal
@@ -398,6 +431,12 @@ struct EstimatorLog {
 impl Hooks for EstimatorLog {
     fn received(&mut self, m: &Incoming, r: &Received) {
         match (m, r) {
+            (Incoming::RunInfo(i), Received::RunInfo(Ok(()))) if i.ended => eprintln!(
+                "gbar estimator: run {} ended by its source after {} events{}",
+                i.run_id,
+                i.n_events,
+                if i.interrupted { " (the source was stopped early)" } else { "" }
+            ),
             (Incoming::RunInfo(i), Received::RunInfo(Ok(()))) => {
                 eprintln!("gbar estimator: following run {}", i.run_id)
             }
@@ -408,6 +447,11 @@ impl Hooks for EstimatorLog {
             (Incoming::Malformed { what }, _) => eprintln!("gbar estimator: undecodable sample rejected: {what}"),
             (Incoming::Event(e), Received::Duplicate) => eprintln!(
                 "gbar estimator: run {} event {} received twice: ignored",
+                e.run_id, e.event_id
+            ),
+            (Incoming::Event(e), Received::Conflict) => eprintln!(
+                "gbar estimator: CONFLICT: run {} event {} received again with another content \
+                 (two sources on one run id?): the first copy is kept, the run is flagged",
                 e.run_id, e.event_id
             ),
             _ => {}
@@ -508,12 +552,35 @@ pub fn echo(a: EchoArgs) -> Result<(), Failure> {
                 }
             };
             let mut batch = Vec::new();
+            // Ids seen per run, so that the end of a run says whether it arrived whole.
+            let mut seen: std::collections::BTreeMap<u32, gbar::live::estimator::IdTracker> = Default::default();
             'outer: while running() {
                 batch.clear();
                 input.wait(slice, &mut batch)?;
                 for m in &batch {
                     let v = match m {
-                        Incoming::Event(e) => serde_json::to_value(e)?,
+                        Incoming::Event(e) => {
+                            seen.entry(e.run_id)
+                                .or_default()
+                                .insert(e.event_id, gbar::live::estimator::fingerprint(e));
+                            serde_json::to_value(e)?
+                        }
+                        Incoming::RunInfo(i) if i.ended => {
+                            let ids = seen.entry(i.run_id).or_default();
+                            let missing = ids.missing_below(i.n_events);
+                            eprintln!(
+                                "gbar echo: run {} ended after {} events{}: {}",
+                                i.run_id,
+                                i.n_events,
+                                if i.interrupted { " (its source was stopped early)" } else { "" },
+                                if missing == 0 {
+                                    "all received".to_string()
+                                } else {
+                                    format!("{missing} of them not received here")
+                                }
+                            );
+                            continue;
+                        }
                         Incoming::RunInfo(_) => continue,
                         Incoming::Malformed { what } => serde_json::json!({ "malformed": what }),
                     };
@@ -562,6 +629,12 @@ pub fn echo(a: EchoArgs) -> Result<(), Failure> {
                 .into());
             }
         }
+    }
+    // Asked for K messages and stopped (timeout, signal) with fewer: say so, exit code 1.
+    if let Some(k) = a.count
+        && printed < k
+    {
+        return Err(anyhow::anyhow!("only {printed} of the {k} messages asked for (--count) arrived").into());
     }
     Ok(())
 }

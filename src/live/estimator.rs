@@ -4,7 +4,7 @@
 //! published after each update, or at most `max_rate_hz` times a second and always after the
 //! last event of a burst.
 
-use std::collections::{BTreeSet, VecDeque};
+use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
@@ -17,40 +17,109 @@ use super::journal::{Fsync, Journal, JournalError};
 
 use super::{EstimateSink, EventInput, Incoming, TransportError};
 
-/// The set of event ids seen, kept as "all ids below `below`" plus the ids above it, so memory
-/// stays small when ids arrive nearly in order.
+/// The ids of a run's events seen, each with the fingerprint of its content, kept as the
+/// contiguous ids `0..contiguous.len()` (a vector of fingerprints) plus the ids above them (a
+/// map), so memory stays small when ids arrive nearly in order.
 #[derive(Debug, Clone, Default)]
 pub struct IdTracker {
-    below: u64,
-    above: BTreeSet<u64>,
+    contiguous: Vec<u64>,
+    above: BTreeMap<u64, u64>,
+}
+
+/// What [`IdTracker::insert`] found.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Seen {
+    /// Not seen before.
+    New,
+    /// Seen before with the same content.
+    Duplicate,
+    /// Seen before with another content.
+    Conflict,
+}
+
+/// The fingerprint of an event's content (position, time, surface; not the stamp, which a
+/// restarted source sets anew): two copies of one id with different fingerprints conflict.
+pub fn fingerprint(m: &AnnihilationEvent) -> u64 {
+    digest([m.x_m.to_bits(), m.y_m.to_bits(), m.z_m.to_bits(), m.t_s.to_bits(), m.surface as u64])
+}
+
+/// [`fingerprint`] of a detector event (the same value as for its message).
+pub fn event_fingerprint(e: &crate::event::Event) -> u64 {
+    let p = e.position_m;
+    digest([p.x.to_bits(), p.y.to_bits(), p.z.to_bits(), e.t_s.to_bits(), e.surface.code() as u64])
+}
+
+fn digest(words: [u64; 5]) -> u64 {
+    // SplitMix64 steps over the words: a 64-bit digest, collisions ~2^-64 per pair.
+    let mut h: u64 = 0x9E37_79B9_7F4A_7C15;
+    for w in words {
+        h = (h ^ w).wrapping_add(0x9E37_79B9_7F4A_7C15);
+        h = (h ^ (h >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        h = (h ^ (h >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        h ^= h >> 31;
+    }
+    h
 }
 
 impl IdTracker {
-    /// Record `id`; false when it was seen before.
-    pub fn insert(&mut self, id: u64) -> bool {
-        if id < self.below || !self.above.insert(id) {
-            return false;
+    /// Record `id` with the fingerprint of its content.
+    pub fn insert(&mut self, id: u64, fingerprint: u64) -> Seen {
+        let seen = match self.get(id) {
+            Some(f) if f == fingerprint => return Seen::Duplicate,
+            Some(_) => return Seen::Conflict,
+            None => Seen::New,
+        };
+        self.above.insert(id, fingerprint);
+        let mut below = self.below();
+        while let Some(entry) = self.above.first_entry() {
+            if *entry.key() != below {
+                break;
+            }
+            self.contiguous.push(entry.remove());
+            below += 1;
         }
-        while self.above.first() == Some(&self.below) {
-            self.above.pop_first();
-            self.below += 1;
+        seen
+    }
+
+    fn get(&self, id: u64) -> Option<u64> {
+        match usize::try_from(id) {
+            Ok(i) if i < self.contiguous.len() => Some(self.contiguous[i]),
+            _ => self.above.get(&id).copied(),
         }
-        true
+    }
+
+    /// Every id below this one was seen.
+    pub fn below(&self) -> u64 {
+        self.contiguous.len() as u64
     }
 
     /// Number of distinct ids seen.
     pub fn distinct(&self) -> u64 {
-        self.below + self.above.len() as u64
+        self.below() + self.above.len() as u64
     }
 
-    /// Ids below the largest seen that were never seen (lost, or still on their way).
+    /// Ids below the largest seen that were never seen (lost, or still on their way). Never
+    /// wraps: the largest id may be `u64::MAX`.
     pub fn missing(&self) -> u64 {
-        match self.above.last() {
+        match self.above.last_key_value() {
             None => 0,
-            Some(&max) => max + 1 - self.distinct(),
+            // max + 1 − distinct, written so that max = u64::MAX cannot overflow (distinct ≥ 1).
+            Some((&max, _)) => max - (self.distinct() - 1),
         }
     }
+
+    /// Ids in `0..n` never seen.
+    pub fn missing_below(&self, n: u64) -> u64 {
+        let seen = self.below().min(n) + self.above.range(self.below()..n.max(self.below())).count() as u64;
+        n - seen
+    }
 }
+
+/// How far beyond the contiguous ids received an event id may be (2^24, about 16 million):
+/// further is refused ([`Rejection::IdOutOfRange`]), so a foreign id cannot make billions of
+/// events "missing". A real gap that large would be a run of tens of millions of events with
+/// most of it lost, far beyond GBAR's runs (hundreds to thousands of atoms).
+pub const ID_WINDOW: u64 = 1 << 24;
 
 /// What happened to one received item.
 #[derive(Debug, Clone, PartialEq)]
@@ -61,8 +130,11 @@ pub enum Received {
     Queued,
     /// Refused, with the reason.
     Rejected(Rejection),
-    /// An event already received for this run.
+    /// An event already received for this run, with the same content.
     Duplicate,
+    /// An event id already received for this run with another content: ignored (the first is
+    /// kept) and counted as a conflict.
+    Conflict,
     /// A run announcement: accepted (the run is now followed), or refused with why.
     RunInfo(Result<(), String>),
 }
@@ -74,6 +146,9 @@ pub struct LiveEstimator {
     run_id: Option<u32>,
     ids: IdTracker,
     n_duplicate: u64,
+    n_conflicting: u64,
+    /// The source's end of run, once received: the run's events are the ids `0..n_events`.
+    run_end: Option<RunInfo>,
     analysis_toml: String,
     /// Accepted (and journaled) events waiting to be folded in, in order.
     to_fold: VecDeque<(AnnihilationEvent, crate::event::Event)>,
@@ -102,6 +177,8 @@ impl LiveEstimator {
             run_id,
             ids: IdTracker::default(),
             n_duplicate: 0,
+            n_conflicting: 0,
+            run_end: None,
             analysis_toml: config.analysis_toml_string(),
             to_fold: VecDeque::new(),
             journal_dir: None,
@@ -124,28 +201,41 @@ impl LiveEstimator {
         let (Some((dir, fsync)), None, Some(run)) = (&self.journal_dir, &self.journal, self.run_id) else {
             return Ok(());
         };
-        let (journal, recovery) = Journal::open(dir, run, *fsync)?;
-        if recovery.dropped_bytes > 0 {
+        let (journal, recovery) = Journal::open(dir, run, *fsync, &self.analysis_toml)?;
+        let shown = journal.path().display().to_string();
+        if let Some((aside, why)) = &recovery.set_aside {
             self.notes.push(format!(
-                "journal {}: dropped a torn or corrupt tail of {} bytes (a crash in mid-write); the {} records before it are kept",
-                journal.path().display(),
-                recovery.dropped_bytes,
+                "journal {shown}: not replayed ({why}); kept aside as {}, and a new journal started",
+                aside.display()
+            ));
+        }
+        if !recovery.corrupt_records.is_empty() {
+            let (k, at) = recovery.corrupt_records[0];
+            self.notes.push(format!(
+                "journal {shown}: CORRUPTION: {} record(s) fail their checksum (the first is record {k} at byte {at}); \
+                 each was dropped alone, the other records are kept, and their events count as missing unless they come again",
+                recovery.corrupt_records.len()
+            ));
+        }
+        if recovery.torn_tail_bytes > 0 {
+            self.notes.push(format!(
+                "journal {shown}: cut a torn tail of {} bytes (a crash in mid-write); the {} records before it are kept",
+                recovery.torn_tail_bytes,
                 recovery.events.len()
             ));
         }
         if !recovery.events.is_empty() {
-            self.notes.push(format!(
-                "journal {}: replaying {} events of run {run}",
-                journal.path().display(),
-                recovery.events.len()
-            ));
+            self.notes.push(format!("journal {shown}: replaying {} events of run {run}", recovery.events.len()));
         }
         for m in recovery.events {
             if let Some(e) = m.to_event()
-                && self.ids.insert(m.event_id)
+                && self.ids.insert(m.event_id, fingerprint(&m)) == Seen::New
             {
                 self.to_fold.push_back((m, e));
             }
+        }
+        if let Some((n_events, interrupted)) = recovery.run_end {
+            self.run_end = Some(RunInfo::start(Time::default(), run, String::new()).end(Time::default(), n_events, interrupted));
         }
         self.journal = Some(journal);
         Ok(())
@@ -194,8 +284,22 @@ impl LiveEstimator {
         self.n_duplicate
     }
 
+    pub fn n_conflicting(&self) -> u64 {
+        self.n_conflicting
+    }
+
+    /// Ids of the run never received: exact once the end of run is known (`0..n_events`),
+    /// otherwise those below the largest id seen.
     pub fn n_missing(&self) -> u64 {
-        self.ids.missing()
+        match &self.run_end {
+            Some(end) => self.ids.missing_below(end.n_events),
+            None => self.ids.missing(),
+        }
+    }
+
+    /// The source's end of run, once received.
+    pub fn run_end(&self) -> Option<&RunInfo> {
+        self.run_end.as_ref()
     }
 
     /// A run announcement. The source's configuration must describe the same experiment and
@@ -225,13 +329,22 @@ impl LiveEstimator {
             )));
         }
         self.run_id = Some(info.run_id);
+        if info.ended && self.run_end.is_none() {
+            self.run_end = Some(info.clone());
+        }
         Received::RunInfo(Ok(()))
     }
 
     /// [`Self::on_run_info`], opening the run's journal when it starts being followed.
     pub fn accept_run_info(&mut self, info: &RunInfo) -> Result<Received, JournalError> {
+        let had_end = self.run_end.is_some();
         let r = self.on_run_info(info);
         self.open_journal()?;
+        if !had_end
+            && let (Some(end), Some(j)) = (&self.run_end, &mut self.journal)
+        {
+            j.append_run_end(end)?;
+        }
         Ok(r)
     }
 
@@ -249,13 +362,24 @@ impl LiveEstimator {
         if let Err(r) = self.acc.validate(&event) {
             return Ok(self.reject(r));
         }
+        let beyond_end = self.run_end.as_ref().is_some_and(|end| m.event_id >= end.n_events);
+        if beyond_end || m.event_id - m.event_id.min(self.ids.below()) > ID_WINDOW {
+            return Ok(self.reject(Rejection::IdOutOfRange));
+        }
         if self.run_id.is_none() {
             self.run_id = Some(m.run_id);
             self.open_journal()?;
         }
-        if !self.ids.insert(m.event_id) {
-            self.n_duplicate += 1;
-            return Ok(Received::Duplicate);
+        match self.ids.insert(m.event_id, fingerprint(m)) {
+            Seen::New => {}
+            Seen::Duplicate => {
+                self.n_duplicate += 1;
+                return Ok(Received::Duplicate);
+            }
+            Seen::Conflict => {
+                self.n_conflicting += 1;
+                return Ok(Received::Conflict);
+            }
         }
         if let Some(j) = &mut self.journal {
             j.append(m)?;
@@ -309,15 +433,24 @@ impl LiveEstimator {
         let grid = self.acc.grid();
         let log_l = self.acc.log_likelihood();
         let ell = normalise(log_l, grid.step());
-        let estimate = ell.as_ref().map(|ell| estimate_from_normalised(grid, log_l, ell));
         let c = self.acc.counts();
+        // No event used, no estimate: the uniform ℓ of an empty run would give the grid's
+        // centre and half its width as a plausible-looking answer.
+        let estimate = ell
+            .as_ref()
+            .filter(|_| c.used > 0)
+            .map(|ell| estimate_from_normalised(grid, log_l, ell));
         let run_id = self.run_id.unwrap_or(0);
         let mut m = GravityEstimate::empty(stamp, run_id).with_estimate(estimate.as_ref());
-        m.n_received = c.received + self.n_duplicate;
+        m.n_received = c.received + self.n_duplicate + self.n_conflicting;
         m.n_used = c.used;
         m.n_rejected = c.rejected();
         m.n_duplicate = self.n_duplicate;
-        m.n_missing = self.ids.missing();
+        m.n_conflicting = self.n_conflicting;
+        m.n_missing = self.n_missing();
+        m.run_ended = self.run_end.is_some();
+        m.n_run_events = self.run_end.as_ref().map_or(0, |e| e.n_events);
+        m.truncated = estimate.as_ref().is_some_and(|e| e.truncated);
         let l = Likelihood {
             stamp,
             run_id,
@@ -396,7 +529,7 @@ pub fn run(
         hooks.note(&n);
     }
     while !stop.load(Ordering::Relaxed) {
-        let mut timeout = Duration::from_millis(100);
+        let mut timeout = IDLE_POLL;
         if let Some(idle) = options.exit_when_idle {
             let left = idle.saturating_sub(last_event.elapsed());
             if left.is_zero() && state.pending() == 0 {
@@ -438,6 +571,9 @@ pub fn run(
             (Some(min), Some(last)) => last.elapsed() >= min,
             _ => true,
         };
+        for s in sinks.iter_mut() {
+            s.poll()?;
+        }
         if pending && due {
             state.sync_journal()?;
             let e = publish(state, sinks)?;
@@ -457,6 +593,11 @@ pub fn run(
     }
     Ok(())
 }
+
+/// The longest the loop waits before looking at the transport and its sinks again: a reader
+/// that joins a quiet run gets the latest estimate within this (see
+/// [`super::EstimateSink::poll`]).
+pub const IDLE_POLL: Duration = Duration::from_millis(50);
 
 /// How long the estimator waits at exit for its readers to hold the final estimate.
 pub const FINISH_TIMEOUT: Duration = Duration::from_secs(2);

@@ -35,7 +35,8 @@ impl TransportError {
 
 /// Where a source publishes.
 pub trait EventSink {
-    /// Announce the run (sent before its first event).
+    /// Announce the run (before its first event) or end it (`info.ended`, after its last
+    /// event). A transport delivers the end after every event published before it.
     fn run_info(&mut self, info: &RunInfo) -> Result<(), TransportError>;
     /// Publish one event. May block while the readers are full (backpressure), never drops.
     fn event(&mut self, event: &AnnihilationEvent) -> Result<(), TransportError>;
@@ -73,6 +74,12 @@ pub trait EventInput {
 /// Where an estimator publishes.
 pub trait EstimateSink {
     fn publish(&mut self, estimate: &GravityEstimate, likelihood: &Likelihood) -> Result<(), TransportError>;
+    /// Called at least every [`estimator::IDLE_POLL`] while the estimator waits: hand the
+    /// latest estimate to readers that joined since (iceoryx2 delivers its history to a new
+    /// subscriber only when the publisher updates its connections).
+    fn poll(&mut self) -> Result<(), TransportError> {
+        Ok(())
+    }
     /// Before exiting: wait (at most `timeout`) until the readers hold the last estimate, so a
     /// reader that joined late or lost a datagram still gets the final state.
     fn finish(&mut self, _timeout: Duration) -> Result<(), TransportError> {

@@ -78,9 +78,13 @@ impl Publisher<'_> {
         at: Option<Duration>,
         stop: &AtomicBool,
     ) -> Result<bool, TransportError> {
+        // The id is taken only once the event is published (or skipped): a stopped source's
+        // end of run then counts exactly the events it published.
         let id = self.next_id;
-        self.next_id += 1;
-        let Some(event) = event else { return Ok(true) };
+        let Some(event) = event else {
+            self.next_id += 1;
+            return Ok(true);
+        };
         let due = match (self.options.speed, at, self.options.rate_hz) {
             (Some(speed), Some(t), _) => Some(self.start + t.div_f64(speed)),
             (_, _, Some(rate)) => Some(self.start + Duration::from_secs_f64(id as f64 / rate)),
@@ -104,6 +108,7 @@ impl Publisher<'_> {
         for s in self.sinks.iter_mut() {
             s.event(&m)?;
         }
+        self.next_id += 1;
         self.since_flush += 1;
         if due.is_some() || self.since_flush >= FLUSH_EVERY {
             self.flush()?;
@@ -152,11 +157,7 @@ pub fn run(
             timeout.as_secs_f64()
         ));
     }
-    let info = RunInfo {
-        stamp: Time::now(),
-        run_id: options.run_id,
-        config_toml: config.to_toml_string(),
-    };
+    let info = RunInfo::start(Time::now(), options.run_id, config.to_toml_string());
     for s in sinks.iter_mut() {
         s.run_info(&info)?;
     }
@@ -209,6 +210,13 @@ pub fn run(
     }
     p.flush()?;
     let events = p.next_id;
+    // The end of the run, after its last event: readers learn how many events it has, so a
+    // lost tail shows as missing instead of passing for the end of the run.
+    let end = info.end(Time::now(), events, interrupted);
+    for s in p.sinks.iter_mut() {
+        s.run_info(&end)?;
+        s.flush()?;
+    }
     for s in p.sinks.iter_mut() {
         s.finish(options.finish_timeout)?;
     }

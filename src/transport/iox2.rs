@@ -23,6 +23,9 @@ const NAME: &str = "iceoryx2";
 pub const EVENTS_SERVICE: &str = "gbar/events";
 pub const ESTIMATE_SERVICE: &str = "gbar/estimate";
 pub const LIKELIHOOD_SERVICE: &str = "gbar/likelihood";
+/// The run's announcement and end (`RunInfo.msg`); its readers are woken through the event
+/// service of `gbar/events`.
+pub const RUN_INFO_SERVICE: &str = "gbar/run_info";
 
 /// `gbar/events`: the last this many events are kept for subscribers that join late.
 ///
@@ -39,7 +42,13 @@ pub const EVENTS_MAX_PUBLISHERS: usize = 4;
 pub const STATE_HISTORY: usize = 1;
 pub const STATE_SUBSCRIBER_BUFFER: usize = 4;
 pub const STATE_MAX_SUBSCRIBERS: usize = 16;
-pub const STATE_MAX_PUBLISHERS: usize = 2;
+/// One estimator per prefix: a second one's publisher is refused by iceoryx2 itself (no race),
+/// so two estimators cannot alternate on `gbar/estimate` unseen.
+pub const STATE_MAX_PUBLISHERS: usize = 1;
+/// `gbar/run_info`: the latest announcement or end (history 1); a reader's queue holds a few
+/// (a start and an end arriving together), with safe overflow.
+pub const RUN_INFO_HISTORY: usize = 1;
+pub const RUN_INFO_SUBSCRIBER_BUFFER: usize = 4;
 /// How long a source's publisher stays after its last event, so that every subscriber (which
 /// connects to a publisher when it next receives) holds the run before the publisher goes.
 pub const PUBLISHER_LINGER: Duration = Duration::from_millis(500);
@@ -95,19 +104,24 @@ impl From<&AnnihilationEvent> for msg::AnnihilationEvent {
     }
 }
 
-/// `gbar::GravityEstimate`, 112 bytes.
+/// `gbar::GravityEstimate`, 128 bytes (the fields of `GravityEstimate.msg`; booleans as one
+/// byte, 0 or 1).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
 #[type_name("gbar::GravityEstimate")]
 pub struct GravityEstimate {
     pub stamp_ns: i64,
     pub run_id: u32,
-    pub _reserved: u32,
+    pub run_ended: u8,
+    pub truncated: u8,
+    pub _reserved: [u8; 2],
     pub n_received: u64,
     pub n_used: u64,
     pub n_rejected: u64,
     pub n_duplicate: u64,
+    pub n_conflicting: u64,
     pub n_missing: u64,
+    pub n_run_events: u64,
     pub g_mean_m_s2: f64,
     pub g_std_m_s2: f64,
     pub g_mle_m_s2: f64,
@@ -122,12 +136,16 @@ impl From<&msg::GravityEstimate> for GravityEstimate {
         GravityEstimate {
             stamp_ns: m.stamp.as_ns(),
             run_id: m.run_id,
-            _reserved: 0,
+            run_ended: m.run_ended as u8,
+            truncated: m.truncated as u8,
+            _reserved: [0; 2],
             n_received: m.n_received,
             n_used: m.n_used,
             n_rejected: m.n_rejected,
             n_duplicate: m.n_duplicate,
+            n_conflicting: m.n_conflicting,
             n_missing: m.n_missing,
+            n_run_events: m.n_run_events,
             g_mean_m_s2: m.g_mean_m_s2,
             g_std_m_s2: m.g_std_m_s2,
             g_mle_m_s2: m.g_mle_m_s2,
@@ -148,7 +166,11 @@ impl From<&GravityEstimate> for msg::GravityEstimate {
             n_used: s.n_used,
             n_rejected: s.n_rejected,
             n_duplicate: s.n_duplicate,
+            n_conflicting: s.n_conflicting,
             n_missing: s.n_missing,
+            run_ended: s.run_ended != 0,
+            n_run_events: s.n_run_events,
+            truncated: s.truncated != 0,
             g_mean_m_s2: s.g_mean_m_s2,
             g_std_m_s2: s.g_std_m_s2,
             g_mle_m_s2: s.g_mle_m_s2,
@@ -158,6 +180,23 @@ impl From<&GravityEstimate> for msg::GravityEstimate {
             ci95_high_m_s2: s.ci95_high_m_s2,
         }
     }
+}
+
+/// `gbar::RunInfoHeader`, the user header of the `[u8]` payload of `gbar/run_info` (24
+/// bytes); the slice holds the configuration TOML (UTF-8). The fields of `RunInfo.msg`.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("gbar::RunInfoHeader")]
+pub struct RunInfoHeader {
+    pub stamp_ns: i64,
+    pub run_id: u32,
+    /// 1 after the run's last event (the end of the run), 0 before its first.
+    pub ended: u8,
+    /// 1 when the source was stopped before the end of its input.
+    pub interrupted: u8,
+    pub _reserved: [u8; 2],
+    /// When ended: the run's events are the ids 0 .. n_events-1.
+    pub n_events: u64,
 }
 
 /// `gbar::LikelihoodHeader`, the user header of the `[f64]` payload of `gbar/likelihood`
@@ -280,6 +319,27 @@ impl Iox2 {
         })
     }
 
+    #[allow(clippy::type_complexity)]
+    fn run_info_service(
+        &self,
+    ) -> Result<
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, [u8], RunInfoHeader>,
+        TransportError,
+    > {
+        self.open_service(RUN_INFO_SERVICE, RUN_INFO_SERVICE, |name| {
+            self.node
+                .service_builder(name)
+                .publish_subscribe::<[u8]>()
+                .user_header::<RunInfoHeader>()
+                .history_size(RUN_INFO_HISTORY)
+                .subscriber_max_buffer_size(RUN_INFO_SUBSCRIBER_BUFFER)
+                .max_subscribers(EVENTS_MAX_SUBSCRIBERS)
+                .max_publishers(EVENTS_MAX_PUBLISHERS)
+                .max_nodes(MAX_NODES)
+                .open_or_create()
+        })
+    }
+
     /// Open or create the service `name` with `open` (`what` names it in errors); when its creator died half-way (iceoryx2
     /// reports `HangsInCreation` after its creation timeout), remove the unfinished description
     /// and try once more.
@@ -315,36 +375,69 @@ impl Iox2 {
             .notifier_builder()
             .create()
             .map_err(|e| err(format!("creating a notifier on {EVENTS_SERVICE}"), e))?;
+        let run_info = self
+            .run_info_service()?
+            .publisher_builder()
+            .initial_max_slice_len(4096)
+            .allocation_strategy(AllocationStrategy::PowerOfTwo)
+            .create()
+            .map_err(|e| err(format!("creating a publisher on {RUN_INFO_SERVICE}"), e))?;
         Ok(EventPublisher {
             service,
             publisher,
             notifier,
+            run_info,
         })
     }
 
-    /// A subscriber of `gbar/events` (receives the history, then every event).
+    /// A reader of `gbar/events` (receives the history, then every event) and `gbar/run_info`.
+    ///
+    /// Its subscriber port is created only once a publisher exists (see [`EventSubscriber`]).
     pub fn event_subscriber(&self) -> Result<EventSubscriber, TransportError> {
         let service = self.events_service()?;
-        let subscriber = service
-            .subscriber_builder()
-            .buffer_size(EVENTS_SUBSCRIBER_BUFFER)
-            .create()
-            .map_err(|e| err(format!("creating a subscriber on {EVENTS_SERVICE}"), e))?;
         let listener = self
             .event_service(EVENTS_SERVICE)?
             .listener_builder()
             .create()
             .map_err(|e| err(format!("creating a listener on {EVENTS_SERVICE}"), e))?;
-        Ok(EventSubscriber { subscriber, listener })
+        let run_info = self
+            .run_info_service()?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| err(format!("creating a subscriber on {RUN_INFO_SERVICE}"), e))?;
+        let mut reader = EventSubscriber {
+            service,
+            subscriber: None,
+            publishers: 0,
+            listener,
+            run_info,
+        };
+        reader.connect()?;
+        Ok(reader)
     }
 
     /// The publishers of `gbar/estimate` and `gbar/likelihood`, for a grid of `grid_points`.
+    /// Refused when another estimator publishes on this prefix (one per prefix).
     pub fn estimate_publisher(&self, grid_points: usize) -> Result<EstimatePublisher, TransportError> {
-        let estimate = self
-            .estimate_service()?
-            .publisher_builder()
-            .create()
-            .map_err(|e| err(format!("creating a publisher on {ESTIMATE_SERVICE}"), e))?;
+        let estimate_service = self.estimate_service()?;
+        let estimate = estimate_service.publisher_builder().create().map_err(|e| {
+            if matches!(
+                e,
+                iceoryx2::port::publisher::PublisherCreateError::ExceedsMaxSupportedPublishers
+            ) {
+                TransportError::new(
+                    NAME,
+                    format!("creating a publisher on {ESTIMATE_SERVICE}"),
+                    format!(
+                        "another estimator already publishes on {ESTIMATE_SERVICE} under the prefix `{}`: \
+                         stop it, or give this one another --iox2-prefix (one estimator per prefix)",
+                        self.node.config().global.prefix
+                    ),
+                )
+            } else {
+                err(format!("creating a publisher on {ESTIMATE_SERVICE}"), e)
+            }
+        })?;
         let likelihood = self
             .likelihood_service()?
             .publisher_builder()
@@ -363,6 +456,8 @@ impl Iox2 {
             .create()
             .map_err(|e| err(format!("creating a notifier on {LIKELIHOOD_SERVICE}"), e))?;
         Ok(EstimatePublisher {
+            subscribers: estimate_service.dynamic_config().number_of_subscribers(),
+            estimate_service,
             estimate,
             likelihood,
             estimate_notifier,
@@ -441,16 +536,34 @@ fn remove_dead_nodes(config: &iceoryx2::config::Config) -> Result<(), TransportE
     .map_err(|e| err("listing nodes", e))
 }
 
-/// Publishes `gbar/events`.
+/// Publishes `gbar/events` and `gbar/run_info`.
 pub struct EventPublisher {
     service: iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, AnnihilationEvent, ()>,
     publisher: iceoryx2::port::publisher::Publisher<ipc::Service, AnnihilationEvent, ()>,
     notifier: iceoryx2::port::notifier::Notifier<ipc::Service>,
+    run_info: iceoryx2::port::publisher::Publisher<ipc::Service, [u8], RunInfoHeader>,
 }
 
 impl EventSink for EventPublisher {
-    fn run_info(&mut self, _info: &msg::RunInfo) -> Result<(), TransportError> {
-        Ok(()) // the shared-memory services carry no run announcement
+    fn run_info(&mut self, info: &msg::RunInfo) -> Result<(), TransportError> {
+        let bytes = info.config_toml.as_bytes();
+        let mut sample = self
+            .run_info
+            .loan_slice_uninit(bytes.len())
+            .map_err(|e| err(format!("loaning on {RUN_INFO_SERVICE}"), e))?;
+        *sample.user_header_mut() = RunInfoHeader {
+            stamp_ns: info.stamp.as_ns(),
+            run_id: info.run_id,
+            ended: info.ended as u8,
+            interrupted: info.interrupted as u8,
+            _reserved: [0; 2],
+            n_events: info.n_events,
+        };
+        sample
+            .write_from_slice(bytes)
+            .send()
+            .map_err(|e| err(format!("publishing on {RUN_INFO_SERVICE}"), e))?;
+        self.flush()
     }
 
     fn event(&mut self, event: &msg::AnnihilationEvent) -> Result<(), TransportError> {
@@ -480,6 +593,7 @@ impl EventSink for EventPublisher {
         self.flush()?;
         std::thread::sleep(timeout.min(PUBLISHER_LINGER));
         let _ = self.publisher.update_connections();
+        let _ = self.run_info.update_connections();
         self.flush()
     }
 }
@@ -503,23 +617,97 @@ fn wait(
     }
 }
 
-/// Receives `gbar/events`.
+/// Receives `gbar/events` and `gbar/run_info`.
+///
+/// The subscriber port is created only once a publisher of `gbar/events` exists. iceoryx2
+/// connects a new subscriber to the publishers that exist at its creation before it becomes
+/// visible to them; but a subscriber created before a publisher is connected to it only at
+/// its own next receive, and until then the publisher, once the subscriber's queue (4096) is
+/// full, drops what it sends to it instead of blocking. A source that found its reader
+/// waiting and sent a run faster than the reader's next look lost the rest of it, silently
+/// (one run in four, 8000 events). Created after the publisher, the subscriber is connected
+/// before the source can count it, so the source's backpressure holds from the first event.
+/// A publisher that appears later (a restarted source) is connected at once when seen, within
+/// the 20 ms of a wait; what a reader still misses then shows as missing at the end of run.
 pub struct EventSubscriber {
-    subscriber: iceoryx2::port::subscriber::Subscriber<ipc::Service, AnnihilationEvent, ()>,
+    service: iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, AnnihilationEvent, ()>,
+    subscriber: Option<iceoryx2::port::subscriber::Subscriber<ipc::Service, AnnihilationEvent, ()>>,
+    /// Publishers of `gbar/events` at the last look.
+    publishers: usize,
     listener: iceoryx2::port::listener::Listener<ipc::Service>,
+    run_info: iceoryx2::port::subscriber::Subscriber<ipc::Service, [u8], RunInfoHeader>,
 }
 
 impl EventSubscriber {
+    /// Create the subscriber once a publisher exists; connect to a publisher that appeared.
+    fn connect(&mut self) -> Result<(), TransportError> {
+        let now = self.service.dynamic_config().number_of_publishers();
+        if now == 0 {
+            self.publishers = 0;
+            return Ok(());
+        }
+        match &self.subscriber {
+            None => {
+                self.subscriber = Some(
+                    self.service
+                        .subscriber_builder()
+                        .buffer_size(EVENTS_SUBSCRIBER_BUFFER)
+                        .create()
+                        .map_err(|e| err(format!("creating a subscriber on {EVENTS_SERVICE}"), e))?,
+                );
+            }
+            Some(s) if now > self.publishers => {
+                s.update_connections()
+                    .map_err(|e| err(format!("connecting to the publishers of {EVENTS_SERVICE}"), e))?;
+            }
+            Some(_) => {}
+        }
+        self.publishers = now;
+        Ok(())
+    }
+
+    /// Take what has arrived. The run infos are taken first and the ends of runs handed out
+    /// after the events: the source sends an end once its last event is in every reader's
+    /// queue, so every event of the run comes before its end.
     fn drain(&mut self, out: &mut Vec<Incoming>) -> Result<usize, TransportError> {
+        let mut ends = Vec::new();
         let mut n = 0;
-        while let Some(sample) = self
-            .subscriber
+        while let Some(s) = self
+            .run_info
             .receive()
-            .map_err(|e| err(format!("receiving from {EVENTS_SERVICE}"), e))?
+            .map_err(|e| err(format!("receiving from {RUN_INFO_SERVICE}"), e))?
         {
+            let h = *s.user_header();
+            let item = match std::str::from_utf8(s.payload()) {
+                Ok(text) => Incoming::RunInfo(msg::RunInfo {
+                    stamp: Time::from_ns(h.stamp_ns),
+                    run_id: h.run_id,
+                    config_toml: text.to_string(),
+                    ended: h.ended != 0,
+                    n_events: h.n_events,
+                    interrupted: h.interrupted != 0,
+                }),
+                Err(e) => Incoming::Malformed {
+                    what: format!("{RUN_INFO_SERVICE}: the configuration is not UTF-8 ({e})"),
+                },
+            };
+            n += 1;
+            match &item {
+                Incoming::RunInfo(i) if i.ended => ends.push(item),
+                _ => out.push(item),
+            }
+        }
+        self.connect()?;
+        while let Some(sample) = match &self.subscriber {
+            Some(s) => s
+                .receive()
+                .map_err(|e| err(format!("receiving from {EVENTS_SERVICE}"), e))?,
+            None => None,
+        } {
             out.push(Incoming::Event(msg::AnnihilationEvent::from(&*sample)));
             n += 1;
         }
+        out.append(&mut ends);
         Ok(n)
     }
 }
@@ -545,6 +733,10 @@ impl EventInput for EventSubscriber {
 
 /// Publishes `gbar/estimate` and `gbar/likelihood`.
 pub struct EstimatePublisher {
+    estimate_service:
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, GravityEstimate, ()>,
+    /// Subscribers of `gbar/estimate` at the last look (see [`EstimateSink::poll`]).
+    subscribers: usize,
     estimate: iceoryx2::port::publisher::Publisher<ipc::Service, GravityEstimate, ()>,
     likelihood: iceoryx2::port::publisher::Publisher<ipc::Service, [f64], LikelihoodHeader>,
     estimate_notifier: iceoryx2::port::notifier::Notifier<ipc::Service>,
@@ -578,6 +770,30 @@ impl EstimateSink for EstimatePublisher {
         self.estimate_notifier
             .notify()
             .map_err(|x| err(format!("notifying {ESTIMATE_SERVICE}"), x))?;
+        Ok(())
+    }
+
+    fn poll(&mut self) -> Result<(), TransportError> {
+        // A subscriber that joined since the last publication gets the latest estimate and
+        // likelihood (the history) only when the publisher updates its connections: do it now,
+        // and wake the readers, so a monitor started in a quiet run shows the state at once.
+        // (Readers also look every 20 ms, so the notification only saves them that wait.)
+        self.likelihood
+            .update_connections()
+            .map_err(|x| err(format!("connecting on {LIKELIHOOD_SERVICE}"), x))?;
+        self.estimate
+            .update_connections()
+            .map_err(|x| err(format!("connecting on {ESTIMATE_SERVICE}"), x))?;
+        let now = self.estimate_service.dynamic_config().number_of_subscribers();
+        if now != self.subscribers {
+            self.subscribers = now;
+            self.likelihood_notifier
+                .notify()
+                .map_err(|x| err(format!("notifying {LIKELIHOOD_SERVICE}"), x))?;
+            self.estimate_notifier
+                .notify()
+                .map_err(|x| err(format!("notifying {ESTIMATE_SERVICE}"), x))?;
+        }
         Ok(())
     }
 }

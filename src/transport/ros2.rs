@@ -370,6 +370,13 @@ pub const FIRST_EVENT_ACK_TIMEOUT: Duration = Duration::from_secs(10);
 
 impl EventSink for EventPublisher {
     fn run_info(&mut self, info: &RunInfo) -> Result<(), TransportError> {
+        if info.ended {
+            // The end goes out once the readers hold every event (acknowledged), so that it
+            // reaches them after the run's last event, not before it (two topics are not
+            // ordered with each other). Not acknowledged in time: sent anyway, and a reader
+            // then shows the events still on their way as missing until they arrive.
+            let _ = self.events.wait_for_acknowledgments(FIRST_EVENT_ACK_TIMEOUT);
+        }
         self.run_info
             .publish(info.clone())
             .map_err(|e| err(format!("publishing on {RUN_INFO_TOPIC}"), e))
@@ -433,10 +440,14 @@ pub struct EventSubscriber {
 }
 
 impl EventSubscriber {
+    /// Take what has arrived: run infos first, the ends of runs handed out after the events
+    /// (see [`EventPublisher`]'s `run_info`).
     fn drain(&mut self, out: &mut Vec<Incoming>) -> usize {
         let start = out.len();
+        let mut ends = Vec::new();
         loop {
             match self.run_info.take() {
+                Ok(Some((m, _))) if m.ended => ends.push(Incoming::RunInfo(m)),
                 Ok(Some((m, _))) => out.push(Incoming::RunInfo(m)),
                 Ok(None) => break,
                 Err(e) => out.push(Incoming::Malformed {
@@ -453,6 +464,7 @@ impl EventSubscriber {
                 }),
             }
         }
+        out.append(&mut ends);
         out.len() - start
     }
 }
