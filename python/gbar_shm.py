@@ -16,6 +16,7 @@ SURFACE_DISK_LOWER = 4
 EVENTS_SERVICE = "gbar/events"
 ESTIMATE_SERVICE = "gbar/estimate"
 LIKELIHOOD_SERVICE = "gbar/likelihood"
+RUN_INFO_SERVICE = "gbar/run_info"
 
 # Service limits (must equal those the Rust nodes create the services with).
 EVENTS_HISTORY = 4096
@@ -25,7 +26,9 @@ EVENTS_MAX_PUBLISHERS = 4
 STATE_HISTORY = 1
 STATE_SUBSCRIBER_BUFFER = 4
 STATE_MAX_SUBSCRIBERS = 16
-STATE_MAX_PUBLISHERS = 2
+STATE_MAX_PUBLISHERS = 1
+RUN_INFO_HISTORY = 1
+RUN_INFO_SUBSCRIBER_BUFFER = 4
 MAX_NODES = 32
 
 
@@ -50,17 +53,22 @@ class AnnihilationEvent(ctypes.Structure):
 
 
 class GravityEstimate(ctypes.Structure):
-    """gbar::GravityEstimate, 112 bytes."""
+    """gbar::GravityEstimate, 128 bytes. The estimate is that of the whole run only when
+    run_ended is 1 and n_missing and n_conflicting are 0; NaN before any event is used."""
 
     _fields_ = [
         ("stamp_ns", ctypes.c_int64),
         ("run_id", ctypes.c_uint32),
-        ("_reserved", ctypes.c_uint32),
+        ("run_ended", ctypes.c_uint8),
+        ("truncated", ctypes.c_uint8),
+        ("_reserved", ctypes.c_uint8 * 2),
         ("n_received", ctypes.c_uint64),
         ("n_used", ctypes.c_uint64),
         ("n_rejected", ctypes.c_uint64),
         ("n_duplicate", ctypes.c_uint64),
+        ("n_conflicting", ctypes.c_uint64),
         ("n_missing", ctypes.c_uint64),
+        ("n_run_events", ctypes.c_uint64),
         ("g_mean_m_s2", ctypes.c_double),
         ("g_std_m_s2", ctypes.c_double),
         ("g_mle_m_s2", ctypes.c_double),
@@ -91,6 +99,25 @@ class LikelihoodHeader(ctypes.Structure):
     @staticmethod
     def type_name() -> str:
         return "gbar::LikelihoodHeader"
+
+
+class RunInfoHeader(ctypes.Structure):
+    """gbar::RunInfoHeader, 24 bytes: the user header of gbar/run_info, whose payload is the
+    run's configuration (TOML, UTF-8 bytes). Sent before the run's first event (ended 0) and
+    after its last (ended 1, n_events: the run's ids are 0 .. n_events-1)."""
+
+    _fields_ = [
+        ("stamp_ns", ctypes.c_int64),
+        ("run_id", ctypes.c_uint32),
+        ("ended", ctypes.c_uint8),
+        ("interrupted", ctypes.c_uint8),
+        ("_reserved", ctypes.c_uint8 * 2),
+        ("n_events", ctypes.c_uint64),
+    ]
+
+    @staticmethod
+    def type_name() -> str:
+        return "gbar::RunInfoHeader"
 
 
 def layout(cls) -> dict:

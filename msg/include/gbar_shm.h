@@ -1,5 +1,5 @@
 /* The shared-memory layouts of gbar (iceoryx2 services gbar/events, gbar/estimate,
- * gbar/likelihood) for C and C++ peers. They mirror src/transport/iox2.rs and
+ * gbar/likelihood, gbar/run_info) for C and C++ peers. They mirror src/transport/iox2.rs and
  * python/gbar_shm.py; the test suite compiles this header and checks every offset.
  * Use them with the iceoryx2 C/C++ bindings under the type names given below.
  */
@@ -27,16 +27,22 @@ typedef struct gbar_annihilation_event {
     double t_s; /* detected time since the photodetachment trigger */
 } gbar_annihilation_event;
 
-/* Type name "gbar::GravityEstimate", 112 bytes. */
+/* Type name "gbar::GravityEstimate", 128 bytes. Booleans are one byte, 0 or 1. The estimate
+ * is that of the whole run only when run_ended is 1 and n_missing and n_conflicting are 0;
+ * before any event is used (n_used 0) the estimate fields are NaN. */
 typedef struct gbar_gravity_estimate {
     int64_t stamp_ns;
     uint32_t run_id;
-    uint32_t _reserved;
+    uint8_t run_ended; /* the source's end of run was received */
+    uint8_t truncated; /* the g grid cuts the likelihood: the intervals are cut */
+    uint8_t _reserved[2];
     uint64_t n_received;
     uint64_t n_used;
     uint64_t n_rejected;
     uint64_t n_duplicate;
-    uint64_t n_missing;
+    uint64_t n_conflicting; /* second copies of an id with another content */
+    uint64_t n_missing; /* exact once run_ended */
+    uint64_t n_run_events; /* when run_ended: the run's ids are 0 .. n_run_events-1 */
     double g_mean_m_s2;
     double g_std_m_s2;
     double g_mle_m_s2;
@@ -56,5 +62,18 @@ typedef struct gbar_likelihood_header {
     double g_first_m_s2;
     double g_step_m_s2;
 } gbar_likelihood_header;
+
+/* Type name "gbar::RunInfoHeader", 24 bytes: the user header of gbar/run_info, whose payload
+ * is a slice of uint8_t (type name "u8"): the run's configuration, TOML in UTF-8. Published
+ * before the run's first event (ended 0) and after its last (ended 1); its readers are woken
+ * through the event service gbar/events. */
+typedef struct gbar_run_info_header {
+    int64_t stamp_ns;
+    uint32_t run_id;
+    uint8_t ended;
+    uint8_t interrupted; /* when ended: the source was stopped early */
+    uint8_t _reserved[2];
+    uint64_t n_events; /* when ended: the run's ids are 0 .. n_events-1 */
+} gbar_run_info_header;
 
 #endif

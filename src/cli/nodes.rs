@@ -403,7 +403,11 @@ pub fn estimator(a: EstimatorArgs) -> Result<(), Failure> {
         );
         println!("run: {}", run_state.label());
     }
-    eprintln!("gbar estimator: final state of run {}: {}", final_msg.run_id, run_state.label());
+    eprintln!(
+        "gbar estimator: final state of run {}: {}",
+        final_msg.run_id,
+        run_state.label()
+    );
     // Stopped by a signal, the run may well be going on: the state is printed, not an error.
     // Stopped on its own (idle), a run that is not complete is reported by the exit code.
     let by_signal = stop.load(std::sync::atomic::Ordering::Relaxed);
@@ -435,7 +439,11 @@ impl Hooks for EstimatorLog {
                 "gbar estimator: run {} ended by its source after {} events{}",
                 i.run_id,
                 i.n_events,
-                if i.interrupted { " (the source was stopped early)" } else { "" }
+                if i.interrupted {
+                    " (the source was stopped early)"
+                } else {
+                    ""
+                }
             ),
             (Incoming::RunInfo(i), Received::RunInfo(Ok(()))) => {
                 eprintln!("gbar estimator: following run {}", i.run_id)
@@ -572,7 +580,11 @@ pub fn echo(a: EchoArgs) -> Result<(), Failure> {
                                 "gbar echo: run {} ended after {} events{}: {}",
                                 i.run_id,
                                 i.n_events,
-                                if i.interrupted { " (its source was stopped early)" } else { "" },
+                                if i.interrupted {
+                                    " (its source was stopped early)"
+                                } else {
+                                    ""
+                                },
                                 if missing == 0 {
                                     "all received".to_string()
                                 } else {

@@ -40,13 +40,25 @@ pub enum Seen {
 /// The fingerprint of an event's content (position, time, surface; not the stamp, which a
 /// restarted source sets anew): two copies of one id with different fingerprints conflict.
 pub fn fingerprint(m: &AnnihilationEvent) -> u64 {
-    digest([m.x_m.to_bits(), m.y_m.to_bits(), m.z_m.to_bits(), m.t_s.to_bits(), m.surface as u64])
+    digest([
+        m.x_m.to_bits(),
+        m.y_m.to_bits(),
+        m.z_m.to_bits(),
+        m.t_s.to_bits(),
+        m.surface as u64,
+    ])
 }
 
 /// [`fingerprint`] of a detector event (the same value as for its message).
 pub fn event_fingerprint(e: &crate::event::Event) -> u64 {
     let p = e.position_m;
-    digest([p.x.to_bits(), p.y.to_bits(), p.z.to_bits(), e.t_s.to_bits(), e.surface.code() as u64])
+    digest([
+        p.x.to_bits(),
+        p.y.to_bits(),
+        p.z.to_bits(),
+        e.t_s.to_bits(),
+        e.surface.code() as u64,
+    ])
 }
 
 fn digest(words: [u64; 5]) -> u64 {
@@ -225,7 +237,10 @@ impl LiveEstimator {
             ));
         }
         if !recovery.events.is_empty() {
-            self.notes.push(format!("journal {shown}: replaying {} events of run {run}", recovery.events.len()));
+            self.notes.push(format!(
+                "journal {shown}: replaying {} events of run {run}",
+                recovery.events.len()
+            ));
         }
         for m in recovery.events {
             if let Some(e) = m.to_event()
@@ -235,7 +250,8 @@ impl LiveEstimator {
             }
         }
         if let Some((n_events, interrupted)) = recovery.run_end {
-            self.run_end = Some(RunInfo::start(Time::default(), run, String::new()).end(Time::default(), n_events, interrupted));
+            self.run_end =
+                Some(RunInfo::start(Time::default(), run, String::new()).end(Time::default(), n_events, interrupted));
         }
         self.journal = Some(journal);
         Ok(())
@@ -340,9 +356,7 @@ impl LiveEstimator {
         let had_end = self.run_end.is_some();
         let r = self.on_run_info(info);
         self.open_journal()?;
-        if !had_end
-            && let (Some(end), Some(j)) = (&self.run_end, &mut self.journal)
-        {
+        if !had_end && let (Some(end), Some(j)) = (&self.run_end, &mut self.journal) {
             j.append_run_end(end)?;
         }
         Ok(r)

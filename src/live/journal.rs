@@ -87,7 +87,12 @@ pub enum JournalError {
 pub enum Record {
     Event(AnnihilationEvent),
     /// The source's end of run: `n_events` events, and whether it was interrupted.
-    RunEnd { stamp: Time, run_id: u32, n_events: u64, interrupted: bool },
+    RunEnd {
+        stamp: Time,
+        run_id: u32,
+        n_events: u64,
+        interrupted: bool,
+    },
 }
 
 /// What opening a journal found.
@@ -156,7 +161,9 @@ pub fn encode_run_end(info: &RunInfo) -> [u8; RECORD_BYTES] {
 
 /// Decode one record; `None` if its kind or checksum is wrong.
 pub fn decode_record(r: &[u8]) -> Option<Record> {
-    if r.len() != RECORD_BYTES || crc32fast::hash(&r[0..4 + PAYLOAD_BYTES]) != u32::from_le_bytes(r[4 + PAYLOAD_BYTES..].try_into().ok()?) {
+    if r.len() != RECORD_BYTES
+        || crc32fast::hash(&r[0..4 + PAYLOAD_BYTES]) != u32::from_le_bytes(r[4 + PAYLOAD_BYTES..].try_into().ok()?)
+    {
         return None;
     }
     let p: &[u8; PAYLOAD_BYTES] = r[4..4 + PAYLOAD_BYTES].try_into().ok()?;
@@ -223,10 +230,16 @@ enum Header {
 fn read_header(bytes: &[u8]) -> Result<Header, String> {
     let prefix = &bytes[..bytes.len().min(8)];
     if bytes.len() < 8 {
-        return if MAGIC.starts_with(prefix) { Ok(Header::Incomplete) } else { Err("bad magic".into()) };
+        return if MAGIC.starts_with(prefix) {
+            Ok(Header::Incomplete)
+        } else {
+            Err("bad magic".into())
+        };
     }
     if &bytes[0..8] == MAGIC_V1 {
-        return Ok(Header::Unusable("written by the first journal format, without the analysis configuration".into()));
+        return Ok(Header::Unusable(
+            "written by the first journal format, without the analysis configuration".into(),
+        ));
     }
     if &bytes[0..8] != MAGIC {
         return Err("bad magic".into());
@@ -247,7 +260,10 @@ fn read_header(bytes: &[u8]) -> Result<Header, String> {
         return Ok(Header::Unusable("its header's checksum fails".into()));
     }
     match std::str::from_utf8(config) {
-        Ok(c) => Ok(Header::Valid { config: c.to_string(), records_at: end }),
+        Ok(c) => Ok(Header::Valid {
+            config: c.to_string(),
+            records_at: end,
+        }),
         Err(_) => Ok(Header::Unusable("its configuration is not UTF-8".into())),
     }
 }
@@ -257,13 +273,32 @@ impl Journal {
     /// `analysis_toml`, and read back its records: corrupt records are dropped one by one, a
     /// torn tail is cut off, and a journal of another configuration is set aside (see the
     /// module documentation).
-    pub fn open(dir: &Path, run_id: u32, fsync: Fsync, analysis_toml: &str) -> Result<(Journal, Recovery), JournalError> {
+    pub fn open(
+        dir: &Path,
+        run_id: u32,
+        fsync: Fsync,
+        analysis_toml: &str,
+    ) -> Result<(Journal, Recovery), JournalError> {
         let path = path_of(dir, run_id);
-        let io = |source| JournalError::Io { path: path.clone(), source };
+        let io = |source| JournalError::Io {
+            path: path.clone(),
+            source,
+        };
         std::fs::create_dir_all(dir).map_err(io)?;
         let mut recovery = Recovery::default();
-        let mut bytes = std::fs::read(&path).or_else(|e| if e.kind() == std::io::ErrorKind::NotFound { Ok(Vec::new()) } else { Err(e) }).map_err(io)?;
-        let header_fits = match read_header(&bytes).map_err(|why| JournalError::Foreign { path: path.clone(), why })? {
+        let mut bytes = std::fs::read(&path)
+            .or_else(|e| {
+                if e.kind() == std::io::ErrorKind::NotFound {
+                    Ok(Vec::new())
+                } else {
+                    Err(e)
+                }
+            })
+            .map_err(io)?;
+        let header_fits = match read_header(&bytes).map_err(|why| JournalError::Foreign {
+            path: path.clone(),
+            why,
+        })? {
             Header::Incomplete => {
                 recovery.torn_tail_bytes = bytes.len() as u64;
                 None
@@ -276,7 +311,9 @@ impl Journal {
                 };
                 let aside = dir.join(format!(
                     "run-{run_id}.gbarj.other-config-{}",
-                    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs())
+                    std::time::SystemTime::now()
+                        .duration_since(std::time::UNIX_EPOCH)
+                        .map_or(0, |d| d.as_secs())
                 ));
                 std::fs::rename(&path, &aside).map_err(io)?;
                 recovery.set_aside = Some((aside, why));
@@ -284,7 +321,13 @@ impl Journal {
                 None
             }
         };
-        let mut file = OpenOptions::new().read(true).write(true).create(true).truncate(false).open(&path).map_err(io)?;
+        let mut file = OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(&path)
+            .map_err(io)?;
         let good_len = match header_fits {
             None => {
                 // New, torn in its header, or set aside: start afresh.
@@ -305,7 +348,12 @@ impl Journal {
                             recovery.events.push(e);
                             end = at + RECORD_BYTES;
                         }
-                        Some(Record::RunEnd { run_id: r, n_events, interrupted, .. }) if r == run_id => {
+                        Some(Record::RunEnd {
+                            run_id: r,
+                            n_events,
+                            interrupted,
+                            ..
+                        }) if r == run_id => {
                             recovery.run_end = Some((n_events, interrupted));
                             end = at + RECORD_BYTES;
                         }
@@ -325,7 +373,15 @@ impl Journal {
             }
         };
         file.seek(SeekFrom::Start(good_len as u64)).map_err(io)?;
-        Ok((Journal { file, path, fsync, unsynced: false }, recovery))
+        Ok((
+            Journal {
+                file,
+                path,
+                fsync,
+                unsynced: false,
+            },
+            recovery,
+        ))
     }
 
     pub fn path(&self) -> &Path {
@@ -333,7 +389,10 @@ impl Journal {
     }
 
     fn write(&mut self, record: &[u8; RECORD_BYTES]) -> Result<(), JournalError> {
-        let io = |source| JournalError::Io { path: self.path.clone(), source };
+        let io = |source| JournalError::Io {
+            path: self.path.clone(),
+            source,
+        };
         self.file.write_all(record).map_err(io)?;
         match self.fsync {
             Fsync::Event => self.file.sync_data().map_err(io)?,
@@ -357,7 +416,10 @@ impl Journal {
     pub fn sync(&mut self) -> Result<(), JournalError> {
         if self.unsynced {
             self.unsynced = false;
-            self.file.sync_data().map_err(|source| JournalError::Io { path: self.path.clone(), source })?;
+            self.file.sync_data().map_err(|source| JournalError::Io {
+                path: self.path.clone(),
+                source,
+            })?;
         }
         Ok(())
     }

@@ -116,6 +116,31 @@ impl Proc {
 }
 
 impl Proc {
+    /// Wait for the exit within `timeout` (killed and panics otherwise); (exit code, stdout,
+    /// stderr), for a test of what a failure says.
+    pub(crate) fn finish_any(mut self, timeout: Duration) -> (Option<i32>, String, String) {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if let Some(status) = self.child.try_wait().unwrap() {
+                let out = std::fs::read_to_string(&self.out).unwrap_or_default();
+                let err = std::fs::read_to_string(&self.err).unwrap_or_default();
+                return (status.code(), out, err);
+            }
+            if Instant::now() > deadline {
+                let _ = self.child.kill();
+                let _ = self.child.wait();
+                let err = std::fs::read_to_string(&self.err).unwrap_or_default();
+                panic!("{} did not finish within {timeout:?}:\n{err}", self.name);
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// The process id.
+    pub(crate) fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
     /// The stderr so far of the other processes started in the same directory (for a failure
     /// message: what the peers saw).
     fn others_stderr(&self) -> String {
@@ -197,7 +222,7 @@ fn assert_same_estimate(json: &str, reference: &Accumulator) {
     );
 }
 
-fn message(run_id: u32, event_id: u64, e: &Event) -> AnnihilationEvent {
+pub(crate) fn message(run_id: u32, event_id: u64, e: &Event) -> AnnihilationEvent {
     AnnihilationEvent::from_event(run_id, event_id, Time::now(), e)
 }
 
@@ -269,11 +294,7 @@ fn live_estimator_refuses_a_run_announced_with_another_analysis() {
     let config = preset("paper-walls.toml");
     let mut live = LiveEstimator::new(&config, None);
     let other = preset("paper-chamber.toml");
-    let r = live.on_run_info(&RunInfo {
-        stamp: Time::now(),
-        run_id: 3,
-        config_toml: other.to_toml_string(),
-    });
+    let r = live.on_run_info(&RunInfo::start(Time::now(), 3, other.to_toml_string()));
     assert!(
         matches!(r, Received::RunInfo(Err(ref why)) if why.contains("differs")),
         "{r:?}"
@@ -286,11 +307,7 @@ fn live_estimator_refuses_a_run_announced_with_another_analysis() {
         Received::Rejected(Rejection::WrongRun)
     );
     assert_eq!(live.run_id(), None);
-    let r = live.on_run_info(&RunInfo {
-        stamp: Time::now(),
-        run_id: 3,
-        config_toml: "chamber = 1".into(),
-    });
+    let r = live.on_run_info(&RunInfo::start(Time::now(), 3, "chamber = 1".into()));
     assert!(
         matches!(r, Received::RunInfo(Err(ref why)) if why.contains("invalid")),
         "{r:?}"
@@ -299,11 +316,7 @@ fn live_estimator_refuses_a_run_announced_with_another_analysis() {
     let mut raw = config.raw().clone();
     raw.transport.iox2_prefix = "elsewhere_".into();
     let same = Config::from_raw(raw, gbar::config::Origin::Inline).unwrap();
-    let r = live.on_run_info(&RunInfo {
-        stamp: Time::now(),
-        run_id: 4,
-        config_toml: same.to_toml_string(),
-    });
+    let r = live.on_run_info(&RunInfo::start(Time::now(), 4, same.to_toml_string()));
     assert_eq!(r, Received::RunInfo(Ok(())));
     assert_eq!(live.run_id(), Some(4));
 }
@@ -960,9 +973,10 @@ fn estimator_loop_honours_max_rate_and_publishes_the_last_update() {
 
 #[test]
 fn journal_recovers_from_a_torn_last_record_and_keeps_the_rest() {
-    use gbar::live::journal::{Fsync, HEADER_BYTES, Journal, JournalError, RECORD_BYTES, path_of};
+    use gbar::live::journal::{Fsync, Journal, JournalError, RECORD_BYTES, header, path_of};
     let dir = tempfile::tempdir().unwrap();
     let config = preset("paper-walls.toml");
+    let analysis = config.analysis_toml_string();
     let (events, _) = reference(&config, 4, 100);
     let msgs: Vec<AnnihilationEvent> = events
         .iter()
@@ -970,7 +984,7 @@ fn journal_recovers_from_a_torn_last_record_and_keeps_the_rest() {
         .map(|(i, e)| message(8, i as u64, e))
         .collect();
     {
-        let (mut j, rec) = Journal::open(dir.path(), 8, Fsync::Event).unwrap();
+        let (mut j, rec) = Journal::open(dir.path(), 8, Fsync::Event, &analysis).unwrap();
         assert!(rec.events.is_empty());
         for m in &msgs {
             j.append(m).unwrap();
@@ -981,27 +995,33 @@ fn journal_recovers_from_a_torn_last_record_and_keeps_the_rest() {
     let mut bytes = std::fs::read(&path).unwrap();
     bytes.extend_from_slice(&gbar::live::journal::encode(&msgs[0])[..RECORD_BYTES / 2]);
     std::fs::write(&path, &bytes).unwrap();
-    let (mut j, rec) = Journal::open(dir.path(), 8, Fsync::Burst).unwrap();
+    let (mut j, rec) = Journal::open(dir.path(), 8, Fsync::Burst, &analysis).unwrap();
     assert_eq!(rec.events, msgs, "every whole record is kept, in order, to the bit");
-    assert_eq!(rec.dropped_bytes, (RECORD_BYTES / 2) as u64);
+    assert_eq!(rec.torn_tail_bytes, (RECORD_BYTES / 2) as u64);
+    assert!(rec.corrupt_records.is_empty(), "a torn tail is not corruption");
     // Appending goes on after the last good record.
     j.append(&msgs[1]).unwrap();
     j.sync().unwrap();
     drop(j);
-    let (_, rec) = Journal::open(dir.path(), 8, Fsync::Never).unwrap();
+    let (_, rec) = Journal::open(dir.path(), 8, Fsync::Never, &analysis).unwrap();
     assert_eq!(rec.events.len(), 101);
-    assert_eq!(rec.dropped_bytes, 0);
-    // A flipped bit in record 50: the records before it are kept, the rest dropped.
+    assert_eq!(rec.torn_tail_bytes, 0);
+    // A flipped bit in record 50: that record alone is dropped, as corruption; the 50 records
+    // after it are kept.
     let mut bytes = std::fs::read(&path).unwrap();
-    bytes[HEADER_BYTES + 50 * RECORD_BYTES + 30] ^= 0x10;
+    let records_at = header(&analysis).len();
+    bytes[records_at + 50 * RECORD_BYTES + 30] ^= 0x10;
     std::fs::write(&path, &bytes).unwrap();
-    let (_, rec) = Journal::open(dir.path(), 8, Fsync::Never).unwrap();
-    assert_eq!(rec.events[..], msgs[..50]);
-    assert_eq!(rec.dropped_bytes, (51 * RECORD_BYTES) as u64);
+    let (_, rec) = Journal::open(dir.path(), 8, Fsync::Never, &analysis).unwrap();
+    assert_eq!(rec.events.len(), 100);
+    assert_eq!(rec.events[..50], msgs[..50]);
+    assert_eq!(rec.events[50..99], msgs[51..]);
+    assert_eq!(rec.corrupt_records, vec![(50, (records_at + 50 * RECORD_BYTES) as u64)]);
+    assert_eq!(rec.torn_tail_bytes, 0);
     // Not a journal: refused, not overwritten.
     std::fs::write(path_of(dir.path(), 9), b"event_id,x_m,y_m,z_m,t_s,surface\n").unwrap();
     assert!(matches!(
-        Journal::open(dir.path(), 9, Fsync::Event),
+        Journal::open(dir.path(), 9, Fsync::Event, &analysis),
         Err(JournalError::Foreign { .. })
     ));
 }

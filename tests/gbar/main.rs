@@ -16,6 +16,7 @@ mod msg;
 mod reflection;
 mod simulate;
 mod study;
+mod trust;
 mod velocity;
 
 use std::path::PathBuf;

@@ -12,6 +12,7 @@ use serde_reflection::{ContainerFormat, Format, Tracer, TracerConfig};
 fn ros_type(f: &Format) -> String {
     match f {
         Format::U8 => "uint8".into(),
+        Format::Bool => "bool".into(),
         Format::U32 => "uint32".into(),
         Format::U64 => "uint64".into(),
         Format::I32 => "int32".into(),
@@ -128,7 +129,9 @@ fn time_converts_to_and_from_nanoseconds() {
 
 /// {struct: {field: (offset, size)}, with "__size__"} of the Rust layouts.
 fn rust_layouts() -> BTreeMap<String, BTreeMap<String, (usize, usize)>> {
-    use gbar::transport::iox2::{AnnihilationEvent as E, GravityEstimate as G, LikelihoodHeader as L};
+    use gbar::transport::iox2::{
+        AnnihilationEvent as E, GravityEstimate as G, LikelihoodHeader as L, RunInfoHeader as R,
+    };
     use std::mem::{offset_of, size_of, size_of_val};
     macro_rules! layout {
         ($t:ty, $($f:ident),*) => {{
@@ -150,12 +153,16 @@ fn rust_layouts() -> BTreeMap<String, BTreeMap<String, (usize, usize)>> {
                 G,
                 stamp_ns,
                 run_id,
+                run_ended,
+                truncated,
                 _reserved,
                 n_received,
                 n_used,
                 n_rejected,
                 n_duplicate,
+                n_conflicting,
                 n_missing,
+                n_run_events,
                 g_mean_m_s2,
                 g_std_m_s2,
                 g_mle_m_s2,
@@ -169,6 +176,10 @@ fn rust_layouts() -> BTreeMap<String, BTreeMap<String, (usize, usize)>> {
             "LikelihoodHeader".to_string(),
             layout!(L, stamp_ns, run_id, _reserved, n_used, g_first_m_s2, g_step_m_s2),
         ),
+        (
+            "RunInfoHeader".to_string(),
+            layout!(R, stamp_ns, run_id, ended, interrupted, _reserved, n_events),
+        ),
     ])
 }
 
@@ -176,8 +187,9 @@ fn rust_layouts() -> BTreeMap<String, BTreeMap<String, (usize, usize)>> {
 fn shared_memory_layouts_have_the_documented_sizes() {
     let l = rust_layouts();
     assert_eq!(l["AnnihilationEvent"]["__size__"].0, 56);
-    assert_eq!(l["GravityEstimate"]["__size__"].0, 112);
+    assert_eq!(l["GravityEstimate"]["__size__"].0, 128);
     assert_eq!(l["LikelihoodHeader"]["__size__"].0, 40);
+    assert_eq!(l["RunInfoHeader"]["__size__"].0, 24);
 }
 
 fn parse_layouts(json: &str) -> BTreeMap<String, BTreeMap<String, (usize, usize)>> {
@@ -217,6 +229,7 @@ fn c_header_layouts_equal_the_rust_layouts() {
         ("AnnihilationEvent", "gbar_annihilation_event"),
         ("GravityEstimate", "gbar_gravity_estimate"),
         ("LikelihoodHeader", "gbar_likelihood_header"),
+        ("RunInfoHeader", "gbar_run_info_header"),
     ];
     let rust = rust_layouts();
     for (i, (name, c_name)) in structs.iter().enumerate() {
@@ -251,7 +264,7 @@ fn python_ctypes_layouts_equal_the_rust_layouts() {
     let root = env!("CARGO_MANIFEST_DIR");
     let script = format!(
         "import json, sys; sys.path.insert(0, '{root}/python'); import gbar_shm as s; \
-         print(json.dumps({{n: s.layout(getattr(s, n)) for n in ['AnnihilationEvent', 'GravityEstimate', 'LikelihoodHeader']}}))"
+         print(json.dumps({{n: s.layout(getattr(s, n)) for n in ['AnnihilationEvent', 'GravityEstimate', 'LikelihoodHeader', 'RunInfoHeader']}}))"
     );
     let out = Command::new("python3")
         .args(["-c", &script])
@@ -274,6 +287,8 @@ fn python_service_limits_equal_the_rust_limits() {
         ("STATE_SUBSCRIBER_BUFFER", STATE_SUBSCRIBER_BUFFER),
         ("STATE_MAX_SUBSCRIBERS", STATE_MAX_SUBSCRIBERS),
         ("STATE_MAX_PUBLISHERS", STATE_MAX_PUBLISHERS),
+        ("RUN_INFO_HISTORY", RUN_INFO_HISTORY),
+        ("RUN_INFO_SUBSCRIBER_BUFFER", RUN_INFO_SUBSCRIBER_BUFFER),
         ("MAX_NODES", MAX_NODES),
     ];
     let list: Vec<String> = names.iter().map(|(n, _)| format!("s.{n}")).collect();

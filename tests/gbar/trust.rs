@@ -1,0 +1,360 @@
+//! Live runs: no event lost, hidden, doubled or invented — a live number is exact, or it says
+//! what is missing (issue 12). Each test here reproduces a silent failure found by running the
+//! nodes as a user would, with the real processes over iceoryx2 and the real journal files.
+
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use gbar::live::estimator::{IdTracker, LiveEstimator, Received, Seen};
+use gbar::live::journal::{Fsync, RECORD_BYTES, header, path_of};
+use gbar::msg::{RunInfo, RunState, Time};
+
+use crate::live::{Proc, gbar_bin, message, prefix, reference};
+use crate::{preset, preset_path};
+
+fn end_of_run(run_id: u32, n_events: u64) -> RunInfo {
+    let config = preset("paper-walls.toml");
+    RunInfo::start(Time::now(), run_id, config.to_toml_string()).end(Time::now(), n_events, false)
+}
+
+#[test]
+fn no_event_used_means_no_estimate_not_the_grid_centre() {
+    // Before this fix the first message of a run carried ǧ = 9.81 ± 0.577 (the centre and the
+    // spread of a uniform ℓ on [8.81, 10.81]) as if it were an estimate.
+    let config = preset("paper-walls.toml");
+    let live = LiveEstimator::new(&config, None);
+    let (e, l) = live.messages(Time::now());
+    assert_eq!(e.n_used, 0);
+    for (name, x) in [
+        ("g_mean", e.g_mean_m_s2),
+        ("g_std", e.g_std_m_s2),
+        ("g_mle", e.g_mle_m_s2),
+        ("ci68_low", e.ci68_low_m_s2),
+        ("ci95_high", e.ci95_high_m_s2),
+    ] {
+        assert!(x.is_nan(), "{name} = {x} with no event used");
+    }
+    assert_eq!(e.state(), RunState::NoEstimate);
+    assert_eq!(l.likelihood.len(), config.estimator().grid_points() as usize);
+}
+
+#[test]
+fn the_end_of_run_makes_a_lost_tail_count_as_missing() {
+    let config = preset("paper-walls.toml");
+    let (events, _) = reference(&config, 3, 40);
+    let mut live = LiveEstimator::new(&config, None);
+    // The first 30 of 40 events arrive; the tail is lost.
+    for (i, e) in events.iter().take(30).enumerate() {
+        live.on_event(&message(1, i as u64, e)).unwrap();
+    }
+    let before = live.estimate_msg(Time::now());
+    assert_eq!(before.n_missing, 0, "nothing below the largest id is missing");
+    assert!(
+        matches!(before.state(), RunState::Open { n_missing: 0 }),
+        "{:?}",
+        before.state()
+    );
+    // The end says the run had 40 events: 10 missing, exactly.
+    let n = events.len() as u64;
+    assert_eq!(live.on_run_info(&end_of_run(1, n)), Received::RunInfo(Ok(())));
+    let after = live.estimate_msg(Time::now());
+    assert!(after.run_ended);
+    assert_eq!(after.n_run_events, n);
+    assert_eq!(after.n_missing, n - 30);
+    assert_eq!(
+        after.state(),
+        RunState::Incomplete {
+            n_missing: n - 30,
+            n_run_events: n
+        }
+    );
+    // The rest arrives late: complete. An id beyond the end is refused, not counted.
+    for (i, e) in events.iter().enumerate().skip(30) {
+        live.on_event(&message(1, i as u64, e)).unwrap();
+    }
+    assert_eq!(
+        live.on_event(&message(1, n, &events[0])).unwrap(),
+        Received::Rejected(gbar::estimate::Rejection::IdOutOfRange)
+    );
+    let done = live.estimate_msg(Time::now());
+    assert_eq!(done.state(), RunState::Complete { n_run_events: n });
+    assert_eq!(done.n_missing, 0);
+}
+
+#[test]
+fn a_second_copy_with_another_content_is_a_conflict_not_a_duplicate() {
+    let config = preset("paper-walls.toml");
+    let (a, _) = reference(&config, 1, 10);
+    let (b, _) = reference(&config, 2, 10);
+    let mut live = LiveEstimator::new(&config, None);
+    for (i, e) in a.iter().enumerate() {
+        live.on_event(&message(1, i as u64, e)).unwrap();
+    }
+    let used = live.accumulator().counts().used;
+    // The same events again: duplicates (a restarted source).
+    assert_eq!(live.on_event(&message(1, 0, &a[0])).unwrap(), Received::Duplicate);
+    // Another source on the same run id: its events conflict with the first copies.
+    assert_eq!(live.on_event(&message(1, 1, &b[1])).unwrap(), Received::Conflict);
+    let e = live.estimate_msg(Time::now());
+    assert_eq!((e.n_duplicate, e.n_conflicting), (1, 1));
+    assert_eq!(e.n_used, used, "the conflicting copy is not folded in");
+    assert_eq!(e.state(), RunState::Conflict { n_conflicting: 1 });
+}
+
+#[test]
+fn a_foreign_id_far_beyond_the_run_neither_wraps_nor_fakes_missing_events() {
+    let mut ids = IdTracker::default();
+    assert_eq!(ids.insert(u64::MAX, 7), Seen::New);
+    assert_eq!(
+        ids.missing(),
+        u64::MAX,
+        "ids 0 .. 2^64-2 are below it: no wrap to a small number"
+    );
+    let config = preset("paper-walls.toml");
+    let (events, _) = reference(&config, 1, 3);
+    let mut live = LiveEstimator::new(&config, None);
+    live.on_event(&message(1, 0, &events[0])).unwrap();
+    assert_eq!(
+        live.on_event(&message(1, u64::MAX, &events[1])).unwrap(),
+        Received::Rejected(gbar::estimate::Rejection::IdOutOfRange)
+    );
+    let e = live.estimate_msg(Time::now());
+    assert_eq!(e.n_missing, 0);
+    assert_eq!(e.n_rejected, 1);
+}
+
+#[test]
+fn one_flipped_bit_costs_one_journal_record_which_then_counts_as_missing() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = preset("paper-walls.toml");
+    let (events, _) = reference(&config, 5, 400);
+    let n = events.len() as u64;
+    {
+        let mut live = LiveEstimator::new(&config, Some(2))
+            .with_journal(dir.path(), Fsync::Never)
+            .unwrap();
+        for (i, e) in events.iter().enumerate() {
+            live.on_event(&message(2, i as u64, e)).unwrap();
+        }
+        live.accept_run_info(&end_of_run(2, n)).unwrap();
+    }
+    // One bit of record 100 flipped (a bad sector): before, the journal was cut there and the
+    // 300 good records after it were lost, shown as "a torn tail", with n_missing 0.
+    let path = path_of(dir.path(), 2);
+    let mut bytes = std::fs::read(&path).unwrap();
+    bytes[header(&config.analysis_toml_string()).len() + 100 * RECORD_BYTES + 33] ^= 0x04;
+    std::fs::write(&path, &bytes).unwrap();
+    let mut live = LiveEstimator::new(&config, Some(2))
+        .with_journal(dir.path(), Fsync::Never)
+        .unwrap();
+    let notes = live.take_notes().join("\n");
+    assert!(notes.contains("CORRUPTION") && notes.contains("record 100"), "{notes}");
+    assert!(!notes.contains("torn"), "{notes}");
+    live.fold(usize::MAX);
+    let e = live.estimate_msg(Time::now());
+    assert!(e.run_ended, "the end of run is journaled too");
+    assert_eq!(e.n_missing, 1, "exactly the damaged record is missing");
+    assert_eq!(e.n_received, n - 1);
+}
+
+#[test]
+fn a_journal_of_another_configuration_is_set_aside_not_replayed() {
+    let dir = tempfile::tempdir().unwrap();
+    let walls = preset("paper-walls.toml");
+    let (events, _) = reference(&walls, 5, 50);
+    {
+        let mut live = LiveEstimator::new(&walls, Some(3))
+            .with_journal(dir.path(), Fsync::Never)
+            .unwrap();
+        for (i, e) in events.iter().enumerate() {
+            live.on_event(&message(3, i as u64, e)).unwrap();
+        }
+    }
+    // The same run id under another analysis: before, its events were folded in silently
+    // under the wrong model.
+    let chamber = preset("paper-chamber.toml");
+    let mut live = LiveEstimator::new(&chamber, Some(3))
+        .with_journal(dir.path(), Fsync::Never)
+        .unwrap();
+    let notes = live.take_notes().join("\n");
+    assert!(
+        notes.contains("another analysis configuration") && notes.contains("kept aside"),
+        "{notes}"
+    );
+    assert_eq!(live.pending(), 0, "nothing replayed");
+    let aside: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .filter_map(|e| e.ok().map(|e| e.file_name().to_string_lossy().into_owned()))
+        .filter(|n| n.starts_with("run-3.gbarj.other-config-"))
+        .collect();
+    assert_eq!(aside.len(), 1, "the old journal is kept, renamed");
+    let kept = std::fs::metadata(dir.path().join(&aside[0])).unwrap().len() as usize;
+    assert_eq!(
+        kept,
+        header(&walls.analysis_toml_string()).len() + events.len() * RECORD_BYTES
+    );
+}
+
+fn estimator(p: &str, idle_s: &str) -> Command {
+    let mut c = Command::new(gbar_bin());
+    c.args(["estimator", "--config"])
+        .arg(preset_path("paper-walls.toml"))
+        .args([
+            "--input",
+            "iox2",
+            "--publish",
+            "iox2",
+            "--exit-when-idle",
+            idle_s,
+            "--json",
+        ])
+        .args(["--iox2-prefix", p]);
+    c
+}
+
+fn source(p: &str, atoms: u64) -> Command {
+    let mut c = Command::new(gbar_bin());
+    c.args(["source", "--config"])
+        .arg(preset_path("paper-walls.toml"))
+        .args(["--atoms", &atoms.to_string(), "--seed", "11", "--transport", "iox2"])
+        .args(["--wait-for-readers", "1", "--wait-timeout", "20", "--iox2-prefix", p]);
+    c
+}
+
+#[test]
+fn a_reader_started_before_an_as_fast_as_possible_source_gets_every_event() {
+    // Before: a reader started 0.1 s before a source of more than 4096 events (the reader's
+    // queue) got only ids 0..4095 in about one run in four, the source reporting success.
+    let dir = tempfile::tempdir().unwrap();
+    let config = preset("paper-walls.toml");
+    let (events, _) = reference(&config, 11, 8000);
+    for round in 0..6 {
+        let p = prefix(&format!("early{round}"));
+        let echo = Proc::start(
+            dir.path(),
+            &format!("echo{round}"),
+            Command::new(gbar_bin())
+                .args(["echo", "events", "--timeout", "30", "--iox2-prefix", &p])
+                .args(["--count", &events.len().to_string()]),
+        );
+        std::thread::sleep(Duration::from_millis(100));
+        Proc::start(dir.path(), &format!("source{round}"), &mut source(&p, 8000)).finish(Duration::from_secs(60));
+        let (code, out, err) = echo.finish_any(Duration::from_secs(60));
+        assert_eq!(out.lines().count(), events.len(), "round {round}: {err}");
+        assert_eq!(code, Some(0), "round {round}: {err}");
+    }
+}
+
+#[test]
+fn an_estimator_restarted_after_the_run_says_it_has_not_seen_the_end() {
+    // Before: killed 1.2 s into a run and restarted after the source ended, the estimator
+    // reported the 3564 events it had as the run (n_missing 0, exit 0).
+    let dir = tempfile::tempdir().unwrap();
+    let p = prefix("tail");
+    let journal = dir.path().join("journal");
+    let est = Proc::start(
+        dir.path(),
+        "est1",
+        estimator(&p, "30")
+            .args(["--run-id", "1", "--journal-dir"])
+            .arg(&journal),
+    );
+    let src = Proc::start(dir.path(), "source", source(&p, 3000).args(["--rate", "2000"]));
+    std::thread::sleep(Duration::from_millis(600));
+    drop(est); // SIGKILL mid-run
+    src.finish(Duration::from_secs(60));
+    let (code, out, err) = Proc::start(
+        dir.path(),
+        "est2",
+        estimator(&p, "1")
+            .args(["--run-id", "1", "--journal-dir"])
+            .arg(&journal),
+    )
+    .finish_any(Duration::from_secs(60));
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap_or_else(|e| panic!("{e}: {out}\n{err}"));
+    let n = v["n_used"].as_u64().unwrap();
+    assert!(n > 0, "the journal was replayed: {v}");
+    assert_eq!(v["run_ended"], false, "{v}");
+    assert_eq!(v["complete"], false, "{v}");
+    assert!(v["run_state"].as_str().unwrap().starts_with("RUN OPEN"), "{v}");
+    assert_eq!(code, Some(4), "a run not known to be whole is not a success: {err}");
+    assert!(err.contains("not that of a whole run"), "{err}");
+}
+
+#[test]
+fn a_whole_run_over_iceoryx2_ends_complete_and_a_late_reader_gets_the_idle_state_at_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = prefix("idle");
+    let config = preset("paper-walls.toml");
+    let (events, reference) = reference(&config, 11, 500);
+    let est = Proc::start(dir.path(), "estimator", &mut estimator(&p, "8"));
+    Proc::start(dir.path(), "source", &mut source(&p, 500)).finish(Duration::from_secs(60));
+    std::thread::sleep(Duration::from_millis(1500));
+    // The estimator is idle now (the run is over). Before: a reader that joined now got
+    // nothing until the next event, i.e. never in a quiet run.
+    let t0 = Instant::now();
+    let (code, out, err) = Proc::start(
+        dir.path(),
+        "echo",
+        Command::new(gbar_bin()).args([
+            "echo",
+            "estimate",
+            "--count",
+            "1",
+            "--timeout",
+            "3",
+            "--iox2-prefix",
+            &p,
+        ]),
+    )
+    .finish_any(Duration::from_secs(30));
+    let took = t0.elapsed();
+    assert_eq!(code, Some(0), "{err}");
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(v["n_used"], reference.counts().used, "{v}");
+    assert_eq!(v["run_ended"], true);
+    assert_eq!(v["n_run_events"], events.len() as u64);
+    assert_eq!(v["n_missing"], 0);
+    // Process start-up included; the estimator hands the state over within 50 ms.
+    assert!(took < Duration::from_secs(2), "{took:?}");
+    let (code, out, err) = est.finish_any(Duration::from_secs(60));
+    assert_eq!(code, Some(0), "{err}");
+    let j: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(j["complete"], true, "{j}");
+    assert!(err.contains("COMPLETE"), "{err}");
+}
+
+#[test]
+fn echo_that_times_out_before_its_count_fails() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = prefix("echo_to");
+    let (code, _, err) = Proc::start(
+        dir.path(),
+        "echo",
+        Command::new(gbar_bin()).args([
+            "echo",
+            "estimate",
+            "--count",
+            "1",
+            "--timeout",
+            "0.5",
+            "--iox2-prefix",
+            &p,
+        ]),
+    )
+    .finish_any(Duration::from_secs(30));
+    assert_eq!(code, Some(1), "{err}");
+    assert!(err.contains("only 0 of the 1"), "{err}");
+}
+
+#[test]
+fn a_second_estimator_on_one_prefix_refuses_to_start() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = prefix("two_est");
+    let first = Proc::start(dir.path(), "first", &mut estimator(&p, "20"));
+    std::thread::sleep(Duration::from_millis(800));
+    let (code, _, err) = Proc::start(dir.path(), "second", &mut estimator(&p, "2")).finish_any(Duration::from_secs(30));
+    assert_eq!(code, Some(1), "{err}");
+    assert!(err.contains("another estimator already publishes"), "{err}");
+    drop(first);
+}
