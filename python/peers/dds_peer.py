@@ -66,7 +66,11 @@ class GravityEstimate_(IdlStruct, typename="gbar_msgs::msg::dds_::GravityEstimat
     n_used: uint64
     n_rejected: uint64
     n_duplicate: uint64
+    n_conflicting: uint64
     n_missing: uint64
+    run_ended: bool
+    n_run_events: uint64
+    truncated: bool
     g_mean_m_s2: float64
     g_std_m_s2: float64
     g_mle_m_s2: float64

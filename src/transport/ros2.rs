@@ -212,15 +212,15 @@ impl Ros2 {
 
     /// Publisher of `/gbar/run_info` and `/gbar/events`.
     pub fn event_publisher(&mut self) -> Result<EventPublisher, TransportError> {
+        // The writers are RustDDS writers on the same participant (with the ROS 2 names):
+        // unlike ros2-client's publisher they can wait for the readers' acknowledgements at
+        // exit, so that the end of the run reaches every reader before the source goes.
         let run_info_topic = self.topic::<RunInfo>(RUN_INFO_TOPIC, &state_qos())?;
-        let run_info = self
-            .node
-            .create_publisher(&run_info_topic, Some(state_qos()))
-            .map_err(|e| err(format!("creating a publisher on {RUN_INFO_TOPIC}"), e))?;
-        // The event writer is a RustDDS writer on the same participant (with the ROS 2 names):
-        // unlike ros2-client's publisher it can wait for the readers' acknowledgements at exit.
         let events_topic = self.topic::<AnnihilationEvent>(EVENTS_TOPIC, &events_qos())?;
         let (publisher, dds_qos) = dds_publisher(&self.context, &events_qos())?;
+        let run_info = publisher
+            .create_datawriter_no_key_cdr::<RunInfo>(&run_info_topic, Some((&state_qos()).into()))
+            .map_err(|e| err(format!("creating a writer on {RUN_INFO_TOPIC}"), e))?;
         let events = publisher
             .create_datawriter_no_key_cdr::<AnnihilationEvent>(&events_topic, Some(dds_qos))
             .map_err(|e| err(format!("creating a writer on {EVENTS_TOPIC}"), e))?;
@@ -355,7 +355,7 @@ fn poll(poll: &mut Poll, events: &mut Events, timeout: Duration) -> std::io::Res
 
 /// Publishes `/gbar/run_info` and `/gbar/events`.
 pub struct EventPublisher {
-    run_info: ros2_client::Publisher<RunInfo>,
+    run_info: rustdds::no_key::DataWriterCdr<RunInfo>,
     events: rustdds::no_key::DataWriterCdr<AnnihilationEvent>,
     _publisher: rustdds::Publisher,
     /// Readers the events writer itself has matched (its latest PublicationMatched status).
@@ -378,7 +378,7 @@ impl EventSink for EventPublisher {
             let _ = self.events.wait_for_acknowledgments(FIRST_EVENT_ACK_TIMEOUT);
         }
         self.run_info
-            .publish(info.clone())
+            .write(info.clone(), None)
             .map_err(|e| err(format!("publishing on {RUN_INFO_TOPIC}"), e))
     }
 
@@ -422,10 +422,18 @@ impl EventSink for EventPublisher {
     }
 
     fn finish(&mut self, timeout: Duration) -> Result<(), TransportError> {
+        let deadline = Instant::now() + timeout;
         acknowledged(
             EVENTS_TOPIC,
             "every event",
             self.events.wait_for_acknowledgments(timeout),
+            timeout,
+        )?;
+        let left = deadline.saturating_duration_since(Instant::now());
+        acknowledged(
+            RUN_INFO_TOPIC,
+            "the end of the run",
+            self.run_info.wait_for_acknowledgments(left),
             timeout,
         )
     }

@@ -136,11 +136,6 @@ impl Proc {
         }
     }
 
-    /// The process id.
-    pub(crate) fn pid(&self) -> u32 {
-        self.child.id()
-    }
-
     /// The stderr so far of the other processes started in the same directory (for a failure
     /// message: what the peers saw).
     fn others_stderr(&self) -> String {
@@ -518,7 +513,18 @@ fn python_iceoryx2_peer_reads_our_services_and_feeds_our_estimator() {
             .arg(&csv),
     )
     .finish(Duration::from_secs(60));
-    assert_same_estimate(&est.finish(Duration::from_secs(60)), &reference);
+    assert_same_estimate(&finish_open_run(est), &reference);
+}
+
+/// The estimator fed by a peer that sends no end of run (the Python publishers): it stops on
+/// its own with the run still open, says so and exits with code 4; returns its JSON.
+fn finish_open_run(est: Proc) -> String {
+    let (code, out, err) = est.finish_any(Duration::from_secs(60));
+    let j: serde_json::Value = serde_json::from_str(out.trim()).unwrap_or_else(|e| panic!("{e}: {out}\n{err}"));
+    assert!(j["run_state"].as_str().unwrap().starts_with("RUN OPEN"), "{j}");
+    assert_eq!(j["complete"], false);
+    assert_eq!(code, Some(4), "{err}");
+    out
 }
 
 // ---- processes over ROS 2 (DDS), each test in its own network namespace ----
@@ -618,7 +624,7 @@ fn python_cyclonedds_peer_reads_our_topics_and_feeds_our_estimator_past_garbage(
     assert_eq!(v["estimate"]["run_id"], 5);
     let l = v["likelihood"]["likelihood"].as_array().unwrap();
     assert_eq!(l.len(), config.estimator().grid_points() as usize);
-    let json = est.finish(Duration::from_secs(60));
+    let json = finish_open_run(est);
     let j: serde_json::Value = serde_json::from_str(json.trim()).unwrap();
     assert_eq!(j["n_rejected"], GARBAGE, "{j}");
     assert_same_estimate(&json, &reference);
@@ -1269,6 +1275,10 @@ fn garbage_on_the_shared_memory_service_is_counted_not_folded() {
         publisher.event(&garbage(&mut rng)).unwrap();
         sent_garbage += 1;
     }
+    let start = RunInfo::start(Time::now(), 1, config.to_toml_string());
+    publisher
+        .run_info(&start.end(Time::now(), events.len() as u64, false))
+        .unwrap();
     publisher.finish(Duration::from_secs(1)).unwrap();
     let json = est.finish(Duration::from_secs(60));
     let v: serde_json::Value = serde_json::from_str(json.trim()).unwrap();
@@ -1515,7 +1525,8 @@ for schema, channel, message, msg in r.iter_decoded_messages():
     if channel.topic == '/gbar/events':
         out['events'].append([msg.event_id, msg.x_m, msg.z_m, msg.t_s, msg.surface, msg.stamp.sec])
     elif channel.topic == '/gbar/estimate':
-        out['estimates'].append([msg.n_used, msg.g_mean_m_s2])
+        # NaN (no estimate before any event) is not JSON: null.
+        out['estimates'].append([msg.n_used, msg.g_mean_m_s2 if msg.g_mean_m_s2 == msg.g_mean_m_s2 else None])
     elif channel.topic == '/gbar/likelihood':
         out['likelihood_lens'].append(len(msg.likelihood))
 print(json.dumps(out))

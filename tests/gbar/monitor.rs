@@ -120,7 +120,7 @@ fn expected_lines(v: &serde_json::Value) -> Vec<String> {
     let ci = |k: &str, i: usize| v[k][i].as_f64().unwrap();
     vec![
         format!(
-            "received {} · used {} · rejected {} · duplicate {} · missing {}",
+            "received {} · used {} · rejected {} · duplicate {} · conflicting 0 · missing {}",
             v["n_events"], v["n_used"], v["n_rejected"], v["n_duplicate"], v["n_missing"]
         ),
         format!("ǧ = {:.4} ± {:.4} m/s²", f("g_mean_m_s2"), f("g_std_m_s2")),
