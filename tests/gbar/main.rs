@@ -4,6 +4,7 @@
 //! error (stated next to it). The biggest checks are `#[ignore]`d: run them with
 //! `cargo nextest run --run-ignored ignored-only` (or `cargo test -- --ignored`).
 
+mod bad_input;
 mod cli;
 mod config;
 mod current;
