@@ -4,7 +4,8 @@
 //! grid point, O(grid points) per event. At any moment [`Accumulator::estimate`] gives the seed's
 //! estimator ǧ = ∫ g ℓ(g) dg (eq. MeanEstimator), the standard deviation of ℓ, the maximum of the
 //! likelihood on the grid, central 68 % and 95 % credible intervals, and the support
-//! [g_min, g_max] where L > 0. Numerics are in log space; the normalised ℓ = L / ∫ L dg is formed
+//! [g_min, g_max] where L > 0; no estimate before an event is used (the flat likelihood of no
+//! data would only give the centre of the grid). Numerics are in log space; the normalised ℓ = L / ∫ L dg is formed
 //! only when read, with the trapezoidal rule on the grid.
 //!
 //! Validation before use: finite numbers, T > 0, the point on its declared surface within
@@ -507,8 +508,19 @@ impl Accumulator {
         normalise(&self.log_l, self.grid.step())
     }
 
-    /// The current estimate, or `None` when L = 0 on the whole grid.
+    /// Whether some event has informed the likelihood: a used chamber event, or a disk event
+    /// with the disk-count term. Before that, log L is flat and its "estimate" would only be
+    /// the centre of the grid.
+    pub fn has_information(&self) -> bool {
+        self.counts.used > 0 || (self.disk_log_p.is_some() && self.counts.disk > 0)
+    }
+
+    /// The current estimate, or `None` when no event has informed the likelihood (see
+    /// [`Self::has_information`]) or L = 0 on the whole grid.
     pub fn estimate(&self) -> Option<Estimate> {
+        if !self.has_information() {
+            return None;
+        }
         estimate_from_log_likelihood(&self.grid, &self.log_l)
     }
 }

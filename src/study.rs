@@ -63,7 +63,8 @@ pub struct Study {
 }
 
 impl Study {
-    /// Draw `index` of `atoms` atoms; `None` when the likelihood vanishes on the whole grid.
+    /// Draw `index` of `atoms` atoms; `None` when no event was used or the likelihood vanishes
+    /// on the whole grid.
     pub fn draw(&self, atoms: u64, index: u64) -> Option<DrawResult> {
         let mut events = Vec::with_capacity(atoms as usize);
         let seed = draw_seed(self.seed, atoms, index);
@@ -135,7 +136,8 @@ impl std::str::FromStr for Shard {
 pub struct Row {
     pub atoms: u64,
     pub draws: u64,
-    /// Draws whose likelihood vanished on the whole grid (not in the statistics).
+    /// Draws without an estimate: no event used, or the likelihood vanished on the whole grid
+    /// (not in the statistics).
     pub failed_draws: u64,
     /// Draws whose likelihood the grid cut (their ǧ is biased towards the grid's centre).
     pub truncated_draws: u64,
@@ -244,7 +246,7 @@ pub struct Partial {
     /// The validated configuration (TOML), so that only shards of one study merge.
     pub config_toml: String,
     pub results: Vec<DrawResult>,
-    /// (atoms, draw) of draws whose likelihood vanished.
+    /// (atoms, draw) of draws without an estimate (no event used, or the likelihood vanished).
     pub failed: Vec<(u64, u64)>,
     /// Whether the run was interrupted (some draws missing).
     pub interrupted: bool,

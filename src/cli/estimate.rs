@@ -10,7 +10,7 @@ use gbar::config::CurrentMode;
 use gbar::estimate::{Accumulator, Estimate, Rejection};
 use gbar::io::csv::EventReader;
 
-use super::{Failure, bad_input, load_config};
+use super::{EXIT_NO_ESTIMATE, Failure, bad_input, load_config};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -84,9 +84,23 @@ pub fn run(a: Args) -> Result<(), Failure> {
         print!("{}", to_text(&acc, estimate.as_ref(), mode));
         println!("duplicates {n_duplicate}, missing {}", ids.missing());
     }
+    if estimate.is_none() {
+        // The counts are printed above; the exit code tells a script there is no estimate.
+        let error = if acc.has_information() {
+            anyhow::anyhow!("the likelihood of the events of {name} vanishes on the whole grid: no estimate")
+        } else {
+            anyhow::anyhow!("no event of {name} was used: no estimate")
+        };
+        return Err(Failure {
+            code: EXIT_NO_ESTIMATE,
+            error,
+        });
+    }
     Ok(())
 }
 
+/// The estimate as the JSON object of `gbar estimate --json`; without an estimate (`e` None) the
+/// counts and the grid are kept and every estimate field is null.
 pub(super) fn to_json(acc: &Accumulator, e: Option<&Estimate>, mode: CurrentMode) -> serde_json::Value {
     let c = acc.counts();
     let g = &acc.grid().g_m_s2;
@@ -113,6 +127,7 @@ pub(super) fn to_json(acc: &Accumulator, e: Option<&Estimate>, mode: CurrentMode
     })
 }
 
+/// The estimate as the text of `gbar estimate`; without an estimate, the counts and why.
 pub(super) fn to_text(acc: &Accumulator, e: Option<&Estimate>, mode: CurrentMode) -> String {
     let c = acc.counts();
     let g = &acc.grid().g_m_s2;
@@ -127,6 +142,7 @@ pub(super) fn to_text(acc: &Accumulator, e: Option<&Estimate>, mode: CurrentMode
         g.len()
     );
     match e {
+        None if !acc.has_information() => s += "no estimate: no event was used\n",
         None => s += "no estimate: the likelihood vanishes on the whole grid\n",
         Some(e) => {
             s += &format!(

@@ -74,6 +74,11 @@ impl<E: Into<anyhow::Error>> From<E> for Failure {
 /// Exit code of a refused configuration or input (as for a usage error).
 pub const EXIT_BAD_INPUT: i32 = 2;
 
+/// Exit code of `gbar estimate` when the events give no estimate: none was used (an empty file,
+/// or every row refused), or their likelihood vanishes on the whole grid. The counts are still
+/// printed (in JSON with the estimate fields null).
+pub const EXIT_NO_ESTIMATE: i32 = 3;
+
 /// Load and validate a configuration; a refusal is a [`Failure`] with exit code 2.
 pub fn load_config(path: &Path) -> Result<Config, Failure> {
     Config::load(path).map_err(|e| Failure {

@@ -186,7 +186,7 @@ fn run_dispersion(config: &gbar::config::Config, c: &Common, shard: Shard) -> Re
 }
 
 /// Run the draws `jobs` = (N, draw index) in parallel, with a progress bar on a terminal; after
-/// Ctrl-C no new draw starts. Returns the results, the draws whose likelihood vanished, and
+/// Ctrl-C no new draw starts. Returns the results, the draws without an estimate, and
 /// whether the run was interrupted.
 pub(super) fn run_jobs(study: &Study, jobs: &[(u64, u64)]) -> (Vec<DrawResult>, Vec<(u64, u64)>, bool) {
     let stop = super::interrupt_flag();
