@@ -403,7 +403,7 @@ impl SourceConfig {
     }
 }
 
-/// Gravity and quantum reflection. Validated: g finite (any sign), |b| > 0.
+/// Gravity and quantum reflection. Validated: g finite (any sign) with |g| ≤ [`MAX_ABS_G_M_S2`], |b| > 0.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PhysicsConfig {
     g_m_s2: f64,
@@ -428,8 +428,9 @@ impl PhysicsConfig {
     }
 }
 
-/// The g grid and the evaluation of the likelihood. Validated: `g_min < g_max`, finite,
-/// `grid_points >= 2`, background >= 0.
+/// The g grid and the evaluation of the likelihood. Validated: `g_min < g_max`, finite, within
+/// ±[`MAX_ABS_G_M_S2`], 2 ≤ `grid_points` ≤ [`MAX_GRID_POINTS`] with distinct points, background
+/// >= 0.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EstimatorConfig {
     g_min_m_s2: f64,
@@ -489,6 +490,17 @@ pub struct Config {
 
 /// The largest ROS 2 / DDS domain id (the RTPS port formula overflows above it).
 pub const MAX_ROS_DOMAIN_ID: u16 = 232;
+
+/// The largest |g| a configuration may give (simulated g and the grid's ends), m/s²: about a
+/// hundred times the Earth's, far beyond any hypothesis on antimatter gravity, and small enough
+/// that the grid's step (g_max − g_min)/(grid_points − 1) is always a finite number.
+pub const MAX_ABS_G_M_S2: f64 = 1000.0;
+
+/// The most points the g grid may have. Each event costs O(grid points), the log-likelihood
+/// is held per point, and the live nodes' `Likelihood` message carries ℓ on every point (the
+/// iceoryx2 service is sized for it): 100 000 points are 800 kB a message, far finer than any
+/// estimate needs (the default is 601).
+pub const MAX_GRID_POINTS: u32 = 100_000;
 
 /// Where the live nodes talk. Validated: a prefix usable in file names, a domain id ≤ 232,
 /// interface addresses that parse.
@@ -651,11 +663,12 @@ impl Config {
         )?;
 
         let p = &raw.physics;
+        let physical = |g: f64| g.is_finite() && g.abs() <= MAX_ABS_G_M_S2;
         v.check(
             "physics.g_m_s2",
             p.g_m_s2,
-            p.g_m_s2.is_finite(),
-            "expected a finite acceleration (any sign)",
+            physical(p.g_m_s2),
+            &format!("expected a finite acceleration (any sign) with |g| <= {MAX_ABS_G_M_S2} m/s²"),
         )?;
         v.check(
             "physics.qr_scattering_length_m",
@@ -668,20 +681,35 @@ impl Config {
         v.check(
             "estimator.g_min_m_s2",
             e.g_min_m_s2,
-            e.g_min_m_s2.is_finite(),
-            "expected a finite acceleration",
+            physical(e.g_min_m_s2),
+            &format!("expected a finite acceleration with |g| <= {MAX_ABS_G_M_S2} m/s²"),
         )?;
         v.check(
             "estimator.g_max_m_s2",
             e.g_max_m_s2,
-            e.g_max_m_s2.is_finite() && e.g_max_m_s2 > e.g_min_m_s2,
-            &format!("expected a finite value > estimator.g_min_m_s2 = {}", e.g_min_m_s2),
+            physical(e.g_max_m_s2) && e.g_max_m_s2 > e.g_min_m_s2,
+            &format!(
+                "expected a finite value > estimator.g_min_m_s2 = {} with |g| <= {MAX_ABS_G_M_S2} m/s²",
+                e.g_min_m_s2
+            ),
         )?;
         v.check(
             "estimator.grid_points",
             e.grid_points,
-            e.grid_points >= 2,
-            "expected at least 2 grid points",
+            (2..=MAX_GRID_POINTS).contains(&e.grid_points),
+            &format!("expected 2 to {MAX_GRID_POINTS} grid points (the Likelihood message carries every point)"),
+        )?;
+        // Neighbouring grid points must be distinct numbers: the step at least a few units in
+        // the last place of the largest |g| of the grid.
+        let step = (e.g_max_m_s2 - e.g_min_m_s2) / f64::from(e.grid_points - 1);
+        let largest = e.g_min_m_s2.abs().max(e.g_max_m_s2.abs()).max(1.0);
+        v.check(
+            "estimator.grid_points",
+            e.grid_points,
+            step.is_finite() && step >= 4.0 * f64::EPSILON * largest,
+            &format!(
+                "the grid step (g_max_m_s2 - g_min_m_s2) / (grid_points - 1) = {step:e} m/s² is below the floating-point resolution at {largest} m/s²: fewer points or a wider range"
+            ),
         )?;
         v.check(
             "estimator.background_per_m2_s",

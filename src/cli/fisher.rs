@@ -8,7 +8,7 @@ use gbar::config::CurrentMode;
 use gbar::fisher::{FisherReport, fisher};
 use gbar::simulate::Model;
 
-use super::{Failure, load_config};
+use super::{Failure, MAX_FISHER_ATOMS, count, load_config};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -30,6 +30,7 @@ pub struct Args {
 
 pub fn run(a: Args) -> Result<(), Failure> {
     let config = load_config(&a.config)?;
+    count(a.atoms, "--atoms", 1, MAX_FISHER_ATOMS, "atoms of the Monte Carlo")?;
     let mode = a.mode.unwrap_or(config.estimator().mode());
     let model = Model::from_config(&config);
     let with = fisher(&model, mode, a.atoms, a.seed);

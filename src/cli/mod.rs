@@ -22,7 +22,8 @@ use gbar::config::Config;
 #[derive(Debug, Parser)]
 #[command(name = "gbar", version, about)]
 struct Cli {
-    /// Worker threads for parallel work (default: all cores; results do not depend on it).
+    /// Worker threads for parallel work, 1 to 1024 (default: all cores; results do not depend
+    /// on it).
     #[arg(long, global = true)]
     threads: Option<usize>,
     #[command(subcommand)]
@@ -95,17 +96,136 @@ pub fn bad_input(error: anyhow::Error) -> Failure {
     }
 }
 
+// ---- The bounds of numeric flags: one validator per kind, used by every flag of that kind. ----
+
+/// The longest time a flag may give (`--exit-when-idle`, `--timeout`, `--wait-timeout`,
+/// `--status-every`), s: one year. No run lasts longer, and `Instant::now() + d` then never
+/// overflows (it panics near 10^19 s, and `Duration::from_secs_f64` beyond 1.8·10^19 s).
+pub const MAX_SECONDS: f64 = 365.25 * 86_400.0;
+
+/// The lowest rate a flag may give (`--rate`, `--max-rate`), per second: one per
+/// [`MAX_SECONDS`], so that the interval 1/rate is a time as bounded as any other.
+pub const MIN_RATE_HZ: f64 = 1.0 / MAX_SECONDS;
+
+/// The highest rate a flag may give, per second: one per nanosecond, the resolution of a
+/// `Duration` (above it the interval 1/rate would round to zero).
+pub const MAX_RATE_HZ: f64 = 1e9;
+
+/// The range of `gbar source --speed`. At the slowest a recorded second lasts 11.6 days, and
+/// even a recording spanning the 584 years of its u64 nanosecond stamps stays, divided by it, a
+/// time an `Instant` can hold; at the fastest a recorded hour takes 3.6 ms (faster still is
+/// `--as-fast-as-possible`).
+pub const SPEED_RANGE: (f64, f64) = (1e-6, 1e6);
+
+/// The most worker threads (`--threads`). Results do not depend on the count and the work is
+/// CPU-bound, so more threads than cores only cost memory (a stack and scratch buffers each);
+/// 1024 is above the core count of any machine this runs on, and far below the kernel's
+/// thread limits, which a pool of 100 000 threads runs into (it never finishes starting).
+pub const MAX_THREADS: usize = 1024;
+
+/// The most atoms per draw of a study (`--atoms`), and in the fractions of `study qr`
+/// (`--fraction-atoms`): their events are held in memory (64 bytes each: 640 MB at the bound,
+/// for each draw in progress, one per thread). The studies of the seed go up to 10 000.
+pub const MAX_HELD_ATOMS: u64 = 10_000_000;
+
+/// The most draws per N of a study (`--draws`): the draws' results are held in memory.
+pub const MAX_DRAWS: u64 = 1_000_000;
+
+/// The most atoms of a Fisher-information Monte Carlo (`fisher --atoms`, `--fisher-atoms`): the
+/// atoms are not held, but the sums of each chunk of 8192 are collected before they are added
+/// (50 MB at the bound, which already takes hours; the default is 3·10^6).
+pub const MAX_FISHER_ATOMS: u64 = 10_000_000_000;
+
+/// A number for a message: plain when moderate, in exponent form otherwise (1e20, not twenty
+/// digits).
+fn number(x: f64) -> String {
+    if x != 0.0 && x.is_finite() && !(1e-3..1e6).contains(&x.abs()) {
+        format!("{x:e}")
+    } else {
+        format!("{x}")
+    }
+}
+
+/// A time flag, s: finite, from 0 to [`MAX_SECONDS`] (one year).
+pub fn seconds(x: f64, flag: &str) -> Result<std::time::Duration, Failure> {
+    if (0.0..=MAX_SECONDS).contains(&x) {
+        Ok(std::time::Duration::from_secs_f64(x))
+    } else {
+        Err(bad_input(anyhow::anyhow!(
+            "{flag}: expected a number of seconds from 0 to {MAX_SECONDS} (one year), got {}",
+            number(x)
+        )))
+    }
+}
+
+/// A rate flag, per second: from [`MIN_RATE_HZ`] (one a year) to [`MAX_RATE_HZ`] (one a
+/// nanosecond), so that 1/rate is a valid, non-zero time of at most a year.
+pub fn rate_hz(x: f64, flag: &str) -> Result<f64, Failure> {
+    if (MIN_RATE_HZ..=MAX_RATE_HZ).contains(&x) {
+        Ok(x)
+    } else {
+        Err(bad_input(anyhow::anyhow!(
+            "{flag}: expected a rate per second from {} (one a year) to {} (one a nanosecond), got {}",
+            number(MIN_RATE_HZ),
+            number(MAX_RATE_HZ),
+            number(x)
+        )))
+    }
+}
+
+/// A replay speed flag (`--speed`): within [`SPEED_RANGE`].
+pub fn speed_factor(x: f64, flag: &str) -> Result<f64, Failure> {
+    let (lo, hi) = SPEED_RANGE;
+    if (lo..=hi).contains(&x) {
+        Ok(x)
+    } else {
+        Err(bad_input(anyhow::anyhow!(
+            "{flag}: expected a factor from {} to {} (a recording's spacing is divided by it), got {}",
+            number(lo),
+            number(hi),
+            number(x)
+        )))
+    }
+}
+
+/// A count flag (atoms, draws, threads): within `lo..=hi`; `why` says what the bounds protect.
+pub fn count<T: PartialOrd + std::fmt::Display + Copy>(
+    n: T,
+    flag: &str,
+    lo: T,
+    hi: T,
+    why: &str,
+) -> Result<T, Failure> {
+    if lo <= n && n <= hi {
+        Ok(n)
+    } else {
+        Err(bad_input(anyhow::anyhow!(
+            "{flag}: expected {lo} to {hi} ({why}), got {n}"
+        )))
+    }
+}
+
 pub fn main() -> i32 {
     let cli = Cli::parse();
     // Diagnostics of the libraries (RustDDS, ros2-client, iceoryx2's log crate users) on stderr,
     // only when asked for with RUST_LOG (e.g. `RUST_LOG=rustdds=debug`): the default prints
     // nothing, so a dashboard or a JSON stdout stays clean.
     env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("off")).init();
-    if let Some(n) = cli.threads
-        && let Err(e) = rayon::ThreadPoolBuilder::new().num_threads(n).build_global()
-    {
-        eprintln!("gbar: cannot set up {n} threads: {e}");
-        return 1;
+    if let Some(n) = cli.threads {
+        if let Err(f) = count(
+            n,
+            "--threads",
+            1,
+            MAX_THREADS,
+            "more threads than cores only cost memory",
+        ) {
+            eprintln!("gbar: error: {:#}", f.error);
+            return f.code;
+        }
+        if let Err(e) = rayon::ThreadPoolBuilder::new().num_threads(n).build_global() {
+            eprintln!("gbar: cannot set up {n} threads: {e}");
+            return 1;
+        }
     }
     let result = match cli.command {
         Command::Simulate(a) => simulate::run(a),

@@ -14,7 +14,7 @@ use gbar::live::source::{EventStream, SourceOptions};
 use gbar::live::{EstimateInput, EstimateSink, EventInput, EventSink, Incoming};
 use gbar::transport::{Transport, iox2::Iox2, parse_list, ros2::Ros2};
 
-use super::{Failure, bad_input, load_config};
+use super::{Failure, bad_input, load_config, rate_hz, seconds, speed_factor};
 
 /// Where the nodes talk, overriding the configuration's `[transport]`.
 #[derive(Debug, Clone, clap::Args)]
@@ -60,16 +60,6 @@ fn transports(s: &str, flag: &str) -> Result<Vec<Transport>, Failure> {
     parse_list(s).map_err(|e| bad_input(anyhow::anyhow!("{flag}: {e}")))
 }
 
-fn seconds(x: f64, flag: &str) -> Result<Duration, Failure> {
-    if x.is_finite() && x >= 0.0 {
-        Ok(Duration::from_secs_f64(x))
-    } else {
-        Err(bad_input(anyhow::anyhow!(
-            "{flag}: expected a number of seconds >= 0, got {x}"
-        )))
-    }
-}
-
 #[derive(Debug, clap::Args)]
 pub struct SourceArgs {
     /// Experiment configuration (TOML), published as RunInfo.
@@ -111,14 +101,13 @@ pub struct SourceArgs {
 
 pub fn source(a: SourceArgs) -> Result<(), Failure> {
     let config = a.transport_args.apply(load_config(&a.config)?)?;
-    if let Some(r) = a.rate
-        && !(r.is_finite() && r > 0.0)
-    {
-        return Err(bad_input(anyhow::anyhow!(
-            "--rate: expected events per second > 0, got {r}"
-        )));
+    if let Some(r) = a.rate {
+        rate_hz(r, "--rate")?;
     }
     let wait_timeout = seconds(a.wait_timeout, "--wait-timeout")?;
+    if let Some(x) = a.speed {
+        speed_factor(x, "--speed")?;
+    }
     let kinds = transports(&a.transport, "--transport")?;
     let stop = super::interrupt_flag();
 
@@ -173,11 +162,6 @@ pub fn source(a: SourceArgs) -> Result<(), Failure> {
             None => format!("simulating {} atoms, seed {}", a.atoms, a.seed),
         }
     );
-    if let Some(x) = a.speed
-        && !(x.is_finite() && x > 0.0)
-    {
-        return Err(bad_input(anyhow::anyhow!("--speed: expected a factor > 0, got {x}")));
-    }
     let is_recording = a
         .replay
         .as_ref()
@@ -308,14 +292,11 @@ pub struct EstimatorArgs {
 
 pub fn estimator(a: EstimatorArgs) -> Result<(), Failure> {
     let config = a.transport_args.apply(load_config(&a.config)?)?;
-    if let Some(r) = a.max_rate
-        && !(r.is_finite() && r > 0.0)
-    {
-        return Err(bad_input(anyhow::anyhow!(
-            "--max-rate: expected a rate > 0 per second, got {r}"
-        )));
+    if let Some(r) = a.max_rate {
+        rate_hz(r, "--max-rate")?;
     }
     let idle = a.exit_when_idle.map(|x| seconds(x, "--exit-when-idle")).transpose()?;
+    let status_every = seconds(a.status_every, "--status-every")?;
     let publish = transports(&a.publish, "--publish")?;
     let stop = super::interrupt_flag();
     let grid_points = config.estimator().grid_points() as usize;
@@ -362,7 +343,6 @@ pub fn estimator(a: EstimatorArgs) -> Result<(), Failure> {
         max_rate_hz: a.max_rate,
         exit_when_idle: idle,
     };
-    let status_every = seconds(a.status_every, "--status-every")?;
     let mut hooks = EstimatorLog {
         status_every,
         last_status: None,

@@ -16,7 +16,7 @@ use gbar::likelihood::CurrentModel;
 use gbar::simulate::Simulator;
 use gbar::study::{DrawResult, Partial, Shard, Study, merge, summarise};
 
-use super::{Failure, bad_input, load_config};
+use super::{Failure, MAX_DRAWS, MAX_FISHER_ATOMS, MAX_HELD_ATOMS, bad_input, count, load_config};
 
 #[derive(Debug, clap::Subcommand)]
 pub enum Command {
@@ -136,13 +136,40 @@ pub struct Common {
     fisher_atoms: u64,
 }
 
+impl Common {
+    /// Refuse counts that cannot be run: at least 2 draws (a spread), and no more atoms or
+    /// draws than memory holds (see [`MAX_HELD_ATOMS`], [`MAX_DRAWS`], [`MAX_FISHER_ATOMS`]).
+    fn validate(&self) -> Result<(), Failure> {
+        for &n in &self.atoms {
+            count(
+                n,
+                "--atoms",
+                1,
+                MAX_HELD_ATOMS,
+                "atoms per draw, whose events are held in memory",
+            )?;
+        }
+        count(
+            self.draws,
+            "--draws",
+            2,
+            MAX_DRAWS,
+            "draws per N, whose results are held in memory",
+        )?;
+        count(
+            self.fisher_atoms,
+            "--fisher-atoms",
+            1,
+            MAX_FISHER_ATOMS,
+            "atoms of the Fisher Monte Carlo",
+        )?;
+        Ok(())
+    }
+}
+
 /// Run the draws of one configuration (the shard's share), with progress and Ctrl-C handling.
 fn run_dispersion(config: &gbar::config::Config, c: &Common, shard: Shard) -> Result<Partial, Failure> {
-    if c.atoms.contains(&0) || c.draws < 2 {
-        return Err(bad_input(anyhow::anyhow!(
-            "--atoms must all be > 0 and --draws at least 2"
-        )));
-    }
+    c.validate()?;
     let mode = c.mode.unwrap_or(config.estimator().mode());
     let study = Study {
         simulator: Simulator::from_config(config),
@@ -237,6 +264,7 @@ pub(super) fn run_jobs(study: &Study, jobs: &[(u64, u64)]) -> (Vec<DrawResult>, 
 /// Set once by Ctrl-C (SIGINT): no new draw starts, the finished ones are kept.
 fn tau(a: TauArgs) -> Result<(), Failure> {
     let config = load_config(&a.config)?;
+    a.common.validate()?;
     if a.taus.iter().any(|t| !(t.is_finite() && *t > 0.0)) {
         return Err(bad_input(anyhow::anyhow!(
             "--taus must all be finite and > 0 (seconds)"
@@ -289,6 +317,14 @@ fn tau(a: TauArgs) -> Result<(), Failure> {
 
 fn qr(a: QrArgs) -> Result<(), Failure> {
     let config = load_config(&a.config)?;
+    a.common.validate()?;
+    count(
+        a.fraction_atoms,
+        "--fraction-atoms",
+        1,
+        MAX_HELD_ATOMS,
+        "atoms whose events are held in memory",
+    )?;
     let mut variants = Vec::new();
     for on in [false, true] {
         let mut raw = config.raw().clone();

@@ -81,21 +81,30 @@ impl Publisher<'_> {
         let id = self.next_id;
         self.next_id += 1;
         let Some(event) = event else { return Ok(true) };
-        let due = match (self.options.speed, at, self.options.rate_hz) {
-            (Some(speed), Some(t), _) => Some(self.start + t.div_f64(speed)),
-            (_, _, Some(rate)) => Some(self.start + Duration::from_secs_f64(id as f64 / rate)),
+        let due_s = match (self.options.speed, at, self.options.rate_hz) {
+            (Some(speed), Some(t), _) => Some(t.as_secs_f64() / speed),
+            (_, _, Some(rate)) => Some(id as f64 / rate),
             _ => None,
         };
+        // Checked: a due time no Instant can hold (the CLI bounds rate and speed, so only
+        // after ~10^11 years) is never reached, and the event waits until stopped.
+        let due = due_s.map(|s| {
+            Duration::try_from_secs_f64(s)
+                .ok()
+                .and_then(|d| self.start.checked_add(d))
+        });
         if let Some(due) = due {
             loop {
                 if stop.load(Ordering::Relaxed) {
                     return Ok(false);
                 }
                 let now = Instant::now();
-                if now >= due {
-                    break;
-                }
-                std::thread::sleep((due - now).min(Duration::from_millis(50)));
+                let left = match due {
+                    Some(due) if now >= due => break,
+                    Some(due) => due - now,
+                    None => Duration::MAX,
+                };
+                std::thread::sleep(left.min(Duration::from_millis(50)));
             }
         } else if stop.load(Ordering::Relaxed) {
             return Ok(false);

@@ -209,7 +209,7 @@ fn live_node_times_and_rates_out_of_range_are_refused_before_anything_is_publish
     let p = prefix("times");
     let cases: Vec<(Vec<&str>, &str)> = vec![
         (vec!["estimator", "--exit-when-idle", "1e20"], "--exit-when-idle"),
-        (vec!["estimator", "--exit-when-idle", "-1"], "--exit-when-idle"),
+        (vec!["estimator", "--exit-when-idle=-1"], "--exit-when-idle"),
         (vec!["estimator", "--max-rate", "1e-20"], "--max-rate"),
         (vec!["estimator", "--max-rate", "1e300"], "--max-rate"),
         (vec!["estimator", "--status-every", "1e20"], "--status-every"),
