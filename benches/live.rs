@@ -117,6 +117,7 @@ fn client(kind: Kind, tag: &str) -> Client {
 
 /// Wait for an estimate that has received at least `n` events (Ok), or give the last one seen
 /// after `timeout` of silence (Err).
+#[allow(clippy::result_large_err)] // a test helper: the estimate last seen, returned on timeout
 fn await_received(c: &mut Client, n: u64, timeout: Duration) -> Result<GravityEstimate, Option<GravityEstimate>> {
     let mut deadline = Instant::now() + timeout;
     let mut last = None;
