@@ -319,7 +319,14 @@ impl RawConfig {
     pub fn parse(text: &str, origin: Origin) -> Result<Self, ConfigError> {
         toml::from_str(text).map_err(|e| ConfigError::Parse {
             origin,
-            message: e.to_string().trim_end().to_string(),
+            // toml quotes the offending line: each line of its message is cut.
+            message: e
+                .to_string()
+                .trim_end()
+                .lines()
+                .map(crate::text::excerpt)
+                .collect::<Vec<_>>()
+                .join("\n"),
         })
     }
 
@@ -877,11 +884,18 @@ struct Validator<'a> {
 }
 
 impl Validator<'_> {
+    /// The refusal of `key` = `value`: a long number is shown in exponent form (1e300, not
+    /// 301 digits), other values cut to [`crate::text::EXCERPT_CHARS`] characters.
     fn invalid(&self, key: &'static str, value: impl fmt::Display, expected: &str) -> ConfigError {
+        let value = value.to_string();
+        let value = match value.parse::<f64>() {
+            Ok(x) if value.len() > 24 => format!("{x:e}"),
+            _ => crate::text::excerpt(&value).into_owned(),
+        };
         ConfigError::Invalid {
             origin: self.origin.clone(),
             key,
-            value: value.to_string(),
+            value,
             expected: expected.to_string(),
         }
     }

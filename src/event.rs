@@ -59,9 +59,12 @@ impl fmt::Display for Surface {
     }
 }
 
-/// An unknown surface name.
+/// An unknown surface name (quoted cut to [`crate::text::EXCERPT_CHARS`] characters).
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("unknown surface `{0}`, expected one of wall, floor, ceiling, disk_upper, disk_lower")]
+#[error(
+    "unknown surface `{}`, expected one of wall, floor, ceiling, disk_upper, disk_lower",
+    crate::text::excerpt(.0)
+)]
 pub struct UnknownSurface(pub String);
 
 impl FromStr for Surface {

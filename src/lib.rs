@@ -32,6 +32,7 @@
 //! - [`logistic_gauss`]: Gauss rules for the logistic weight, whole and truncated at a step.
 //! - [`study`]: Monte Carlo studies of the estimator (per-draw seeding, shards, summaries).
 //! - [`numerics`]: quadrature and small numerical helpers.
+//! - [`text`]: input quoted in messages, cut to a readable length.
 //! - [`msg`]: the messages of the live nodes (one type per `msg/*.msg` file of `gbar_msgs`).
 //! - [`live`]: the source and estimator nodes, independent of any transport, and what the
 //!   monitor shows (`live::monitor`).
@@ -57,4 +58,5 @@ pub mod reflected;
 pub mod shadow;
 pub mod simulate;
 pub mod study;
+pub mod text;
 pub mod transport;

@@ -4,12 +4,17 @@
 //! round trip is lossless and two runs with the same seed give byte-identical files. The reader
 //! needs only the detector columns `event_id,x_m,y_m,z_m,t_s,surface` (in any order); any other
 //! column (the simulation truth `tof_s`, `reflections`, or a detector's own) is ignored.
+//!
+//! The reader takes a UTF-8 byte-order mark before the header (as spreadsheets write it), refuses
+//! a row that is not UTF-8 with its line number and reads on, and quotes at most
+//! [`crate::text::EXCERPT_CHARS`] characters of a bad field in its messages.
 
 use std::io::{BufRead, Write};
 
 use crate::event::{Event, SimEvent, Surface};
 use crate::physics::geometry::Vec3;
 use crate::simulate::{Simulator, Summary};
+use crate::text::excerpt;
 
 /// The header line written by `gbar simulate`.
 pub const HEADER: &str = "event_id,x_m,y_m,z_m,t_s,surface,tof_s,reflections";
@@ -83,7 +88,10 @@ pub enum CsvError {
     Empty,
     #[error("line {line}: expected {expected} fields, found {found}")]
     FieldCount { line: u64, expected: usize, found: usize },
-    #[error("line {line}: column `{column}`: cannot parse `{value}` as {kind}")]
+    /// `byte`: 1-based position in the line of the first byte that is not UTF-8.
+    #[error("line {line}: not UTF-8 text (byte {byte} of the line)")]
+    NotUtf8 { line: u64, byte: usize },
+    #[error("line {line}: column `{column}`: cannot parse `{}` as {kind}", excerpt(value))]
     BadValue {
         line: u64,
         column: &'static str,
@@ -104,6 +112,7 @@ impl CsvError {
         match self {
             CsvError::Io { line, .. }
             | CsvError::FieldCount { line, .. }
+            | CsvError::NotUtf8 { line, .. }
             | CsvError::BadValue { line, .. }
             | CsvError::BadSurface { line, .. } => Some(*line),
             CsvError::MissingColumn { .. } => Some(1),
@@ -115,36 +124,68 @@ impl CsvError {
     pub fn is_row_error(&self) -> bool {
         matches!(
             self,
-            CsvError::FieldCount { .. } | CsvError::BadValue { .. } | CsvError::BadSurface { .. }
+            CsvError::FieldCount { .. }
+                | CsvError::NotUtf8 { .. }
+                | CsvError::BadValue { .. }
+                | CsvError::BadSurface { .. }
         )
     }
 }
 
+/// The UTF-8 encoding of U+FEFF, the byte-order mark some programs write first.
+const BYTE_ORDER_MARK: &[u8] = b"\xEF\xBB\xBF";
+
 /// Reads events row by row: `Ok(event)` or a row error (with its line number); a bad header or
 /// an I/O error ends the iteration.
 pub struct EventReader<R> {
-    lines: std::io::Lines<R>,
+    reader: R,
+    /// The bytes of the current line.
+    buf: Vec<u8>,
     columns: [usize; 6],
     n_fields: usize,
     line: u64,
     done: bool,
 }
 
+/// Read one line into `buf` (cleared first) without its `\n` or `\r\n`; false at the end.
+fn read_line<R: BufRead>(reader: &mut R, buf: &mut Vec<u8>) -> std::io::Result<bool> {
+    buf.clear();
+    if reader.read_until(b'\n', buf)? == 0 {
+        return Ok(false);
+    }
+    if buf.last() == Some(&b'\n') {
+        buf.pop();
+    }
+    if buf.last() == Some(&b'\r') {
+        buf.pop();
+    }
+    Ok(true)
+}
+
+/// The line as text, or where it stops being UTF-8.
+fn utf8(buf: &[u8], line: u64) -> Result<&str, CsvError> {
+    std::str::from_utf8(buf).map_err(|e| CsvError::NotUtf8 {
+        line,
+        byte: e.valid_up_to() + 1,
+    })
+}
+
 impl<R: BufRead> EventReader<R> {
-    /// Read the header of `reader`.
-    pub fn new(reader: R) -> Result<Self, CsvError> {
-        let mut lines = reader.lines();
-        let header = match lines.next() {
-            None => return Err(CsvError::Empty),
-            Some(Err(e)) => {
+    /// Read the header of `reader` (after a byte-order mark, if any).
+    pub fn new(mut reader: R) -> Result<Self, CsvError> {
+        let mut buf = Vec::new();
+        match read_line(&mut reader, &mut buf) {
+            Ok(false) => return Err(CsvError::Empty),
+            Err(e) => {
                 return Err(CsvError::Io {
                     line: 1,
                     message: e.to_string(),
                 });
             }
-            Some(Ok(h)) => h,
-        };
-        let names: Vec<&str> = header.trim_end_matches('\r').split(',').map(str::trim).collect();
+            Ok(true) => {}
+        }
+        let header = utf8(buf.strip_prefix(BYTE_ORDER_MARK).unwrap_or(&buf), 1)?;
+        let names: Vec<&str> = header.split(',').map(str::trim).collect();
         let mut columns = [0usize; 6];
         for (k, want) in REQUIRED_COLUMNS.iter().enumerate() {
             columns[k] = names
@@ -152,10 +193,12 @@ impl<R: BufRead> EventReader<R> {
                 .position(|n| n == want)
                 .ok_or(CsvError::MissingColumn { column: want })?;
         }
+        let n_fields = names.len();
         Ok(EventReader {
-            lines,
+            reader,
+            buf,
             columns,
-            n_fields: names.len(),
+            n_fields,
             line: 1,
             done: false,
         })
@@ -210,23 +253,29 @@ impl<R: BufRead> Iterator for EventReader<R> {
             return None;
         }
         loop {
-            let row = self.lines.next()?;
+            let mut buf = std::mem::take(&mut self.buf);
+            let more = read_line(&mut self.reader, &mut buf);
             self.line += 1;
-            let row = match row {
-                Ok(r) => r,
+            let item = match more {
+                Ok(false) => None,
                 Err(e) => {
                     self.done = true;
-                    return Some(Err(CsvError::Io {
+                    Some(Err(CsvError::Io {
                         line: self.line,
                         message: e.to_string(),
-                    }));
+                    }))
                 }
+                Ok(true) => match utf8(&buf, self.line) {
+                    Err(e) => Some(Err(e)),
+                    Ok(row) if row.trim().is_empty() => {
+                        self.buf = buf;
+                        continue;
+                    }
+                    Ok(row) => Some(self.parse_row(row).map(|e| (self.line, e))),
+                },
             };
-            let row = row.trim_end_matches('\r');
-            if row.trim().is_empty() {
-                continue;
-            }
-            return Some(self.parse_row(row).map(|e| (self.line, e)));
+            self.buf = buf;
+            return item;
         }
     }
 }

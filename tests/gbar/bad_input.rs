@@ -581,3 +581,36 @@ fn a_huge_field_is_not_echoed_whole() {
     assert!(o.stderr.contains("(10000001 bytes)"), "{}", o.stderr);
     assert!(o.stderr.contains("(10000000 bytes)"), "{}", o.stderr);
 }
+
+#[test]
+fn a_huge_configuration_value_is_not_echoed_whole() {
+    let dir = tempfile::tempdir().unwrap();
+    let huge = "p".repeat(10_000_000);
+    let preset = std::fs::read_to_string(preset_path("paper-walls.toml")).unwrap();
+    let cases = [
+        // A value out of range, quoted in the refusal.
+        (
+            format!("{preset}\n[transport]\niox2_prefix = \"{huge}\"\n"),
+            "transport.iox2_prefix",
+        ),
+        // A syntax error on a 10 MB line, which toml's message quotes.
+        (
+            preset.replace("radius_m = 0.25", &format!("radius_m = 0.25 {huge}")),
+            "edited.toml",
+        ),
+        // A number out of range is shown short.
+        (preset.replace("g_m_s2 = 9.81", "g_m_s2 = 1e300"), "1e300"),
+    ];
+    let mut failures = Failures::default();
+    for (k, (text, what)) in cases.iter().enumerate() {
+        let cfg = dir.path().join("edited.toml");
+        std::fs::write(&cfg, text).unwrap();
+        let mut args = os(&["fisher", "--atoms", "10", "--config"]);
+        args.push(cfg.into_os_string());
+        let o = gbar_in(dir.path(), &args);
+        let problem = not_refused(&o, what)
+            .or_else(|| (o.stderr_len >= 10_000).then(|| format!("stderr is {} bytes", o.stderr_len)));
+        failures.check(&k, problem);
+    }
+    failures.assert_none();
+}
