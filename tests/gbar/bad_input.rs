@@ -471,7 +471,6 @@ fn json_estimate(dir: &Path, csv: &Path) -> (serde_json::Value, Output) {
 }
 
 #[test]
-#[ignore = "issue 12 item 10: the CSV fix (BOM, non-UTF-8 row, cut messages) has not landed yet; these tests fail until it does"]
 fn a_byte_order_mark_is_accepted_and_changes_nothing() {
     let dir = tempfile::tempdir().unwrap();
     let csv = simulated_csv(dir.path(), "plain.csv", 300);
@@ -497,7 +496,6 @@ const ESTIMATE_KEYS: [&str; 7] = [
 ];
 
 #[test]
-#[ignore = "issue 12 item 10: the CSV fix (BOM, non-UTF-8 row, cut messages) has not landed yet; these tests fail until it does"]
 fn a_non_utf8_byte_refuses_only_its_row() {
     let dir = tempfile::tempdir().unwrap();
     let csv = simulated_csv(dir.path(), "plain.csv", 600);
@@ -551,7 +549,6 @@ fn a_non_utf8_byte_refuses_only_its_row() {
 }
 
 #[test]
-#[ignore = "issue 12 item 10: the CSV fix (BOM, non-UTF-8 row, cut messages) has not landed yet; these tests fail until it does"]
 fn the_reader_refuses_a_non_utf8_row_and_goes_on() {
     // The reader behind `gbar estimate` and `gbar source --replay FILE.csv`.
     let bytes = b"event_id,x_m,y_m,z_m,t_s,surface\n0,0.25,0,-0.05,0.17,wall\n1,0.25,0,-0.05,0.17,wa\xFFll\n2,0.25,0,-0.05,0.18,wall\n";
@@ -565,7 +562,6 @@ fn the_reader_refuses_a_non_utf8_row_and_goes_on() {
 }
 
 #[test]
-#[ignore = "issue 12 item 10: the CSV fix (BOM, non-UTF-8 row, cut messages) has not landed yet; these tests fail until it does"]
 fn a_huge_field_is_not_echoed_whole() {
     let dir = tempfile::tempdir().unwrap();
     let csv = simulated_csv(dir.path(), "plain.csv", 200);
