@@ -52,6 +52,9 @@ pub const RUN_INFO_SUBSCRIBER_BUFFER: usize = 4;
 /// How long a source's publisher stays after its last event, so that every subscriber (which
 /// connects to a publisher when it next receives) holds the run before the publisher goes.
 pub const PUBLISHER_LINGER: Duration = Duration::from_millis(500);
+/// How long an estimator retries for the publisher slot of a state service that a dead node may
+/// still hold (see `Iox2::sole_publisher`).
+pub const DEAD_PUBLISHER_GRACE: Duration = Duration::from_secs(3);
 /// Nodes that may open one service.
 pub const MAX_NODES: usize = 32;
 
@@ -420,31 +423,15 @@ impl Iox2 {
     /// Refused when another estimator publishes on this prefix (one per prefix).
     pub fn estimate_publisher(&self, grid_points: usize) -> Result<EstimatePublisher, TransportError> {
         let estimate_service = self.estimate_service()?;
-        let estimate = estimate_service.publisher_builder().create().map_err(|e| {
-            if matches!(
-                e,
-                iceoryx2::port::publisher::PublisherCreateError::ExceedsMaxSupportedPublishers
-            ) {
-                TransportError::new(
-                    NAME,
-                    format!("creating a publisher on {ESTIMATE_SERVICE}"),
-                    format!(
-                        "another estimator already publishes on {ESTIMATE_SERVICE} under the prefix `{}`: \
-                         stop it, or give this one another --iox2-prefix (one estimator per prefix)",
-                        self.node.config().global.prefix
-                    ),
-                )
-            } else {
-                err(format!("creating a publisher on {ESTIMATE_SERVICE}"), e)
-            }
+        let estimate = self.sole_publisher(ESTIMATE_SERVICE, || estimate_service.publisher_builder().create())?;
+        let likelihood_service = self.likelihood_service()?;
+        let likelihood = self.sole_publisher(LIKELIHOOD_SERVICE, || {
+            likelihood_service
+                .publisher_builder()
+                .initial_max_slice_len(grid_points)
+                .allocation_strategy(AllocationStrategy::PowerOfTwo)
+                .create()
         })?;
-        let likelihood = self
-            .likelihood_service()?
-            .publisher_builder()
-            .initial_max_slice_len(grid_points)
-            .allocation_strategy(AllocationStrategy::PowerOfTwo)
-            .create()
-            .map_err(|e| err(format!("creating a publisher on {LIKELIHOOD_SERVICE}"), e))?;
         let estimate_notifier = self
             .event_service(ESTIMATE_SERVICE)?
             .notifier_builder()
@@ -463,6 +450,41 @@ impl Iox2 {
             estimate_notifier,
             likelihood_notifier,
         })
+    }
+
+    /// Create the one publisher a state service allows (one estimator per prefix). When the
+    /// slot is taken, it may be a killed estimator's whose node iceoryx2 has not yet seen
+    /// dead (seen under load: a restarted estimator refused, and the events of the run sent
+    /// to nobody): dead nodes are cleaned up and the creation retried for
+    /// [`DEAD_PUBLISHER_GRACE`]; only then is a live second estimator refused.
+    fn sole_publisher<P>(
+        &self,
+        service: &str,
+        create: impl Fn() -> Result<P, iceoryx2::port::publisher::PublisherCreateError>,
+    ) -> Result<P, TransportError> {
+        use iceoryx2::port::publisher::PublisherCreateError::ExceedsMaxSupportedPublishers;
+        let deadline = Instant::now() + DEAD_PUBLISHER_GRACE;
+        loop {
+            match create() {
+                Ok(p) => return Ok(p),
+                Err(ExceedsMaxSupportedPublishers) if Instant::now() < deadline => {
+                    remove_dead_nodes(self.node.config())?;
+                    std::thread::sleep(Duration::from_millis(50));
+                }
+                Err(ExceedsMaxSupportedPublishers) => {
+                    return Err(TransportError::new(
+                        NAME,
+                        format!("creating a publisher on {service}"),
+                        format!(
+                            "another estimator already publishes on {service} under the prefix `{}`: \
+                             stop it, or give this one another --iox2-prefix (one estimator per prefix)",
+                            self.node.config().global.prefix
+                        ),
+                    ));
+                }
+                Err(e) => return Err(err(format!("creating a publisher on {service}"), e)),
+            }
+        }
     }
 
     /// Subscribers of `gbar/estimate` and `gbar/likelihood` (they get the latest state at once).

@@ -1075,7 +1075,6 @@ fn assert_same_estimate_after_restarts(json: &str, reference: &Accumulator) {
 }
 
 #[test]
-#[ignore = "REGRESSION under investigation (session 5): after the issue-12 changes the last restarted estimator replays a short journal and reports INCOMPLETE (e.g. 14005 of 20000 missing); visible, but a loss"]
 fn estimator_killed_20_times_mid_stream_loses_and_double_counts_nothing() {
     use rand::{RngExt, SeedableRng};
     const EVENTS: u64 = 20_000;
@@ -1112,6 +1111,13 @@ fn estimator_killed_20_times_mid_stream_loses_and_double_counts_nothing() {
     }
     src.finish(Duration::from_secs(120));
     let json = est.finish(Duration::from_secs(120));
+    // Every restart must have started: a restarted estimator once found the killed one's
+    // publisher slot still taken (its node not yet seen dead), refused to start, and the
+    // events sent meanwhile reached nobody (14005 of 20000 missing under load).
+    for n in 0..=20 {
+        let err = std::fs::read_to_string(dir.path().join(format!("estimator{n}.err"))).unwrap();
+        assert!(!err.contains("gbar: error"), "estimator{n} failed:\n{err}");
+    }
     assert_same_estimate_after_restarts(&json, &reference);
 }
 
