@@ -242,7 +242,11 @@ impl Iox2 {
             .config(&config)
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
-            .map_err(|e| err("creating the node", e))?;
+            .map_err(|e| match foreign_shm_file(prefix) {
+                Some(why) => TransportError::new(NAME, "creating the node", why),
+                None => err("creating the node", e),
+            })?;
+        restrict_shm_files(prefix);
         remove_dead_nodes(node.config())?;
         Ok(Iox2 { node })
     }
@@ -512,6 +516,59 @@ impl Iox2 {
             config: self.node.config().clone(),
         })
     }
+}
+
+/// Where POSIX shared memory lives (iceoryx2's segments, named `<prefix>…`).
+const SHM_DIR: &str = "/dev/shm";
+
+fn own_uid() -> u32 {
+    // SAFETY: geteuid has no preconditions and cannot fail.
+    unsafe { libc::geteuid() }
+}
+
+/// Take group and other access away from our files of `prefix` in /dev/shm. iceoryx2 creates
+/// its node-id counter (`<prefix>…_node.<version>.global_mgmt`) readable and writable by
+/// everyone, so that any user's nodes can share it; any other user could then write 4 bytes
+/// into it and every gbar node of the prefix failed to start. gbar's nodes are one user's, so
+/// the file is made the owner's alone. Files in creation (iceoryx2 marks them owner-write
+/// only) have no group or other bits and are not touched.
+fn restrict_shm_files(prefix: &str) {
+    use std::os::unix::fs::{MetadataExt, PermissionsExt};
+    let Ok(entries) = std::fs::read_dir(SHM_DIR) else {
+        return;
+    };
+    for entry in entries.flatten() {
+        if !entry.file_name().to_string_lossy().starts_with(prefix) {
+            continue;
+        }
+        let Ok(meta) = entry.metadata() else { continue };
+        let mode = meta.permissions().mode();
+        if meta.uid() == own_uid() && mode & 0o077 != 0 {
+            let _ = std::fs::set_permissions(entry.path(), std::fs::Permissions::from_mode(mode & 0o700));
+        }
+    }
+}
+
+/// When a node cannot be created: a file of `prefix` in /dev/shm that another user owns (one
+/// who created iceoryx2's node-id counter of this prefix first, by mistake or to stop gbar),
+/// described so that the user knows what to do.
+fn foreign_shm_file(prefix: &str) -> Option<String> {
+    use std::os::unix::fs::MetadataExt;
+    let entries = std::fs::read_dir(SHM_DIR).ok()?;
+    for entry in entries.flatten() {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        let Ok(meta) = entry.metadata() else { continue };
+        if name.starts_with(prefix) && meta.uid() != own_uid() {
+            return Some(format!(
+                "{SHM_DIR}/{name} belongs to uid {} (not to you, uid {}): another user holds this \
+                 iceoryx2 prefix; remove the file (as its owner or root) or choose another prefix \
+                 (--iox2-prefix, [transport] iox2_prefix)",
+                meta.uid(),
+                own_uid()
+            ));
+        }
+    }
+    None
 }
 
 /// Remove the unfinished descriptions of services whose creator died while creating them

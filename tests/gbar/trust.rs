@@ -358,3 +358,65 @@ fn a_second_estimator_on_one_prefix_refuses_to_start() {
     assert!(err.contains("another estimator already publishes"), "{err}");
     drop(first);
 }
+
+/// The files of iceoryx2 prefix `p` in /dev/shm.
+fn shm_files(p: &str) -> Vec<std::path::PathBuf> {
+    std::fs::read_dir("/dev/shm")
+        .unwrap()
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|f| f.file_name().unwrap().to_string_lossy().starts_with(p))
+        .collect()
+}
+
+/// Run `sh -c script` as the unprivileged user `nobody` (setpriv, as root).
+fn as_nobody(script: &str) -> std::process::Output {
+    Command::new("setpriv")
+        .args(["--reuid=65534", "--regid=65534", "--clear-groups", "sh", "-c", script])
+        .output()
+        .expect("setpriv runs (util-linux)")
+}
+
+#[test]
+fn another_user_can_neither_write_gbars_shared_memory_nor_stop_its_nodes() {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = tempfile::tempdir().unwrap();
+    let p = prefix("sec");
+    let run = |name: &str, p: &str| {
+        Proc::start(dir.path(), name, &mut estimator(p, "0.3")).finish_any(Duration::from_secs(30))
+    };
+    let (code, _, err) = run("first", &p);
+    assert_eq!(code, Some(3), "{err}");
+    // Before: iceoryx2's node-id counter `<prefix>…_node.0_10_0.global_mgmt` was
+    // -rw-rw-rw-, and `nobody` writing 4 bytes into it made every later node fail with
+    // UnableToGenerateUniqueNodeId.
+    let files = shm_files(&p);
+    assert!(!files.is_empty());
+    for f in &files {
+        let mode = std::fs::metadata(f).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode & 0o077, 0, "{} is {mode:o}: reachable by other users", f.display());
+        let o = as_nobody(&format!("printf abcd > '{}'", f.display()));
+        assert!(!o.status.success(), "nobody wrote into {}", f.display());
+        let o = as_nobody(&format!("cat '{}' > /dev/null", f.display()));
+        assert!(!o.status.success(), "nobody read {}", f.display());
+    }
+    let (code, _, err) = run("second", &p);
+    assert_eq!(code, Some(3), "gbar still starts: {err}");
+
+    // Another user creating the management file of a prefix first is refused with a message
+    // that names the file and its owner (not UnableToGenerateUniqueNodeId).
+    let mgmt = files
+        .iter()
+        .find(|f| f.to_string_lossy().ends_with(".global_mgmt"))
+        .expect("the management file");
+    let name = mgmt.file_name().unwrap().to_string_lossy().replace(&p, "");
+    let p2 = prefix("sec2");
+    let squatted = format!("/dev/shm/{p2}{name}");
+    let o = as_nobody(&format!(
+        "printf 'xxxxxxxxxxxxxxxx' > '{squatted}'; chmod 644 '{squatted}'"
+    ));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (code, _, err) = run("squatted", &p2);
+    let _ = std::fs::remove_file(&squatted);
+    assert_eq!(code, Some(1), "{err}");
+    assert!(err.contains(&squatted) && err.contains("uid 65534"), "{err}");
+}
