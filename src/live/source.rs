@@ -226,8 +226,15 @@ pub fn run(
         s.run_info(&end)?;
         s.flush()?;
     }
+    // Not every reader acknowledging in time is reported, not fatal: the run is published and
+    // its end says how many events it has, so each reader can tell whether it got them all (a
+    // reader that died keeps counting over DDS until its lease expires).
     for s in p.sinks.iter_mut() {
-        s.finish(options.finish_timeout)?;
+        if let Err(e) = s.finish(options.finish_timeout) {
+            log(format!(
+                "{e}; the end of the run lets each reader tell what it is missing"
+            ));
+        }
     }
     Ok(SourceSummary { events, interrupted })
 }

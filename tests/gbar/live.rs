@@ -136,6 +136,20 @@ impl Proc {
         }
     }
 
+    /// SIGKILL, and wait for the end.
+    pub(crate) fn kill(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+
+    /// Send `signal` (e.g. `libc::SIGTERM`).
+    pub(crate) fn signal(&self, signal: i32) {
+        // SAFETY: kill(2) on our own child's pid.
+        unsafe {
+            libc::kill(self.child.id() as i32, signal);
+        }
+    }
+
     /// The stderr so far of the other processes started in the same directory (for a failure
     /// message: what the peers saw).
     fn others_stderr(&self) -> String {

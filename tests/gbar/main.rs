@@ -5,6 +5,7 @@
 //! `cargo nextest run --run-ignored ignored-only` (or `cargo test -- --ignored`).
 
 mod bad_input;
+mod chaos;
 mod cli;
 mod config;
 mod current;
