@@ -80,6 +80,31 @@ def state_service(n, name, payload, header=None):
     )
 
 
+def run_info_service(n):
+    return (
+        n.service_builder(iox2.ServiceName.new(shm.RUN_INFO_SERVICE))
+        .publish_subscribe(iox2.Slice[ctypes.c_uint8])
+        .user_header(shm.RunInfoHeader)
+        .history_size(shm.RUN_INFO_HISTORY)
+        .subscriber_max_buffer_size(shm.RUN_INFO_SUBSCRIBER_BUFFER)
+        .max_subscribers(shm.EVENTS_MAX_SUBSCRIBERS)
+        .max_publishers(shm.EVENTS_MAX_PUBLISHERS)
+        .max_nodes(shm.MAX_NODES)
+        .open_or_create()
+    )
+
+
+def send_run_info(pub, run_id: int, config_toml: bytes, ended: bool, n_events: int) -> None:
+    """RunInfo on gbar/run_info: the run's announcement (ended False) or its end."""
+    sample = pub.loan_slice_uninit(len(config_toml))
+    header = shm.RunInfoHeader(
+        stamp_ns=time.time_ns(), run_id=run_id, ended=int(ended), interrupted=0, n_events=n_events
+    )
+    ctypes.memmove(sample.user_header_ptr, ctypes.byref(header), ctypes.sizeof(header))
+    ctypes.memmove(sample.payload_ptr, config_toml, len(config_toml))
+    sample.assume_init().send()
+
+
 def struct_dict(s) -> dict:
     return {name: getattr(s, name) for name, _ in s._fields_ if not name.startswith("_")}
 
@@ -152,6 +177,16 @@ def publish(a) -> int:
         time.sleep(0.01)
     with open(a.csv, newline="") as f:
         rows = list(csv.DictReader(f))
+    # With --config, the run is announced and ended on gbar/run_info, so the estimator knows
+    # how many events it has (without, it ends the run "open": not known whole).
+    run_info = None
+    if a.config:
+        with open(a.config, "rb") as f:
+            config_toml = f.read()
+        run_info = (
+            run_info_service(n).publisher_builder().initial_max_slice_len(max(4096, len(config_toml))).create()
+        )
+        send_run_info(run_info, a.run_id, config_toml, False, 0)
     for i, row in enumerate(rows):
         e = shm.AnnihilationEvent(
             stamp_ns=time.time_ns(),
@@ -166,10 +201,14 @@ def publish(a) -> int:
         pub.send_copy(e)
         if i % 64 == 63:
             notifier.notify()
+    if run_info is not None:
+        send_run_info(run_info, a.run_id, config_toml, True, len(rows))
     notifier.notify()
     # Stay until the readers have connected to this publisher (they do when they next receive).
     time.sleep(0.5)
     pub.update_connections()
+    if run_info is not None:
+        run_info.update_connections()
     notifier.notify()
     print(f"published {len(rows)}", file=sys.stderr)
     return 0
@@ -182,6 +221,7 @@ def main() -> int:
     p.add_argument("--count", type=int, default=1)
     p.add_argument("--until-used", type=int, default=1)
     p.add_argument("--csv")
+    p.add_argument("--config", help="the run's configuration (TOML), announced on gbar/run_info")
     p.add_argument("--run-id", type=int, default=1)
     p.add_argument("--wait-readers", type=int, default=0)
     p.add_argument("--timeout", type=float, default=30.0)

@@ -524,10 +524,18 @@ fn python_iceoryx2_peer_reads_our_services_and_feeds_our_estimator() {
                 "1",
                 "--csv",
             ])
-            .arg(&csv),
+            .arg(&csv)
+            .arg("--config")
+            .arg(preset_path("paper-walls.toml")),
     )
     .finish(Duration::from_secs(60));
-    assert_same_estimate(&finish_open_run(est), &reference);
+    // The peer announced and ended the run on gbar/run_info (gbar::RunInfoHeader + the TOML):
+    // the estimator knows it whole.
+    let json = est.finish(Duration::from_secs(60));
+    let j: serde_json::Value = serde_json::from_str(json.trim()).unwrap();
+    assert_eq!(j["complete"], true, "{j}");
+    assert_eq!(j["run_id"], 9);
+    assert_same_estimate(&json, &reference);
 }
 
 /// The estimator fed by a peer that sends no end of run (the Python publishers): it stops on
