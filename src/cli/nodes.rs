@@ -135,21 +135,45 @@ pub fn source(a: SourceArgs) -> Result<(), Failure> {
             let rec = gbar::io::mcap::read(path).map_err(|e| bad_input(e.into()))?;
             let first = rec.events.first().map_or(0, |(t, _)| *t);
             let name = path.display().to_string();
-            EventStream::Replay(Box::new(rec.events.into_iter().map(move |(t, m)| {
-                m.to_event()
-                    .map(|e| (e, Some(Duration::from_nanos(t.saturating_sub(first)))))
-                    .ok_or_else(|| format!("{name}: event {} has an unknown surface code {}", m.event_id, m.surface))
-            })))
+            let mut items = Vec::with_capacity(rec.events.len());
+            for (k, (t, m)) in rec.events.iter().enumerate() {
+                let e = m.to_event().ok_or_else(|| {
+                    bad_input(anyhow::anyhow!(
+                        "{name}: event {} has an unknown surface code {}: not replayed",
+                        m.event_id,
+                        m.surface
+                    ))
+                })?;
+                check_replay_id(&name, &format!("message {k}"), k as u64, m.event_id)?;
+                items.push(Ok((e, Some(Duration::from_nanos(t.saturating_sub(first))))));
+            }
+            // A recording that holds only part of its run (started late, stopped early) would
+            // replay as a smaller run that looks whole.
+            if let Some(end) = rec.run_infos.iter().find(|i| i.ended && !i.interrupted)
+                && end.n_events != items.len() as u64
+            {
+                return Err(bad_input(anyhow::anyhow!(
+                    "{name}: the recording holds {} events of run {}, whose source ended it after {}: \
+                     an incomplete recording is not replayed (it would pass for a whole, smaller run)",
+                    items.len(),
+                    end.run_id,
+                    end.n_events
+                )));
+            }
+            EventStream::Replay(Box::new(items.into_iter()))
         }
         Some(path) => {
             let file = std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
             let reader = EventReader::new(BufReader::new(file))
                 .map_err(|e| bad_input(anyhow::anyhow!("{}: {e}", path.display())))?;
             let name = path.display().to_string();
-            EventStream::Replay(Box::new(reader.map(move |row| match row {
-                Ok((_, e)) => Ok((e, None)),
-                Err(e) => Err(format!("{name}: {e}")),
-            })))
+            let mut items = Vec::new();
+            for (k, row) in reader.enumerate() {
+                let (line, e) = row.map_err(|e| bad_input(anyhow::anyhow!("{name}: {e}: not replayed")))?;
+                check_replay_id(&name, &format!("line {line}"), k as u64, e.event_id)?;
+                items.push(Ok((e, None)));
+            }
+            EventStream::Replay(Box::new(items.into_iter()))
         }
     };
     let names: Vec<&str> = kinds.iter().map(|t| t.as_str()).collect();
@@ -188,6 +212,21 @@ pub fn source(a: SourceArgs) -> Result<(), Failure> {
         if summary.interrupted { " (interrupted)" } else { "" }
     );
     Ok(())
+}
+
+/// A replay publishes its events numbered 0, 1, … in order, so the k-th event must carry the
+/// id k: a file with a duplicated, missing or shifted id (or a refused row) would otherwise be
+/// renumbered into a run that looks whole but is not the file's (`gbar estimate` on the file
+/// would count the duplicate or the gap). Such a file is refused before anything is published.
+fn check_replay_id(name: &str, at: &str, k: u64, id: u64) -> Result<(), Failure> {
+    if id == k {
+        Ok(())
+    } else {
+        Err(bad_input(anyhow::anyhow!(
+            "{name}: {at} has event_id {id} where the replay needs {k} (events numbered 0, 1, … in order, \
+             each once): not replayed"
+        )))
+    }
 }
 
 /// An iceoryx2 port together with the node it lives on (the node must outlive it).
@@ -593,10 +632,15 @@ pub fn echo(a: EchoArgs) -> Result<(), Failure> {
                     last_used = Some(e.n_used);
                 }
                 let values = if a.what == EchoWhat::Estimate {
-                    estimates
-                        .iter()
-                        .map(serde_json::to_value)
-                        .collect::<Result<Vec<_>, _>>()?
+                    // With what the counts say of the run, as the monitor shows it.
+                    let mut values = Vec::new();
+                    for e in &estimates {
+                        let mut v = serde_json::to_value(e)?;
+                        v["run_state"] = serde_json::json!(e.state().label());
+                        v["complete"] = serde_json::json!(e.state().is_complete());
+                        values.push(v);
+                    }
+                    values
                 } else {
                     input
                         .likelihoods()?

@@ -120,6 +120,12 @@ impl IdTracker {
         }
     }
 
+    /// Ids seen at or above `n`.
+    pub fn seen_from(&self, n: u64) -> u64 {
+        self.distinct()
+            - (n.min(self.below()) + self.above.range(self.below().min(n)..n).count() as u64).min(self.distinct())
+    }
+
     /// Ids in `0..n` never seen.
     pub fn missing_below(&self, n: u64) -> u64 {
         let seen = self.below().min(n) + self.above.range(self.below()..n.max(self.below())).count() as u64;
@@ -249,7 +255,9 @@ impl LiveEstimator {
                 self.to_fold.push_back((m, e));
             }
         }
-        if let Some((n_events, interrupted)) = recovery.run_end {
+        if let Some((n_events, interrupted)) = recovery.run_end
+            && !interrupted
+        {
             self.run_end =
                 Some(RunInfo::start(Time::default(), run, String::new()).end(Time::default(), n_events, interrupted));
         }
@@ -300,8 +308,11 @@ impl LiveEstimator {
         self.n_duplicate
     }
 
+    /// Conflicts: second copies of an id with another content, plus the ids received at or
+    /// beyond the end the source announced (folded in before the end arrived: two sources on
+    /// one run id, or a run restarted shorter). Either way the estimate is not that of the run.
     pub fn n_conflicting(&self) -> u64 {
-        self.n_conflicting
+        self.n_conflicting + self.run_end.as_ref().map_or(0, |end| self.ids.seen_from(end.n_events))
     }
 
     /// Ids of the run never received: exact once the end of run is known (`0..n_events`),
@@ -345,8 +356,25 @@ impl LiveEstimator {
             )));
         }
         self.run_id = Some(info.run_id);
-        if info.ended && self.run_end.is_none() {
-            self.run_end = Some(info.clone());
+        if info.ended {
+            if info.interrupted {
+                // A source stopped early may be restarted to finish the run (its events then
+                // come again as duplicates, then the rest): the run stays open.
+                return Received::RunInfo(Err(format!(
+                    "run {}: its source was stopped after {} events; the run stays open (a restarted source can complete it)",
+                    info.run_id, info.n_events
+                )));
+            }
+            match &self.run_end {
+                None => self.run_end = Some(info.clone()),
+                Some(first) if first.n_events != info.n_events => {
+                    return Received::RunInfo(Err(format!(
+                        "run {}: a second end of run says {} events, the first said {}: the first is kept, and the run is flagged",
+                        info.run_id, info.n_events, first.n_events
+                    )));
+                }
+                Some(_) => {}
+            }
         }
         Received::RunInfo(Ok(()))
     }
@@ -373,12 +401,17 @@ impl LiveEstimator {
         let Some(event) = m.to_event() else {
             return Ok(self.reject(Rejection::UnknownSurface));
         };
-        if let Err(r) = self.acc.validate(&event) {
-            return Ok(self.reject(r));
-        }
         let beyond_end = self.run_end.as_ref().is_some_and(|end| m.event_id >= end.n_events);
         if beyond_end || m.event_id - m.event_id.min(self.ids.below()) > ID_WINDOW {
             return Ok(self.reject(Rejection::IdOutOfRange));
+        }
+        if let Err(r) = self.acc.validate(&event) {
+            // An invalid event of the followed run was received all the same: its id is not
+            // missing (it is counted as refused).
+            if self.run_id == Some(m.run_id) {
+                self.ids.insert(m.event_id, fingerprint(m));
+            }
+            return Ok(self.reject(r));
         }
         if self.run_id.is_none() {
             self.run_id = Some(m.run_id);
@@ -460,7 +493,7 @@ impl LiveEstimator {
         m.n_used = c.used;
         m.n_rejected = c.rejected();
         m.n_duplicate = self.n_duplicate;
-        m.n_conflicting = self.n_conflicting;
+        m.n_conflicting = self.n_conflicting();
         m.n_missing = self.n_missing();
         m.run_ended = self.run_end.is_some();
         m.n_run_events = self.run_end.as_ref().map_or(0, |e| e.n_events);

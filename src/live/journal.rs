@@ -354,7 +354,8 @@ impl Journal {
                             interrupted,
                             ..
                         }) if r == run_id => {
-                            recovery.run_end = Some((n_events, interrupted));
+                            // The first end of run holds, as live.
+                            recovery.run_end.get_or_insert((n_events, interrupted));
                             end = at + RECORD_BYTES;
                         }
                         _ => bad.push((k as u64, at as u64)),

@@ -420,3 +420,97 @@ fn another_user_can_neither_write_gbars_shared_memory_nor_stop_its_nodes() {
     assert_eq!(code, Some(1), "{err}");
     assert!(err.contains(&squatted) && err.contains("uid 65534"), "{err}");
 }
+
+#[test]
+fn events_beyond_the_announced_end_flag_the_run_as_a_conflict() {
+    // Found by an adversarial run: a source killed after 1483 events of a 3000-event run, then
+    // a 1000-event run with the same id; the 483 events past the end stayed folded in and the
+    // run showed COMPLETE with the wrong estimate.
+    let config = preset("paper-walls.toml");
+    let (events, _) = reference(&config, 3, 15);
+    let mut live = LiveEstimator::new(&config, None);
+    for (i, e) in events.iter().enumerate() {
+        live.on_event(&message(1, i as u64, e)).unwrap();
+    }
+    live.on_run_info(&end_of_run(1, 10));
+    let e = live.estimate_msg(Time::now());
+    assert_eq!(e.n_conflicting, 5, "{e:?}");
+    assert_eq!(e.state(), RunState::Conflict { n_conflicting: 5 });
+}
+
+#[test]
+fn a_source_stopped_early_leaves_the_run_open_for_its_restart() {
+    let config = preset("paper-walls.toml");
+    let (events, _) = reference(&config, 3, 20);
+    let mut live = LiveEstimator::new(&config, None);
+    for (i, e) in events.iter().take(10).enumerate() {
+        live.on_event(&message(1, i as u64, e)).unwrap();
+    }
+    let start = RunInfo::start(Time::now(), 1, config.to_toml_string());
+    let r = live.on_run_info(&start.end(Time::now(), 10, true));
+    assert!(
+        matches!(r, Received::RunInfo(Err(ref why)) if why.contains("stays open")),
+        "{r:?}"
+    );
+    let e = live.estimate_msg(Time::now());
+    assert!(!e.run_ended, "an interrupted end does not end the run: {e:?}");
+    assert!(matches!(e.state(), RunState::Open { .. }));
+    // The restarted source sends the run again and ends it: whole.
+    for (i, e) in events.iter().enumerate() {
+        live.on_event(&message(1, i as u64, e)).unwrap();
+    }
+    live.on_run_info(&end_of_run(1, 20));
+    assert_eq!(
+        live.estimate_msg(Time::now()).state(),
+        RunState::Complete { n_run_events: 20 }
+    );
+}
+
+#[test]
+fn a_refused_event_of_the_run_is_counted_as_refused_not_as_missing() {
+    let config = preset("paper-walls.toml");
+    let (events, _) = reference(&config, 3, 3);
+    let mut live = LiveEstimator::new(&config, None);
+    live.on_event(&message(1, 0, &events[0])).unwrap();
+    let mut bad = message(1, 1, &events[1]);
+    bad.t_s = f64::NAN;
+    assert!(matches!(live.on_event(&bad).unwrap(), Received::Rejected(_)));
+    live.on_event(&message(1, 2, &events[2])).unwrap();
+    live.on_run_info(&end_of_run(1, 3));
+    let e = live.estimate_msg(Time::now());
+    assert_eq!((e.n_rejected, e.n_missing), (1, 0), "{e:?}");
+}
+
+#[test]
+fn a_replay_whose_ids_are_not_0_1_2_in_order_is_refused_before_publishing() {
+    // Found by an adversarial run: a CSV with a duplicated row replayed as a whole run of 301
+    // events (the duplicate folded in twice) while `gbar estimate` on the file counted it once.
+    let dir = tempfile::tempdir().unwrap();
+    let csv = dir.path().join("dup.csv");
+    let st = Command::new(gbar_bin())
+        .args(["simulate", "--config"])
+        .arg(preset_path("paper-walls.toml"))
+        .args(["--atoms", "20", "--seed", "4", "--out"])
+        .arg(&csv)
+        .output()
+        .unwrap();
+    assert!(st.status.success());
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let mut lines: Vec<&str> = text.lines().collect();
+    lines.insert(5, lines[4]); // row of event 3 twice
+    std::fs::write(&csv, lines.join("\n") + "\n").unwrap();
+    let p = prefix("replay_ids");
+    let (code, _, err) = Proc::start(
+        dir.path(),
+        "source",
+        Command::new(gbar_bin())
+            .args(["source", "--config"])
+            .arg(preset_path("paper-walls.toml"))
+            .args(["--transport", "iox2", "--iox2-prefix", &p, "--replay"])
+            .arg(&csv),
+    )
+    .finish_any(Duration::from_secs(30));
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("event_id 3 where the replay needs 4"), "{err}");
+    assert!(!err.contains("published"), "{err}");
+}
