@@ -9,8 +9,8 @@ uint32 run_id
 string config_toml
 # false: the run is going on; true: the source has published its last event.
 bool ended
-# When ended: the run's events are the ids 0 .. n_events-1 (an id the source could not
-# publish, e.g. a replayed row it refused, counts: it is missing from the run).
+# When ended: the run's events are the ids 0 .. n_events-1.
 uint64 n_events
-# When ended: the source was stopped (signal) before the end of its input.
+# When ended: the source was stopped (signal) before the end of its input; readers keep the
+# run open, since a restarted source may complete it.
 bool interrupted
