@@ -402,16 +402,17 @@ impl LiveEstimator {
             return Ok(self.reject(Rejection::UnknownSurface));
         };
         let beyond_end = self.run_end.as_ref().is_some_and(|end| m.event_id >= end.n_events);
-        if beyond_end || m.event_id - m.event_id.min(self.ids.below()) > ID_WINDOW {
-            return Ok(self.reject(Rejection::IdOutOfRange));
-        }
+        let out_of_range = beyond_end || m.event_id - m.event_id.min(self.ids.below()) > ID_WINDOW;
         if let Err(r) = self.acc.validate(&event) {
             // An invalid event of the followed run was received all the same: its id is not
             // missing (it is counted as refused).
-            if self.run_id == Some(m.run_id) {
+            if self.run_id == Some(m.run_id) && !out_of_range {
                 self.ids.insert(m.event_id, fingerprint(m));
             }
             return Ok(self.reject(r));
+        }
+        if out_of_range {
+            return Ok(self.reject(Rejection::IdOutOfRange));
         }
         if self.run_id.is_none() {
             self.run_id = Some(m.run_id);
