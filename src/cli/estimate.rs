@@ -51,15 +51,27 @@ pub fn run(a: Args) -> Result<(), Failure> {
     // Exactly once per event id, as the live estimator does; gaps are reported.
     let mut ids = gbar::live::estimator::IdTracker::default();
     let mut n_duplicate = 0u64;
+    let mut n_conflicting = 0u64;
     for row in reader {
         match row {
             Ok((line, event)) => {
-                if ids.insert(event.event_id, gbar::live::estimator::event_fingerprint(&event))
-                    != gbar::live::estimator::Seen::New
-                {
-                    eprintln!("{name}: line {line}: event {} appears again: ignored", event.event_id);
-                    n_duplicate += 1;
-                    continue;
+                use gbar::live::estimator::Seen;
+                match ids.insert(event.event_id, gbar::live::estimator::event_fingerprint(&event)) {
+                    Seen::New => {}
+                    Seen::Duplicate => {
+                        eprintln!("{name}: line {line}: event {} appears again: ignored", event.event_id);
+                        n_duplicate += 1;
+                        continue;
+                    }
+                    Seen::Conflict => {
+                        eprintln!(
+                            "{name}: line {line}: CONFLICT: event {} appears again with another content: \
+                             ignored (the first is kept)",
+                            event.event_id
+                        );
+                        n_conflicting += 1;
+                        continue;
+                    }
                 }
                 batch.push((line, event));
                 if batch.len() == 4096 {
@@ -80,11 +92,15 @@ pub fn run(a: Args) -> Result<(), Failure> {
     if a.json {
         let mut j = to_json(&acc, estimate.as_ref(), mode);
         j["n_duplicate"] = json!(n_duplicate);
+        j["n_conflicting"] = json!(n_conflicting);
         j["n_missing"] = json!(ids.missing());
         println!("{j}");
     } else {
         print!("{}", to_text(&acc, estimate.as_ref(), mode));
-        println!("duplicates {n_duplicate}, missing {}", ids.missing());
+        println!(
+            "duplicates {n_duplicate}, conflicting {n_conflicting}, missing {}",
+            ids.missing()
+        );
     }
     if estimate.is_none() {
         // The counts are printed above; the exit code tells a script there is no estimate.

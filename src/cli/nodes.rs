@@ -748,14 +748,27 @@ pub fn record(a: RecordArgs) -> Result<(), Failure> {
     let now = || gbar::msg::now_ns().max(0) as u64;
     let mut last = std::time::Instant::now();
     let mut batch = Vec::new();
+    // Per run: the event ids recorded and the end of run, to say at exit what is whole.
+    let mut runs: std::collections::BTreeMap<u32, (gbar::live::estimator::IdTracker, Option<u64>)> = Default::default();
     while !stop.load(std::sync::atomic::Ordering::Relaxed) && idle.is_none_or(|i| last.elapsed() < i) {
         batch.clear();
         events.wait(Duration::from_millis(20), &mut batch)?;
         let mut any = !batch.is_empty();
         for m in &batch {
             match m {
-                Incoming::Event(e) => rec.event(e, now()).map_err(anyhow::Error::new)?,
-                Incoming::RunInfo(i) => rec.run_info(i, now()).map_err(anyhow::Error::new)?,
+                Incoming::Event(e) => {
+                    runs.entry(e.run_id)
+                        .or_default()
+                        .0
+                        .insert(e.event_id, gbar::live::estimator::fingerprint(e));
+                    rec.event(e, now()).map_err(anyhow::Error::new)?
+                }
+                Incoming::RunInfo(i) => {
+                    if i.ended && !i.interrupted {
+                        runs.entry(i.run_id).or_default().1.get_or_insert(i.n_events);
+                    }
+                    rec.run_info(i, now()).map_err(anyhow::Error::new)?
+                }
                 Incoming::Malformed { what } => eprintln!("gbar record: undecodable sample not recorded: {what}"),
             }
         }
@@ -776,5 +789,22 @@ pub fn record(a: RecordArgs) -> Result<(), Failure> {
     let counts: Vec<String> = rec.counts.iter().map(|(t, n)| format!("{t} {n}")).collect();
     rec.finish().map_err(anyhow::Error::new)?;
     eprintln!("gbar record: wrote {} ({})", a.out.display(), counts.join(", "));
+    for (run, (ids, end)) in &runs {
+        match end {
+            Some(n) if ids.missing_below(*n) == 0 && ids.distinct() == *n => {
+                eprintln!("gbar record: run {run}: all {n} events recorded")
+            }
+            Some(n) => eprintln!(
+                "gbar record: WARNING: run {run}: {} of its {n} events recorded ({} missing): an incomplete \
+                 recording, which `gbar source --replay` refuses",
+                ids.distinct(),
+                ids.missing_below(*n)
+            ),
+            None => eprintln!(
+                "gbar record: WARNING: run {run}: no end of run recorded: {} events, not known to be the whole run",
+                ids.distinct()
+            ),
+        }
+    }
     Ok(())
 }

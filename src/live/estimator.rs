@@ -209,6 +209,15 @@ impl LiveEstimator {
     /// Keep a journal of the accepted events in `dir` (one file per run), and replay the run's
     /// journal as soon as the run is known (at once when `run_id` was given).
     pub fn with_journal(mut self, dir: &Path, fsync: Fsync) -> Result<LiveEstimator, JournalError> {
+        // A directory that cannot hold the journal is refused now, not at the first event.
+        let io = |source| JournalError::Io {
+            path: dir.to_path_buf(),
+            source,
+        };
+        std::fs::create_dir_all(dir).map_err(io)?;
+        let probe = dir.join(format!(".gbar-journal-probe-{}", std::process::id()));
+        std::fs::File::create(&probe).map_err(io)?;
+        let _ = std::fs::remove_file(&probe);
         self.journal_dir = Some((dir.to_path_buf(), fsync));
         self.open_journal()?;
         Ok(self)

@@ -1661,6 +1661,13 @@ fn gbar_estimate_counts_duplicate_and_missing_event_ids_like_the_estimator() {
             edited.push(l);
         }
     }
+    // And row 41 (id 40) again with another time: a conflict, not a duplicate.
+    let conflicting = {
+        let mut f: Vec<String> = lines[41].split(',').map(String::from).collect();
+        f[4] = format!("{}", f[4].parse::<f64>().unwrap() * 1.5);
+        f.join(",")
+    };
+    edited.push(&conflicting);
     let path = dir.path().join("edited.csv");
     std::fs::write(&path, edited.join("\n") + "\n").unwrap();
     let o = Command::new(gbar_bin())
@@ -1674,5 +1681,6 @@ fn gbar_estimate_counts_duplicate_and_missing_event_ids_like_the_estimator() {
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(v["n_missing"], 5, "{v}");
     assert_eq!(v["n_duplicate"], 3, "{v}");
+    assert_eq!(v["n_conflicting"], 1, "{v}");
     assert_eq!(v["n_events"], 295, "{v}");
 }

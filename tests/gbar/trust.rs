@@ -514,3 +514,77 @@ fn a_replay_whose_ids_are_not_0_1_2_in_order_is_refused_before_publishing() {
     assert!(err.contains("event_id 3 where the replay needs 4"), "{err}");
     assert!(!err.contains("published"), "{err}");
 }
+
+#[test]
+fn a_journal_directory_that_cannot_be_written_is_refused_at_start() {
+    // Before: the estimator started, said "ready", and failed only at the first event.
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("not-a-dir");
+    std::fs::write(&file, b"x").unwrap();
+    let p = prefix("jdir");
+    let (code, _, err) = Proc::start(
+        dir.path(),
+        "estimator",
+        estimator(&p, "5").arg("--journal-dir").arg(file.join("journal")),
+    )
+    .finish_any(Duration::from_secs(30));
+    assert_eq!(code, Some(1), "{err}");
+    assert!(err.contains("journal") && !err.contains("ready"), "{err}");
+}
+
+#[test]
+fn a_recording_started_late_says_so_and_is_not_replayed_as_a_whole_run() {
+    // Found by an adversarial run: a recorder started 1.5 s into an 8000-event run wrote 7302
+    // events with no warning, and its replay (renumbered from 0) showed COMPLETE: all 7302.
+    let dir = tempfile::tempdir().unwrap();
+    let p = prefix("late_rec");
+    let reader = Proc::start(
+        dir.path(),
+        "echo",
+        Command::new(gbar_bin()).args([
+            "echo",
+            "events",
+            "--count",
+            "8000",
+            "--timeout",
+            "30",
+            "--iox2-prefix",
+            &p,
+        ]),
+    );
+    let src = Proc::start(dir.path(), "source", source(&p, 8000).args(["--rate", "4000"]));
+    // Join once more than the history (4096 events) has gone by.
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while std::fs::read_to_string(dir.path().join("echo.out")).map_or(0, |t| t.lines().count()) < 5000 {
+        assert!(Instant::now() < deadline, "the run does not progress");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let mcap = dir.path().join("late.mcap");
+    let rec = Proc::start(
+        dir.path(),
+        "record",
+        Command::new(gbar_bin())
+            .args(["record", "--exit-when-idle", "2", "--iox2-prefix", &p, "--out"])
+            .arg(&mcap),
+    );
+    src.finish(Duration::from_secs(60));
+    reader.finish_any(Duration::from_secs(60));
+    let (code, _, err) = rec.finish_any(Duration::from_secs(60));
+    assert_eq!(code, Some(0), "{err}");
+    assert!(
+        err.contains("WARNING: run 1:") && err.contains("of its 8000 events recorded"),
+        "{err}"
+    );
+    let (code, _, err) = Proc::start(
+        dir.path(),
+        "replay",
+        Command::new(gbar_bin())
+            .args(["source", "--config"])
+            .arg(preset_path("paper-walls.toml"))
+            .args(["--transport", "iox2", "--iox2-prefix", &prefix("late_rec2"), "--replay"])
+            .arg(&mcap),
+    )
+    .finish_any(Duration::from_secs(30));
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("not replayed"), "{err}");
+}
