@@ -1,5 +1,6 @@
 //! Chaos: rounds of random start orders and delays of the source, the estimator (with its
-//! journal), the monitor, the recorder, `gbar echo` and the Python iceoryx2 peer, with random
+//! journal), the monitor, the recorder (whose whole recordings are replayed), `gbar echo` and
+//! the Python iceoryx2 peer, with random
 //! SIGKILL/SIGTERM and restarts, over iceoryx2 and over ROS 2. After every round the final
 //! state is either the whole run — equal to `gbar estimate` on the events the source published
 //! — or flagged, and then the difference is exactly what is reported: the events received plus
@@ -17,7 +18,7 @@ use rand_xoshiro::Xoshiro256PlusPlus;
 
 use gbar::estimate::Accumulator;
 
-use crate::live::{Proc, enter_private_network, gbar_bin, prefix};
+use crate::live::{Proc, enter_private_network, gbar_bin, peer, prefix, python};
 use crate::{preset, preset_path};
 
 #[derive(Clone, Copy, PartialEq)]
@@ -45,6 +46,8 @@ struct Tally {
     missing: u64,
     estimator_kills: u32,
     source_stops: u32,
+    /// Whole recordings replayed to the same estimate.
+    replays: u32,
 }
 
 fn node_args(c: &mut Command, t: Transport, p: &str, domain: u16) {
@@ -94,6 +97,12 @@ fn round(dir: &Path, t: Transport, r: u32, rng: &mut Xoshiro256PlusPlus, tally: 
     let mut monitor_cmd = Command::new(gbar_bin());
     monitor_cmd.args(["monitor", "--plain", "--input", t.name()]);
     node_args(&mut monitor_cmd, t, &p, domain);
+    let mcap = dir.join(format!("r{r}.mcap"));
+    let mut record_cmd = Command::new(gbar_bin());
+    record_cmd
+        .args(["record", "--input", t.name(), "--exit-when-idle", "4", "--out"])
+        .arg(&mcap);
+    node_args(&mut record_cmd, t, &p, domain);
     let mut echo_cmd = Command::new(gbar_bin());
     echo_cmd.args([
         "echo",
@@ -108,18 +117,34 @@ fn round(dir: &Path, t: Transport, r: u32, rng: &mut Xoshiro256PlusPlus, tally: 
     node_args(&mut echo_cmd, t, &p, domain);
 
     // Random start order and delays of the estimator, the source and the readers.
-    let mut order = [0u8, 1, 2, 3];
+    let mut order = [0u8, 1, 2, 3, 4, 5];
     for i in (1..order.len()).rev() {
         order.swap(i, rng.random_range(0..=i));
     }
-    let (mut est, mut src, mut monitor, mut echo) = (None, None, None, None);
+    let (mut est, mut src, mut monitor, mut echo, mut recorder, mut py) = (None, None, None, None, None, None);
     for who in order {
         std::thread::sleep(Duration::from_millis(rng.random_range(0..300)));
         match who {
             0 => est = Some(estimator(0, "3")),
             1 => src = Some(Proc::start(dir, &format!("r{r}_source"), &mut source_cmd)),
             2 => monitor = Some(Proc::start(dir, &format!("r{r}_monitor"), &mut monitor_cmd)),
-            _ => echo = Some(Proc::start(dir, &format!("r{r}_echo"), &mut echo_cmd)),
+            3 => echo = Some(Proc::start(dir, &format!("r{r}_echo"), &mut echo_cmd)),
+            4 => recorder = Some(Proc::start(dir, &format!("r{r}_record"), &mut record_cmd)),
+            _ if t == Transport::Iox2 => {
+                // The Python iceoryx2 peer reads our estimate layout.
+                let mut c = Command::new(python());
+                c.arg(peer("iox2_peer.py")).args([
+                    "read-estimate",
+                    "--prefix",
+                    &p,
+                    "--until-used",
+                    "1",
+                    "--timeout",
+                    "60",
+                ]);
+                py = Some(Proc::start(dir, &format!("r{r}_py"), &mut c));
+            }
+            _ => {}
         }
     }
     let mut est = est.unwrap();
@@ -195,6 +220,51 @@ fn round(dir: &Path, t: Transport, r: u32, rng: &mut Xoshiro256PlusPlus, tally: 
         }
         tally.missing += j["n_missing"].as_u64().unwrap();
         tally.flagged += 1;
+    }
+    // The recorder says whether it holds the whole run; a whole recording replays to the
+    // same estimate.
+    let (code, _, rec_err) = recorder.unwrap().finish_any(Duration::from_secs(60));
+    assert_eq!(code, Some(0), "round {r}: record: {rec_err}");
+    if rec_err.contains(&format!("run {run_id}: all {published} events recorded")) {
+        let p2 = prefix(&format!("chaos{r}_replay"));
+        let est2 = {
+            let mut c = Command::new(gbar_bin());
+            c.args(["estimator", "--config"])
+                .arg(preset_path("paper-walls.toml"))
+                .args([
+                    "--input",
+                    "iox2",
+                    "--publish",
+                    "iox2",
+                    "--json",
+                    "--exit-when-idle",
+                    "2",
+                ])
+                .args(["--iox2-prefix", &p2]);
+            Proc::start(dir, &format!("r{r}_replay_estimator"), &mut c)
+        };
+        Proc::start(
+            dir,
+            &format!("r{r}_replay"),
+            Command::new(gbar_bin())
+                .args(["source", "--config"])
+                .arg(preset_path("paper-walls.toml"))
+                .args(["--transport", "iox2", "--iox2-prefix", &p2, "--wait-for-readers", "1"])
+                .args(["--as-fast-as-possible", "--run-id", &run_id.to_string(), "--replay"])
+                .arg(&mcap),
+        )
+        .finish(Duration::from_secs(60));
+        let out = est2.finish(Duration::from_secs(60));
+        let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+        assert_eq!(v["complete"], true, "round {r}: replay: {v}");
+        assert_eq!(v["n_used"], reference.counts().used, "round {r}: replay: {v}");
+        tally.replays += 1;
+    }
+    if let Some(py) = py {
+        let (code, _, py_err) = py.finish_any(Duration::from_secs(90));
+        if j["n_used"].as_u64().unwrap() > 0 {
+            assert_eq!(code, Some(0), "round {r}: the Python peer: {py_err}");
+        }
     }
     // The readers end on their own and saw the estimator's state: the echo got an estimate,
     // the monitor's last line says the same as the estimator.

@@ -25,7 +25,7 @@ pub(crate) fn gbar_bin() -> &'static str {
 }
 
 /// The project venv's Python with the peers' packages (installed by ./scripts/test).
-fn python() -> PathBuf {
+pub(crate) fn python() -> PathBuf {
     let p = std::env::var_os("GBAR_PYTHON")
         .map(PathBuf::from)
         .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python"));
@@ -37,7 +37,7 @@ fn python() -> PathBuf {
     p
 }
 
-fn peer(name: &str) -> PathBuf {
+pub(crate) fn peer(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("python/peers").join(name)
 }
 
