@@ -304,6 +304,8 @@ impl Ros2 {
             participant: self.context.domain_participant(),
             last_estimate_ns: i64::MIN,
             last_likelihood_ns: i64::MIN,
+            estimate_settled: false,
+            likelihood_settled: false,
         })
     }
 }
@@ -559,7 +561,13 @@ pub struct EstimateSubscriber {
     /// run after newer live samples; the state topics only ever move forward.
     last_estimate_ns: i64,
     last_likelihood_ns: i64,
+    /// Whether the first batch (a late joiner's backlog) was reduced to its newest sample.
+    estimate_settled: bool,
+    likelihood_settled: bool,
 }
+
+/// How long a reader's first batch of estimates is drained before its newest is handed out.
+pub const SETTLE: Duration = Duration::from_millis(300);
 
 impl EstimateInput for EstimateSubscriber {
     fn publishers(&mut self) -> Option<usize> {
@@ -584,6 +592,26 @@ impl EstimateInput for EstimateSubscriber {
                     out.push(m);
                 }
             }
+            if !out.is_empty() && !self.estimate_settled {
+                // A reader that joins late is sent, oldest first, every estimate the writer
+                // still holds (RustDDS keeps what no reader has acknowledged), possibly over
+                // several repair rounds: the first one handed out would be stale (a late
+                // `gbar echo estimate --count 1` printed the run's first estimate). So the first
+                // batch is drained for SETTLE and only its newest estimate is handed out.
+                let settle = Instant::now() + SETTLE;
+                while Instant::now() < settle {
+                    poll(&mut self.poll, &mut self.poll_events, Duration::from_millis(20))
+                        .map_err(|e| err(format!("waiting on {ESTIMATE_TOPIC}"), e))?;
+                    while let Ok(Some((m, _))) = self.estimate.take() {
+                        if m.stamp.as_ns() >= self.last_estimate_ns {
+                            self.last_estimate_ns = m.stamp.as_ns();
+                            out.push(m);
+                        }
+                    }
+                }
+                self.estimate_settled = true;
+                out = out.split_off(out.len() - 1);
+            }
             let left = deadline.saturating_duration_since(Instant::now());
             if !out.is_empty() || left.is_zero() {
                 return Ok(out);
@@ -604,6 +632,11 @@ impl EstimateInput for EstimateSubscriber {
                 self.last_likelihood_ns = m.stamp.as_ns();
                 out.push(m);
             }
+        }
+        // As for the estimates: of the first batch (a late joiner's backlog), the newest.
+        if !out.is_empty() && !self.likelihood_settled {
+            self.likelihood_settled = true;
+            out = out.split_off(out.len() - 1);
         }
         Ok(out)
     }

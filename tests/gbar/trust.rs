@@ -588,3 +588,56 @@ fn a_recording_started_late_says_so_and_is_not_replayed_as_a_whole_run() {
     assert_eq!(code, Some(2), "{err}");
     assert!(err.contains("not replayed"), "{err}");
 }
+
+#[test]
+fn a_late_ros2_reader_gets_the_latest_estimate_not_the_oldest() {
+    // Found by an adversarial run: over ROS 2 a late `gbar echo estimate --count 1` printed the
+    // run's first estimate (n_used 0, NO ESTIMATE) while the estimator held the whole run: the
+    // writer sends a late reader every estimate it still holds, oldest first.
+    crate::live::enter_private_network();
+    let dir = tempfile::tempdir().unwrap();
+    let config = preset("paper-walls.toml");
+    let (_, reference) = reference(&config, 11, 2000);
+    let ros = |c: &mut Command| {
+        c.args(["--domain-id", "31"]);
+    };
+    let mut e = Command::new(gbar_bin());
+    e.args(["estimator", "--config"])
+        .arg(preset_path("paper-walls.toml"))
+        .args([
+            "--input",
+            "ros2",
+            "--publish",
+            "ros2",
+            "--exit-when-idle",
+            "15",
+            "--json",
+        ]);
+    ros(&mut e);
+    let est = Proc::start(dir.path(), "estimator", &mut e);
+    let mut s = Command::new(gbar_bin());
+    s.args(["source", "--config"])
+        .arg(preset_path("paper-walls.toml"))
+        .args([
+            "--atoms",
+            "2000",
+            "--seed",
+            "11",
+            "--transport",
+            "ros2",
+            "--wait-for-readers",
+            "1",
+        ]);
+    ros(&mut s);
+    Proc::start(dir.path(), "source", &mut s).finish(Duration::from_secs(60));
+    std::thread::sleep(Duration::from_secs(1));
+    let mut c = Command::new(gbar_bin());
+    c.args(["echo", "estimate", "--input", "ros2", "--count", "1", "--timeout", "20"]);
+    ros(&mut c);
+    let (code, out, err) = Proc::start(dir.path(), "echo", &mut c).finish_any(Duration::from_secs(40));
+    assert_eq!(code, Some(0), "{err}");
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(v["n_used"], reference.counts().used, "{v}");
+    assert_eq!(v["complete"], true, "{v}");
+    drop(est);
+}
