@@ -301,6 +301,14 @@ impl Accumulator {
         Ok(())
     }
 
+    /// `e` with its point projected onto its surface
+    /// ([`crate::physics::geometry::Geometry::project_onto`]): what is analysed of a valid event.
+    pub fn projected(&self, e: &Event) -> Event {
+        let mut p = *e;
+        p.position_m = self.current.model.geometry.project_onto(e.surface, &e.position_m);
+        p
+    }
+
     /// Count a record that could not even be decoded into an event.
     pub fn reject_malformed(&mut self) {
         self.reject(Rejection::Malformed);
@@ -332,7 +340,7 @@ impl Accumulator {
                     Ok(()) if !e.surface.is_chamber() => (Err(Outcome::Disk), Vec::new()),
                     Ok(()) => {
                         let mut lj = vec![0.0; n];
-                        let p = this.current.prepare(e);
+                        let p = this.current.prepare(&this.projected(e));
                         this.current
                             .log_current_on_grid(&p, &this.grid.g_m_s2, &mut lj, scratch);
                         (Ok(()), lj)
@@ -399,7 +407,7 @@ impl Accumulator {
     }
 
     fn fold(&mut self, e: &Event) -> Outcome {
-        let prepared = self.current.prepare(e);
+        let prepared = self.current.prepare(&self.projected(e));
         let mut any = Self::log_j_on_grid(
             &self.current,
             &prepared,

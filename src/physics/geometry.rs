@@ -143,6 +143,53 @@ impl Geometry {
         }
     }
 
+    /// The point of `surface` nearest to `point`: a detector reports positions rounded and
+    /// calibrated, a hair off the surface; the analysis uses the point on it, so that nothing
+    /// depends on a point lying exactly on a surface (an event one ulp below the floor was
+    /// refused for every g). Wall: (x, y) scaled to the radius, z kept between floor and
+    /// ceiling; floor, ceiling and disks: z set to the plane's, (x, y) kept within the radius.
+    pub fn project_onto(&self, surface: Surface, point: &Vec3) -> Vec3 {
+        let rho = point.xy().norm();
+        let within = |r_max: f64| {
+            if rho > r_max && rho > 0.0 {
+                (point.x * r_max / rho, point.y * r_max / rho)
+            } else {
+                (point.x, point.y)
+            }
+        };
+        match surface {
+            Surface::Wall => {
+                let rc = self.chamber_radius_m;
+                let (x, y) = if rho > 0.0 {
+                    (point.x * rc / rho, point.y * rc / rho)
+                } else {
+                    (rc, 0.0)
+                };
+                let mut z = point.z;
+                if let Some(f) = self.floor_z_m {
+                    z = z.max(f);
+                }
+                if let Some(c) = self.ceiling_z_m {
+                    z = z.min(c);
+                }
+                Vec3::new(x, y, z)
+            }
+            Surface::Floor | Surface::Ceiling => {
+                let z = match surface {
+                    Surface::Floor => self.floor_z_m,
+                    _ => self.ceiling_z_m,
+                }
+                .unwrap_or(point.z);
+                let (x, y) = within(self.chamber_radius_m);
+                Vec3::new(x, y, z)
+            }
+            Surface::DiskUpper | Surface::DiskLower => {
+                let (x, y) = within(self.disk_radius_m);
+                Vec3::new(x, y, self.disk_z_m(surface))
+            }
+        }
+    }
+
     /// Outward unit normal of a chamber surface at `point` (wall: radial; floor: −ẑ; ceiling:
     /// +ẑ): the n of the detection current j = p(v0) (v·n) / t³.
     pub fn chamber_normal(&self, surface: Surface, point: &Vec3) -> Vec3 {

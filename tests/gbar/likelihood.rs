@@ -941,3 +941,70 @@ fn the_multiple_reflection_map_holds_the_simulated_fraction_of_multiply_reflecte
         "mean ln(map / floor) at the events: {mean_log_ratio}"
     );
 }
+
+/// log L on the grid of `config` after folding `events` alone (one by one and in a batch).
+fn log_l_of(config: &gbar::config::Config, events: &[Event]) -> (Vec<Outcome>, Vec<f64>) {
+    let mut acc = Accumulator::from_config(config);
+    let outcomes = acc.add_batch(events);
+    (outcomes, acc.log_likelihood().to_vec())
+}
+
+#[test]
+fn a_point_one_ulp_off_its_surface_is_analysed_as_the_point_on_it() {
+    // Issue 13 item 4: a floor event at z = −0.30000000000000004 (one ulp below the floor at
+    // −0.30) passed validation and was then refused as "no g of the grid can produce this
+    // event", while the same event at −0.29999999999999982 was used.
+    let config = preset("paper-chamber.toml");
+    let (sim, _) = Simulator::from_config(&config).simulate(3, 20_000);
+    let floor = sim
+        .iter()
+        .map(|s| s.event)
+        .find(|e| e.surface == Surface::Floor)
+        .expect("floor events in 20 000 atoms");
+    let mut off = floor;
+    off.position_m.z = -0.30000000000000004;
+    let mut on = floor;
+    on.position_m.z = -0.3;
+    let (o_off, l_off) = log_l_of(&config, &[off]);
+    let (o_on, l_on) = log_l_of(&config, &[on]);
+    assert_eq!(o_on, vec![Outcome::Used]);
+    assert_eq!(o_off, vec![Outcome::Used], "one ulp below the floor");
+    assert_eq!(l_off, l_on);
+}
+
+#[test]
+fn points_moved_off_their_surface_within_the_tolerance_give_the_same_likelihood() {
+    // Every surface, ±0.9 µm along the normal (the validation tolerance is 1 µm): the same
+    // log J to 1e-9 relative, as for the point on the surface.
+    let config = preset("paper-chamber.toml");
+    let geometry = Simulator::from_config(&config).model.geometry;
+    let (sim, _) = Simulator::from_config(&config).simulate(9, 3000);
+    let mut rng = atom_rng(5, 0);
+    let mut checked = 0;
+    for s in sim.iter().filter(|s| s.event.surface.is_chamber()).take(200) {
+        let e = s.event;
+        let mut moved = e;
+        let d = rng.random_range(-0.9e-6..0.9e-6);
+        match e.surface {
+            Surface::Wall => {
+                let scale = (geometry.chamber_radius_m + d) / e.position_m.xy().norm();
+                moved.position_m.x *= scale;
+                moved.position_m.y *= scale;
+            }
+            _ => moved.position_m.z += d,
+        }
+        let (o0, l0) = log_l_of(&config, &[e]);
+        let (o1, l1) = log_l_of(&config, &[moved]);
+        assert_eq!(o0, o1, "{e:?} moved by {d:e}");
+        for (a, b) in l0.iter().zip(&l1) {
+            if a.is_finite() || b.is_finite() {
+                assert!(
+                    (a - b).abs() <= 1e-9 * a.abs().max(1.0),
+                    "{e:?} moved by {d:e}: {a} vs {b}"
+                );
+            }
+        }
+        checked += 1;
+    }
+    assert!(checked >= 100, "{checked}");
+}
