@@ -42,6 +42,7 @@ fn bench(c: &mut Criterion) {
             current: CurrentModel::from_config_with_mode(&config, mode),
             grid: Grid::from_config(&config),
             adaptive: false,
+            disk_count_term: false,
             seed: 1,
             selection: gbar::study::Selection::All,
         };

@@ -246,13 +246,24 @@ impl Accumulator {
 
     /// The accumulator of a configuration with another evaluation mode.
     pub fn from_config_with_mode(config: &Config, mode: crate::config::CurrentMode) -> Accumulator {
-        let current = CurrentModel::from_config_with_mode(config, mode);
-        let acc = if config.estimator().adaptive() {
-            Accumulator::new_adaptive(current, Grid::from_config(config))
+        let e = config.estimator();
+        Self::with_settings(
+            CurrentModel::from_config_with_mode(config, mode),
+            Grid::from_config(config),
+            e.adaptive(),
+            e.disk_count_term(),
+        )
+    }
+
+    /// The one constructor behind `gbar estimate`, the live estimator and the studies: an
+    /// accumulator on `grid`, adaptive or not, with or without the disk-count term.
+    pub fn with_settings(current: CurrentModel, grid: Grid, adaptive: bool, disk_count_term: bool) -> Accumulator {
+        let acc = if adaptive {
+            Accumulator::new_adaptive(current, grid)
         } else {
-            Accumulator::new(current, Grid::from_config(config))
+            Accumulator::new(current, grid)
         };
-        if config.estimator().disk_count_term() {
+        if disk_count_term {
             acc.with_disk_count_term()
         } else {
             acc

@@ -58,11 +58,32 @@ pub struct Study {
     pub current: CurrentModel,
     pub grid: Grid,
     pub adaptive: bool,
+    /// Add N_disk ln P_disk(g) (`[estimator] disk_count_term`).
+    pub disk_count_term: bool,
     pub seed: u64,
     pub selection: Selection,
 }
 
 impl Study {
+    /// The study of `config` analysed in `mode`: draws analysed exactly as `gbar estimate`
+    /// and the live estimator analyse events (the same [`Accumulator::with_settings`]).
+    pub fn from_config(
+        config: &crate::config::Config,
+        mode: crate::config::CurrentMode,
+        seed: u64,
+        selection: Selection,
+    ) -> Study {
+        Study {
+            simulator: Simulator::from_config(config),
+            current: CurrentModel::from_config_with_mode(config, mode),
+            grid: Grid::from_config(config),
+            adaptive: config.estimator().adaptive(),
+            disk_count_term: config.estimator().disk_count_term(),
+            seed,
+            selection,
+        }
+    }
+
     /// Draw `index` of `atoms` atoms; `None` when no event was used or the likelihood vanishes
     /// on the whole grid.
     pub fn draw(&self, atoms: u64, index: u64) -> Option<DrawResult> {
@@ -70,11 +91,12 @@ impl Study {
         let seed = draw_seed(self.seed, atoms, index);
         self.simulator
             .simulate_range(seed, 0, atoms, &mut events, &mut Summary::default());
-        let mut acc = if self.adaptive {
-            Accumulator::new_adaptive(self.current.clone(), self.grid.clone())
-        } else {
-            Accumulator::new(self.current.clone(), self.grid.clone())
-        };
+        let mut acc = Accumulator::with_settings(
+            self.current.clone(),
+            self.grid.clone(),
+            self.adaptive,
+            self.disk_count_term,
+        );
         for e in &events {
             if self.selection == Selection::All || e.reflections <= 1 {
                 acc.add(&e.event);

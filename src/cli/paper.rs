@@ -157,14 +157,7 @@ fn run_selected_draws(
     seed: u64,
     selection: Selection,
 ) -> (Vec<DrawResult>, Vec<(u64, u64)>) {
-    let study = Study {
-        simulator: Simulator::from_config(config),
-        current: CurrentModel::from_config_with_mode(config, ctx.mode),
-        grid: Grid::from_config(config),
-        adaptive: config.estimator().adaptive(),
-        seed,
-        selection,
-    };
+    let study = Study::from_config(config, ctx.mode, seed, selection);
     let jobs: Vec<(u64, u64)> = atoms.iter().flat_map(|&n| (0..draws).map(move |d| (n, d))).collect();
     let (results, failed, _) = super::study::run_jobs(&study, &jobs);
     (results, failed)

@@ -10,9 +10,7 @@ use rayon::prelude::*;
 use serde_json::json;
 
 use gbar::config::CurrentMode;
-use gbar::estimate::Grid;
 use gbar::fisher::fisher;
-use gbar::likelihood::CurrentModel;
 use gbar::simulate::Simulator;
 use gbar::study::{DrawResult, Partial, Shard, Study, merge, summarise};
 
@@ -171,14 +169,7 @@ impl Common {
 fn run_dispersion(config: &gbar::config::Config, c: &Common, shard: Shard) -> Result<Partial, Failure> {
     c.validate()?;
     let mode = c.mode.unwrap_or(config.estimator().mode());
-    let study = Study {
-        simulator: Simulator::from_config(config),
-        current: CurrentModel::from_config_with_mode(config, mode),
-        grid: Grid::from_config(config),
-        adaptive: config.estimator().adaptive(),
-        seed: c.seed,
-        selection: gbar::study::Selection::All,
-    };
+    let study = Study::from_config(config, mode, c.seed, gbar::study::Selection::All);
     let report = fisher(&study.simulator.model, mode, c.fisher_atoms, c.seed);
     eprintln!(
         "gbar study: seed {}, N = {:?}, {} draws each, mode {mode}, τ = {} s, shard {}/{}; Cramér–Rao σ/g √N = {:.5}",

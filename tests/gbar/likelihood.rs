@@ -1008,3 +1008,29 @@ fn points_moved_off_their_surface_within_the_tolerance_give_the_same_likelihood(
     }
     assert!(checked >= 100, "{checked}");
 }
+
+#[test]
+fn a_study_draw_is_analysed_like_gbar_estimate_with_the_disk_count_term() {
+    // Issue 13 item 5: Study::draw built its accumulator by hand and ignored
+    // `disk_count_term`, so a study analysed something else than `gbar estimate`.
+    let config = preset("paper-walls.toml");
+    let mut raw = config.raw().clone();
+    raw.estimator.disk_count_term = true;
+    let with = gbar::config::Config::from_raw(raw, gbar::config::Origin::Inline).unwrap();
+    let study = gbar::study::Study::from_config(&with, CurrentMode::Fast, 3, gbar::study::Selection::All);
+    let d = study.draw(400, 0).unwrap();
+    let mut events = Vec::new();
+    study.simulator.simulate_range(
+        gbar::study::draw_seed(3, 400, 0),
+        0,
+        400,
+        &mut events,
+        &mut gbar::simulate::Summary::default(),
+    );
+    let mut acc = Accumulator::from_config_with_mode(&with, CurrentMode::Fast);
+    for e in &events {
+        acc.add(&e.event);
+    }
+    assert!(acc.counts().disk > 50);
+    assert_eq!(d.g_mean_m_s2, acc.estimate().unwrap().g_mean_m_s2);
+}
