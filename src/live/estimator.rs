@@ -122,8 +122,8 @@ impl IdTracker {
 
     /// Ids seen at or above `n`.
     pub fn seen_from(&self, n: u64) -> u64 {
-        self.distinct()
-            - (n.min(self.below()) + self.above.range(self.below().min(n)..n).count() as u64).min(self.distinct())
+        // Of the distinct ids, those below n are the n not missing below n.
+        self.distinct() - (n - self.missing_below(n))
     }
 
     /// Ids in `0..n` never seen.

@@ -534,19 +534,22 @@ fn own_uid() -> u32 {
 /// only) have no group or other bits and are not touched.
 fn restrict_shm_files(prefix: &str) {
     use std::os::unix::fs::{MetadataExt, PermissionsExt};
-    let Ok(entries) = std::fs::read_dir(SHM_DIR) else {
-        return;
-    };
-    for entry in entries.flatten() {
-        if !entry.file_name().to_string_lossy().starts_with(prefix) {
-            continue;
-        }
-        let Ok(meta) = entry.metadata() else { continue };
+    for (path, meta) in shm_files(prefix) {
         let mode = meta.permissions().mode();
         if meta.uid() == own_uid() && mode & 0o077 != 0 {
-            let _ = std::fs::set_permissions(entry.path(), std::fs::Permissions::from_mode(mode & 0o700));
+            let _ = std::fs::set_permissions(path, std::fs::Permissions::from_mode(mode & 0o700));
         }
     }
+}
+
+/// The files of `prefix` in /dev/shm, with their metadata.
+fn shm_files(prefix: &str) -> impl Iterator<Item = (std::path::PathBuf, std::fs::Metadata)> + '_ {
+    std::fs::read_dir(SHM_DIR)
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter(move |e| e.file_name().to_string_lossy().starts_with(prefix))
+        .filter_map(|e| Some((e.path(), e.metadata().ok()?)))
 }
 
 /// When a node cannot be created: a file of `prefix` in /dev/shm that another user owns (one
@@ -554,21 +557,15 @@ fn restrict_shm_files(prefix: &str) {
 /// described so that the user knows what to do.
 fn foreign_shm_file(prefix: &str) -> Option<String> {
     use std::os::unix::fs::MetadataExt;
-    let entries = std::fs::read_dir(SHM_DIR).ok()?;
-    for entry in entries.flatten() {
-        let name = entry.file_name().to_string_lossy().into_owned();
-        let Ok(meta) = entry.metadata() else { continue };
-        if name.starts_with(prefix) && meta.uid() != own_uid() {
-            return Some(format!(
-                "{SHM_DIR}/{name} belongs to uid {} (not to you, uid {}): another user holds this \
-                 iceoryx2 prefix; remove the file (as its owner or root) or choose another prefix \
-                 (--iox2-prefix, [transport] iox2_prefix)",
-                meta.uid(),
-                own_uid()
-            ));
-        }
-    }
-    None
+    let (path, meta) = shm_files(prefix).find(|(_, meta)| meta.uid() != own_uid())?;
+    Some(format!(
+        "{} belongs to uid {} (not to you, uid {}): another user holds this iceoryx2 prefix; \
+         remove the file (as its owner or root) or choose another prefix (--iox2-prefix, \
+         [transport] iox2_prefix)",
+        path.display(),
+        meta.uid(),
+        own_uid()
+    ))
 }
 
 /// Remove the unfinished descriptions of services whose creator died while creating them

@@ -569,6 +569,18 @@ pub struct EstimateSubscriber {
 /// How long a reader's first batch of estimates is drained before its newest is handed out.
 pub const SETTLE: Duration = Duration::from_millis(300);
 
+impl EstimateSubscriber {
+    /// Append the estimates received, dropping any older than the newest handed out.
+    fn take_estimates(&mut self, out: &mut Vec<GravityEstimate>) {
+        while let Ok(Some((m, _))) = self.estimate.take() {
+            if m.stamp.as_ns() >= self.last_estimate_ns {
+                self.last_estimate_ns = m.stamp.as_ns();
+                out.push(m);
+            }
+        }
+    }
+}
+
 impl EstimateInput for EstimateSubscriber {
     fn publishers(&mut self) -> Option<usize> {
         // Writers of rt/gbar/estimate found by discovery (any DDS implementation's).
@@ -586,12 +598,7 @@ impl EstimateInput for EstimateSubscriber {
         let deadline = Instant::now() + timeout;
         loop {
             let mut out = Vec::new();
-            while let Ok(Some((m, _))) = self.estimate.take() {
-                if m.stamp.as_ns() >= self.last_estimate_ns {
-                    self.last_estimate_ns = m.stamp.as_ns();
-                    out.push(m);
-                }
-            }
+            self.take_estimates(&mut out);
             if !out.is_empty() && !self.estimate_settled {
                 // A reader that joins late is sent, oldest first, every estimate the writer
                 // still holds (RustDDS keeps what no reader has acknowledged), possibly over
@@ -602,12 +609,7 @@ impl EstimateInput for EstimateSubscriber {
                 while Instant::now() < settle {
                     poll(&mut self.poll, &mut self.poll_events, Duration::from_millis(20))
                         .map_err(|e| err(format!("waiting on {ESTIMATE_TOPIC}"), e))?;
-                    while let Ok(Some((m, _))) = self.estimate.take() {
-                        if m.stamp.as_ns() >= self.last_estimate_ns {
-                            self.last_estimate_ns = m.stamp.as_ns();
-                            out.push(m);
-                        }
-                    }
+                    self.take_estimates(&mut out);
                 }
                 self.estimate_settled = true;
                 out = out.split_off(out.len() - 1);

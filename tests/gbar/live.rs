@@ -58,6 +58,22 @@ pub(crate) fn enter_private_network() {
     assert!(st.success(), "ip link set lo up failed");
 }
 
+/// `gbar echo WHAT --count COUNT --timeout TIMEOUT_S` over iceoryx2 prefix `p`.
+pub(crate) fn echo_cmd(what: &str, count: &str, timeout_s: &str, p: &str) -> Command {
+    let mut c = Command::new(gbar_bin());
+    c.args([
+        "echo",
+        what,
+        "--count",
+        count,
+        "--timeout",
+        timeout_s,
+        "--iox2-prefix",
+        p,
+    ]);
+    c
+}
+
 /// A unique iceoryx2 prefix per test and process.
 pub(crate) fn prefix(test: &str) -> String {
     format!("gbt_{test}_{}_", std::process::id())
@@ -92,39 +108,32 @@ impl Proc {
     /// Wait for a successful exit within `timeout`; returns stdout. Kills and panics (with
     /// stderr) otherwise.
     pub(crate) fn finish(mut self, timeout: Duration) -> String {
-        let deadline = Instant::now() + timeout;
-        loop {
-            if let Some(status) = self.child.try_wait().unwrap() {
-                let err = std::fs::read_to_string(&self.err).unwrap_or_default();
-                assert!(
-                    status.success(),
-                    "{} failed ({status}):\n{err}{}",
-                    self.name,
-                    self.others_stderr()
-                );
-                return std::fs::read_to_string(&self.out).unwrap();
-            }
-            if Instant::now() > deadline {
-                let _ = self.child.kill();
-                let _ = self.child.wait();
-                let err = std::fs::read_to_string(&self.err).unwrap_or_default();
-                panic!("{} did not finish within {timeout:?}:\n{err}", self.name);
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
+        let status = self.wait(timeout);
+        let err = std::fs::read_to_string(&self.err).unwrap_or_default();
+        assert!(
+            status.success(),
+            "{} failed ({status}):\n{err}{}",
+            self.name,
+            self.others_stderr()
+        );
+        std::fs::read_to_string(&self.out).unwrap()
     }
-}
 
-impl Proc {
     /// Wait for the exit within `timeout` (killed and panics otherwise); (exit code, stdout,
     /// stderr), for a test of what a failure says.
     pub(crate) fn finish_any(mut self, timeout: Duration) -> (Option<i32>, String, String) {
+        let status = self.wait(timeout);
+        let out = std::fs::read_to_string(&self.out).unwrap_or_default();
+        let err = std::fs::read_to_string(&self.err).unwrap_or_default();
+        (status.code(), out, err)
+    }
+
+    /// The exit status within `timeout`; kills and panics (with stderr) otherwise.
+    fn wait(&mut self, timeout: Duration) -> std::process::ExitStatus {
         let deadline = Instant::now() + timeout;
         loop {
             if let Some(status) = self.child.try_wait().unwrap() {
-                let out = std::fs::read_to_string(&self.out).unwrap_or_default();
-                let err = std::fs::read_to_string(&self.err).unwrap_or_default();
-                return (status.code(), out, err);
+                return status;
             }
             if Instant::now() > deadline {
                 let _ = self.child.kill();
@@ -395,20 +404,7 @@ fn iox2_source_to_estimator_equals_gbar_estimate_and_late_readers_get_the_state(
     );
     src.finish(Duration::from_secs(60));
     // A reader that joins after the run gets the latest estimate (history 1).
-    let echo = Proc::start(
-        dir.path(),
-        "echo",
-        Command::new(gbar_bin()).args([
-            "echo",
-            "estimate",
-            "--count",
-            "1",
-            "--timeout",
-            "20",
-            "--iox2-prefix",
-            &p,
-        ]),
-    );
+    let echo = Proc::start(dir.path(), "echo", &mut echo_cmd("estimate", "1", "20", &p));
     let line = echo.finish(Duration::from_secs(30));
     let v: serde_json::Value = serde_json::from_str(line.trim()).unwrap();
     assert_eq!(v["n_used"], reference.counts().used, "{v}");

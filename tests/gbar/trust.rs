@@ -9,7 +9,7 @@ use gbar::live::estimator::{IdTracker, LiveEstimator, Received, Seen};
 use gbar::live::journal::{Fsync, RECORD_BYTES, header, path_of};
 use gbar::msg::{RunInfo, RunState, Time};
 
-use crate::live::{Proc, gbar_bin, message, prefix, reference};
+use crate::live::{Proc, echo_cmd, gbar_bin, message, prefix, reference};
 use crate::{preset, preset_path};
 
 fn end_of_run(run_id: u32, n_events: u64) -> RunInfo {
@@ -293,21 +293,8 @@ fn a_whole_run_over_iceoryx2_ends_complete_and_a_late_reader_gets_the_idle_state
     // The estimator is idle now (the run is over). Before: a reader that joined now got
     // nothing until the next event, i.e. never in a quiet run.
     let t0 = Instant::now();
-    let (code, out, err) = Proc::start(
-        dir.path(),
-        "echo",
-        Command::new(gbar_bin()).args([
-            "echo",
-            "estimate",
-            "--count",
-            "1",
-            "--timeout",
-            "3",
-            "--iox2-prefix",
-            &p,
-        ]),
-    )
-    .finish_any(Duration::from_secs(30));
+    let (code, out, err) =
+        Proc::start(dir.path(), "echo", &mut echo_cmd("estimate", "1", "3", &p)).finish_any(Duration::from_secs(30));
     let took = t0.elapsed();
     assert_eq!(code, Some(0), "{err}");
     let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
@@ -328,21 +315,8 @@ fn a_whole_run_over_iceoryx2_ends_complete_and_a_late_reader_gets_the_idle_state
 fn echo_that_times_out_before_its_count_fails() {
     let dir = tempfile::tempdir().unwrap();
     let p = prefix("echo_to");
-    let (code, _, err) = Proc::start(
-        dir.path(),
-        "echo",
-        Command::new(gbar_bin()).args([
-            "echo",
-            "estimate",
-            "--count",
-            "1",
-            "--timeout",
-            "0.5",
-            "--iox2-prefix",
-            &p,
-        ]),
-    )
-    .finish_any(Duration::from_secs(30));
+    let (code, _, err) =
+        Proc::start(dir.path(), "echo", &mut echo_cmd("estimate", "1", "0.5", &p)).finish_any(Duration::from_secs(30));
     assert_eq!(code, Some(1), "{err}");
     assert!(err.contains("only 0 of the 1"), "{err}");
 }
@@ -538,20 +512,7 @@ fn a_recording_started_late_says_so_and_is_not_replayed_as_a_whole_run() {
     // events with no warning, and its replay (renumbered from 0) showed COMPLETE: all 7302.
     let dir = tempfile::tempdir().unwrap();
     let p = prefix("late_rec");
-    let reader = Proc::start(
-        dir.path(),
-        "echo",
-        Command::new(gbar_bin()).args([
-            "echo",
-            "events",
-            "--count",
-            "8000",
-            "--timeout",
-            "30",
-            "--iox2-prefix",
-            &p,
-        ]),
-    );
+    let reader = Proc::start(dir.path(), "echo", &mut echo_cmd("events", "8000", "30", &p));
     let src = Proc::start(dir.path(), "source", source(&p, 8000).args(["--rate", "4000"]));
     // Join once more than the history (4096 events) has gone by.
     let deadline = Instant::now() + Duration::from_secs(30);
