@@ -213,7 +213,8 @@ impl GravityEstimate {
 /// reads before the numbers.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum RunState {
-    /// No event used yet: there is no estimate (the estimate fields are NaN).
+    /// No estimate (the estimate fields are NaN): no event used yet, or the likelihood vanishes
+    /// on the whole grid.
     NoEstimate,
     /// Two different events carried the same id (two sources on one run id?).
     Conflict { n_conflicting: u64 },
@@ -230,7 +231,9 @@ impl RunState {
     /// A short label: `COMPLETE`, `INCOMPLETE: 3 of 5000 events missing`, …
     pub fn label(&self) -> String {
         match *self {
-            RunState::NoEstimate => "NO ESTIMATE: no event used yet".to_string(),
+            RunState::NoEstimate => {
+                "NO ESTIMATE: no event used yet, or the likelihood vanishes on the whole grid".to_string()
+            }
             RunState::Conflict { n_conflicting } => format!(
                 "CONFLICT: {n_conflicting} event id(s) received with different contents (two sources on one run id?)"
             ),
@@ -264,7 +267,9 @@ impl GravityEstimate {
                 n_missing: self.n_missing,
                 n_run_events: self.n_run_events,
             }
-        } else if self.n_used == 0 {
+        } else if self.g_mean_m_s2.is_nan() {
+            // No event informs the likelihood yet, or it vanishes on the whole grid: the
+            // estimate fields are NaN, and the state says so whatever the counts.
             RunState::NoEstimate
         } else if self.run_ended {
             RunState::Complete {

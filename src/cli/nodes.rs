@@ -398,7 +398,7 @@ pub fn estimator(a: EstimatorArgs) -> Result<(), Failure> {
     let final_msg = state.estimate_msg(gbar::msg::Time::now());
     let run_state = final_msg.state();
     // No event used: no estimate (the JSON's estimate fields are null), as for `gbar estimate`.
-    let estimate = acc.estimate().filter(|_| acc.counts().used > 0);
+    let estimate = acc.estimate();
     let mode = config.estimator().mode();
     if a.json {
         let mut j = super::estimate::to_json(acc, estimate.as_ref(), mode);
@@ -435,7 +435,7 @@ pub fn estimator(a: EstimatorArgs) -> Result<(), Failure> {
         gbar::msg::RunState::Complete { .. } => Ok(()),
         gbar::msg::RunState::NoEstimate => Err(Failure {
             code: super::EXIT_NO_ESTIMATE,
-            error: anyhow::anyhow!("no event was used: no estimate"),
+            error: anyhow::anyhow!("no estimate: no event was used, or the likelihood vanishes on the whole grid"),
         }),
         other => Err(Failure {
             code: super::EXIT_RUN_INCOMPLETE,

@@ -491,11 +491,12 @@ impl LiveEstimator {
         let log_l = self.acc.log_likelihood();
         let ell = normalise(log_l, grid.step());
         let c = self.acc.counts();
-        // No event used, no estimate: the uniform ℓ of an empty run would give the grid's
-        // centre and half its width as a plausible-looking answer.
+        // No information, no estimate (as for `gbar estimate`, Accumulator::has_information):
+        // the uniform ℓ of an empty run would give the grid's centre and half its width as a
+        // plausible-looking answer.
         let estimate = ell
             .as_ref()
-            .filter(|_| c.used > 0)
+            .filter(|_| self.acc.has_information())
             .map(|ell| estimate_from_normalised(grid, log_l, ell));
         let run_id = self.run_id.unwrap_or(0);
         let mut m = GravityEstimate::empty(stamp, run_id).with_estimate(estimate.as_ref());

@@ -602,3 +602,20 @@ fn a_late_ros2_reader_gets_the_latest_estimate_not_the_oldest() {
     assert_eq!(v["complete"], true, "{v}");
     drop(est);
 }
+
+#[test]
+fn a_nan_estimate_is_never_shown_as_a_complete_run() {
+    // The state is derived from the numbers: events used whose likelihood vanishes on the whole
+    // grid leave NaN estimates, and the run must say NO ESTIMATE, not COMPLETE.
+    let config = preset("paper-walls.toml");
+    let (events, _) = reference(&config, 3, 5);
+    let mut live = LiveEstimator::new(&config, None);
+    for (i, e) in events.iter().enumerate() {
+        live.on_event(&message(1, i as u64, e)).unwrap();
+    }
+    live.on_run_info(&end_of_run(1, events.len() as u64));
+    let mut e = live.estimate_msg(Time::now());
+    assert!(e.state().is_complete(), "{e:?}");
+    e.g_mean_m_s2 = f64::NAN;
+    assert_eq!(e.state(), RunState::NoEstimate);
+}
