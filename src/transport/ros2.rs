@@ -141,6 +141,7 @@ fn parameter_value(v: &toml::Value) -> Option<ParameterValue> {
 pub struct Ros2 {
     node: Node,
     context: Context,
+    domain: u16,
 }
 
 impl Ros2 {
@@ -191,7 +192,7 @@ impl Ros2 {
                 let _ = futures::executor::block_on(spinner.spin());
             })
             .map_err(|e| err("starting the spinner thread", e))?;
-        Ok(Ros2 { node, context })
+        Ok(Ros2 { node, context, domain })
     }
 
     pub fn node(&self) -> &Node {
@@ -263,7 +264,11 @@ impl Ros2 {
     /// Publishers of `/gbar/estimate` and `/gbar/likelihood`: RustDDS writers on the node's
     /// participant with the ROS 2 names (like the events writer), so that the estimator can wait
     /// for the readers' acknowledgements of the final estimate before it exits.
+    ///
+    /// Refused when another estimator already publishes `/gbar/estimate` in the domain (see
+    /// [`Ros2::refuse_a_second_estimator`]).
     pub fn estimate_publisher(&mut self) -> Result<EstimatePublisher, TransportError> {
+        self.refuse_a_second_estimator()?;
         let (publisher, dds_qos) = dds_publisher(&self.context, &state_qos())?;
         let t = self.topic::<GravityEstimate>(ESTIMATE_TOPIC, &state_qos())?;
         let estimate = publisher
@@ -278,6 +283,47 @@ impl Ros2 {
             likelihood,
             _publisher: publisher,
         })
+    }
+
+    /// Refuse to start a second estimator in the domain: two would alternate on
+    /// `/gbar/estimate` and readers could not tell them apart (issue 12, item 12).
+    ///
+    /// DDS has no exclusive writer, and a killed estimator's writer stays discovered until its
+    /// participant's lease expires, so "a writer of /gbar/estimate exists" would also refuse a
+    /// restart after a crash. A live estimator is told apart by what it does: it always holds
+    /// its latest estimate for late readers (transient local), a dead one sends nothing. So a
+    /// reader listens for up to [`ESTIMATOR_CHECK`] (or [`ESTIMATOR_CHECK_MAX`] while a writer
+    /// is discovered but silent); an estimate received means a live estimator.
+    ///
+    /// Two estimators started within the same second can both pass (DDS offers nothing
+    /// atomic to decide between them).
+    fn refuse_a_second_estimator(&mut self) -> Result<(), TransportError> {
+        let start = Instant::now();
+        let mut reader = self.estimate_subscriber()?;
+        loop {
+            let heard = reader.estimates(Duration::from_millis(50))?;
+            if let Some(e) = heard.last() {
+                // Withdraw the reader before the process exits, so that the running
+                // estimator's writer does not wait for its acknowledgements.
+                drop(reader);
+                std::thread::sleep(Duration::from_millis(200));
+                return Err(TransportError::new(
+                    NAME,
+                    format!("creating a writer on {ESTIMATE_TOPIC}"),
+                    format!(
+                        "another estimator already publishes on {ESTIMATE_TOPIC} in DDS domain {} \
+                         (its latest estimate: run {}, {} events used): stop it, or give this one \
+                         another --domain-id (one estimator per domain)",
+                        self.domain, e.run_id, e.n_used
+                    ),
+                ));
+            }
+            let waited = start.elapsed();
+            let silent_writer = reader.publishers().unwrap_or(0) > 0;
+            if waited >= ESTIMATOR_CHECK_MAX || (!silent_writer && waited >= ESTIMATOR_CHECK) {
+                return Ok(());
+            }
+        }
     }
 
     /// Subscriptions of `/gbar/estimate` and `/gbar/likelihood`.
@@ -565,6 +611,14 @@ pub struct EstimateSubscriber {
     estimate_settled: bool,
     likelihood_settled: bool,
 }
+
+/// How long a starting estimator listens for another one's estimate when no other writer of
+/// `/gbar/estimate` is discovered (discovery on one host takes well under a second).
+pub const ESTIMATOR_CHECK: Duration = Duration::from_millis(1500);
+
+/// How long it listens while another writer is discovered but sends nothing (a killed
+/// estimator whose participant's lease has not yet expired).
+pub const ESTIMATOR_CHECK_MAX: Duration = Duration::from_secs(3);
 
 /// How long a reader's first batch of estimates is drained before its newest is handed out.
 pub const SETTLE: Duration = Duration::from_millis(300);

@@ -151,6 +151,11 @@ impl Proc {
         let _ = self.child.wait();
     }
 
+    /// The process id.
+    pub(crate) fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
     /// Send `signal` (e.g. `libc::SIGTERM`).
     pub(crate) fn signal(&self, signal: i32) {
         // SAFETY: kill(2) on our own child's pid.

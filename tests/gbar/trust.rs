@@ -619,3 +619,142 @@ fn a_nan_estimate_is_never_shown_as_a_complete_run() {
     e.g_mean_m_s2 = f64::NAN;
     assert_eq!(e.state(), RunState::NoEstimate);
 }
+
+/// The local addresses (IPv4 address, port) of the UDP sockets process `pid` holds, from
+/// /proc (the process's own network namespace): IPv6 sockets are returned as "ipv6".
+fn udp_sockets_of(pid: u32) -> Vec<(String, u16)> {
+    let mut inodes = std::collections::HashSet::new();
+    for fd in std::fs::read_dir(format!("/proc/{pid}/fd")).unwrap().flatten() {
+        if let Ok(link) = std::fs::read_link(fd.path()) {
+            let l = link.to_string_lossy();
+            if let Some(inode) = l.strip_prefix("socket:[").and_then(|s| s.strip_suffix(']')) {
+                inodes.insert(inode.to_string());
+            }
+        }
+    }
+    let mut out = Vec::new();
+    for (table, v6) in [("udp", false), ("udp6", true)] {
+        let text = std::fs::read_to_string(format!("/proc/{pid}/net/{table}")).unwrap_or_default();
+        for line in text.lines().skip(1) {
+            let f: Vec<&str> = line.split_whitespace().collect();
+            if f.len() < 10 || !inodes.contains(f[9]) {
+                continue;
+            }
+            let (addr, port) = f[1].split_once(':').unwrap();
+            let port = u16::from_str_radix(port, 16).unwrap();
+            if v6 {
+                out.push(("ipv6".to_string(), port));
+            } else {
+                // /proc prints the address as one little-endian 32-bit hex number.
+                let a = u32::from_str_radix(addr, 16).unwrap().to_le_bytes();
+                out.push((std::net::Ipv4Addr::from(a).to_string(), port));
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn dds_sockets_are_bound_to_the_configured_interface_not_to_every_interface() {
+    // Found by an adversarial run: with `dds_interfaces = ["127.0.0.1"]` (the default) every
+    // DDS socket of a gbar node was bound to 0.0.0.0, open to datagrams from any interface.
+    // A second interface in the namespace makes "every interface" more than loopback.
+    crate::live::enter_private_network();
+    for cmd in [
+        "ip link add gbar0 type veth peer name gbar1",
+        "ip addr add 10.77.0.1/24 dev gbar0",
+        "ip link set gbar0 up",
+        "ip link set gbar1 up",
+    ] {
+        let args: Vec<&str> = cmd.split(' ').collect();
+        assert!(
+            Command::new(args[0]).args(&args[1..]).status().unwrap().success(),
+            "{cmd}"
+        );
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let mut e = Command::new(gbar_bin());
+    e.args(["estimator", "--config"])
+        .arg(preset_path("paper-walls.toml"))
+        .args(["--input", "ros2", "--publish", "ros2", "--exit-when-idle", "30"])
+        .args(["--domain-id", "32"]);
+    let est = Proc::start(dir.path(), "estimator", &mut e);
+    // The participant opens its sockets at start; wait until the node's are all there (the
+    // discovery and user-traffic listeners, their multicast twins and the senders).
+    let deadline = Instant::now() + Duration::from_secs(20);
+    let mut sockets = udp_sockets_of(est.pid());
+    while sockets.len() < 3 && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(100));
+        sockets = udp_sockets_of(est.pid());
+    }
+    std::thread::sleep(Duration::from_millis(500));
+    sockets = udp_sockets_of(est.pid());
+    assert!(sockets.len() >= 3, "the estimator opened no DDS sockets: {sockets:?}");
+    for (addr, port) in &sockets {
+        assert!(
+            addr == "127.0.0.1" || addr == "239.255.0.1",
+            "a DDS socket of the loopback-only estimator is bound to {addr}:{port}; all: {sockets:?}"
+        );
+    }
+    // And the node still works on loopback: a reader gets the (empty-run) estimate.
+    let mut c = Command::new(gbar_bin());
+    c.args(["echo", "estimate", "--input", "ros2", "--count", "1", "--timeout", "20"])
+        .args(["--domain-id", "32"]);
+    let (code, out, err) = Proc::start(dir.path(), "echo", &mut c).finish_any(Duration::from_secs(40));
+    assert_eq!(code, Some(0), "{err}");
+    assert!(out.contains("n_used"), "{out}");
+    drop(est);
+}
+
+/// `gbar estimator` over ROS 2 in DDS domain `domain`, exiting after `idle_s` idle seconds.
+fn ros2_estimator(domain: &str, idle_s: &str) -> Command {
+    let mut e = Command::new(gbar_bin());
+    e.args(["estimator", "--config"])
+        .arg(preset_path("paper-walls.toml"))
+        .args([
+            "--input",
+            "ros2",
+            "--publish",
+            "ros2",
+            "--exit-when-idle",
+            idle_s,
+            "--json",
+        ])
+        .args(["--domain-id", domain]);
+    e
+}
+
+#[test]
+fn a_second_ros2_estimator_in_one_domain_refuses_to_start_but_a_restart_after_a_kill_starts() {
+    // Two estimators in one DDS domain alternated on /gbar/estimate: readers could not tell
+    // them apart. A killed estimator's writer stays discovered until its lease expires, so the
+    // restart after a crash (the normal recovery) must still start.
+    crate::live::enter_private_network();
+    let dir = tempfile::tempdir().unwrap();
+    let mut first = Proc::start(dir.path(), "first", &mut ros2_estimator("33", "30"));
+    std::thread::sleep(Duration::from_secs(4));
+    let (code, _, err) =
+        Proc::start(dir.path(), "second", &mut ros2_estimator("33", "2")).finish_any(Duration::from_secs(30));
+    assert_eq!(code, Some(1), "the second estimator started: {err}");
+    assert!(err.contains("another estimator already publishes"), "{err}");
+
+    // The crash and the restart: the first one's writer is still discovered.
+    first.kill();
+    let restarted = Proc::start(dir.path(), "restarted", &mut ros2_estimator("33", "20"));
+    let mut s = Command::new(gbar_bin());
+    s.args(["source", "--config"])
+        .arg(preset_path("paper-walls.toml"))
+        .args(["--atoms", "300", "--seed", "11", "--transport", "ros2"])
+        .args(["--wait-for-readers", "1", "--wait-timeout", "30", "--domain-id", "33"]);
+    Proc::start(dir.path(), "source", &mut s).finish(Duration::from_secs(60));
+    let mut c = Command::new(gbar_bin());
+    c.args(["echo", "estimate", "--input", "ros2", "--count", "1", "--timeout", "20"])
+        .args(["--domain-id", "33"]);
+    let out = Proc::start(dir.path(), "echo", &mut c).finish(Duration::from_secs(40));
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    let config = preset("paper-walls.toml");
+    let (_, reference) = reference(&config, 11, 300);
+    assert_eq!(v["n_used"], reference.counts().used, "{v}");
+    assert_eq!(v["complete"], true, "{v}");
+    restarted.signal(libc::SIGTERM);
+}
