@@ -41,7 +41,7 @@ fn bench(c: &mut Criterion) {
             simulator: sim,
             current: CurrentModel::from_config_with_mode(&config, mode),
             grid: Grid::from_config(&config),
-            adaptive: false,
+            adaptive_limits_m_s2: None,
             disk_count_term: false,
             seed: 1,
             selection: gbar::study::Selection::All,

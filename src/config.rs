@@ -184,9 +184,17 @@ pub struct RawEstimator {
     /// Uniform detector background, events per m² of chamber surface per s.
     #[serde(default)]
     pub background_per_m2_s: f64,
-    /// Re-grid around the posterior when it becomes narrow.
-    #[serde(default)]
+    /// Let the grid follow the posterior (default): it starts on [g_min_m_s2, g_max_m_s2],
+    /// widens up to `g_limits_m_s2` while the likelihood reaches an end, and narrows (same
+    /// number of points) where the posterior is narrow. `false`: the fixed grid, which can cut
+    /// the likelihood of a short run (the estimate then says `truncated`).
+    #[serde(default = "default_adaptive")]
     pub adaptive: bool,
+    /// The range the adaptive grid may cover, m/s²: the prior's support. No key = from half
+    /// to twice Earth's g, of the grid's sign (and at least [g_min_m_s2,
+    /// g_max_m_s2]; a grid across 0 is not widened).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub g_limits_m_s2: Option<[f64; 2]>,
     /// With quantum reflection: the density floor standing for paths with two or more
     /// reflections, m⁻² s⁻¹ per atom; no key = computed from the model (see `likelihood`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -209,7 +217,8 @@ impl Default for RawEstimator {
             grid_points: default_grid_points(),
             mode: default_mode(),
             background_per_m2_s: 0.0,
-            adaptive: false,
+            adaptive: default_adaptive(),
+            g_limits_m_s2: None,
             multiple_reflection_density_per_m2_s: None,
             multiple_reflection_map: false,
             disk_count_term: false,
@@ -228,6 +237,23 @@ fn default_g_min() -> f64 {
 }
 fn default_g_max() -> f64 {
     10.81
+}
+fn default_adaptive() -> bool {
+    true
+}
+/// The adaptive grid's default range: [G0/2, 2 G0] for a grid of positive g (mirrored for a
+/// negative one), widened to hold the starting grid; a grid across g = 0 stays where it is.
+/// (ALPHA-g measured ḡ/g = 0.75 ± 0.13 ± 0.16, Nature 621, 716 (2023): half to twice Earth's g
+/// holds every value not already excluded.)
+fn default_g_limits(g_min_m_s2: f64, g_max_m_s2: f64) -> (f64, f64) {
+    let (near, far) = (0.5 * crate::constants::G0_M_S2, 2.0 * crate::constants::G0_M_S2);
+    if g_min_m_s2 > 0.0 {
+        (g_min_m_s2.min(near), g_max_m_s2.max(far))
+    } else if g_max_m_s2 < 0.0 {
+        (g_min_m_s2.min(-far), g_max_m_s2.max(-near))
+    } else {
+        (g_min_m_s2, g_max_m_s2)
+    }
 }
 fn default_grid_points() -> u32 {
     601
@@ -446,6 +472,7 @@ pub struct EstimatorConfig {
     mode: CurrentMode,
     background_per_m2_s: f64,
     adaptive: bool,
+    g_limits_m_s2: (f64, f64),
     multiple_reflection_density_per_m2_s: Option<f64>,
     multiple_reflection_map: bool,
     disk_count_term: bool,
@@ -469,6 +496,10 @@ impl EstimatorConfig {
     }
     pub fn adaptive(&self) -> bool {
         self.adaptive
+    }
+    /// The range the adaptive grid may cover (see `RawEstimator::g_limits_m_s2`).
+    pub fn g_limits_m_s2(&self) -> (f64, f64) {
+        self.g_limits_m_s2
     }
     pub fn multiple_reflection_density_per_m2_s(&self) -> Option<f64> {
         self.multiple_reflection_density_per_m2_s
@@ -706,6 +737,21 @@ impl Config {
             (2..=MAX_GRID_POINTS).contains(&e.grid_points),
             &format!("expected 2 to {MAX_GRID_POINTS} grid points (the Likelihood message carries every point)"),
         )?;
+        let g_limits_m_s2 = match e.g_limits_m_s2 {
+            None => default_g_limits(e.g_min_m_s2, e.g_max_m_s2),
+            Some([lo, hi]) => {
+                v.check(
+                    "estimator.g_limits_m_s2",
+                    format!("[{lo}, {hi}]"),
+                    physical(lo) && physical(hi) && lo <= e.g_min_m_s2 && hi >= e.g_max_m_s2,
+                    &format!(
+                        "expected [low, high] with |g| <= {MAX_ABS_G_M_S2} m/s² holding the grid [g_min_m_s2, g_max_m_s2] = [{}, {}]",
+                        e.g_min_m_s2, e.g_max_m_s2
+                    ),
+                )?;
+                (lo, hi)
+            }
+        };
         // Neighbouring grid points must be distinct numbers: the step at least a few units in
         // the last place of the largest |g| of the grid.
         let step = (e.g_max_m_s2 - e.g_min_m_s2) / f64::from(e.grid_points - 1);
@@ -769,7 +815,18 @@ impl Config {
         let mut dds_interfaces = Vec::with_capacity(t.dds_interfaces.len());
         for a in &t.dds_interfaces {
             match a.parse::<std::net::IpAddr>() {
-                Ok(ip) => dds_interfaces.push(ip),
+                // An address named twice is one interface (two would make RustDDS bind 0.0.0.0).
+                Ok(ip) if dds_interfaces.contains(&ip) => {}
+                Ok(std::net::IpAddr::V4(ip)) if !(ip.is_unspecified() || ip.is_multicast() || ip.is_broadcast()) => {
+                    dds_interfaces.push(std::net::IpAddr::V4(ip))
+                }
+                Ok(ip) => {
+                    return Err(v.invalid(
+                        "transport.dds_interfaces",
+                        ip,
+                        "expected the IPv4 address of a local interface, e.g. \"127.0.0.1\" (not 0.0.0.0, a multicast or broadcast address, or IPv6, which gbar's DDS set-up does not use)",
+                    ));
+                }
                 Err(_) => {
                     return Err(v.invalid(
                         "transport.dds_interfaces",
@@ -820,6 +877,7 @@ impl Config {
                 mode: e.mode,
                 background_per_m2_s: e.background_per_m2_s,
                 adaptive: e.adaptive,
+                g_limits_m_s2,
                 multiple_reflection_density_per_m2_s: e.multiple_reflection_density_per_m2_s,
                 multiple_reflection_map: e.multiple_reflection_map,
                 disk_count_term: e.disk_count_term,

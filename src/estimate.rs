@@ -188,11 +188,12 @@ pub struct Accumulator {
     disk_log_p: Option<Vec<f64>>,
 }
 
-/// State of the adaptive grid: every accepted event is kept (g-independent part only), so that
-/// log L can be recomputed on a new grid.
+/// State of the adaptive grid: every used event is kept (as projected onto its surface, 48
+/// bytes), so that log L can be recomputed on a new grid.
 #[derive(Debug, Clone)]
 struct Adaptive {
-    kept: Vec<crate::likelihood::PreparedEvent>,
+    kept: Vec<Event>,
+    /// The range the grid may cover (the prior's support).
     range: (f64, f64),
 }
 
@@ -224,13 +225,14 @@ impl Accumulator {
         self
     }
 
-    /// An accumulator whose grid follows the posterior: it starts on `grid` and, when the region
-    /// where log L is within [`ADAPTIVE_LOG_DROP`] of its maximum spans less than a quarter of
-    /// the grid, re-grids (same number of points) on that region and recomputes log L from the
-    /// kept events; it widens again, up to the starting range, if that region reaches an edge.
-    /// The estimate is then that of a fixed grid as fine as the last one.
-    pub fn new_adaptive(current: CurrentModel, grid: Grid) -> Accumulator {
-        let range = (grid.first(), grid.g_m_s2[grid.len() - 1]);
+    /// An accumulator whose grid follows the posterior within `limits` (m/s²): it starts on
+    /// `grid`; while the region where log L is within [`ADAPTIVE_LOG_DROP`] of its maximum
+    /// reaches an end of the grid, it widens (up to `limits`); when that region spans less than
+    /// a quarter of the grid, it re-grids (same number of points) on it. Each re-grid
+    /// recomputes log L from the kept events, so the estimate is that of a fixed grid as fine
+    /// as the last one, and the likelihood is cut only where `limits` cut it.
+    pub fn new_adaptive(current: CurrentModel, grid: Grid, limits: (f64, f64)) -> Accumulator {
+        let range = (limits.0.min(grid.first()), limits.1.max(grid.g_m_s2[grid.len() - 1]));
         let mut acc = Accumulator::new(current, grid);
         acc.adaptive = Some(Adaptive {
             kept: Vec::new(),
@@ -239,7 +241,7 @@ impl Accumulator {
         acc
     }
 
-    /// The accumulator of a configuration (adaptive when `estimator.adaptive` is set).
+    /// The accumulator of a configuration (adaptive unless `estimator.adaptive = false`).
     pub fn from_config(config: &Config) -> Accumulator {
         Self::from_config_with_mode(config, config.estimator().mode())
     }
@@ -250,18 +252,23 @@ impl Accumulator {
         Self::with_settings(
             CurrentModel::from_config_with_mode(config, mode),
             Grid::from_config(config),
-            e.adaptive(),
+            e.adaptive().then(|| e.g_limits_m_s2()),
             e.disk_count_term(),
         )
     }
 
     /// The one constructor behind `gbar estimate`, the live estimator and the studies: an
-    /// accumulator on `grid`, adaptive or not, with or without the disk-count term.
-    pub fn with_settings(current: CurrentModel, grid: Grid, adaptive: bool, disk_count_term: bool) -> Accumulator {
-        let acc = if adaptive {
-            Accumulator::new_adaptive(current, grid)
-        } else {
-            Accumulator::new(current, grid)
+    /// accumulator starting on `grid`, adaptive within the given limits or fixed (`None`), with
+    /// or without the disk-count term.
+    pub fn with_settings(
+        current: CurrentModel,
+        grid: Grid,
+        adaptive_limits_m_s2: Option<(f64, f64)>,
+        disk_count_term: bool,
+    ) -> Accumulator {
+        let acc = match adaptive_limits_m_s2 {
+            Some(limits) => Accumulator::new_adaptive(current, grid, limits),
+            None => Accumulator::new(current, grid),
         };
         if disk_count_term {
             acc.with_disk_count_term()
@@ -427,7 +434,7 @@ impl Accumulator {
             &mut self.scratch_intervals,
         );
         if !any && let Some(range) = self.adaptive.as_ref().map(|a| a.range) {
-            // Impossible on a narrowed grid: look again on the whole starting range.
+            // Impossible on a narrowed grid: look again on the whole range.
             if (self.grid.first(), self.grid.g_m_s2[self.grid.len() - 1]) != range {
                 self.regrid(range.0, range.1);
                 any = Self::log_j_on_grid(
@@ -445,40 +452,56 @@ impl Accumulator {
         for (l, lj) in self.log_l.iter_mut().zip(&self.scratch_log_j) {
             *l += lj;
         }
-        if let Some(a) = &mut self.adaptive {
-            a.kept.push(prepared);
+        if self.adaptive.is_some() {
+            let kept = self.projected(e);
+            self.adaptive.as_mut().expect("adaptive").kept.push(kept);
             self.adapt();
         }
         Outcome::Used
     }
 
-    /// Narrow or widen the adaptive grid to the region where log L is significant.
+    /// Widen or narrow the adaptive grid to the region where log L is significant.
     fn adapt(&mut self) {
         let Some(range) = self.adaptive.as_ref().map(|a| a.range) else {
             return;
         };
-        let n = self.grid.len();
-        let max = self.log_l.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-        let Some(first) = self.log_l.iter().position(|&l| l > max - ADAPTIVE_LOG_DROP) else {
-            return;
-        };
-        let last = self
-            .log_l
-            .iter()
-            .rposition(|&l| l > max - ADAPTIVE_LOG_DROP)
-            .expect("first exists");
-        let (lo, hi) = (self.grid.first(), self.grid.g_m_s2[n - 1]);
-        let step = self.grid.step();
-        let width = hi - lo;
-        let touches_edge = (first == 0 && lo > range.0) || (last == n - 1 && hi < range.1);
-        if touches_edge {
-            self.regrid((lo - width).max(range.0), (hi + width).min(range.1));
-        } else if (last - first + 1) * 4 < n {
-            let (a, b) = (
-                self.grid.g_m_s2[first] - 2.0 * step,
-                self.grid.g_m_s2[last] + 2.0 * step,
-            );
-            self.regrid(a.max(range.0), b.min(range.1));
+        // Each widening at least doubles the grid (or reaches the limits): a few suffice.
+        for _ in 0..16 {
+            let n = self.grid.len();
+            let max = self.log_l.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            let Some(first) = self.log_l.iter().position(|&l| l > max - ADAPTIVE_LOG_DROP) else {
+                return;
+            };
+            let last = self
+                .log_l
+                .iter()
+                .rposition(|&l| l > max - ADAPTIVE_LOG_DROP)
+                .expect("first exists");
+            let (lo, hi) = (self.grid.first(), self.grid.g_m_s2[n - 1]);
+            let step = self.grid.step();
+            let width = hi - lo;
+            // An end may widen if it is not yet at the limit (to rounding: the last point of a
+            // uniform grid is computed, and can fall an ulp short of the limit it was made for).
+            let near = |x: f64, y: f64| (x - y).abs() <= 1e-12 * x.abs().max(y.abs()).max(1.0);
+            let low_open = first == 0 && lo > range.0 && !near(lo, range.0);
+            let high_open = last == n - 1 && hi < range.1 && !near(hi, range.1);
+            if low_open || high_open {
+                let a = if low_open { (lo - width).max(range.0) } else { lo };
+                let b = if high_open { (hi + width).min(range.1) } else { hi };
+                self.regrid(a, b);
+            } else {
+                if (last - first + 1) * 4 < n {
+                    // The region with a quarter of its width again on each side (the grid is
+                    // then 1.5 times the region), so that the next events (the maximum drifts,
+                    // the region shrinks) do not reach an end at once: a grid fitted to the
+                    // region widened and narrowed again and again, each time recomputing every
+                    // event.
+                    let (ga, gb) = (self.grid.g_m_s2[first], self.grid.g_m_s2[last]);
+                    let margin = 0.25 * (gb - ga) + 2.0 * step;
+                    self.regrid((ga - margin).max(range.0), (gb + margin).min(range.1));
+                }
+                return;
+            }
         }
     }
 
@@ -494,10 +517,11 @@ impl Accumulator {
             }
             self.disk_log_p = Some(d);
         }
-        for p in &adaptive.kept {
+        for e in &adaptive.kept {
+            let p = self.current.prepare(e);
             Self::log_j_on_grid(
                 &self.current,
-                p,
+                &p,
                 &self.grid,
                 &mut self.scratch_log_j,
                 &mut self.scratch_intervals,

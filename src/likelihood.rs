@@ -86,8 +86,29 @@ fn inside(intervals: &[(f64, f64)], t_det: f64) -> bool {
     intervals.iter().any(|&(a, b)| t_det > a && t_det < b)
 }
 
-/// Times sampled across the convolution window to find the steps of the reflected terms.
-pub const REFLECTED_SAMPLES: usize = 11;
+/// Lattice step, in τ at Earth's g, of the scaled time at which the set of reflected paths is
+/// sampled to find the steps of the reflected terms (see `CurrentModel::reflected_pieces`).
+pub const REFLECTED_SAMPLE_STEP_TAUS: f64 = 2.0;
+
+/// Chebyshev nodes per panel of the reflected current on a grid.
+const REFLECTED_NODES: usize = 16;
+
+/// Largest panel of the reflected current on a grid, in g-shifts that move a step by τ.
+const REFLECTED_PANEL_STEPS: f64 = 16.0;
+
+/// Largest error of ln J_QR allowed at the check points of a panel's interpolant (the grid
+/// values then equal the pointwise ones to ~1e-10 relative).
+const REFLECTED_LOG_TOLERANCE: f64 = 1e-10;
+
+/// The reference gravity and the factor √|g| of the scaled time s = t √|g| (see
+/// `CurrentModel::reflected_pieces`); g = 0 keeps t itself.
+fn scaled_time(g: f64) -> (f64, f64) {
+    if g == 0.0 {
+        (0.0, 1.0)
+    } else {
+        (g.signum(), g.abs().sqrt())
+    }
+}
 
 /// The g-independent part of an event's current: where it is, and its allowed set A_R.
 #[derive(Debug, Clone, PartialEq)]
@@ -204,51 +225,168 @@ impl CurrentModel {
         crate::reflected::j_reflected(&self.model, ev.surface, &ev.r_m, &ev.normal, t_s, g)
     }
 
-    /// J_QR(R, T; g): the single-reflection current convolved with δ_τ (`exact`), or taken at T
-    /// (`fast`). In `exact` mode the steps of the reflected terms (where a path starts or stops
-    /// existing) are located first: the set of existing paths is sampled at
-    /// [`REFLECTED_SAMPLES`] times across the window and each change is bisected to 1e-12 s; the
-    /// pieces are then convolved like the direct term, never across a step. (A piece narrower than
-    /// the sampling step, 5τ, can be missed.)
+    /// J_QR(R, T; g): the single-reflection current convolved with δ_τ, piece by piece, in both
+    /// modes. (Taken at T with no smoothing in `fast` mode, as before, the reflected terms made
+    /// `fast` intervals undercover: 57–61 % for 68 % with paper-chamber-qr, N = 1000. The
+    /// seed-style product, each path's current at T times its smoothed piece, was tried: its
+    /// posterior widths differ from `exact` by up to 7 % per draw of N = 1000, against 0.6 %
+    /// for the direct term's, so `fast` integrates the reflected terms as `exact` does.) The
+    /// steps of the reflected terms (where a path starts or stops existing) are located first
+    /// ([`Self::reflected_pieces`]), and the pieces are convolved like the direct term, never
+    /// across a step.
     pub fn reflected_current(&self, ev: &PreparedEvent, g: f64) -> f64 {
         if !self.model.reflection.enabled {
             return 0.0;
         }
         let tau = self.model.photodetachment.tau_s;
         let t_det = ev.t_s;
-        if self.mode == CurrentMode::Fast || tau == 0.0 {
+        if tau == 0.0 {
             return self.j_reflected(ev, t_det, g);
         }
-        let m = &self.model;
-        let sig = |t: f64| crate::reflected::signature(m, ev.surface, &ev.r_m, t, g);
         let (w_lo, w_hi) = (t_det - WINDOW_TAUS * tau, t_det + WINDOW_TAUS * tau);
-        let h = (w_hi - w_lo) / (REFLECTED_SAMPLES - 1) as f64;
-        let mut pieces: Vec<(f64, f64)> = Vec::new();
+        let (g_ref, scale) = scaled_time(g);
+        let mut pieces = Vec::new();
+        self.reflected_pieces(ev, g_ref, w_lo * scale, w_hi * scale, &mut pieces);
+        self.convolve_reflected(ev, g, &pieces)
+    }
+
+    /// The reflected current at g from its pieces in scaled time (see [`Self::reflected_pieces`]).
+    fn convolve_reflected(&self, ev: &PreparedEvent, g: f64, pieces_s: &[(f64, f64)]) -> f64 {
+        if pieces_s.is_empty() {
+            return 0.0;
+        }
+        let (_, scale) = scaled_time(g);
+        let pieces: Vec<(f64, f64)> = pieces_s.iter().map(|&(a, b)| (a / scale, b / scale)).collect();
+        self.convolve(&pieces, ev.t_s, |t| self.j_reflected(ev, t, g))
+    }
+
+    /// The pieces of scaled time s ∈ [s_lo, s_hi] on which the set of reflected paths to the
+    /// event is constant and not empty, into `out`.
+    ///
+    /// Which paths exist depends on t and g only through s = t √|g|: a trajectory x0 + v0 t +
+    /// ½ g t² is the same curve as the one of x0 + (v0/λ) t' + ½ (g/λ²) t'² at t' = λ t, so a
+    /// path exists at (t, g) exactly when it exists at (s, ±1 m/s²) (see [`scaled_time`]).
+    /// The steps are therefore located once per event for a whole grid of g, instead of once
+    /// per grid point: the set is sampled on a fixed lattice of s (step
+    /// [`REFLECTED_SAMPLE_STEP_TAUS`] τ √G0, the same for every g and every grid, so that the
+    /// grid and the pointwise evaluations find the same pieces) and each change bisected to the
+    /// last bits of s. (A piece narrower than the lattice step can be missed.)
+    fn reflected_pieces(&self, ev: &PreparedEvent, g_ref: f64, s_lo: f64, s_hi: f64, out: &mut Vec<(f64, f64)>) {
+        out.clear();
+        let m = &self.model;
+        let sig = |s: f64| crate::reflected::signature(m, ev.surface, &ev.r_m, s, g_ref);
+        let step = REFLECTED_SAMPLE_STEP_TAUS * m.photodetachment.tau_s * crate::constants::G0_M_S2.sqrt();
+        let (k_lo, k_hi) = ((s_lo / step).floor() as i64, (s_hi / step).ceil() as i64);
         let mut start = f64::NEG_INFINITY;
-        let mut t_prev = w_lo;
-        let mut s_prev = sig(w_lo);
-        for k in 1..REFLECTED_SAMPLES {
-            let t = w_lo + h * k as f64;
-            let s = sig(t);
-            if s != s_prev {
-                // Bisect the change between t_prev and t.
-                let (mut a, mut b) = (t_prev, t);
-                while b - a > 1e-12 {
+        let mut s_prev = k_lo as f64 * step;
+        let mut sig_prev = sig(s_prev);
+        for k in k_lo + 1..=k_hi {
+            let s = k as f64 * step;
+            let here = sig(s);
+            if here != sig_prev {
+                // Bisect the change between s_prev and s, to 1e-13 of s (J_QR then moves by
+                // ~1e-13 s / τ relative, far below the other errors).
+                let (mut a, mut b) = (s_prev, s);
+                let resolution = 1e-13 * s.abs().max(s_prev.abs());
+                loop {
                     let mid = 0.5 * (a + b);
-                    if sig(mid) == s_prev { a = mid } else { b = mid }
+                    if b - a <= resolution || mid <= a || mid >= b {
+                        break;
+                    }
+                    if sig(mid) == sig_prev { a = mid } else { b = mid }
                 }
-                if s_prev != 0 {
-                    pieces.push((start, a));
+                if sig_prev != 0 {
+                    out.push((start, a));
                 }
                 start = a;
-                s_prev = s;
+                sig_prev = here;
             }
-            t_prev = t;
+            s_prev = s;
         }
-        if s_prev != 0 {
-            pieces.push((start, f64::INFINITY));
+        if sig_prev != 0 {
+            out.push((start, f64::INFINITY));
         }
-        self.convolve(&pieces, t_det, |t| self.j_reflected(ev, t, g))
+    }
+
+    /// J_QR at every point of `grid` into `out` (added to what is there). The steps are located
+    /// once for the whole grid when its points share a sign (see [`Self::reflected_pieces`]);
+    /// where no piece reaches a point's window J_QR is 0, and elsewhere it is a smooth positive
+    /// function of g (the convolution smooths each step over τ), so its logarithm is
+    /// interpolated by Chebyshev series on panels of the grid, each checked at the midpoints
+    /// between its nodes to [`REFLECTED_LOG_TOLERANCE`] (else split, down to direct evaluation).
+    fn add_reflected_on_grid(&self, ev: &PreparedEvent, grid: &[f64], out: &mut [f64]) {
+        let tau = self.model.photodetachment.tau_s;
+        let (g_a, g_b) = (grid[0], grid[grid.len() - 1]);
+        if tau == 0.0 || g_a * g_b <= 0.0 || g_a.is_nan() || g_b.is_nan() {
+            for (o, &g) in out.iter_mut().zip(grid) {
+                *o += self.reflected_current(ev, g);
+            }
+            return;
+        }
+        let (w_lo, w_hi) = (ev.t_s - WINDOW_TAUS * tau, ev.t_s + WINDOW_TAUS * tau);
+        // The scaled-time span of the windows of every g in [ga, gb].
+        let span = |ga: f64, gb: f64| {
+            let (sa, sb) = (scaled_time(ga).1, scaled_time(gb).1);
+            ((w_lo * sa).min(w_lo * sb), (w_hi * sa).max(w_hi * sb))
+        };
+        let (g_ref, _) = scaled_time(g_a);
+        let (s_lo, s_hi) = span(g_a, g_b);
+        let mut pieces = Vec::new();
+        self.reflected_pieces(ev, g_ref, s_lo, s_hi, &mut pieces);
+        if pieces.is_empty() {
+            return;
+        }
+        let reaches = |ga: f64, gb: f64| {
+            let (lo, hi) = span(ga, gb);
+            pieces.iter().any(|&(a, b)| b > lo && a < hi)
+        };
+        let at = |g: f64| {
+            // This g's own window: the pieces as [`Self::reflected_current`] finds them.
+            let (lo, hi) = span(g, g);
+            let here: Vec<(f64, f64)> = pieces.iter().copied().filter(|&(a, b)| b > lo && a < hi).collect();
+            self.convolve_reflected(ev, g, &here)
+        };
+        // A step moves by τ when g changes by about 2 g τ / T: a panel spans at most
+        // REFLECTED_PANEL_STEPS of those, so that its nodes resolve the smoothed steps.
+        let panel_max = |g: f64| REFLECTED_PANEL_STEPS * 2.0 * g.abs() * tau / ev.t_s;
+        let mut stack = vec![(0usize, grid.len() - 1)];
+        while let Some((i0, i1)) = stack.pop() {
+            let (ga, gb) = (grid[i0], grid[i1]);
+            if !reaches(ga, gb) {
+                continue; // J_QR = 0 on the whole panel
+            }
+            let n_points = i1 - i0 + 1;
+            if n_points <= 2 * REFLECTED_NODES {
+                for k in i0..=i1 {
+                    out[k] += at(grid[k]);
+                }
+                continue;
+            }
+            let fitted = if gb - ga <= panel_max(0.5 * (ga + gb)) {
+                crate::numerics::Chebyshev::fit(ga, gb, REFLECTED_NODES, |g| at(g).ln()).filter(|c| {
+                    (0..REFLECTED_NODES).all(|k| {
+                        let u = (std::f64::consts::PI * (k as f64 + 1.0) / REFLECTED_NODES as f64).cos();
+                        let g = 0.5 * (ga + gb) + 0.5 * (gb - ga) * u;
+                        let v = at(g);
+                        v > 0.0 && (c.eval(g) - v.ln()).abs() <= REFLECTED_LOG_TOLERANCE
+                    })
+                })
+            } else {
+                None
+            };
+            match fitted {
+                Some(c) => {
+                    for k in i0..=i1 {
+                        out[k] += c.eval(grid[k]).exp();
+                    }
+                }
+                None => {
+                    let mid = (i0 + i1) / 2;
+                    stack.push((i0, mid));
+                    stack.push((mid + 1, i1));
+                }
+            }
+        }
     }
 
     /// ∂j0/∂g at fixed (R, t), by a central difference (j0 is smooth in g at fixed t).
@@ -314,6 +452,12 @@ impl CurrentModel {
     /// J(R, T; g) of the direct paths plus the background density; `scratch` holds the time
     /// intervals between calls (no allocation per call).
     pub fn current(&self, ev: &PreparedEvent, g: f64, scratch: &mut Vec<(f64, f64)>) -> f64 {
+        let reflected = self.reflected_current(ev, g);
+        self.current_with_reflected(ev, g, reflected, scratch)
+    }
+
+    /// [`Self::current`] with J_QR(g) already computed.
+    fn current_with_reflected(&self, ev: &PreparedEvent, g: f64, reflected: f64, scratch: &mut Vec<(f64, f64)>) -> f64 {
         ev.allowed.time_intervals(g, scratch);
         let tau = self.model.photodetachment.tau_s;
         let t_det = ev.t_s;
@@ -336,7 +480,7 @@ impl CurrentModel {
                 CurrentMode::Exact => self.convolve(scratch, t_det, |t| self.j0(ev, t, g)),
             }
         };
-        (direct + self.reflected_current(ev, g) + self.unmodelled(ev, g)) / self.chamber_weight(g)
+        (direct + reflected + self.unmodelled(ev, g)) / self.chamber_weight(g)
     }
 
     /// With the map: P_c(g)/P_c(g0), which the current is divided by (1 without the map).
@@ -366,7 +510,8 @@ impl CurrentModel {
     /// current is smooth in g, so its logarithm is interpolated across the grid by a Chebyshev
     /// series fitted once per event (checked against direct evaluation to 1e-10 at the
     /// midpoints; where the fit fails, every point is evaluated directly). Points with a step
-    /// within the window, the reflected terms and the background are added point by point.
+    /// within the window and the background are added point by point; the reflected terms'
+    /// steps are located once for the grid.
     pub fn log_current_on_grid(
         &self,
         ev: &PreparedEvent,
@@ -381,9 +526,14 @@ impl CurrentModel {
         } else {
             None
         };
+        // J_QR on the whole grid at once (its steps located once), 0 without reflection.
+        let mut reflected = vec![0.0; grid.len()];
+        if self.model.reflection.enabled {
+            self.add_reflected_on_grid(ev, grid, &mut reflected);
+        }
         let Some(smooth) = smooth else {
-            for (o, &g) in out.iter_mut().zip(grid) {
-                let j = self.current(ev, g, scratch);
+            for ((o, &g), &r) in out.iter_mut().zip(grid).zip(&reflected) {
+                let j = self.current_with_reflected(ev, g, r, scratch);
                 *o = if j > 0.0 { j.ln() } else { f64::NEG_INFINITY };
             }
             return;
@@ -391,7 +541,7 @@ impl CurrentModel {
         smooth.eval_many(grid, out);
         let t_det = ev.t_s;
         let (w_lo, w_hi) = (t_det - WINDOW_TAUS * tau, t_det + WINDOW_TAUS * tau);
-        for (o, &g) in out.iter_mut().zip(grid) {
+        for ((o, &g), &r) in out.iter_mut().zip(grid).zip(&reflected) {
             ev.allowed.time_intervals(g, scratch);
             // The interpolant holds when one allowed interval covers the whole window.
             let covered = scratch.iter().any(|&(a, b)| a <= w_lo && b >= w_hi && w_lo > 0.0);
@@ -406,7 +556,7 @@ impl CurrentModel {
                     if lambda > 0.0 { o.exp() * lambda } else { 0.0 }
                 }
             };
-            let j = (direct + self.reflected_current(ev, g) + self.unmodelled(ev, g)) / self.chamber_weight(g);
+            let j = (direct + r + self.unmodelled(ev, g)) / self.chamber_weight(g);
             *o = if j > 0.0 { j.ln() } else { f64::NEG_INFINITY };
         }
     }

@@ -57,7 +57,7 @@ pub struct Study {
     pub simulator: Simulator,
     pub current: CurrentModel,
     pub grid: Grid,
-    pub adaptive: bool,
+    pub adaptive_limits_m_s2: Option<(f64, f64)>,
     /// Add N_disk ln P_disk(g) (`[estimator] disk_count_term`).
     pub disk_count_term: bool,
     pub seed: u64,
@@ -77,7 +77,10 @@ impl Study {
             simulator: Simulator::from_config(config),
             current: CurrentModel::from_config_with_mode(config, mode),
             grid: Grid::from_config(config),
-            adaptive: config.estimator().adaptive(),
+            adaptive_limits_m_s2: config
+                .estimator()
+                .adaptive()
+                .then(|| config.estimator().g_limits_m_s2()),
             disk_count_term: config.estimator().disk_count_term(),
             seed,
             selection,
@@ -94,7 +97,7 @@ impl Study {
         let mut acc = Accumulator::with_settings(
             self.current.clone(),
             self.grid.clone(),
-            self.adaptive,
+            self.adaptive_limits_m_s2,
             self.disk_count_term,
         );
         for e in &events {

@@ -163,8 +163,11 @@ fn run_selected_draws(
     (results, failed)
 }
 
-/// A grid wide enough for N atoms: ±30/√N m/s² around g0 (at least ±0.15, at most ±5), about
-/// 12 standard deviations of ǧ for σ√N/g ≈ 0.25, in 401 points (at least 7 per σ).
+/// A fixed grid wide enough for N atoms: ±30/√N m/s² around g0 (at least ±0.15, at most ±5),
+/// about 12 standard deviations of ǧ for σ√N/g ≈ 0.25, in 401 points (at least 7 per σ). Fixed,
+/// not adaptive: the range is chosen for N beforehand (the draws cut by it are counted in the
+/// report), and the adaptive grid's re-grids would cost several times the analysis with
+/// quantum reflection.
 fn grid_for(config: &Config, atoms: u64) -> anyhow::Result<Config> {
     let half = (30.0 / (atoms as f64).sqrt()).clamp(0.15, 5.0);
     let g0 = config.physics().g_m_s2();
@@ -172,6 +175,7 @@ fn grid_for(config: &Config, atoms: u64) -> anyhow::Result<Config> {
         r.estimator.g_min_m_s2 = g0 - half;
         r.estimator.g_max_m_s2 = g0 + half;
         r.estimator.grid_points = 401;
+        r.estimator.adaptive = false;
     })
 }
 
@@ -803,12 +807,13 @@ fn section5_choices(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Result<()
 /// Where the bias with quantum reflection comes from: the same draws analysed with every event,
 /// and with only the events of atoms reflected at most once (what the likelihood models).
 fn section5_bias(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Result<()> {
-    let draws = ctx.draws(60, 1500);
-    // A grid of ±2 m/s² (about 20 σ): no draw is cut.
+    let draws = ctx.draws(30, 1500);
+    // A fixed grid of ±2 m/s² (about 20 σ): no draw is cut.
     let cfg = variant(qr, |r| {
         r.estimator.g_min_m_s2 = 7.81;
         r.estimator.g_max_m_s2 = 11.81;
         r.estimator.grid_points = 601;
+        r.estimator.adaptive = false;
     })?;
     let seed = ctx.seed ^ 0xB1A5;
     let (all, all_failed) = run_selected_draws(ctx, &cfg, &[1000], draws, seed, Selection::All);

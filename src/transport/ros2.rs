@@ -136,6 +136,64 @@ fn parameter_value(v: &toml::Value) -> Option<ParameterValue> {
     })
 }
 
+/// Refuse configured DDS addresses that no interface of this host has, or whose interface is
+/// down: RustDDS would otherwise start and find nobody, silently (or fail with "Could not find
+/// free ParticipantId", which does not name the address).
+fn check_interfaces(wanted: &[IpAddr]) -> Result<(), TransportError> {
+    let local = local_ipv4_addresses().map_err(|e| err("listing the host's network interfaces", e))?;
+    for a in wanted {
+        match local.iter().find(|(ip, _, _)| IpAddr::V4(*ip) == *a) {
+            None => {
+                let have: Vec<String> = local.iter().map(|(ip, name, _)| format!("{ip} ({name})")).collect();
+                return Err(TransportError::new(
+                    NAME,
+                    "checking [transport] dds_interfaces".to_string(),
+                    format!(
+                        "no interface of this host has the address {a}; its IPv4 addresses are: {}",
+                        have.join(", ")
+                    ),
+                ));
+            }
+            Some((_, name, false)) => {
+                return Err(TransportError::new(
+                    NAME,
+                    "checking [transport] dds_interfaces".to_string(),
+                    format!("the interface {name} of {a} is down"),
+                ));
+            }
+            Some(_) => {}
+        }
+    }
+    Ok(())
+}
+
+/// The host's IPv4 addresses: (address, interface name, whether the interface is up).
+fn local_ipv4_addresses() -> std::io::Result<Vec<(std::net::Ipv4Addr, String, bool)>> {
+    let mut out = Vec::new();
+    let mut head: *mut libc::ifaddrs = std::ptr::null_mut();
+    // SAFETY: getifaddrs fills `head` with a list we free below with freeifaddrs; each entry's
+    // ifa_addr is either null or points to a sockaddr of the family it names.
+    unsafe {
+        if libc::getifaddrs(&mut head) != 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+        let mut p = head;
+        while !p.is_null() {
+            let ifa = &*p;
+            if !ifa.ifa_addr.is_null() && i32::from((*ifa.ifa_addr).sa_family) == libc::AF_INET {
+                let sin = &*(ifa.ifa_addr as *const libc::sockaddr_in);
+                let ip = std::net::Ipv4Addr::from(u32::from_be(sin.sin_addr.s_addr));
+                let name = std::ffi::CStr::from_ptr(ifa.ifa_name).to_string_lossy().into_owned();
+                let up = ifa.ifa_flags & (libc::IFF_UP as u32) != 0;
+                out.push((ip, name, up));
+            }
+            p = ifa.ifa_next;
+        }
+        libc::freeifaddrs(head);
+    }
+    Ok(out)
+}
+
 /// A ROS 2 node on its own DDS participant, with its spinner running (the spinner answers
 /// discovery and parameter requests; it stops when the node is dropped).
 pub struct Ros2 {
@@ -149,6 +207,7 @@ impl Ros2 {
     pub fn new(config: &Config, name: &str) -> Result<Ros2, TransportError> {
         let domain = domain_id(config)?;
         let interfaces: Vec<IpAddr> = config.transport().dds_interfaces().to_vec();
+        check_interfaces(&interfaces)?;
         let participant = rustdds::DomainParticipantBuilder::new(domain)
             .with_only_networks(interfaces.clone())
             .build()
@@ -253,11 +312,25 @@ impl Ros2 {
         poll.registry()
             .register(&mut run_info, Token(1), Interest::READABLE)
             .map_err(|e| err("registering the run-info subscription", e))?;
-        Ok(EventSubscriber {
+        let taker = EventTaker {
             events,
             run_info,
             poll,
             poll_events: Events::with_capacity(8),
+        };
+        let (to, received) = std::sync::mpsc::channel();
+        let queued = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let (q, s) = (queued.clone(), stop.clone());
+        let taker = std::thread::Builder::new()
+            .name("gbar-dds-events".into())
+            .spawn(move || taker.run(to, &q, &s))
+            .map_err(|e| err("starting the thread that takes the events", e))?;
+        Ok(EventSubscriber {
+            received,
+            queued,
+            stop,
+            taker: Some(taker),
         })
     }
 
@@ -487,19 +560,31 @@ impl EventSink for EventPublisher {
     }
 }
 
-/// Receives `/gbar/events` and `/gbar/run_info`.
+/// Receives `/gbar/events` and `/gbar/run_info`. A thread of its own takes every sample from
+/// DDS as it arrives and queues it: the reader's keep-last history cannot push back on the
+/// writer, so an estimator busy folding (a re-grid of the adaptive grid over many events, a
+/// slow exact analysis) must not be the one emptying it, or a flood overflows it (seen: 9362
+/// of 10⁶ events lost while the adaptive grid re-gridded).
 pub struct EventSubscriber {
+    received: std::sync::mpsc::Receiver<Result<Incoming, TransportError>>,
+    /// Items taken from DDS and not yet handed to the estimator.
+    queued: std::sync::Arc<std::sync::atomic::AtomicUsize>,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    taker: Option<std::thread::JoinHandle<()>>,
+}
+
+/// What the taking thread owns.
+struct EventTaker {
     events: ros2_client::Subscription<AnnihilationEvent>,
     run_info: ros2_client::Subscription<RunInfo>,
     poll: Poll,
     poll_events: Events,
 }
 
-impl EventSubscriber {
+impl EventTaker {
     /// Take what has arrived: run infos first, the ends of runs handed out after the events
     /// (see [`EventPublisher`]'s `run_info`).
-    fn drain(&mut self, out: &mut Vec<Incoming>) -> usize {
-        let start = out.len();
+    fn drain(&mut self, out: &mut Vec<Incoming>) {
         let mut ends = Vec::new();
         loop {
             match self.run_info.take() {
@@ -521,15 +606,58 @@ impl EventSubscriber {
             }
         }
         out.append(&mut ends);
-        out.len() - start
+    }
+
+    /// Take and queue until `stop`; past [`MAX_QUEUED_EVENTS`] queued, stop taking (the
+    /// history then overflows and the lost events show as missing).
+    fn run(
+        mut self,
+        to: std::sync::mpsc::Sender<Result<Incoming, TransportError>>,
+        queued: &std::sync::atomic::AtomicUsize,
+        stop: &std::sync::atomic::AtomicBool,
+    ) {
+        use std::sync::atomic::Ordering;
+        let mut batch = Vec::new();
+        while !stop.load(Ordering::Relaxed) {
+            if queued.load(Ordering::Relaxed) >= MAX_QUEUED_EVENTS {
+                std::thread::sleep(Duration::from_millis(5));
+                continue;
+            }
+            self.drain(&mut batch);
+            if batch.is_empty() {
+                // Edge-triggered readiness: a wake-up means "drain again". The short slice
+                // also covers samples that arrived between the drain and the poll.
+                if let Err(e) = poll(&mut self.poll, &mut self.poll_events, Duration::from_millis(20)) {
+                    let _ = to.send(Err(err(format!("waiting on {EVENTS_TOPIC}"), e)));
+                    return;
+                }
+                continue;
+            }
+            queued.fetch_add(batch.len(), Ordering::Relaxed);
+            for m in batch.drain(..) {
+                if to.send(Ok(m)).is_err() {
+                    return; // the subscriber is gone
+                }
+            }
+        }
     }
 }
 
-/// Events the estimator may hold from DDS before it stops taking (about 100 MB). A keep-last
-/// reader cannot push back on the writer: if the estimator stopped taking, its history would
-/// overflow and events would be lost. So it takes everything as it arrives and queues it; only
-/// a backlog beyond this (a flood far faster than the analysis, for a long time) loses events,
-/// and those show as `n_missing`.
+impl Drop for EventSubscriber {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        if let Some(t) = self.taker.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// Events the subscriber's thread may hold from DDS before it stops taking (about 100 MB),
+/// and as many the estimator may hold. A keep-last reader cannot push back on the writer: if
+/// nobody took, its history would overflow and events would be lost. So the thread takes
+/// everything as it arrives, whatever the estimator is doing; only a backlog beyond this (a
+/// flood far faster than the analysis, for a long time) loses events, and those show as
+/// `n_missing`.
 pub const MAX_QUEUED_EVENTS: usize = 1 << 20;
 
 impl EventInput for EventSubscriber {
@@ -538,24 +666,31 @@ impl EventInput for EventSubscriber {
     }
 
     fn wait(&mut self, timeout: Duration, out: &mut Vec<Incoming>) -> Result<(), TransportError> {
-        let deadline = Instant::now() + timeout;
-        loop {
-            if self.drain(out) > 0 {
-                return Ok(());
+        use std::sync::mpsc::RecvTimeoutError;
+        let first = match self.received.recv_timeout(timeout) {
+            Ok(m) => m,
+            Err(RecvTimeoutError::Timeout) => return Ok(()),
+            Err(RecvTimeoutError::Disconnected) => {
+                return Err(TransportError::new(
+                    NAME,
+                    format!("reading {EVENTS_TOPIC}"),
+                    "the thread taking the samples from DDS stopped".to_string(),
+                ));
             }
-            let left = deadline.saturating_duration_since(Instant::now());
-            if left.is_zero() {
-                return Ok(());
+        };
+        let mut n = 0;
+        for m in std::iter::once(first).chain(std::iter::from_fn(|| self.received.try_recv().ok())) {
+            n += 1;
+            match m {
+                Ok(m) => out.push(m),
+                Err(e) => {
+                    self.queued.fetch_sub(n, std::sync::atomic::Ordering::Relaxed);
+                    return Err(e);
+                }
             }
-            // Edge-triggered readiness: a wake-up means "drain again". The short slice also
-            // covers samples that arrived between the drain and the poll.
-            poll(
-                &mut self.poll,
-                &mut self.poll_events,
-                left.min(Duration::from_millis(20)),
-            )
-            .map_err(|e| err(format!("waiting on {EVENTS_TOPIC}"), e))?;
         }
+        self.queued.fetch_sub(n, std::sync::atomic::Ordering::Relaxed);
+        Ok(())
     }
 }
 
@@ -620,8 +755,12 @@ pub const ESTIMATOR_CHECK: Duration = Duration::from_millis(1500);
 /// estimator whose participant's lease has not yet expired).
 pub const ESTIMATOR_CHECK_MAX: Duration = Duration::from_secs(3);
 
-/// How long a reader's first batch of estimates is drained before its newest is handed out.
+/// How long a reader's first batch of estimates is drained, with nothing new arriving, before
+/// its newest is handed out (see `EstimateSubscriber::estimates`).
 pub const SETTLE: Duration = Duration::from_millis(300);
+
+/// The longest a reader's first batch is drained.
+pub const SETTLE_MAX: Duration = Duration::from_secs(5);
 
 impl EstimateSubscriber {
     /// Append the estimates received, dropping any older than the newest handed out.
@@ -659,11 +798,25 @@ impl EstimateInput for EstimateSubscriber {
                 // several repair rounds: the first one handed out would be stale (a late
                 // `gbar echo estimate --count 1` printed the run's first estimate). So the first
                 // batch is drained for SETTLE and only its newest estimate is handed out.
-                let settle = Instant::now() + SETTLE;
-                while Instant::now() < settle {
+                // The backlog can take seconds to come through while the estimator publishes
+                // fast (seen: the newest of 0.3 s of it was 1.5–4.6 s old), so the draining
+                // goes on until SETTLE passes with nothing new, or the newest estimate is
+                // fresh (stamped within SETTLE of now: a live one), at most SETTLE_MAX.
+                let start = Instant::now();
+                let mut last_new = start;
+                loop {
                     poll(&mut self.poll, &mut self.poll_events, Duration::from_millis(20))
                         .map_err(|e| err(format!("waiting on {ESTIMATE_TOPIC}"), e))?;
+                    let before = out.len();
                     self.take_estimates(&mut out);
+                    if out.len() > before {
+                        last_new = Instant::now();
+                    }
+                    let newest_age_ns = crate::msg::now_ns() - self.last_estimate_ns;
+                    let fresh = newest_age_ns >= 0 && (newest_age_ns as u128) < SETTLE.as_nanos();
+                    if fresh || last_new.elapsed() >= SETTLE || start.elapsed() >= SETTLE_MAX {
+                        break;
+                    }
                 }
                 self.estimate_settled = true;
                 out = out.split_off(out.len() - 1);

@@ -274,10 +274,16 @@ fn mean_sd(x: &[f64]) -> (f64, f64) {
 
 #[test]
 fn the_mean_estimator_is_unbiased_for_the_three_presets() {
-    // 200 draws of N = 1000 atoms: the mean of ǧ is within three standard errors of g0.
-    for name in ["paper-walls.toml", "paper-chamber.toml", "paper-chamber-qr.toml"] {
+    // 200 draws of N = 1000 atoms (80 with quantum reflection, whose analysis costs three times
+    // more: the standard error is then 0.07 % of g): the mean of ǧ is within three standard
+    // errors of g0.
+    for (name, n_draws) in [
+        ("paper-walls.toml", 200),
+        ("paper-chamber.toml", 200),
+        ("paper-chamber-qr.toml", 80),
+    ] {
         let config = preset(name);
-        let g = draws(&config, CurrentMode::Fast, 1000, 200, 1_000_000);
+        let g = draws(&config, CurrentMode::Fast, 1000, n_draws, 1_000_000);
         let (m, sd) = mean_sd(&g);
         let se = sd / (g.len() as f64).sqrt();
         eprintln!(
@@ -665,12 +671,15 @@ fn reflected_events_inside_the_direct_shadow_follow_the_reflected_current() {
 fn the_adaptive_grid_gives_the_estimate_of_a_fixed_fine_grid() {
     // 3000 atoms (walls): σ ≈ 0.018 m/s². The adaptive grid starts on the configured 601 points
     // over 2 m/s² (step 3.3e-3) and narrows; a fixed grid of 4001 points over [9.6, 10.0] (step
-    // 1e-4) is the reference. Trapezoid errors on either grid are below 1e-3 σ.
+    // 1e-4) is the reference. The adaptive grid ends about 1.5 times the region within e^-40 of
+    // the maximum (±9 σ), a step of about 0.045 σ: the trapezoid errors of the mean and the
+    // standard deviation are below 1e-3 σ; the interval ends, interpolated between grid points
+    // from the cumulative sum, move by a few 1e-3 σ at that step (3e-3 σ allowed).
     let config = preset("paper-walls.toml");
     let sim = Simulator::from_config(&config);
     let (events, _) = sim.simulate(321, 3000);
     let current = CurrentModel::from_config_with_mode(&config, CurrentMode::Fast);
-    let mut adaptive = Accumulator::new_adaptive(current.clone(), Grid::from_config(&config));
+    let mut adaptive = Accumulator::new_adaptive(current.clone(), Grid::from_config(&config), (8.81, 10.81));
     let mut fixed = Accumulator::new(current, Grid::uniform(9.6, 10.0, 4001));
     for e in &events {
         assert_eq!(adaptive.add(&e.event), fixed.add(&e.event));
@@ -681,14 +690,14 @@ fn the_adaptive_grid_gives_the_estimate_of_a_fixed_fine_grid() {
         "the grid did not narrow: {:?}",
         adaptive.grid().step()
     );
-    for (x, y, what) in [
-        (a.g_mean_m_s2, f.g_mean_m_s2, "mean"),
-        (a.g_std_m_s2, f.g_std_m_s2, "std"),
-        (a.ci68_m_s2.0, f.ci68_m_s2.0, "ci68 low"),
-        (a.ci95_m_s2.1, f.ci95_m_s2.1, "ci95 high"),
+    for (x, y, what, tolerance_sigma) in [
+        (a.g_mean_m_s2, f.g_mean_m_s2, "mean", 1e-3),
+        (a.g_std_m_s2, f.g_std_m_s2, "std", 1e-3),
+        (a.ci68_m_s2.0, f.ci68_m_s2.0, "ci68 low", 3e-3),
+        (a.ci95_m_s2.1, f.ci95_m_s2.1, "ci95 high", 3e-3),
     ] {
         assert!(
-            (x - y).abs() < 1e-3 * f.g_std_m_s2 + 1e-9,
+            (x - y).abs() < tolerance_sigma * f.g_std_m_s2 + 1e-9,
             "{what}: adaptive {x} vs fixed {y}"
         );
     }
@@ -808,7 +817,10 @@ fn disk_probability_matches_the_simulated_disk_fraction_at_several_g() {
 #[test]
 fn the_disk_count_term_adds_n_disk_ln_p_disk() {
     let config = preset("paper-walls.toml");
+    // On the fixed grid, so that both log-likelihoods are on the same points.
     let mut raw = config.raw().clone();
+    raw.estimator.adaptive = false;
+    let config = gbar::config::Config::from_raw(raw.clone(), gbar::config::Origin::Inline).unwrap();
     raw.estimator.disk_count_term = true;
     let with = gbar::config::Config::from_raw(raw.clone(), gbar::config::Origin::Inline).unwrap();
     let sim = Simulator::from_config(&config);

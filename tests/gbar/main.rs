@@ -11,6 +11,7 @@ mod config;
 mod current;
 mod fisher;
 mod geometry;
+mod intervals;
 mod likelihood;
 mod live;
 mod monitor;

@@ -265,7 +265,7 @@ fn paper_parts_run_alone_and_the_bias_part_pairs_the_same_draws() {
     let report = std::fs::read_to_string(dir.path().join("REPORT.md")).unwrap();
     assert!(report.contains("Only the parts qr-bias were run"), "{report}");
     assert!(!report.contains("Section IV"), "{report}");
-    // The reported draw-by-draw difference is the mean of the CSV's pairs (60 quick draws).
+    // The reported draw-by-draw difference is the mean of the CSV's pairs (30 quick draws).
     let csv = std::fs::read_to_string(dir.path().join("section5_bias.csv")).unwrap();
     let pairs: Vec<(f64, f64)> = csv
         .lines()
@@ -275,7 +275,7 @@ fn paper_parts_run_alone_and_the_bias_part_pairs_the_same_draws() {
             (f[1], f[2])
         })
         .collect();
-    assert_eq!(pairs.len(), 60, "{csv}");
+    assert_eq!(pairs.len(), 30, "{csv}");
     // Only the events of multiply-reflected atoms differ, and not in every draw: the pairs are
     // the same draws. (A few multiply-reflected events can move ǧ by several σ: the finding
     // this part reports.)

@@ -758,3 +758,112 @@ fn a_second_ros2_estimator_in_one_domain_refuses_to_start_but_a_restart_after_a_
     assert_eq!(v["complete"], true, "{v}");
     restarted.signal(libc::SIGTERM);
 }
+
+#[test]
+fn a_ros2_estimator_paused_and_resumed_still_gets_the_whole_run() {
+    // Found by an adversarial run: SIGSTOP then SIGCONT (Ctrl-Z then `fg`, a debugger or strace
+    // attaching) interrupted RustDDS's poll with EINTR, and its event and discovery loops ended
+    // for good: the node still said "ready" but never received another event (RUN OPEN, exit
+    // 4), and a second estimator could start beside it.
+    crate::live::enter_private_network();
+    let dir = tempfile::tempdir().unwrap();
+    let est = Proc::start(dir.path(), "estimator", &mut ros2_estimator("36", "8"));
+    std::thread::sleep(Duration::from_secs(3));
+    est.signal(libc::SIGSTOP);
+    std::thread::sleep(Duration::from_millis(300));
+    est.signal(libc::SIGCONT);
+    std::thread::sleep(Duration::from_millis(500));
+    let mut s = Command::new(gbar_bin());
+    s.args(["source", "--config"])
+        .arg(preset_path("paper-walls.toml"))
+        .args(["--atoms", "300", "--seed", "11", "--transport", "ros2"])
+        .args(["--wait-for-readers", "1", "--wait-timeout", "20", "--domain-id", "36"]);
+    Proc::start(dir.path(), "source", &mut s).finish(Duration::from_secs(60));
+    let out = est.finish(Duration::from_secs(60));
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    let (_, reference) = reference(&preset("paper-walls.toml"), 11, 300);
+    assert_eq!(v["n_used"], reference.counts().used, "{v}");
+    assert_eq!(v["complete"], true, "{v}");
+}
+
+#[test]
+fn dds_interfaces_that_are_not_a_local_ipv4_interface_are_refused_with_the_address_named() {
+    // Found by an adversarial run: "0.0.0.0", a multicast or broadcast address and IPv6 were
+    // accepted (IPv6 then bound 0.0.0.0 and found nobody, silently); an address no interface
+    // has failed with "Could not find free ParticipantId".
+    crate::live::enter_private_network();
+    let dir = tempfile::tempdir().unwrap();
+    let base = std::fs::read_to_string(preset_path("paper-walls.toml")).unwrap();
+    let with = |list: &str| {
+        let path = dir.path().join(format!("cfg{}.toml", list.len()));
+        std::fs::write(&path, format!("{base}\n[transport]\ndds_interfaces = {list}\n")).unwrap();
+        path
+    };
+    for (list, code, says) in [
+        (r#"["0.0.0.0"]"#, 2, "expected the IPv4 address of a local interface"),
+        (
+            r#"["239.255.0.1"]"#,
+            2,
+            "expected the IPv4 address of a local interface",
+        ),
+        (r#"["::1"]"#, 2, "expected the IPv4 address of a local interface"),
+        (
+            r#"["10.99.0.1"]"#,
+            1,
+            "no interface of this host has the address 10.99.0.1",
+        ),
+    ] {
+        let mut e = Command::new(gbar_bin());
+        e.args(["estimator", "--config"]).arg(with(list)).args([
+            "--input",
+            "ros2",
+            "--publish",
+            "ros2",
+            "--exit-when-idle",
+            "2",
+            "--domain-id",
+            "37",
+        ]);
+        let (got, _, err) = Proc::start(dir.path(), "estimator", &mut e).finish_any(Duration::from_secs(30));
+        assert_eq!(got, Some(code), "{list}: {err}");
+        assert!(err.contains(says), "{list}: {err}");
+    }
+}
+
+#[test]
+fn a_late_ros2_reader_of_a_busy_estimator_gets_a_fresh_estimate() {
+    // Found by an adversarial run: with the estimator publishing after every few events (200
+    // events/s from iceoryx2), a late `gbar echo estimate --input ros2 --count 1` printed an
+    // estimate 1.5–4.6 s old: the newest of the first 0.3 s of the writer's backlog.
+    crate::live::enter_private_network();
+    let dir = tempfile::tempdir().unwrap();
+    let p = prefix("busy_ros2");
+    let mut e = Command::new(gbar_bin());
+    e.args(["estimator", "--config"])
+        .arg(preset_path("paper-chamber.toml"))
+        .args(["--input", "iox2", "--exit-when-idle", "6"])
+        .args(["--iox2-prefix", &p, "--domain-id", "38"]);
+    let _est = Proc::start(dir.path(), "estimator", &mut e);
+    std::thread::sleep(Duration::from_secs(2));
+    let mut s = Command::new(gbar_bin());
+    s.args(["source", "--config"])
+        .arg(preset_path("paper-chamber.toml"))
+        .args(["--atoms", "3000", "--seed", "7", "--transport", "iox2", "--rate", "200"])
+        .args(["--wait-for-readers", "1", "--wait-timeout", "20", "--iox2-prefix", &p]);
+    let src = Proc::start(dir.path(), "source", &mut s);
+    std::thread::sleep(Duration::from_secs(4));
+    for i in 0..3 {
+        let mut c = Command::new(gbar_bin());
+        c.args(["echo", "estimate", "--input", "ros2", "--count", "1", "--timeout", "10"])
+            .args(["--domain-id", "38"]);
+        let out = Proc::start(dir.path(), &format!("echo{i}"), &mut c).finish(Duration::from_secs(30));
+        let v: serde_json::Value = serde_json::from_str(out.lines().next().unwrap()).unwrap();
+        let stamp_ns = v["stamp"]["sec"].as_i64().unwrap() * 1_000_000_000 + v["stamp"]["nanosec"].as_i64().unwrap();
+        let age_s = (gbar::msg::now_ns() - stamp_ns) as f64 * 1e-9;
+        assert!(
+            age_s < 1.0,
+            "echo {i}: the estimate handed out is {age_s:.2} s old: {v}"
+        );
+    }
+    src.finish(Duration::from_secs(60));
+}

@@ -1,0 +1,104 @@
+//! Honest intervals (issue 13): the published ǧ and its intervals are not cut by the grid and
+//! cover what they claim.
+
+use gbar::estimate::{Accumulator, Grid};
+use gbar::simulate::Simulator;
+use rayon::prelude::*;
+
+use crate::preset;
+
+#[test]
+fn the_presets_never_give_an_interval_cut_by_the_grid_at_small_n() {
+    // Found with `gbar study dispersion`: the presets' grid [8.81, 10.81] cut the likelihood of
+    // 312 of 800 draws of N = 100 (paper-walls, exact), and every live run starts there. The
+    // accumulator of a preset (what `gbar estimate`, the live estimator and the studies use)
+    // must follow the posterior: no draw truncated, and the intervals those of a wide fixed grid
+    // fine enough (step 0.0067 m/s² against σ ≈ 0.1 m/s² at N = 100: trapezoid errors are far
+    // below the 0.02 σ allowed). Before the fix 3 of the first 20 draws here were cut (the study
+    // found 0.39 at N = 100): with 60 draws a pass by chance had a probability below
+    // 0.85^60 ≈ 6e-5.
+    let config = preset("paper-walls.toml");
+    let sim = Simulator::from_config(&config);
+    let results: Vec<_> = (0..60u64)
+        .into_par_iter()
+        .map(|i| {
+            let (events, _) = sim.simulate(9000 + i, 100);
+            let mut acc = Accumulator::from_config(&config);
+            let mut wide = Accumulator::new(acc.current_model().clone(), Grid::uniform(6.0, 14.0, 1201));
+            for e in &events {
+                acc.add(&e.event);
+                wide.add(&e.event);
+            }
+            (i, acc.estimate().unwrap(), wide.estimate().unwrap())
+        })
+        .collect();
+    let cut: Vec<u64> = results.iter().filter(|(_, a, _)| a.truncated).map(|r| r.0).collect();
+    assert!(cut.is_empty(), "draws cut by the grid: {cut:?} of 60");
+    for (i, a, w) in &results {
+        assert!(!w.truncated, "draw {i}: the reference grid [6, 14] is too narrow");
+        for (x, y, what) in [
+            (a.g_mean_m_s2, w.g_mean_m_s2, "mean"),
+            (a.g_std_m_s2, w.g_std_m_s2, "std"),
+            (a.ci68_m_s2.0, w.ci68_m_s2.0, "ci68 low"),
+            (a.ci68_m_s2.1, w.ci68_m_s2.1, "ci68 high"),
+            (a.ci95_m_s2.0, w.ci95_m_s2.0, "ci95 low"),
+            (a.ci95_m_s2.1, w.ci95_m_s2.1, "ci95 high"),
+        ] {
+            assert!(
+                (x - y).abs() < 0.02 * w.g_std_m_s2,
+                "draw {i}, {what}: preset's accumulator {x} vs a wide fine grid {y} (σ {})",
+                w.g_std_m_s2
+            );
+        }
+    }
+}
+
+#[test]
+fn with_quantum_reflection_fast_and_exact_agree_per_draw() {
+    // `fast` took the reflected terms at T, unconvolved by the photodetachment spread the
+    // simulation applies to every path: over draws of N = 1000 (paper-chamber-qr) fast − exact
+    // had an RMS of 0.012 m/s² (0.2 σ) and the 68 % interval covered 57–61 %. Convolved in both
+    // modes, the two must agree per draw within 0.05 σ, as they do without reflection
+    // (likelihood::fast_and_exact_estimates_agree_per_draw). Both modes on one fixed grid of
+    // 201 points over [8.6, 11.0] (σ ≈ 0.06 m/s²).
+    use gbar::config::CurrentMode;
+    use gbar::likelihood::CurrentModel;
+    let config = preset("paper-chamber-qr.toml");
+    let sim = Simulator::from_config(&config);
+    let grid = Grid::uniform(8.6, 11.0, 201);
+    let exact_model = CurrentModel::from_config_with_mode(&config, CurrentMode::Exact);
+    let fast_model = CurrentModel::from_config_with_mode(&config, CurrentMode::Fast);
+    let results: Vec<_> = (0..6u64)
+        .into_par_iter()
+        .map(|d| {
+            let (events, _) = sim.simulate(700 + d, 1000);
+            let mut exact = Accumulator::new(exact_model.clone(), grid.clone());
+            let mut fast = Accumulator::new(fast_model.clone(), grid.clone());
+            for e in &events {
+                exact.add(&e.event);
+                fast.add(&e.event);
+            }
+            (d, exact.estimate().unwrap(), fast.estimate().unwrap())
+        })
+        .collect();
+    for (d, e, f) in results {
+        assert!(
+            !e.truncated && !f.truncated,
+            "draw {d}: the test grid cuts the likelihood"
+        );
+        assert!(
+            (e.g_mean_m_s2 - f.g_mean_m_s2).abs() < 0.05 * e.g_std_m_s2,
+            "draw {d}: exact {} ± {}, fast {} ± {}",
+            e.g_mean_m_s2,
+            e.g_std_m_s2,
+            f.g_mean_m_s2,
+            f.g_std_m_s2
+        );
+        assert!(
+            (e.g_std_m_s2 / f.g_std_m_s2 - 1.0).abs() < 0.05,
+            "draw {d}: posterior widths exact {} fast {}",
+            e.g_std_m_s2,
+            f.g_std_m_s2
+        );
+    }
+}
