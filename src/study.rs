@@ -35,6 +35,10 @@ pub struct DrawResult {
     pub g_mle_m_s2: f64,
     /// Whether the central 68 % interval contains the simulated g.
     pub ci68_covers: bool,
+    /// Whether the central 95 % interval contains the simulated g (absent in shards written
+    /// before it existed: false).
+    #[serde(default)]
+    pub ci95_covers: bool,
     /// Whether the grid cut the likelihood (see [`crate::estimate::Estimate::truncated`]).
     pub truncated: bool,
 }
@@ -115,6 +119,7 @@ impl Study {
             g_std_m_s2: e.g_std_m_s2,
             g_mle_m_s2: e.g_mle_m_s2,
             ci68_covers: e.ci68_m_s2.0 < g0 && g0 < e.ci68_m_s2.1,
+            ci95_covers: e.ci95_m_s2.0 < g0 && g0 < e.ci95_m_s2.1,
             truncated: e.truncated,
         })
     }
@@ -170,7 +175,9 @@ pub struct Row {
     pub g_mean_m_s2: f64,
     /// Standard deviation of ǧ over the draws.
     pub g_std_m_s2: f64,
-    /// Its standard error (normal approximation, √(1/2(D − 1)) relative).
+    /// Its standard error, from the sample kurtosis κ: σ/2 · √((κ − (D − 3)/(D − 1))/D) for D
+    /// draws (the Gaussian formula σ/√(2(D − 1)) understates it by √((κ − 1)/2), 1.5 at the
+    /// κ ≈ 5.7 seen at small N).
     pub g_std_se_m_s2: f64,
     /// σ / g × √N.
     pub rel_std_sqrt_n: f64,
@@ -181,10 +188,16 @@ pub struct Row {
     pub bias_se_m_s2: f64,
     /// E[(ǧ − μ)⁴] / σ⁴ (3 for a Gaussian, 6 for a Laplace distribution).
     pub kurtosis: f64,
+    /// Its standard error (jackknife over the draws).
+    pub kurtosis_se: f64,
     /// Central 95 % range of ǧ.
     pub range95_m_s2: [f64; 2],
-    /// Fraction of draws whose 68 % interval covers g.
+    /// Fraction of draws whose 68 % interval covers g, and its binomial standard error.
     pub ci68_coverage: f64,
+    pub ci68_coverage_se: f64,
+    /// Fraction of draws whose 95 % interval covers g, and its binomial standard error.
+    pub ci95_coverage: f64,
+    pub ci95_coverage_se: f64,
     /// The Cramér–Rao relative spread times √N (the same for every N).
     pub crb_rel_sigma_sqrt_n: f64,
     /// The min-max model's relative spread times √N: 1/(√2 f_mm g √N).
@@ -222,6 +235,11 @@ pub fn summarise(
             let sd = var.sqrt();
             let m4 = g.iter().map(|x| (x - mean).powi(4)).sum::<f64>() / k;
             let m2 = g.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / k;
+            // A fraction of the draws and its binomial standard error.
+            let fraction = |f: fn(&DrawResult) -> bool| {
+                let p = these.iter().filter(|d| f(d)).count() as f64 / k;
+                (p, (p * (1.0 - p) / k).sqrt())
+            };
             let mut s = g.clone();
             s.sort_by(f64::total_cmp);
             let q = |p: f64| {
@@ -242,19 +260,55 @@ pub fn summarise(
                 mean_chamber_events: these.iter().map(|d| d.n_used as f64).sum::<f64>() / k,
                 g_mean_m_s2: mean,
                 g_std_m_s2: sd,
-                g_std_se_m_s2: sd / (2.0 * (k - 1.0)).sqrt(),
+                g_std_se_m_s2: sd_standard_error(sd, m4 / (m2 * m2), k),
                 rel_std_sqrt_n: sd / g0.abs() * (n as f64).sqrt(),
                 bias_m_s2: mean - g0,
                 rel_bias: (mean - g0) / g0.abs(),
                 bias_se_m_s2: sd / k.sqrt(),
                 kurtosis: m4 / (m2 * m2),
+                kurtosis_se: jackknife_kurtosis_se(&g),
                 range95_m_s2: [q(0.025), q(0.975)],
-                ci68_coverage: these.iter().filter(|d| d.ci68_covers).count() as f64 / k,
+                ci68_coverage: fraction(|d| d.ci68_covers).0,
+                ci68_coverage_se: fraction(|d| d.ci68_covers).1,
+                ci95_coverage: fraction(|d| d.ci95_covers).0,
+                ci95_coverage_se: fraction(|d| d.ci95_covers).1,
                 crb_rel_sigma_sqrt_n,
                 minmax_rel_sigma_sqrt_n: minmax_rel_sigma_times_n / (n as f64).sqrt(),
             }
         })
         .collect()
+}
+
+/// The standard error of a sample standard deviation `sd` of `k` values of kurtosis `kurtosis`:
+/// Var(s²) = (μ4 − σ⁴ (k − 3)/(k − 1))/k, and s.e.(s) = s.e.(s²)/(2s).
+pub fn sd_standard_error(sd: f64, kurtosis: f64, k: f64) -> f64 {
+    0.5 * sd * ((kurtosis - (k - 3.0) / (k - 1.0)).max(0.0) / k).sqrt()
+}
+
+/// The jackknife standard error of the sample kurtosis m4/m2² of `x` (power sums of the
+/// centred values, each left out in turn: O(n)).
+pub fn jackknife_kurtosis_se(x: &[f64]) -> f64 {
+    let n = x.len();
+    if n < 4 {
+        return f64::NAN;
+    }
+    let mean = x.iter().sum::<f64>() / n as f64;
+    let c: Vec<f64> = x.iter().map(|v| v - mean).collect();
+    let s: [f64; 4] = [1, 2, 3, 4].map(|p| c.iter().map(|v| v.powi(p)).sum::<f64>());
+    let m = (n - 1) as f64;
+    let leave_out: Vec<f64> = c
+        .iter()
+        .map(|&v| {
+            // Moments of the other n − 1 centred values about their own mean a.
+            let (s1, s2, s3, s4) = (s[0] - v, s[1] - v * v, s[2] - v.powi(3), s[3] - v.powi(4));
+            let a = s1 / m;
+            let m2 = s2 / m - a * a;
+            let m4 = (s4 - 4.0 * a * s3 + 6.0 * a * a * s2 - 4.0 * a.powi(3) * s1) / m + a.powi(4);
+            m4 / (m2 * m2)
+        })
+        .collect();
+    let mean_k = leave_out.iter().sum::<f64>() / n as f64;
+    ((m / n as f64) * leave_out.iter().map(|k| (k - mean_k).powi(2)).sum::<f64>()).sqrt()
 }
 
 /// A partial (or whole) study as written to disk, to merge shards.

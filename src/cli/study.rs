@@ -427,30 +427,35 @@ fn finish(p: &Partial, out: Option<&Path>, print_json: bool) -> Result<(), Failu
         if p.shard == Shard::WHOLE {
             std::fs::write(dir.join("dispersion.json"), serde_json::to_string_pretty(&summary)?)?;
             let mut csv = String::from(
-                "atoms,draws,failed_draws,truncated_draws,mean_chamber_events,g_mean_m_s2,g_std_m_s2,g_std_se_m_s2,rel_std_sqrt_n,bias_m_s2,rel_bias,bias_se_m_s2,kurtosis,range95_low_m_s2,range95_high_m_s2,ci68_coverage,crb_rel_sigma_sqrt_n,minmax_rel_sigma_sqrt_n\n",
+                "atoms,draws,failed_draws,truncated_draws,mean_chamber_events,g_mean_m_s2,g_std_m_s2,g_std_se_m_s2,rel_std_sqrt_n,bias_m_s2,rel_bias,bias_se_m_s2,kurtosis,kurtosis_se,range95_low_m_s2,range95_high_m_s2,ci68_coverage,ci68_coverage_se,ci95_coverage,ci95_coverage_se,crb_rel_sigma_sqrt_n,minmax_rel_sigma_sqrt_n\n",
             );
             for r in &rows {
-                csv += &format!(
-                    "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
-                    r.atoms,
-                    r.draws,
-                    r.failed_draws,
-                    r.truncated_draws,
-                    r.mean_chamber_events,
-                    r.g_mean_m_s2,
-                    r.g_std_m_s2,
-                    r.g_std_se_m_s2,
-                    r.rel_std_sqrt_n,
-                    r.bias_m_s2,
-                    r.rel_bias,
-                    r.bias_se_m_s2,
-                    r.kurtosis,
-                    r.range95_m_s2[0],
-                    r.range95_m_s2[1],
-                    r.ci68_coverage,
-                    r.crb_rel_sigma_sqrt_n,
-                    r.minmax_rel_sigma_sqrt_n
-                );
+                let fields = [
+                    r.atoms.to_string(),
+                    r.draws.to_string(),
+                    r.failed_draws.to_string(),
+                    r.truncated_draws.to_string(),
+                    r.mean_chamber_events.to_string(),
+                    r.g_mean_m_s2.to_string(),
+                    r.g_std_m_s2.to_string(),
+                    r.g_std_se_m_s2.to_string(),
+                    r.rel_std_sqrt_n.to_string(),
+                    r.bias_m_s2.to_string(),
+                    r.rel_bias.to_string(),
+                    r.bias_se_m_s2.to_string(),
+                    r.kurtosis.to_string(),
+                    r.kurtosis_se.to_string(),
+                    r.range95_m_s2[0].to_string(),
+                    r.range95_m_s2[1].to_string(),
+                    r.ci68_coverage.to_string(),
+                    r.ci68_coverage_se.to_string(),
+                    r.ci95_coverage.to_string(),
+                    r.ci95_coverage_se.to_string(),
+                    r.crb_rel_sigma_sqrt_n.to_string(),
+                    r.minmax_rel_sigma_sqrt_n.to_string(),
+                ];
+                csv += &fields.join(",");
+                csv.push('\n');
             }
             std::fs::write(dir.join("dispersion.csv"), csv)?;
         }
@@ -459,11 +464,11 @@ fn finish(p: &Partial, out: Option<&Path>, print_json: bool) -> Result<(), Failu
         println!("{summary}");
     } else {
         println!(
-            "    N  draws  σ/g·√N   (±)     CRB     min-max  bias/g      kurtosis  95 % range of ǧ       68 % cover  cut by grid"
+            "    N  draws  σ/g·√N   (±)     CRB     min-max  bias/g      kurtosis  95 % range of ǧ       68 % cover     95 % cover     cut by grid"
         );
         for r in &rows {
             println!(
-                "{:>6} {:>5}  {:.4}  {:.4}  {:.4}  {:.4}  {:+.2e}  {:>7.2}  [{:.4}, {:.4}]  {:.3}       {}",
+                "{:>6} {:>5}  {:.4}  {:.4}  {:.4}  {:.4}  {:+.2e}  {:>7.2}  [{:.4}, {:.4}]  {:.3} ± {:.3}  {:.3} ± {:.3}  {}",
                 r.atoms,
                 r.draws,
                 r.rel_std_sqrt_n,
@@ -475,6 +480,9 @@ fn finish(p: &Partial, out: Option<&Path>, print_json: bool) -> Result<(), Failu
                 r.range95_m_s2[0],
                 r.range95_m_s2[1],
                 r.ci68_coverage,
+                r.ci68_coverage_se,
+                r.ci95_coverage,
+                r.ci95_coverage_se,
                 r.truncated_draws
             );
         }

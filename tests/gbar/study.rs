@@ -327,3 +327,65 @@ fn ctrl_c_keeps_the_complete_draws() {
     let done = v["rows"][0]["draws"].as_u64().unwrap();
     assert!((2..100_000).contains(&done), "{done} draws kept");
 }
+
+#[test]
+fn the_error_of_sigma_follows_the_kurtosis_of_the_draws_and_coverage_has_binomial_errors() {
+    // The Monte Carlo error of σ used the Gaussian formula σ/√(2(D − 1)), which understates it
+    // by √((κ − 1)/2) when ǧ is heavy-tailed (κ ≈ 5.7 at small N). Laplace-distributed ǧ
+    // (κ = 6): over 400 studies of D = 500 draws, the spread of the studies' σ must match the
+    // mean reported error. The spread of 400 values has a relative error of about
+    // 1/√(2·399)·√((κ_s − 1)/2) ≈ 4 %: 15 % allowed; the Gaussian formula is 37 % low.
+    // The jackknife error of the kurtosis against the spread of the 400 kurtoses: 25 % allowed
+    // (the jackknife of a fourth moment at D = 500 is itself biased by some 10 %).
+    use gbar::study::{DrawResult, summarise};
+    use rand::RngExt;
+    let (studies, d) = (400u64, 500u64);
+    let mut sds = Vec::new();
+    let mut kurtoses = Vec::new();
+    let mut reported_sd_se = Vec::new();
+    let mut reported_k_se = Vec::new();
+    for s in 0..studies {
+        let mut rng = gbar::simulate::atom_rng(99, s);
+        let draws: Vec<DrawResult> = (0..d)
+            .map(|i| {
+                let u: f64 = rng.random::<f64>() - 0.5;
+                let x = -0.05 * u.signum() * (1.0 - 2.0 * u.abs()).ln();
+                DrawResult {
+                    atoms: 1000,
+                    draw: i,
+                    n_used: 600,
+                    g_mean_m_s2: 9.81 + x,
+                    g_std_m_s2: 0.05,
+                    g_mle_m_s2: 9.81 + x,
+                    ci68_covers: x.abs() < 0.05,
+                    ci95_covers: x.abs() < 0.1,
+                    truncated: false,
+                }
+            })
+            .collect();
+        let row = summarise(&draws, &[], 9.81, f64::NAN, f64::NAN)[0];
+        let p = draws.iter().filter(|r| r.ci68_covers).count() as f64 / d as f64;
+        assert!((row.ci68_coverage - p).abs() < 1e-15);
+        assert!((row.ci68_coverage_se - (p * (1.0 - p) / d as f64).sqrt()).abs() < 1e-15);
+        sds.push(row.g_std_m_s2);
+        kurtoses.push(row.kurtosis);
+        reported_sd_se.push(row.g_std_se_m_s2);
+        reported_k_se.push(row.kurtosis_se);
+    }
+    let mean = |x: &[f64]| x.iter().sum::<f64>() / x.len() as f64;
+    let spread = |x: &[f64]| {
+        let m = mean(x);
+        (x.iter().map(|v| (v - m).powi(2)).sum::<f64>() / (x.len() - 1) as f64).sqrt()
+    };
+    let (sd_spread, sd_se) = (spread(&sds), mean(&reported_sd_se));
+    assert!(
+        (sd_se / sd_spread - 1.0).abs() < 0.15,
+        "error of σ: reported {sd_se:e}, spread of σ over the studies {sd_spread:e}"
+    );
+    let (k_spread, k_se) = (spread(&kurtoses), mean(&reported_k_se));
+    assert!(
+        (k_se / k_spread - 1.0).abs() < 0.25,
+        "error of the kurtosis: reported {k_se}, spread over the studies {k_spread} (mean κ {})",
+        mean(&kurtoses)
+    );
+}
