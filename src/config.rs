@@ -194,7 +194,7 @@ pub struct RawEstimator {
     /// to twice Earth's g, of the grid's sign (and at least [g_min_m_s2,
     /// g_max_m_s2]; a grid across 0 is not widened).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub g_limits_m_s2: Option<[f64; 2]>,
+    pub g_limits_m_s2: Option<Vec<f64>>,
     /// With quantum reflection: the density floor standing for paths with two or more
     /// reflections, m⁻² s⁻¹ per atom; no key = computed from the model (see `likelihood`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -241,6 +241,11 @@ fn default_g_max() -> f64 {
 fn default_adaptive() -> bool {
     true
 }
+/// The fewest points the adaptive grid may have: it narrows to about ±9 σ of the posterior
+/// (within e^-40 of its maximum, 1.5 times that with its margin), so 101 points keep about 3 per
+/// σ (601, the default, about 22).
+pub const MIN_ADAPTIVE_GRID_POINTS: u32 = 101;
+
 /// The adaptive grid's default range: [G0/2, 2 G0] for a grid of positive g (mirrored for a
 /// negative one), widened to hold the starting grid; a grid across g = 0 stays where it is.
 /// (ALPHA-g measured ḡ/g = 0.75 ± 0.13 ± 0.16, Nature 621, 716 (2023): half to twice Earth's g
@@ -737,9 +742,19 @@ impl Config {
             (2..=MAX_GRID_POINTS).contains(&e.grid_points),
             &format!("expected 2 to {MAX_GRID_POINTS} grid points (the Likelihood message carries every point)"),
         )?;
-        let g_limits_m_s2 = match e.g_limits_m_s2 {
+        if e.adaptive {
+            v.check(
+                "estimator.grid_points",
+                e.grid_points,
+                e.grid_points >= MIN_ADAPTIVE_GRID_POINTS,
+                &format!(
+                    "expected at least {MIN_ADAPTIVE_GRID_POINTS} points for the adaptive grid, which narrows to about ±9 σ of the posterior (fewer leave the posterior unresolved, and its intervals wrong); or adaptive = false for a coarse fixed grid"
+                ),
+            )?;
+        }
+        let g_limits_m_s2 = match e.g_limits_m_s2.as_deref() {
             None => default_g_limits(e.g_min_m_s2, e.g_max_m_s2),
-            Some([lo, hi]) => {
+            Some(&[lo, hi]) => {
                 v.check(
                     "estimator.g_limits_m_s2",
                     format!("[{lo}, {hi}]"),
@@ -750,6 +765,13 @@ impl Config {
                     ),
                 )?;
                 (lo, hi)
+            }
+            Some(other) => {
+                return Err(v.invalid(
+                    "estimator.g_limits_m_s2",
+                    format!("{other:?}"),
+                    "expected two numbers, [low, high]",
+                ));
             }
         };
         // Neighbouring grid points must be distinct numbers: the step at least a few units in

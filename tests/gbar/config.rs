@@ -124,6 +124,12 @@ fn estimator_keys_are_validated() {
     for (section, key) in [
         ("g_min_m_s2 = 10.0\ng_max_m_s2 = 9.0", "estimator.g_max_m_s2"),
         ("grid_points = 1", "estimator.grid_points"),
+        // Found by an adversarial run: an adaptive grid of 10 points narrowed to a few points
+        // across ±9 σ and published ǧ ± 0.0002 with an interval three times too wide.
+        ("grid_points = 10", "estimator.grid_points"),
+        // Extra elements were ignored.
+        ("g_limits_m_s2 = [5.0, 20.0, 6.0]", "estimator.g_limits_m_s2"),
+        ("g_limits_m_s2 = [5.0]", "estimator.g_limits_m_s2"),
         ("background_per_m2_s = -1.0", "estimator.background_per_m2_s"),
         (
             "multiple_reflection_density_per_m2_s = -1.0",
@@ -133,6 +139,12 @@ fn estimator_keys_are_validated() {
         let msg = error_of(&format!("{GOOD}\n[estimator]\n{section}\n")).to_string();
         assert!(msg.contains(key) && msg.contains("bad.toml"), "{key}: {msg}");
     }
+    // A coarse fixed grid stays allowed (it flags what it cuts).
+    Config::from_toml_str(
+        &format!("{GOOD}\n[estimator]\nadaptive = false\ngrid_points = 10\n"),
+        Origin::Inline,
+    )
+    .unwrap();
     let with_qr = GOOD.replacen("quantum_reflection = false", "quantum_reflection = true", 1);
     let msg = error_of(&format!("{with_qr}\n[estimator]\ndisk_count_term = true\n")).to_string();
     assert!(msg.contains("estimator.disk_count_term"), "{msg}");
