@@ -562,34 +562,8 @@ fn a_late_ros2_reader_gets_the_latest_estimate_not_the_oldest() {
     let ros = |c: &mut Command| {
         c.args(["--domain-id", "31"]);
     };
-    let mut e = Command::new(gbar_bin());
-    e.args(["estimator", "--config"])
-        .arg(preset_path("paper-walls.toml"))
-        .args([
-            "--input",
-            "ros2",
-            "--publish",
-            "ros2",
-            "--exit-when-idle",
-            "15",
-            "--json",
-        ]);
-    ros(&mut e);
-    let est = Proc::start(dir.path(), "estimator", &mut e);
-    let mut s = Command::new(gbar_bin());
-    s.args(["source", "--config"])
-        .arg(preset_path("paper-walls.toml"))
-        .args([
-            "--atoms",
-            "2000",
-            "--seed",
-            "11",
-            "--transport",
-            "ros2",
-            "--wait-for-readers",
-            "1",
-        ]);
-    ros(&mut s);
+    let est = Proc::start(dir.path(), "estimator", &mut ros2_estimator("31", "15"));
+    let mut s = ros2_source("31", 2000);
     Proc::start(dir.path(), "source", &mut s).finish(Duration::from_secs(60));
     std::thread::sleep(Duration::from_secs(1));
     let mut c = Command::new(gbar_bin());
@@ -706,6 +680,17 @@ fn dds_sockets_are_bound_to_the_configured_interface_not_to_every_interface() {
     drop(est);
 }
 
+/// `gbar source` of `atoms` atoms (seed 11, paper-walls) over ROS 2 in DDS domain `domain`,
+/// waiting up to 30 s for one reader.
+fn ros2_source(domain: &str, atoms: u64) -> Command {
+    let mut s = Command::new(gbar_bin());
+    s.args(["source", "--config"])
+        .arg(preset_path("paper-walls.toml"))
+        .args(["--atoms", &atoms.to_string(), "--seed", "11", "--transport", "ros2"])
+        .args(["--wait-for-readers", "1", "--wait-timeout", "30", "--domain-id", domain]);
+    s
+}
+
 /// `gbar estimator` over ROS 2 in DDS domain `domain`, exiting after `idle_s` idle seconds.
 fn ros2_estimator(domain: &str, idle_s: &str) -> Command {
     let mut e = Command::new(gbar_bin());
@@ -741,11 +726,7 @@ fn a_second_ros2_estimator_in_one_domain_refuses_to_start_but_a_restart_after_a_
     // The crash and the restart: the first one's writer is still discovered.
     first.kill();
     let restarted = Proc::start(dir.path(), "restarted", &mut ros2_estimator("33", "20"));
-    let mut s = Command::new(gbar_bin());
-    s.args(["source", "--config"])
-        .arg(preset_path("paper-walls.toml"))
-        .args(["--atoms", "300", "--seed", "11", "--transport", "ros2"])
-        .args(["--wait-for-readers", "1", "--wait-timeout", "30", "--domain-id", "33"]);
+    let mut s = ros2_source("33", 300);
     Proc::start(dir.path(), "source", &mut s).finish(Duration::from_secs(60));
     let mut c = Command::new(gbar_bin());
     c.args(["echo", "estimate", "--input", "ros2", "--count", "1", "--timeout", "20"])
@@ -773,11 +754,7 @@ fn a_ros2_estimator_paused_and_resumed_still_gets_the_whole_run() {
     std::thread::sleep(Duration::from_millis(300));
     est.signal(libc::SIGCONT);
     std::thread::sleep(Duration::from_millis(500));
-    let mut s = Command::new(gbar_bin());
-    s.args(["source", "--config"])
-        .arg(preset_path("paper-walls.toml"))
-        .args(["--atoms", "300", "--seed", "11", "--transport", "ros2"])
-        .args(["--wait-for-readers", "1", "--wait-timeout", "20", "--domain-id", "36"]);
+    let mut s = ros2_source("36", 300);
     Proc::start(dir.path(), "source", &mut s).finish(Duration::from_secs(60));
     let out = est.finish(Duration::from_secs(60));
     let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
