@@ -506,6 +506,11 @@ impl EstimatorConfig {
     pub fn g_limits_m_s2(&self) -> (f64, f64) {
         self.g_limits_m_s2
     }
+    /// The adaptive grid's limits when it is adaptive, `None` for the fixed grid (what
+    /// `Accumulator::with_settings` takes).
+    pub fn adaptive_limits_m_s2(&self) -> Option<(f64, f64)> {
+        self.adaptive.then_some(self.g_limits_m_s2)
+    }
     pub fn multiple_reflection_density_per_m2_s(&self) -> Option<f64> {
         self.multiple_reflection_density_per_m2_s
     }

@@ -252,7 +252,7 @@ impl Accumulator {
         Self::with_settings(
             CurrentModel::from_config_with_mode(config, mode),
             Grid::from_config(config),
-            e.adaptive().then(|| e.g_limits_m_s2()),
+            e.adaptive_limits_m_s2(),
             e.disk_count_term(),
         )
     }
@@ -425,7 +425,8 @@ impl Accumulator {
     }
 
     fn fold(&mut self, e: &Event) -> Outcome {
-        let prepared = self.current.prepare(&self.projected(e));
+        let projected = self.projected(e);
+        let prepared = self.current.prepare(&projected);
         let mut any = Self::log_j_on_grid(
             &self.current,
             &prepared,
@@ -452,9 +453,8 @@ impl Accumulator {
         for (l, lj) in self.log_l.iter_mut().zip(&self.scratch_log_j) {
             *l += lj;
         }
-        if self.adaptive.is_some() {
-            let kept = self.projected(e);
-            self.adaptive.as_mut().expect("adaptive").kept.push(kept);
+        if let Some(a) = &mut self.adaptive {
+            a.kept.push(projected);
             self.adapt();
         }
         Outcome::Used

@@ -362,15 +362,11 @@ impl CurrentModel {
                 }
                 continue;
             }
+            // ln J_QR is −∞ where J_QR = 0: such a panel is not fitted (finite values only).
+            let ln_at = |g: f64| at(g).ln();
             let fitted = if gb - ga <= panel_max(0.5 * (ga + gb)) {
-                crate::numerics::Chebyshev::fit(ga, gb, REFLECTED_NODES, |g| at(g).ln()).filter(|c| {
-                    (0..REFLECTED_NODES).all(|k| {
-                        let u = (std::f64::consts::PI * (k as f64 + 1.0) / REFLECTED_NODES as f64).cos();
-                        let g = 0.5 * (ga + gb) + 0.5 * (gb - ga) * u;
-                        let v = at(g);
-                        v > 0.0 && (c.eval(g) - v.ln()).abs() <= REFLECTED_LOG_TOLERANCE
-                    })
-                })
+                crate::numerics::Chebyshev::fit(ga, gb, REFLECTED_NODES, ln_at)
+                    .filter(|c| c.matches_at_midpoints(ln_at, REFLECTED_LOG_TOLERANCE))
             } else {
                 None
             };

@@ -161,17 +161,23 @@ impl Chebyshev {
     pub fn fit_checked(a: f64, b: f64, tolerance: f64, f: impl Fn(f64) -> f64) -> Option<Chebyshev> {
         for n in [8usize, 16, 32] {
             let c = Chebyshev::fit(a, b, n, &f)?;
-            let ok = (0..n).all(|k| {
-                let u = (std::f64::consts::PI * (k as f64 + 1.0) / n as f64).cos();
-                let x = 0.5 * (a + b) + 0.5 * (b - a) * u;
-                let v = f(x);
-                v.is_finite() && (c.eval(x) - v).abs() <= tolerance
-            });
-            if ok {
+            if c.matches_at_midpoints(&f, tolerance) {
                 return Some(c);
             }
         }
         None
+    }
+
+    /// Whether the interpolant matches `f` to `tolerance` (absolute) at the midpoints between
+    /// its nodes (where `f` must be finite).
+    pub fn matches_at_midpoints(&self, f: impl Fn(f64) -> f64, tolerance: f64) -> bool {
+        let (a, b, n) = (self.a, self.b, self.coeffs.len());
+        (0..n).all(|k| {
+            let u = (std::f64::consts::PI * (k as f64 + 1.0) / n as f64).cos();
+            let x = 0.5 * (a + b) + 0.5 * (b - a) * u;
+            let v = f(x);
+            v.is_finite() && (self.eval(x) - v).abs() <= tolerance
+        })
     }
 
     /// Value at x (Clenshaw recurrence).

@@ -81,10 +81,7 @@ impl Study {
             simulator: Simulator::from_config(config),
             current: CurrentModel::from_config_with_mode(config, mode),
             grid: Grid::from_config(config),
-            adaptive_limits_m_s2: config
-                .estimator()
-                .adaptive()
-                .then(|| config.estimator().g_limits_m_s2()),
+            adaptive_limits_m_s2: config.estimator().adaptive_limits_m_s2(),
             disk_count_term: config.estimator().disk_count_term(),
             seed,
             selection,
@@ -240,6 +237,8 @@ pub fn summarise(
                 let p = these.iter().filter(|d| f(d)).count() as f64 / k;
                 (p, (p * (1.0 - p) / k).sqrt())
             };
+            let (ci68_coverage, ci68_coverage_se) = fraction(|d| d.ci68_covers);
+            let (ci95_coverage, ci95_coverage_se) = fraction(|d| d.ci95_covers);
             let mut s = g.clone();
             s.sort_by(f64::total_cmp);
             let q = |p: f64| {
@@ -268,10 +267,10 @@ pub fn summarise(
                 kurtosis: m4 / (m2 * m2),
                 kurtosis_se: jackknife_kurtosis_se(&g),
                 range95_m_s2: [q(0.025), q(0.975)],
-                ci68_coverage: fraction(|d| d.ci68_covers).0,
-                ci68_coverage_se: fraction(|d| d.ci68_covers).1,
-                ci95_coverage: fraction(|d| d.ci95_covers).0,
-                ci95_coverage_se: fraction(|d| d.ci95_covers).1,
+                ci68_coverage,
+                ci68_coverage_se,
+                ci95_coverage,
+                ci95_coverage_se,
                 crb_rel_sigma_sqrt_n,
                 minmax_rel_sigma_sqrt_n: minmax_rel_sigma_times_n / (n as f64).sqrt(),
             }
