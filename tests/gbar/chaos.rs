@@ -18,7 +18,7 @@ use rand_xoshiro::Xoshiro256PlusPlus;
 
 use gbar::estimate::Accumulator;
 
-use crate::live::{Proc, enter_private_network, gbar_bin, peer, prefix, python};
+use crate::live::{Proc, enter_private_network, estimator_cmd_idle, gbar_bin, peer, prefix, python};
 use crate::{preset, preset_path};
 
 #[derive(Clone, Copy, PartialEq)]
@@ -228,19 +228,8 @@ fn round(dir: &Path, t: Transport, r: u32, rng: &mut Xoshiro256PlusPlus, tally: 
     if rec_err.contains(&format!("run {run_id}: all {published} events recorded")) {
         let p2 = prefix(&format!("chaos{r}_replay"));
         let est2 = {
-            let mut c = Command::new(gbar_bin());
-            c.args(["estimator", "--config"])
-                .arg(preset_path("paper-walls.toml"))
-                .args([
-                    "--input",
-                    "iox2",
-                    "--publish",
-                    "iox2",
-                    "--json",
-                    "--exit-when-idle",
-                    "2",
-                ])
-                .args(["--iox2-prefix", &p2]);
+            let mut c = estimator_cmd_idle("iox2", "iox2", "2");
+            c.args(["--iox2-prefix", &p2]);
             Proc::start(dir, &format!("r{r}_replay_estimator"), &mut c)
         };
         Proc::start(

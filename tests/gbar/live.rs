@@ -354,7 +354,7 @@ fn estimator_cmd(input: &str, publish: &str) -> Command {
 }
 
 /// [`estimator_cmd`] that leaves after `idle_s` seconds without events.
-fn estimator_cmd_idle(input: &str, publish: &str, idle_s: &str) -> Command {
+pub(crate) fn estimator_cmd_idle(input: &str, publish: &str, idle_s: &str) -> Command {
     let mut c = Command::new(gbar_bin());
     c.args(["estimator", "--config"])
         .arg(preset_path("paper-walls.toml"))

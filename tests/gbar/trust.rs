@@ -9,7 +9,7 @@ use gbar::live::estimator::{IdTracker, LiveEstimator, Received, Seen};
 use gbar::live::journal::{Fsync, RECORD_BYTES, header, path_of};
 use gbar::msg::{RunInfo, RunState, Time};
 
-use crate::live::{Proc, echo_cmd, gbar_bin, message, prefix, reference};
+use crate::live::{Proc, echo_cmd, estimator_cmd_idle, gbar_bin, message, prefix, reference};
 use crate::{preset, preset_path};
 
 fn end_of_run(run_id: u32, n_events: u64) -> RunInfo {
@@ -195,20 +195,10 @@ fn a_journal_of_another_configuration_is_set_aside_not_replayed() {
     );
 }
 
+/// `gbar estimator` over iceoryx2 prefix `p`, exiting after `idle_s` idle seconds.
 fn estimator(p: &str, idle_s: &str) -> Command {
-    let mut c = Command::new(gbar_bin());
-    c.args(["estimator", "--config"])
-        .arg(preset_path("paper-walls.toml"))
-        .args([
-            "--input",
-            "iox2",
-            "--publish",
-            "iox2",
-            "--exit-when-idle",
-            idle_s,
-            "--json",
-        ])
-        .args(["--iox2-prefix", p]);
+    let mut c = estimator_cmd_idle("iox2", "iox2", idle_s);
+    c.args(["--iox2-prefix", p]);
     c
 }
 
@@ -693,19 +683,8 @@ fn ros2_source(domain: &str, atoms: u64) -> Command {
 
 /// `gbar estimator` over ROS 2 in DDS domain `domain`, exiting after `idle_s` idle seconds.
 fn ros2_estimator(domain: &str, idle_s: &str) -> Command {
-    let mut e = Command::new(gbar_bin());
-    e.args(["estimator", "--config"])
-        .arg(preset_path("paper-walls.toml"))
-        .args([
-            "--input",
-            "ros2",
-            "--publish",
-            "ros2",
-            "--exit-when-idle",
-            idle_s,
-            "--json",
-        ])
-        .args(["--domain-id", domain]);
+    let mut e = estimator_cmd_idle("ros2", "ros2", idle_s);
+    e.args(["--domain-id", domain]);
     e
 }
 
