@@ -1,4 +1,4 @@
-//! Paths with one quantum reflection from the source to a chamber point, and their current.
+//! Paths with quantum reflections from the source to a chamber point, and their current.
 //!
 //! Seed paper, Section V: J = J_dir + Σ_s J_QR^(s), one term for a single specular reflection
 //! on each surface s. For a chamber point R and a time of flight t the reflected paths are found in
@@ -12,12 +12,29 @@
 //!   reached from the opposite side with |v_h| = 3 R_c / t, and a floor or ceiling point at radius
 //!   ρ by two paths, |v_h| = (2 R_c ∓ ρ) / t (before or after re-crossing the axis).
 //!
+//! Beyond the seed, paths with any number n of wall reflections and at most one on a horizontal
+//! plane are modelled too. A radial path stays radial: its horizontal speed |v_h|, and so its
+//! normal speed at every wall bounce, are unchanged; unfolded it is a straight line of length
+//! (2n + 1) R_c to a wall point, 2n R_c ± ρ to a floor or ceiling point, launched towards R for
+//! n even (away for n odd) on the wall. The vertical motion does not see the wall bounces, so a
+//! plane bounce among them has the bounce times of the cubic above, and |v_h| = (path length)/t.
+//! In the open (walls-only) cylinder slow atoms bounce across many times and fall for seconds
+//! (about 3 % of the wall events of `paper-walls.toml` with reflection, most with one bounce
+//! on a disk as well); left to the uniform floor of
+//! [`crate::likelihood::multiple_reflection_density`] these deep events, which carry much
+//! information on g (∂z/∂g = −T²/2), made the likelihood about 15× too sharp (68 % intervals
+//! covering 22 % of the draws). Paths with two or more plane bounces stay outside the model
+//! (about 0.1 % of the chamber events in `paper-walls.toml`, 0.3 % in `paper-chamber-qr.toml`).
+//!
 //! Each candidate is accepted only if following it with the geometry's exact first-hit solver
-//! meets the intended surface first, and R at t after the bounce. Its current is
-//!   j = p(v0) · |∂v0/∂r| · (v·n) · |r|²(bounce) · (1 − |r|²(at R)),
-//! with the spatial Jacobian of the reflected family at time t:
+//! meets the intended surface at every bounce, and R at t after the last. Its current is
+//!   j = p(v0) · |∂v0/∂r| · (v·n) · Π_bounces |r|²(v⊥) · (1 − |r|²(at R)),
+//! (the last factor is 1 once the simulator's `max_reflections` is reached) with the spatial
+//! Jacobian of the reflected family at time t:
 //! - plane bounce: |∂r/∂v0| = t² |t + 2 g τ_b (t − τ_b) / w| (horizontal t², vertical ∂z/∂v_z0);
-//! - wall bounce: |∂r/∂v0| = t · t ρ / |v_h| (the concave wall refocuses the paths on the axis).
+//! - wall bounces: |∂r/∂v0| = t · t ρ / |v_h| (the concave wall refocuses the paths on the axis;
+//!   the radius ρ of R grows by t per unit of |v_h| whatever the number of bounces);
+//! - wall and plane bounces: the product of the two, (t ρ / |v_h|) |t + 2 g τ_b (t − τ_b) / w|.
 
 use crate::event::Surface;
 use crate::physics::geometry::{Face, Vec3};
@@ -29,25 +46,35 @@ use crate::simulate::Model;
 pub struct ReflectedPath {
     /// Launch velocity, m/s.
     pub v0: Vec3,
-    /// The face it is reflected on.
+    /// The face it is (first) reflected on.
     pub bounce: Face,
-    /// Bounce time, s.
+    /// How many reflections.
+    pub bounces: u32,
+    /// The horizontal surface (floor, ceiling or a disk) of the path's one plane bounce, if
+    /// any; its other bounces are on the wall.
+    pub plane: Option<Surface>,
+    /// First bounce time, s.
     pub t_bounce_s: f64,
-    /// Normal speed at the bounce, m/s.
-    pub v_perp_bounce_m_s: f64,
+    /// Π |r|²(v⊥) over the bounces.
+    pub bounce_probability: f64,
     /// Velocity on arrival at R, m/s.
     pub v_arrival: Vec3,
     /// 1 / |∂r/∂v0| at time t, s⁻³.
     pub inverse_jacobian: f64,
 }
 
-/// Follow v0 from the source: it must meet `bounce_surface` first, then, reflected, meet
-/// `target` at R at time t. Returns the path, its inverse Jacobian given by `jacobian(t_bounce)`.
+/// Follow v0 from the source: it must be reflected `wall_bounces` times on the wall and, if
+/// `plane` is given, once on that surface, in any order, then meet `target` at R at time t.
+/// Returns the path, its inverse Jacobian given by `jacobian(first bounce time)`. On the wall the
+/// normal speed of a radial path is its horizontal speed at every bounce, so |r|² there is the
+/// caller's `wall_probability`.
 #[allow(clippy::too_many_arguments)]
 fn follow(
     model: &Model,
     v0: Vec3,
-    bounce_surface: Surface,
+    wall_bounces: u32,
+    wall_probability: f64,
+    plane: Option<Surface>,
     target: Surface,
     r: &Vec3,
     t: f64,
@@ -55,73 +82,79 @@ fn follow(
     jacobian: impl Fn(f64) -> f64,
 ) -> Option<ReflectedPath> {
     let geo = &model.geometry;
-    let first = geo.first_hit(&Vec3::zeros(), &v0, g, None)?;
-    if first.face.surface() != bounce_surface || first.dt_s >= t {
-        return None;
+    let (mut p, mut v, mut leaving, mut elapsed) = (Vec3::zeros(), v0, None, 0.0);
+    let (mut first_face, mut t_first, mut probability) = (Face::Wall, 0.0, 1.0);
+    let (mut walls_left, mut plane_left) = (wall_bounces, plane);
+    let bounces = wall_bounces + u32::from(plane.is_some());
+    for k in 0..bounces {
+        let hit = geo.first_hit(&p, &v, g, leaving)?;
+        elapsed += hit.dt_s;
+        if elapsed >= t {
+            return None;
+        }
+        if hit.face == Face::Wall && walls_left > 0 {
+            walls_left -= 1;
+            probability *= wall_probability;
+        } else if plane_left == Some(hit.face.surface()) {
+            plane_left = None;
+            probability *= model.reflection.probability(hit.velocity.dot(&hit.normal));
+        } else {
+            return None;
+        }
+        if k == 0 {
+            (first_face, t_first) = (hit.face, hit.dt_s);
+        }
+        v = specular(&hit.velocity, &hit.normal);
+        (p, leaving) = (hit.position, Some(hit.face));
     }
-    let v1 = specular(&first.velocity, &first.normal);
-    let second = geo.first_hit(&first.position, &v1, g, Some(first.face))?;
+    let last = geo.first_hit(&p, &v, g, leaving)?;
     let tol = 1e-9 * t.max(1e-3);
-    if second.face.surface() != target || (first.dt_s + second.dt_s - t).abs() > tol {
+    if last.face.surface() != target || (elapsed + last.dt_s - t).abs() > tol {
         return None;
     }
-    if (second.position - r).norm() > 1e-7 {
+    if (last.position - r).norm() > 1e-7 {
         return None;
     }
     Some(ReflectedPath {
         v0,
-        bounce: first.face,
-        t_bounce_s: first.dt_s,
-        v_perp_bounce_m_s: first.velocity.dot(&first.normal),
-        v_arrival: second.velocity,
-        inverse_jacobian: 1.0 / jacobian(first.dt_s),
+        bounce: first_face,
+        bounces,
+        plane,
+        t_bounce_s: t_first,
+        bounce_probability: probability,
+        v_arrival: last.velocity,
+        inverse_jacobian: 1.0 / jacobian(t_first),
     })
 }
 
-/// At most this many single-reflection paths exist to one point (3 roots on each of 4 planes,
-/// 2 through the axis).
-pub const MAX_PATHS: usize = 14;
+/// The largest number of wall reflections followed by [`for_each_path`] (with the configured
+/// `max_reflections` as the other cap).
+pub const MAX_WALL_BOUNCES: u32 = 64;
 
-/// The single-reflection paths to a point (a fixed-size list, no allocation).
-#[derive(Debug, Clone, Copy)]
-pub struct Paths {
-    items: [ReflectedPath; MAX_PATHS],
-    len: usize,
+/// Wall paths of n bounces are not followed once Π|r|² along them, |r|²(v_h)^n, is below this: a
+/// further term is then below 1e-14 of the single-reflection one.
+pub const WALL_BOUNCE_CUTOFF: f64 = 1e-16;
+
+/// All modelled reflected paths from the source to the chamber point `r` on `surface` after a
+/// time of flight `t` (see the module's notes).
+pub fn reflected_paths(model: &Model, surface: Surface, r: &Vec3, t: f64, g: f64) -> Vec<ReflectedPath> {
+    let mut out = Vec::new();
+    for_each_path(model, surface, r, t, g, |p| out.push(*p));
+    out
 }
 
-impl Paths {
-    fn new() -> Paths {
-        let zero = ReflectedPath {
-            v0: Vec3::zeros(),
-            bounce: Face::Wall,
-            t_bounce_s: 0.0,
-            v_perp_bounce_m_s: 0.0,
-            v_arrival: Vec3::zeros(),
-            inverse_jacobian: 0.0,
-        };
-        Paths {
-            items: [zero; MAX_PATHS],
-            len: 0,
-        }
-    }
-    fn push(&mut self, p: ReflectedPath) {
-        self.items[self.len] = p;
-        self.len += 1;
-    }
-    pub fn as_slice(&self) -> &[ReflectedPath] {
-        &self.items[..self.len]
-    }
-}
-
-/// All single-reflection paths from the source to the chamber point `r` on `surface` after a
-/// time of flight `t`.
-pub fn reflected_paths(model: &Model, surface: Surface, r: &Vec3, t: f64, g: f64) -> Paths {
-    let mut out = Paths::new();
-    if t <= 0.0 {
-        return out;
+/// Calls `f` on each modelled reflected path to `r` on `surface` at `t`, in a fixed order (no
+/// allocation). Candidates launched faster than the velocity model's
+/// [`crate::physics::velocity::VelocityModel::speed_bound_m_s`] are not followed (their density
+/// is below 1e-30 of the peak).
+pub fn for_each_path(model: &Model, surface: Surface, r: &Vec3, t: f64, g: f64, mut f: impl FnMut(&ReflectedPath)) {
+    let max_reflections = model.reflection.max_reflections;
+    if t <= 0.0 || max_reflections == 0 {
+        return;
     }
     let geo = &model.geometry;
     let z = r.z;
+    let speed_bound = model.velocity.speed_bound_m_s();
     // Horizontal planes: floor, ceiling, the disks' planes (both faces).
     let mut planes: [(f64, Surface); 4] = [(0.0, Surface::Floor); 4];
     let mut n_planes = 0;
@@ -138,96 +171,123 @@ pub fn reflected_paths(model: &Model, surface: Surface, r: &Vec3, t: f64, g: f64
         planes[n_planes + 1] = (-geo.disk_height_m, Surface::DiskLower);
         n_planes += 2;
     }
-    let rho_r = r.xy().norm();
-    for &(h, plane) in &planes[..n_planes] {
-        if plane == surface {
-            continue; // a bounce on the plane of R itself cannot end on it at t
+    // The plane bounce times τ_b ∈ (0, t) of each plane (independent of the horizontal motion).
+    let mut bounce_times = [([0.0; 3], 0usize); 4];
+    for (k, &(h, plane)) in planes[..n_planes].iter().enumerate() {
+        if plane == Surface::Ceiling && surface == Surface::Ceiling {
+            continue; // reflected down from the ceiling, an atom never rises to it again
         }
-        let (roots, n) = if g == 0.0 {
+        bounce_times[k] = if g == 0.0 {
             let denom = 2.0 * h - z;
-            if denom == 0.0 {
-                ([0.0; 3], 0)
-            } else {
-                ([h * t / denom, 0.0, 0.0], 1)
-            }
+            if denom == 0.0 { ([0.0; 3], 0) } else { ([h * t / denom, 0.0, 0.0], 1) }
         } else {
             crate::numerics::cubic_roots(g, -1.5 * g * t, -(2.0 * h - z - 0.5 * g * t * t), h * t)
         };
-        for &tb in &roots[..n] {
-            if !(tb > 0.0 && tb < t) {
-                continue;
-            }
-            // The bounce point must lie on the plane's surface (cheap test before following).
-            let plane_radius = if plane.is_chamber() {
-                geo.chamber_radius_m
-            } else {
-                geo.disk_radius_m
-            };
-            if rho_r * tb / t > plane_radius {
-                continue;
-            }
-            let v0 = Vec3::new(r.x / t, r.y / t, h / tb + 0.5 * g * tb);
-            let w = v0.z - g * tb;
-            if w == 0.0 {
-                continue;
-            }
-            let jacobian = |t_b: f64| t * t * (t + 2.0 * g * t_b * (t - t_b) / w).abs();
-            if let Some(path) = follow(model, v0, plane, surface, r, t, g, jacobian) {
-                out.push(path);
-            }
-        }
     }
-    // The wall: radial paths through the axis.
     let rho = r.xy().norm();
     let rc = geo.chamber_radius_m;
-    if rho > 0.0 {
-        let dir = Vec3::new(r.x / rho, r.y / rho, 0.0);
-        let vz0 = z / t + 0.5 * g * t;
+    let dir = if rho > 0.0 { Vec3::new(r.x / rho, r.y / rho, 0.0) } else { Vec3::new(1.0, 0.0, 0.0) };
+    let max_walls = max_reflections.min(MAX_WALL_BOUNCES);
+    for n in 0..=max_walls {
+        // The horizontal motion: n = 0 the straight line to R; n ≥ 1 radial through the axis,
+        // unfolded a line of length (2n + 1) R_c to a wall point (launched away from R for n
+        // odd), 2n R_c + ρ (launched as to the wall) or 2n R_c − ρ (the other way) to a floor or
+        // ceiling point.
+        if n > 0 && rho == 0.0 {
+            break; // R on the axis: the wall refocuses the paths there (a set of measure zero)
+        }
+        let away = if n % 2 == 1 { -1.0 } else { 1.0 };
+        let nf = n as f64;
         let candidates: [(f64, f64); 2] = if surface == Surface::Wall {
-            [(3.0 * rc, -1.0), (f64::NAN, 0.0)]
+            [((2.0 * nf + 1.0) * rc, away), (f64::NAN, 0.0)]
         } else {
-            [(2.0 * rc - rho, 1.0), (2.0 * rc + rho, -1.0)]
+            [(2.0 * nf * rc + rho, away), (2.0 * nf * rc - rho, -away)]
         };
+        let mut alive = false;
         for (path_length, sign) in candidates {
-            if !path_length.is_finite() {
+            if !(path_length >= 0.0) || (n == 0 && sign < 0.0) {
                 continue;
             }
             let u = path_length / t;
-            let v0 = Vec3::new(sign * dir.x * u, sign * dir.y * u, vz0);
-            if let Some(path) = follow(model, v0, Surface::Wall, surface, r, t, g, |_| t * t * rho / u) {
-                out.push(path);
+            if u > speed_bound {
+                continue;
+            }
+            let wall_probability = if n > 0 { model.reflection.probability(u) } else { 0.0 };
+            if n > 1 && wall_probability.powi(n as i32) < WALL_BOUNCE_CUTOFF {
+                continue;
+            }
+            alive = true;
+            let v_h = dir * (sign * u);
+            // Horizontal part of |∂r/∂v0|: t² on the straight line, t ρ / |v_h| through the wall.
+            let jac_h = if n == 0 { t * t } else { t * rho / u };
+            if n > 0 {
+                let v0 = Vec3::new(v_h.x, v_h.y, z / t + 0.5 * g * t);
+                if v0.norm() <= speed_bound {
+                    if let Some(path) = follow(model, v0, n, wall_probability, None, surface, r, t, g, |_| t * jac_h) {
+                        f(&path);
+                    }
+                }
+            }
+            if n + 1 > max_reflections {
+                continue;
+            }
+            // With one bounce on a horizontal plane as well.
+            for (k, &(h, plane)) in planes[..n_planes].iter().enumerate() {
+                let (roots, n_roots) = bounce_times[k];
+                for &tb in &roots[..n_roots] {
+                    if !(tb > 0.0 && tb < t) {
+                        continue;
+                    }
+                    // The bounce point must lie on the plane's surface (cheap test before
+                    // following): its distance from the axis, folded by the wall bounces.
+                    let plane_radius = if plane.is_chamber() { rc } else { geo.disk_radius_m };
+                    let s = u * tb;
+                    let radius = if n == 0 { s } else { ((s + rc).rem_euclid(2.0 * rc) - rc).abs() };
+                    if radius > plane_radius {
+                        continue;
+                    }
+                    let v0 = Vec3::new(v_h.x, v_h.y, h / tb + 0.5 * g * tb);
+                    let w = v0.z - g * tb;
+                    if w == 0.0 || v0.norm() > speed_bound {
+                        continue;
+                    }
+                    let jacobian = |t_b: f64| jac_h * (t + 2.0 * g * t_b * (t - t_b) / w).abs();
+                    if let Some(path) = follow(model, v0, n, wall_probability, Some(plane), surface, r, t, g, jacobian) {
+                        f(&path);
+                    }
+                }
             }
         }
+        if !alive && n > 1 {
+            break; // longer paths are faster still: u and |r|²(u)^n only fall with n
+        }
     }
-    out
 }
 
-/// The single-reflection current Σ_paths p(v0) |∂v0/∂r| (v·n) |r|²(bounce) (1 − |r|²(R)) at the
+/// The reflected current Σ_paths p(v0) |∂v0/∂r| (v·n) Π|r|²(bounces) (1 − |r|²(R)) at the
 /// chamber point `r` (outward normal `normal`), time of flight `t`, gravity `g`.
 pub fn j_reflected(model: &Model, surface: Surface, r: &Vec3, normal: &Vec3, t: f64, g: f64) -> f64 {
     let qr = &model.reflection;
-    reflected_paths(model, surface, r, t, g)
-        .as_slice()
-        .iter()
-        .map(|p| {
-            let flux = p.v_arrival.dot(normal);
-            if flux <= 0.0 {
-                return 0.0;
-            }
-            model.velocity.density(&p.v0)
+    let mut sum = 0.0;
+    for_each_path(model, surface, r, t, g, |p| {
+        let flux = p.v_arrival.dot(normal);
+        if flux > 0.0 {
+            sum += model.velocity.density(&p.v0)
                 * p.inverse_jacobian
                 * flux
-                * qr.probability(p.v_perp_bounce_m_s)
-                * (1.0 - qr.probability(flux))
-        })
-        .sum()
+                * p.bounce_probability
+                * qr.annihilation_probability(flux, p.bounces);
+        }
+    });
+    sum
 }
 
-/// Which reflected paths exist at a time of flight: 4 bits per bounce face (wall, floor,
-/// ceiling, top and bottom of each disk). Constant between the steps of the reflected terms.
+/// Which reflected paths exist at a time of flight: a hash of the ordered list of (first bounce
+/// face, launch side, plane bounced on, number of bounces) of the paths found. Constant between
+/// the steps of the reflected terms.
 pub fn signature(model: &Model, surface: Surface, r: &Vec3, t: f64, g: f64) -> u64 {
-    let mut sig = 0u64;
-    for p in reflected_paths(model, surface, r, t, g).as_slice() {
+    let mut sig = 0xcbf2_9ce4_8422_2325u64; // FNV-1a offset basis
+    for_each_path(model, surface, r, t, g, |p| {
         let slot = match p.bounce {
             Face::Wall => 0,
             Face::Floor => 1,
@@ -237,7 +297,17 @@ pub fn signature(model: &Model, surface: Surface, r: &Vec3, t: f64, g: f64) -> u
             Face::DiskTop(_) => 5,
             Face::DiskBottom(_) => 6,
         };
-        sig += 1 << (4 * slot);
-    }
+        // The two wall candidates of one n to a floor point differ in launch direction.
+        let side = u64::from(p.v0.xy().dot(&r.xy()) > 0.0);
+        let plane = match p.plane {
+            None => 0,
+            Some(Surface::Floor) => 1,
+            Some(Surface::Ceiling) => 2,
+            Some(Surface::DiskUpper) => 3,
+            Some(_) => 4,
+        };
+        let code = 1 + slot + 8 * side + 16 * plane + 128 * u64::from(p.bounces);
+        sig = (sig ^ code).wrapping_mul(0x0000_0100_0000_01b3);
+    });
     sig
 }

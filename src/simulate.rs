@@ -163,6 +163,7 @@ impl Simulator {
         let mut tof = 0.0;
         let mut leaving: Option<Face> = None;
         let mut reflections = 0u32;
+        let mut wall_reflections = 0u32;
         loop {
             let Some(hit) = m.geometry.first_hit(&p, &v, g, leaving) else {
                 return Fate::Escaped;
@@ -176,6 +177,7 @@ impl Simulator {
                     v = specular(&hit.velocity, &hit.normal);
                     leaving = Some(hit.face);
                     reflections += 1;
+                    wall_reflections += u32::from(hit.face == Face::Wall);
                     continue;
                 }
             }
@@ -188,6 +190,7 @@ impl Simulator {
                 },
                 tof_s: tof,
                 reflections,
+                wall_reflections,
             });
         }
     }

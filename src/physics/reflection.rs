@@ -39,6 +39,17 @@ impl QuantumReflection {
         }
         reflection_probability(v_perp_m_s, self.scattering_length_m)
     }
+
+    /// The probability that an atom reaching a surface with normal speed `v_perp_m_s` after
+    /// `reflections` reflections annihilates there: 1 − |r|², or 1 once the simulator's cap
+    /// [`Self::max_reflections`] is reached (it then annihilates at the next hit).
+    #[inline]
+    pub fn annihilation_probability(&self, v_perp_m_s: f64, reflections: u32) -> f64 {
+        if reflections >= self.max_reflections {
+            return 1.0;
+        }
+        1.0 - self.probability(v_perp_m_s)
+    }
 }
 
 /// |r|² of the interpolation formula for a normal speed `v_perp_m_s` and scattering length `b_m`.
