@@ -249,7 +249,7 @@ impl CurrentModel {
         let (w_lo, w_hi) = (t_det - WINDOW_TAUS * tau, t_det + WINDOW_TAUS * tau);
         let (g_ref, scale) = scaled_time(g);
         let mut pieces = Vec::new();
-        self.reflected_pieces(ev, g_ref, w_lo * scale, w_hi * scale, &mut pieces);
+        self.reflected_pieces(ev, g_ref, g, w_lo * scale, w_hi * scale, &mut pieces);
         self.convolve_reflected(ev, g, &pieces)
     }
 
@@ -264,7 +264,8 @@ impl CurrentModel {
     }
 
     /// The pieces of scaled time s ∈ [s_lo, s_hi] on which the set of reflected paths to the
-    /// event is constant and not empty, into `out`.
+    /// event (pruned at `prune_g`, see [`crate::reflected::for_each_path`]) is constant and not
+    /// empty, into `out`.
     ///
     /// Which paths exist depends on t and g only through s = t √|g|: a trajectory x0 + v0 t +
     /// ½ g t² is the same curve as the one of x0 + (v0/λ) t' + ½ (g/λ²) t'² at t' = λ t, so a
@@ -274,10 +275,19 @@ impl CurrentModel {
     /// [`REFLECTED_SAMPLE_STEP_TAUS`] τ √G0, the same for every g and every grid, so that the
     /// grid and the pointwise evaluations find the same pieces) and each change bisected to the
     /// last bits of s. (A piece narrower than the lattice step can be missed.)
-    fn reflected_pieces(&self, ev: &PreparedEvent, g_ref: f64, s_lo: f64, s_hi: f64, out: &mut Vec<(f64, f64)>) {
+    #[allow(clippy::too_many_arguments)]
+    fn reflected_pieces(
+        &self,
+        ev: &PreparedEvent,
+        g_ref: f64,
+        prune_g: f64,
+        s_lo: f64,
+        s_hi: f64,
+        out: &mut Vec<(f64, f64)>,
+    ) {
         out.clear();
         let m = &self.model;
-        let sig = |s: f64| crate::reflected::signature(m, ev.surface, &ev.r_m, s, g_ref);
+        let sig = |s: f64| crate::reflected::signature(m, ev.surface, &ev.r_m, s, g_ref, prune_g);
         let step = REFLECTED_SAMPLE_STEP_TAUS * m.photodetachment.tau_s * crate::constants::G0_M_S2.sqrt();
         let (k_lo, k_hi) = ((s_lo / step).floor() as i64, (s_hi / step).ceil() as i64);
         let mut start = f64::NEG_INFINITY;
@@ -335,7 +345,9 @@ impl CurrentModel {
         let (g_ref, _) = scaled_time(g_a);
         let (s_lo, s_hi) = span(g_a, g_b);
         let mut pieces = Vec::new();
-        self.reflected_pieces(ev, g_ref, s_lo, s_hi, &mut pieces);
+        // Pruned where launch speeds are lowest (see [`crate::reflected::for_each_path`]).
+        let prune_g = if g_a.abs() < g_b.abs() { g_a } else { g_b };
+        self.reflected_pieces(ev, g_ref, prune_g, s_lo, s_hi, &mut pieces);
         if pieces.is_empty() {
             return;
         }

@@ -139,22 +139,39 @@ pub const WALL_BOUNCE_CUTOFF: f64 = 1e-16;
 /// time of flight `t` (see the module's notes).
 pub fn reflected_paths(model: &Model, surface: Surface, r: &Vec3, t: f64, g: f64) -> Vec<ReflectedPath> {
     let mut out = Vec::new();
-    for_each_path(model, surface, r, t, g, |p| out.push(*p));
+    for_each_path(model, surface, r, t, g, g, |p| out.push(*p));
     out
 }
 
 /// Calls `f` on each modelled reflected path to `r` on `surface` at `t`, in a fixed order (no
-/// allocation). Candidates launched faster than the velocity model's
-/// [`crate::physics::velocity::VelocityModel::speed_bound_m_s`] are not followed (their density
-/// is below 1e-30 of the peak).
-pub fn for_each_path(model: &Model, surface: Surface, r: &Vec3, t: f64, g: f64, mut f: impl FnMut(&ReflectedPath)) {
+/// allocation).
+///
+/// Candidates whose launch speed would exceed the velocity model's
+/// [`crate::physics::velocity::VelocityModel::speed_bound_m_s`] at gravity `prune_g` (their
+/// density is below 1e-30 of the peak), or whose |r|² product would be below
+/// [`WALL_BOUNCE_CUTOFF`] there, are not followed. Which paths exist depends on (t, g) only through
+/// t √|g| (see `CurrentModel::reflected_pieces`), but speeds do not: the same path at the same
+/// t √|g| is launched at speeds that scale as √|g|. Pruning at `prune_g` = g itself gives the
+/// paths at (t, g); pruning at the smallest |g| of a grid while following in a scaled frame
+/// gives, at every g of the grid, every path that is not negligible there.
+pub fn for_each_path(
+    model: &Model,
+    surface: Surface,
+    r: &Vec3,
+    t: f64,
+    g: f64,
+    prune_g: f64,
+    mut f: impl FnMut(&ReflectedPath),
+) {
     let max_reflections = model.reflection.max_reflections;
     if t <= 0.0 || max_reflections == 0 {
         return;
     }
     let geo = &model.geometry;
     let z = r.z;
-    let speed_bound = model.velocity.speed_bound_m_s();
+    // Speeds of this frame, times `to_prune`, are the speeds at `prune_g`.
+    let to_prune = if g == 0.0 || prune_g == 0.0 { 1.0 } else { (prune_g / g).abs().sqrt() };
+    let speed_bound = model.velocity.speed_bound_m_s() / to_prune;
     // Horizontal planes: floor, ceiling, the disks' planes (both faces).
     let mut planes: [(f64, Surface); 4] = [(0.0, Surface::Floor); 4];
     let mut n_planes = 0;
@@ -213,7 +230,7 @@ pub fn for_each_path(model: &Model, surface: Surface, r: &Vec3, t: f64, g: f64, 
                 continue;
             }
             let wall_probability = if n > 0 { model.reflection.probability(u) } else { 0.0 };
-            if n > 1 && wall_probability.powi(n as i32) < WALL_BOUNCE_CUTOFF {
+            if n > 1 && model.reflection.probability(u * to_prune).powi(n as i32) < WALL_BOUNCE_CUTOFF {
                 continue;
             }
             alive = true;
@@ -269,7 +286,7 @@ pub fn for_each_path(model: &Model, surface: Surface, r: &Vec3, t: f64, g: f64, 
 pub fn j_reflected(model: &Model, surface: Surface, r: &Vec3, normal: &Vec3, t: f64, g: f64) -> f64 {
     let qr = &model.reflection;
     let mut sum = 0.0;
-    for_each_path(model, surface, r, t, g, |p| {
+    for_each_path(model, surface, r, t, g, g, |p| {
         let flux = p.v_arrival.dot(normal);
         if flux > 0.0 {
             sum += model.velocity.density(&p.v0)
@@ -284,10 +301,13 @@ pub fn j_reflected(model: &Model, surface: Surface, r: &Vec3, normal: &Vec3, t: 
 
 /// Which reflected paths exist at a time of flight: a hash of the ordered list of (first bounce
 /// face, launch side, plane bounced on, number of bounces) of the paths found. Constant between
-/// the steps of the reflected terms.
-pub fn signature(model: &Model, surface: Surface, r: &Vec3, t: f64, g: f64) -> u64 {
+/// the steps of the reflected terms; 0 exactly when there is no path. Pruned at `prune_g` (see
+/// [`for_each_path`]).
+pub fn signature(model: &Model, surface: Surface, r: &Vec3, t: f64, g: f64, prune_g: f64) -> u64 {
     let mut sig = 0xcbf2_9ce4_8422_2325u64; // FNV-1a offset basis
-    for_each_path(model, surface, r, t, g, |p| {
+    let mut any = false;
+    for_each_path(model, surface, r, t, g, prune_g, |p| {
+        any = true;
         let slot = match p.bounce {
             Face::Wall => 0,
             Face::Floor => 1,
@@ -309,5 +329,9 @@ pub fn signature(model: &Model, surface: Surface, r: &Vec3, t: f64, g: f64) -> u
         let code = 1 + slot + 8 * side + 16 * plane + 128 * u64::from(p.bounces);
         sig = (sig ^ code).wrapping_mul(0x0000_0100_0000_01b3);
     });
-    sig
+    match (any, sig) {
+        (false, _) => 0,
+        (true, 0) => 1, // (a hash of 0 would read as "no path")
+        (true, h) => h,
+    }
 }
