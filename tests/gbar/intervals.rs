@@ -102,3 +102,68 @@ fn with_quantum_reflection_fast_and_exact_agree_per_draw() {
         );
     }
 }
+
+/// The fractions of `draws` independent runs of `atoms` atoms at the configuration's g whose 68 %
+/// and 95 % intervals contain it, from the configuration's own accumulator (what `gbar estimate`
+/// and the live estimator use: its mode, the adaptive grid).
+fn coverage(config: &gbar::config::Config, atoms: u64, draws: u64, seed: u64) -> (f64, f64) {
+    let sim = Simulator::from_config(config);
+    let g0 = config.physics().g_m_s2();
+    let covered: Vec<(bool, bool)> = (0..draws)
+        .into_par_iter()
+        .map(|d| {
+            let (events, _) = sim.simulate(seed + d, atoms);
+            let mut acc = Accumulator::from_config(config);
+            for e in &events {
+                acc.add(&e.event);
+            }
+            let est = acc.estimate().expect("events were analysed");
+            assert!(!est.truncated, "draw {d}: the interval is cut by the grid");
+            let inside = |(lo, hi): (f64, f64)| lo <= g0 && g0 <= hi;
+            (inside(est.ci68_m_s2), inside(est.ci95_m_s2))
+        })
+        .collect();
+    let fraction = |f: fn(&(bool, bool)) -> bool| covered.iter().filter(|c| f(c)).count() as f64 / draws as f64;
+    (fraction(|c| c.0), fraction(|c| c.1))
+}
+
+/// Asserts the targets (68 ± 2 %, 95 ± 1 %) widened by 3 binomial σ of `draws`.
+fn assert_covers(what: &str, (c68, c95): (f64, f64), draws: u64) {
+    let se = |p: f64| (p * (1.0 - p) / draws as f64).sqrt();
+    eprintln!(
+        "{what}: 68 % interval covers {c68:.3} (target 0.68 ± 0.02 ± {:.3}), 95 % covers {c95:.3} (0.95 ± 0.01 ± {:.3})",
+        3.0 * se(0.68),
+        3.0 * se(0.95)
+    );
+    assert!((c68 - 0.68).abs() < 0.02 + 3.0 * se(0.68), "{what}: 68 % coverage {c68}");
+    assert!((c95 - 0.95).abs() < 0.01 + 3.0 * se(0.95), "{what}: 95 % coverage {c95}");
+}
+
+#[test]
+fn the_presets_intervals_cover_what_they_claim_at_small_and_large_n() {
+    // 240 draws resolve a coverage to ±3 % (binomial σ of 0.68). N = 50 is deep in the
+    // non-Gaussian regime of the shadow edges, N = 500 closer to the asymptotic one.
+    const DRAWS: u64 = 240;
+    for name in ["paper-walls.toml", "paper-chamber.toml", "paper-chamber-qr.toml"] {
+        let config = preset(name);
+        for (k, atoms) in [50u64, 500].into_iter().enumerate() {
+            let c = coverage(&config, atoms, DRAWS, 40_000 + 1000 * k as u64);
+            assert_covers(&format!("{name}, N = {atoms}"), c, DRAWS);
+        }
+    }
+}
+
+#[test]
+fn in_the_open_cylinder_with_quantum_reflection_the_intervals_cover_what_they_claim() {
+    // Found: paper-walls.toml with quantum reflection, N = 1000, exact: the 68 % interval
+    // covered 22 % of 150 draws. Slow atoms bounce across the open cylinder, often once on a
+    // disk as well, and fall for seconds; those deep events, left to a uniform density floor,
+    // made the likelihood about 15× too sharp. With those paths in the model, 60 draws of
+    // N = 300 (each about 1 % deep multiply-reflected events).
+    const DRAWS: u64 = 60;
+    let mut raw = preset("paper-walls.toml").raw().clone();
+    raw.physics.quantum_reflection = true;
+    let config = gbar::config::Config::from_raw(raw, gbar::config::Origin::Inline).unwrap();
+    let c = coverage(&config, 300, DRAWS, 50_000);
+    assert_covers("paper-walls.toml with quantum reflection, N = 300", c, DRAWS);
+}

@@ -587,10 +587,11 @@ fn reflected_integrals(current: &CurrentModel, panels_per_second: usize, n_r: us
 
 #[test]
 fn with_quantum_reflection_the_current_integrates_to_the_simulated_fractions() {
-    // The model holds the direct path and one reflection, each weighted by the probability of
-    // annihilating at R: its integral must equal the simulated fraction of atoms annihilating on
-    // each chamber surface after at most one reflection. Tolerance: 4 binomial σ plus the
-    // quadrature error (difference of two resolutions, times 2).
+    // The model holds the direct path and the reflected paths with any number of wall bounces
+    // and at most one plane bounce, each weighted by the probability of annihilating at R: its
+    // integral must equal the simulated fraction of atoms annihilating on each chamber surface
+    // along such a path. Tolerance: 4 binomial σ plus the quadrature error (difference of two
+    // resolutions, times 2).
     let config = preset("paper-chamber-qr.toml");
     let sim = Simulator::from_config(&config);
     let current = CurrentModel::new(sim.model, CurrentMode::Exact, 0.0);
@@ -603,18 +604,14 @@ fn with_quantum_reflection_the_current_integrates_to_the_simulated_fractions() {
         .into_iter()
         .enumerate()
     {
-        let count = |max_ref: u32| {
-            events
-                .iter()
-                .filter(|e| e.event.surface == surface && e.reflections <= max_ref)
-                .count() as f64
-        };
-        let (p0, p1) = (count(0) / atoms as f64, count(1) / atoms as f64);
+        let on = || events.iter().filter(|e| e.event.surface == surface);
+        let p0 = on().filter(|e| e.reflections == 0).count() as f64 / atoms as f64;
+        let p1 = on().filter(|e| e.has_modelled_path()).count() as f64 / atoms as f64;
         let model = direct[k] + fine[k];
         let q_err = 2.0 * (fine[k] - coarse[k]).abs();
         let sigma = (p1 * (1.0 - p1) / atoms as f64).sqrt();
         eprintln!(
-            "{surface:?}: direct {:.6} (sim {p0:.6}), + reflected {:.6} (± {q_err:.1e}) = {model:.6}, simulated ≤ 1 reflection {p1:.6} ± {sigma:.6}",
+            "{surface:?}: direct {:.6} (sim {p0:.6}), + reflected {:.6} (± {q_err:.1e}) = {model:.6}, simulated modelled paths {p1:.6} ± {sigma:.6}",
             direct[k], fine[k]
         );
         assert!(
@@ -630,10 +627,70 @@ fn with_quantum_reflection_the_current_integrates_to_the_simulated_fractions() {
 }
 
 #[test]
+fn in_the_open_cylinder_the_multiply_reflected_current_integrates_to_the_simulated_fraction() {
+    // paper-walls.toml with quantum reflection: slow atoms bounce across the open cylinder many
+    // times, most also once on a disk, and fall for seconds. The reflected current (any number
+    // of wall bounces, at most one plane bounce) over the band of wall z ∈ [−1.5, 0.3] m and
+    // times of flight below 1.7 s (an atom launched up at 5 m/s is past z = −1.5 m by 1.3 s) must
+    // equal the simulated fraction of reflected atoms annihilating there along such paths.
+    // Without the multiply-reflected paths the model lacks their fraction, which is checked to
+    // be far beyond the tolerance (4 binomial σ plus twice the difference of two resolutions).
+    let mut raw = preset("paper-walls.toml").raw().clone();
+    raw.physics.quantum_reflection = true;
+    let config = gbar::config::Config::from_raw(raw, gbar::config::Origin::Inline).unwrap();
+    let sim = Simulator::from_config(&config);
+    let m = sim.model;
+    let (z_lo, z_hi, t_max) = (-1.5, 0.3, 1.7);
+    let rc = m.geometry.chamber_radius_m;
+    let integral = |panels: usize, n_z: usize| -> f64 {
+        let t_nodes: Vec<(f64, f64)> = (0..panels)
+            .flat_map(|k| crate::gl(3, t_max * k as f64 / panels as f64, t_max * (k + 1) as f64 / panels as f64))
+            .collect();
+        let n_phi = 8;
+        crate::gl(n_z, z_lo, z_hi)
+            .into_par_iter()
+            .map(|(z, wz)| {
+                let mut s = 0.0;
+                for k in 0..n_phi {
+                    let phi = 2.0 * std::f64::consts::PI * (k as f64 + 0.5) / n_phi as f64;
+                    let r = Vec3::new(rc * phi.cos(), rc * phi.sin(), z);
+                    let normal = m.geometry.chamber_normal(Surface::Wall, &r);
+                    for &(t, wt) in &t_nodes {
+                        s += wt * gbar::reflected::j_reflected(&m, Surface::Wall, &r, &normal, t, m.g_m_s2);
+                    }
+                }
+                wz * rc * s * 2.0 * std::f64::consts::PI / n_phi as f64
+            })
+            .sum()
+    };
+    let (coarse, fine) = (integral(300, 48), integral(500, 80));
+    let atoms = 1_000_000u64;
+    let (events, _) = sim.simulate(779, atoms);
+    let band = || {
+        events.iter().filter(|e| {
+            e.event.surface == Surface::Wall
+                && e.reflections >= 1
+                && (z_lo..z_hi).contains(&e.event.position_m.z)
+                && e.tof_s < t_max
+        })
+    };
+    let fraction = |n: usize| n as f64 / atoms as f64;
+    let p = fraction(band().filter(|e| e.has_modelled_path()).count());
+    let p_multi = fraction(band().filter(|e| e.has_modelled_path() && e.reflections >= 2).count());
+    let sigma = (p * (1.0 - p) / atoms as f64).sqrt();
+    let tolerance = 4.0 * sigma + 2.0 * (fine - coarse).abs() + 1e-5;
+    eprintln!(
+        "wall band: reflected current {fine:.6} (coarse {coarse:.6}), simulated {p:.6} ± {sigma:.6}, of which ≥ 2 reflections {p_multi:.6}; tolerance {tolerance:.6}"
+    );
+    assert!(p_multi > 3.0 * tolerance, "the test cannot see the multiply-reflected paths: {p_multi} vs {tolerance}");
+    assert!((fine - p).abs() < tolerance, "model {fine} vs simulated {p}");
+}
+
+#[test]
 fn reflected_events_inside_the_direct_shadow_follow_the_reflected_current() {
     // The direct shadow of the disks (λ = 0 at the event's R and time of flight) is reached only
-    // by reflected paths: the fraction of atoms annihilating there after exactly one reflection
-    // must equal ∫ j_QR over the shadow. Tolerance as above.
+    // by reflected paths: the fraction of atoms annihilating there along a modelled reflected
+    // path must equal ∫ j_QR over the shadow. Tolerance as above.
     let config = preset("paper-chamber-qr.toml");
     let sim = Simulator::from_config(&config);
     let current = CurrentModel::new(sim.model, CurrentMode::Exact, 0.0);
@@ -645,7 +702,7 @@ fn reflected_events_inside_the_direct_shadow_follow_the_reflected_current() {
     for (k, surface) in [Surface::Wall, Surface::Floor].into_iter().enumerate() {
         let in_shadow = events
             .iter()
-            .filter(|e| e.event.surface == surface && e.reflections == 1)
+            .filter(|e| e.event.surface == surface && e.reflections >= 1 && e.has_modelled_path())
             .filter(|e| {
                 !geo.allowed_q(surface, &e.event.position_m)
                     .contains(0.5 * 9.81 * e.tof_s * e.tof_s)
@@ -844,8 +901,8 @@ fn the_disk_count_term_adds_n_disk_ln_p_disk() {
     assert!(e.to_string().contains("estimator.disk_count_term"));
 }
 
-/// The map's size follows g as P₂(g), the probability of a chamber event with two or more
-/// reflections: its slope κ = d ln P₂/dg against independent simulations (another seed, g0 ± 1
+/// The map's size follows g as P₂(g), the probability of a chamber event along a path the
+/// model does not hold (two or more plane bounces): its slope κ = d ln P₂/dg against independent simulations (another seed, g0 ± 1
 /// m/s², 10⁶ atoms each; σ of ln(P₂⁺/P₂⁻) from the two counts, as if unpaired: conservative).
 #[test]
 fn the_multiple_reflection_map_scales_with_g_as_the_multiply_reflected_fraction() {
@@ -860,7 +917,7 @@ fn the_multiple_reflection_map_scales_with_g_as_the_multiply_reflected_fraction(
         let (events, _) = gbar::simulate::Simulator::new(m).simulate(99, ATOMS);
         let chamber = events.iter().filter(|e| e.event.surface.is_chamber());
         (
-            chamber.clone().filter(|e| e.reflections >= 2).count() as f64,
+            chamber.clone().filter(|e| !e.has_modelled_path()).count() as f64,
             chamber.count() as f64,
         )
     };
@@ -896,15 +953,15 @@ fn the_multiple_reflection_map_holds_the_simulated_fraction_of_multiply_reflecte
     use gbar::likelihood::{MAP_ATOMS, MultipleReflectionMap};
     let model = gbar::simulate::Model::from_config(&crate::preset("paper-chamber-qr.toml"));
     let map = MultipleReflectionMap::simulate(&model, 0.0);
-    // An independent simulation (another seed): the fraction of chamber events with two or
-    // more reflections per surface against the map's integral, within 4 σ of both samples.
+    // An independent simulation (another seed): the fraction of chamber events along unmodelled
+    // paths (two or more plane bounces) per surface against the map's integral, within 4 σ of both samples.
     const ATOMS: u64 = 1_000_000;
     let (events, _) = gbar::simulate::Simulator::new(model).simulate(99, ATOMS);
     let rc = model.geometry.chamber_radius_m;
     for surface in [Surface::Wall, Surface::Floor, Surface::Ceiling] {
         let n = events
             .iter()
-            .filter(|e| e.event.surface == surface && e.reflections >= 2)
+            .filter(|e| e.event.surface == surface && !e.has_modelled_path())
             .count() as f64;
         let p_sim = n / ATOMS as f64;
         let p_map = map.probability(surface, rc);
@@ -929,7 +986,7 @@ fn the_multiple_reflection_map_holds_the_simulated_fraction_of_multiply_reflecte
     let floor = gbar::likelihood::multiple_reflection_density(&model);
     let multi: Vec<_> = events
         .iter()
-        .filter(|e| e.event.surface.is_chamber() && e.reflections >= 2)
+        .filter(|e| e.event.surface.is_chamber() && !e.has_modelled_path())
         .collect();
     let empty = multi.iter().filter(|e| map.density(&e.event) == 0.0).count();
     eprintln!(
