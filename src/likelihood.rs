@@ -92,6 +92,10 @@ fn inside(intervals: &[(f64, f64)], t_det: f64) -> bool {
 /// sampled to find the steps of the reflected terms (see `CurrentModel::reflected_pieces`).
 pub const REFLECTED_SAMPLE_STEP_TAUS: f64 = 2.0;
 
+/// At most this many changes of the set of reflected paths are located within one lattice step
+/// of [`REFLECTED_SAMPLE_STEP_TAUS`].
+const MAX_CHANGES_PER_STEP: usize = 64;
+
 /// Chebyshev nodes per panel of the reflected current on a grid.
 const REFLECTED_NODES: usize = 16;
 
@@ -296,11 +300,14 @@ impl CurrentModel {
         for k in k_lo + 1..=k_hi {
             let s = k as f64 * step;
             let here = sig(s);
-            if here != sig_prev {
-                // Bisect the change between s_prev and s, to 1e-13 of s (J_QR then moves by
-                // ~1e-13 s / τ relative, far below the other errors).
+            // Bisect each change between s_prev and s, to 1e-13 of s (J_QR then moves by
+            // ~1e-13 s / τ relative, far below the other errors); several paths can appear or
+            // vanish within one lattice step, so after each change found the rest of the step is
+            // searched again until the set found is the one at s.
+            let resolution = 1e-13 * s.abs().max(s_prev.abs());
+            let mut changes = 0;
+            while sig_prev != here && changes < MAX_CHANGES_PER_STEP {
                 let (mut a, mut b) = (s_prev, s);
-                let resolution = 1e-13 * s.abs().max(s_prev.abs());
                 loop {
                     let mid = 0.5 * (a + b);
                     if b - a <= resolution || mid <= a || mid >= b {
@@ -312,9 +319,10 @@ impl CurrentModel {
                     out.push((start, a));
                 }
                 start = a;
-                sig_prev = here;
+                (s_prev, sig_prev) = (b, sig(b));
+                changes += 1;
             }
-            s_prev = s;
+            (s_prev, sig_prev) = (s, here);
         }
         if sig_prev != 0 {
             out.push((start, f64::INFINITY));

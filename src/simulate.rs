@@ -212,6 +212,10 @@ impl Simulator {
     /// on the calling thread, with the chunk's counts, while the next chunks are being computed
     /// (so writing overlaps simulating). Memory stays bounded (a few batches in flight).
     /// `consume` may stop the run by returning an error.
+    ///
+    /// Called from a rayon worker (a simulation inside a parallel loop) the chunks run in order on
+    /// that thread, with the same result: waiting there for chunks queued behind the workers'
+    /// own jobs deadlocked the pool when every worker did it.
     pub fn run_ordered<T, E, M, C>(&self, seed: u64, atoms: u64, map: M, mut consume: C) -> Result<Summary, E>
     where
         T: Send,
@@ -219,6 +223,19 @@ impl Simulator {
         C: FnMut(T, &Summary) -> Result<(), E>,
     {
         let chunks = atoms.div_ceil(CHUNK_ATOMS);
+        if rayon::current_thread_index().is_some() {
+            let mut total = Summary::default();
+            for c in 0..chunks {
+                let start = c * CHUNK_ATOMS;
+                let end = (start + CHUNK_ATOMS).min(atoms);
+                let mut events = Vec::with_capacity((end - start) as usize);
+                let mut summary = Summary::default();
+                self.simulate_range(seed, start, end, &mut events, &mut summary);
+                consume(map(&events), &summary)?;
+                total.merge(&summary);
+            }
+            return Ok(total);
+        }
         let batch = (2 * rayon::current_num_threads()) as u64;
         let stop = std::sync::atomic::AtomicBool::new(false);
         let (tx, rx) = std::sync::mpsc::sync_channel::<Vec<(T, Summary)>>(2);

@@ -3,6 +3,7 @@
 use gbar::event::Surface;
 use gbar::physics::photodetachment::logistic_cdf;
 use gbar::simulate::{Fate, Simulator, Summary};
+use rayon::prelude::*;
 
 use crate::preset;
 
@@ -121,4 +122,27 @@ fn an_exactly_vertical_launch_in_an_open_chamber_escapes() {
     let sim = Simulator::new(m);
     let fate = sim.follow(&mut rng, gbar::physics::geometry::Vec3::new(0.0, 0.0, -1.0), 0.0, 0);
     assert_eq!(fate, Fate::Escaped);
+}
+
+#[test]
+fn a_simulation_inside_a_parallel_loop_finishes_with_the_same_events() {
+    // Found writing the coverage tests: `Simulator::simulate` called from rayon workers (one
+    // simulation per draw in a parallel loop) waited for chunks queued behind the workers' own
+    // jobs, and the pool deadlocked with every worker waiting. Run in a thread with a deadline
+    // so that a regression fails instead of hanging.
+    let config = crate::preset("paper-walls.toml");
+    let sim = Simulator::from_config(&config);
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let inside: Vec<_> = (0..8u64).into_par_iter().map(|d| sim.simulate(500 + d, 20_000)).collect();
+        tx.send((sim, inside)).ok();
+    });
+    let (sim, inside) = rx
+        .recv_timeout(std::time::Duration::from_secs(120))
+        .expect("simulations inside a parallel loop did not finish in 120 s (deadlock)");
+    for (d, (events, summary)) in inside.iter().enumerate() {
+        let (alone, alone_summary) = sim.simulate(500 + d as u64, 20_000);
+        assert_eq!(events, &alone, "draw {d}: events differ");
+        assert_eq!(summary, &alone_summary, "draw {d}: counts differ");
+    }
 }
