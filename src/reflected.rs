@@ -148,7 +148,7 @@ pub fn reflected_paths(model: &Model, surface: Surface, r: &Vec3, t: f64, g: f64
 ///
 /// Candidates whose launch speed would exceed the velocity model's
 /// [`crate::physics::velocity::VelocityModel::speed_bound_m_s`] at gravity `prune_g` (their
-/// density is below 1e-30 of the peak), or whose |r|² product would be below
+/// density is below 1e-17 of the peak), or whose |r|² product would be below
 /// [`WALL_BOUNCE_CUTOFF`] there, are not followed. Which paths exist depends on (t, g) only through
 /// t √|g| (see `CurrentModel::reflected_pieces`), but speeds do not: the same path at the same
 /// t √|g| is launched at speeds that scale as √|g|. Pruning at `prune_g` = g itself gives the

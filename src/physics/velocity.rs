@@ -37,7 +37,7 @@ pub fn recoil_speed_m_s(delta_e_j: f64) -> f64 {
 
 /// σ beyond the recoil speed past which the density of v0 is taken as zero
 /// ([`VelocityModel::speed_bound_m_s`]).
-pub const SPEED_BOUND_SIGMAS: f64 = 12.0;
+pub const SPEED_BOUND_SIGMAS: f64 = 9.0;
 
 /// Velocity model of an atom at the photodetachment.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -68,9 +68,9 @@ impl VelocityModel {
         }
     }
 
-    /// A speed no atom reaches but with a density below 1e-30 of the peak's: the recoil plus
+    /// A speed no atom reaches but with a density below 1e-17 of the peak's: the recoil plus
     /// [`SPEED_BOUND_SIGMAS`] of the largest σ (v0 = v_r n + a Gaussian of σ per axis, so
-    /// |v0| − v_r is beyond 12 σ with a probability density below e^−72).
+    /// |v0| − v_r is beyond 9 σ with a probability density below e^−40).
     pub fn speed_bound_m_s(&self) -> f64 {
         let sigma = self.sigma_m_s.iter().fold(0.0f64, |a, &b| a.max(b));
         self.recoil_m_s + SPEED_BOUND_SIGMAS * sigma

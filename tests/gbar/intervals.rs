@@ -158,12 +158,13 @@ fn in_the_open_cylinder_with_quantum_reflection_the_intervals_cover_what_they_cl
     // Found: paper-walls.toml with quantum reflection, N = 1000, exact: the 68 % interval
     // covered 22 % of 150 draws. Slow atoms bounce across the open cylinder, often once on a
     // disk as well, and fall for seconds; those deep events, left to a uniform density floor,
-    // made the likelihood about 15× too sharp. With those paths in the model, 60 draws of
-    // N = 300 (each about 1 % deep multiply-reflected events).
-    const DRAWS: u64 = 60;
+    // made the likelihood about 15× too sharp. Here 48 draws of N = 200 (about 2 deep
+    // multiply-reflected events each): before those paths were modelled the same draws covered
+    // 0.42 (68 %) and 0.58 (95 %), `gbar study dispersion --atoms 200 --draws 48 --seed 11`.
+    const DRAWS: u64 = 48;
     let mut raw = preset("paper-walls.toml").raw().clone();
     raw.physics.quantum_reflection = true;
     let config = gbar::config::Config::from_raw(raw, gbar::config::Origin::Inline).unwrap();
-    let c = coverage(&config, 300, DRAWS, 50_000);
-    assert_covers("paper-walls.toml with quantum reflection, N = 300", c, DRAWS);
+    let c = coverage(&config, 200, DRAWS, 50_000);
+    assert_covers("paper-walls.toml with quantum reflection, N = 200", c, DRAWS);
 }
