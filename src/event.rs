@@ -100,11 +100,3 @@ pub struct SimEvent {
     /// How many of them were on the chamber wall.
     pub wall_reflections: u32,
 }
-
-impl SimEvent {
-    /// Whether the likelihood models this event's path (see [`crate::reflected`]): any number
-    /// of reflections on the wall and at most one on a horizontal surface.
-    pub fn has_modelled_path(&self) -> bool {
-        self.reflections - self.wall_reflections <= 1
-    }
-}

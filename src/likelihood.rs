@@ -23,9 +23,9 @@
 //! Σ_s J_QR^(s). Every term carries the probability 1 − |r|²(v⊥ at R) that the atom annihilates
 //! at R, and each reflected term (see [`crate::reflected`]) the probability |r|² at its bounce.
 //! In `exact` mode the reflected terms' own steps are located (sampled, then bisected) and the
-//! pieces convolved separately, in both modes. Paths with any number of wall reflections and at
-//! most one on a horizontal surface are modelled; paths with two or more reflections on
-//! horizontal surfaces are not: they are given a uniform density
+//! pieces convolved separately, in both modes. The paths [`crate::reflected::is_modelled`] does
+//! not hold (two or more reflections; in the open cylinder two or more on horizontal surfaces)
+//! are given a uniform density
 //! floor ([`multiple_reflection_density`]) or, optionally, a map ([`MultipleReflectionMap`]).
 //! Without either, an event that only they can explain has J = 0 for every g of the grid and is
 //! refused as impossible (counted by the accumulator, never folded in as −∞).
@@ -140,8 +140,8 @@ pub struct CurrentModel {
     pub mode: CurrentMode,
     pub background_per_m2_s: f64,
     /// With quantum reflection and `estimator.multiple_reflection_map`: the density of events
-    /// of unmodelled paths (two or more plane bounces) by position and time, added to the
-    /// background per event.
+    /// along unmodelled paths ([`crate::reflected::is_modelled`]) by position and time, added to
+    /// the background per event.
     pub multiple_reflection_map: Option<std::sync::Arc<MultipleReflectionMap>>,
     /// Gauss–Legendre nodes and weights on [−1, 1] for each panel of the `exact` convolution.
     nodes: Vec<(f64, f64)>,
@@ -661,8 +661,8 @@ pub const MAP_EMPTY_BIN_FRACTION: f64 = 0.25;
 /// The smallest weight of the map (far from g0, where the linear P₂(g) would reach zero).
 const MAP_MIN_WEIGHT: f64 = 0.05;
 
-/// The density of chamber events with two or more reflections on horizontal surfaces (the paths
-/// [`crate::reflected`] does not model) by surface, position and time:
+/// The density of chamber events along the paths [`crate::reflected::is_modelled`] does not
+/// hold, by surface, position and time:
 /// histograms of [`MAP_ATOMS`] simulated atoms at the model's g (fixed seed), in m⁻² s⁻¹ per
 /// atom. Where a multiply-reflected event falls, the uniform floor can be far below the real
 /// density of such events, and the modelled terms at some other g then pull ǧ towards that g
@@ -711,7 +711,7 @@ impl MultipleReflectionMap {
             .flat_map_iter(|c| {
                 Self::simulate_chunk(&sim, c)
                     .into_iter()
-                    .filter(|e| e.event.surface.is_chamber() && !e.has_modelled_path())
+                    .filter(|e| e.event.surface.is_chamber() && !crate::reflected::is_modelled(model, e))
                     .map(|e| e.event)
             })
             .collect();
@@ -759,7 +759,7 @@ impl MultipleReflectionMap {
                 .map(|c| {
                     let out = Self::simulate_chunk(&sim, c);
                     let chamber = out.iter().filter(|e| e.event.surface.is_chamber());
-                    (chamber.clone().filter(|e| !e.has_modelled_path()).count(), chamber.count())
+                    (chamber.clone().filter(|e| !crate::reflected::is_modelled(model, e)).count(), chamber.count())
                 })
                 .reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1))
         };
@@ -891,11 +891,11 @@ fn bin_area(surface: Surface, chamber_radius_m: f64, u_step: f64) -> f64 {
 pub const FLOOR_ATOMS: u64 = 200_000;
 const FLOOR_SEED: u64 = 0x6D75_6C74_6952_6566;
 
-/// The density of chamber events with two or more reflections on horizontal surfaces, spread
-/// uniformly over the region they occupy: P(unmodelled path) / Σ_s (area of surface s × time
+/// The density of chamber events along unmodelled paths ([`crate::reflected::is_modelled`]),
+/// spread uniformly over the region they occupy: P(unmodelled path) / Σ_s (area of surface s × time
 /// span of those events on s), in m⁻² s⁻¹ per atom (the wall's area is taken over the heights
 /// those events reach, so that an open cylinder works too). These events are outside the model
-/// (wall reflections and at most one on a horizontal surface); without this floor a single one
+/// ([`crate::reflected::is_modelled`]); without this floor a single one
 /// would set the likelihood to zero wherever the modelled terms cannot produce it, which can be everywhere but a distant g. The floor is about
 /// 1e-3 of a typical current, so ordinary events are not affected. Deterministic (fixed seed).
 pub fn multiple_reflection_density(model: &Model) -> f64 {
@@ -903,7 +903,7 @@ pub fn multiple_reflection_density(model: &Model) -> f64 {
     let (events, _) = sim.simulate(FLOOR_SEED, FLOOR_ATOMS);
     let multi: Vec<_> = events
         .iter()
-        .filter(|e| e.event.surface.is_chamber() && !e.has_modelled_path())
+        .filter(|e| e.event.surface.is_chamber() && !crate::reflected::is_modelled(model, e))
         .collect();
     if multi.is_empty() {
         return 0.0;

@@ -12,8 +12,8 @@
 //!   reached from the opposite side with |v_h| = 3 R_c / t, and a floor or ceiling point at radius
 //!   ρ by two paths, |v_h| = (2 R_c ∓ ρ) / t (before or after re-crossing the axis).
 //!
-//! Beyond the seed, paths with any number n of wall reflections and at most one on a horizontal
-//! plane are modelled too. A radial path stays radial: its horizontal speed |v_h|, and so its
+//! Beyond the seed, in the open cylinder (no floor, see [`models_multiple_wall_bounces`]), paths
+//! with any number n of wall reflections and at most one on a horizontal plane are modelled too. A radial path stays radial: its horizontal speed |v_h|, and so its
 //! normal speed at every wall bounce, are unchanged; unfolded it is a straight line of length
 //! (2n + 1) R_c to a wall point, 2n R_c ± ρ to a floor or ceiling point, launched towards R for
 //! n even (away for n odd) on the wall. The vertical motion does not see the wall bounces, so a
@@ -24,7 +24,7 @@
 //! [`crate::likelihood::multiple_reflection_density`] these deep events, which carry much
 //! information on g (∂z/∂g = −T²/2), made the likelihood about 15× too sharp (68 % intervals
 //! covering 22 % of the draws). Paths with two or more plane bounces stay outside the model
-//! (about 0.1 % of the chamber events in `paper-walls.toml`, 0.3 % in `paper-chamber-qr.toml`).
+//! (about 0.1 % of the chamber events in `paper-walls.toml` with reflection).
 //!
 //! Each candidate is accepted only if following it with the geometry's exact first-hit solver
 //! meets the intended surface at every bounce, and R at t after the last. Its current is
@@ -127,6 +127,27 @@ fn follow(
     })
 }
 
+/// Whether the model holds the paths with several wall reflections (and a plane bounce among
+/// them): in the open cylinder (no floor) only. There slow atoms fall for seconds and those paths
+/// decide the calibration; in a closed chamber the floor ends the fall, the direct and
+/// singly-reflected paths with the density floor (or map) for the rest keep the intervals
+/// calibrated (68 % coverage 0.673 at N = 600 with `paper-chamber-qr.toml`), and the full set of
+/// paths costs 14 to 25 times more per event there.
+pub fn models_multiple_wall_bounces(model: &Model) -> bool {
+    model.geometry.floor_z_m.is_none()
+}
+
+/// Whether the likelihood's model holds a simulated event's path: the direct path, one
+/// reflection, and in the open cylinder any number of wall reflections with at most one on a
+/// horizontal surface.
+pub fn is_modelled(model: &Model, e: &crate::event::SimEvent) -> bool {
+    if models_multiple_wall_bounces(model) {
+        e.reflections - e.wall_reflections <= 1
+    } else {
+        e.reflections <= 1
+    }
+}
+
 /// The largest number of wall reflections followed by [`for_each_path`] (with the configured
 /// `max_reflections` as the other cap).
 pub const MAX_WALL_BOUNCES: u32 = 64;
@@ -204,7 +225,8 @@ pub fn for_each_path(
     let rho = r.xy().norm();
     let rc = geo.chamber_radius_m;
     let dir = if rho > 0.0 { Vec3::new(r.x / rho, r.y / rho, 0.0) } else { Vec3::new(1.0, 0.0, 0.0) };
-    let max_walls = max_reflections.min(MAX_WALL_BOUNCES);
+    let multiple = models_multiple_wall_bounces(model);
+    let max_walls = if multiple { max_reflections.min(MAX_WALL_BOUNCES) } else { 1 };
     for n in 0..=max_walls {
         // The horizontal motion: n = 0 the straight line to R; n ≥ 1 radial through the axis,
         // unfolded a line of length (2n + 1) R_c to a wall point (launched away from R for n
@@ -245,7 +267,7 @@ pub fn for_each_path(
                     }
                 }
             }
-            if n + 1 > max_reflections {
+            if n + 1 > max_reflections || (n > 0 && !multiple) {
                 continue;
             }
             // With one bounce on a horizontal plane as well.

@@ -49,10 +49,11 @@ pub enum Selection {
     /// Every event, as an experiment sees them.
     #[default]
     All,
-    /// Only the events of atoms reflected at most once: what the likelihood models (direct path
-    /// plus one reflection). A diagnostic only a simulation can make: with the same draws as
-    /// `All`, the difference is the effect of the paths the model leaves out.
-    AtMostOneReflection,
+    /// Only the events along the paths the likelihood models (any number of wall reflections,
+    /// at most one on a horizontal surface, [`crate::reflected::is_modelled`]). A
+    /// diagnostic only a simulation can make: with the same draws as `All`, the difference is
+    /// the effect of the paths the model leaves out.
+    ModelledPaths,
 }
 
 /// Simulates and analyses draws.
@@ -102,7 +103,7 @@ impl Study {
             self.disk_count_term,
         );
         for e in &events {
-            if self.selection == Selection::All || e.reflections <= 1 {
+            if self.selection == Selection::All || crate::reflected::is_modelled(&self.simulator.model, e) {
                 acc.add(&e.event);
             }
         }

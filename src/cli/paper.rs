@@ -721,7 +721,7 @@ fn fig_quantum_reflection(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Res
     }
     writeln!(
         ctx.report,
-        "\nThe seed gives neither its chamber height nor τ for Section V; with ours the spreads come out larger than the seed's, in about the same ratio with/without quantum reflection. Paths with two or more reflections are outside the likelihood model (a density floor stands for them).\n"
+        "\nThe seed gives neither its chamber height nor τ for Section V; with ours the spreads come out larger than the seed's, in about the same ratio with/without quantum reflection. Paths with two or more reflections are outside the likelihood model in a closed chamber (a density floor stands for them); in the open cylinder any number of wall reflections with at most one on a horizontal surface are modelled.\n"
     )
     .ok();
     Ok(())
@@ -805,7 +805,7 @@ fn section5_choices(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Result<()
 }
 
 /// Where the bias with quantum reflection comes from: the same draws analysed with every event,
-/// and with only the events of atoms reflected at most once (what the likelihood models).
+/// and with only the events along the paths the likelihood models.
 fn section5_bias(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Result<()> {
     let draws = ctx.draws(30, 1500);
     // A fixed grid of ±2 m/s² (about 20 σ): no draw is cut.
@@ -817,14 +817,15 @@ fn section5_bias(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Result<()> {
     })?;
     let seed = ctx.seed ^ 0xB1A5;
     let (all, all_failed) = run_selected_draws(ctx, &cfg, &[1000], draws, seed, Selection::All);
-    let (one, one_failed) = run_selected_draws(ctx, &cfg, &[1000], draws, seed, Selection::AtMostOneReflection);
+    let (one, one_failed) = run_selected_draws(ctx, &cfg, &[1000], draws, seed, Selection::ModelledPaths);
     // The same draws with the multiple-reflection density as a map (`estimator.multiple_reflection_map`).
     let map_cfg = variant(&cfg, |r| r.estimator.multiple_reflection_map = true)?;
     let (map, map_failed) = run_selected_draws(ctx, &map_cfg, &[1000], draws, seed, Selection::All);
-    let (events, s) = Simulator::from_config(&cfg).simulate(ctx.seed, 200_000);
+    let sim = Simulator::from_config(&cfg);
+    let (events, s) = sim.simulate(ctx.seed, 200_000);
     let multi = events
         .iter()
-        .filter(|e| e.event.surface.is_chamber() && e.reflections >= 2)
+        .filter(|e| e.event.surface.is_chamber() && !gbar::reflected::is_modelled(&sim.model, e))
         .count();
     let by_draw: std::collections::HashMap<u64, f64> = one.iter().map(|r| (r.draw, r.g_mean_m_s2)).collect();
     let paired = |res: &[DrawResult]| -> Vec<f64> {
@@ -845,14 +846,14 @@ fn section5_bias(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Result<()> {
     writeln!(
         ctx.report,
         "## Section V: where the bias with quantum reflection comes from (N = 1000, {draws} draws, grid ±2 m/s²)\n\n\
-         {:.2} % of the chamber events come from atoms reflected twice or more (200 000 atoms); the likelihood models the direct path and one reflection, and a uniform density floor stands for the rest.\n\n\
+         {:.2} % of the chamber events come from paths the likelihood does not model (200 000 atoms): it models the direct path and one reflection (in the open cylinder also any number of wall reflections with at most one on a horizontal surface), and a uniform density floor stands for the rest.\n\n\
          | events analysed | relative bias | ± | draws cut by the grid |\n|---|---|---|---|",
         100.0 * multi as f64 / s.chamber().max(1) as f64
     )
     .ok();
     for (label, res, failed) in [
         ("every event (the experiment)", &all, &all_failed),
-        ("atoms reflected at most once (simulation truth)", &one, &one_failed),
+        ("events along modelled paths (simulation truth)", &one, &one_failed),
         ("every event, multiple-reflection map", &map, &map_failed),
     ] {
         if let Some(row) = summarise(res, failed, 9.81, 0.0, 0.0).first() {
@@ -871,7 +872,7 @@ fn section5_bias(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Result<()> {
         "| difference, draw by draw | {:+.3} % | {:.3} % | |\n\
          | difference with the map, draw by draw | {:+.3} % | {:.3} % | |\n\n\
          The difference is the shift the events outside the model cause; the second line is the bias left by the modelled terms themselves. \
-         The map (`estimator.multiple_reflection_map = true`: the density of multiply-reflected events by surface, position and time, simulated at the configuration's g and scaled with g as their probability P₂(g), the current divided by P_c(g)/P_c(g0), P_c the chamber probability, so that the likelihood is normalised over the chamber at every g) puts the density where those events fall and restores the normalisation the modelled terms lack.\n",
+         The map (`estimator.multiple_reflection_map = true`: the density of the events outside the model by surface, position and time, simulated at the configuration's g and scaled with g as their probability P₂(g), the current divided by P_c(g)/P_c(g0), P_c the chamber probability, so that the likelihood is normalised over the chamber at every g) puts the density where those events fall and restores the normalisation the modelled terms lack.\n",
         100.0 * d,
         100.0 * d_se,
         100.0 * dm,

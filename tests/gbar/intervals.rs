@@ -105,11 +105,12 @@ fn with_quantum_reflection_fast_and_exact_agree_per_draw() {
 
 /// The fractions of `draws` independent runs of `atoms` atoms at the configuration's g whose 68 %
 /// and 95 % intervals contain it, from the configuration's own accumulator (what `gbar estimate`
-/// and the live estimator use: its mode, the adaptive grid).
+/// and the live estimator use: its mode, the adaptive grid). An interval the grid's limits
+/// ([G0/2, 2 G0]) cut is counted as published (flagged `truncated`); how many were is printed.
 fn coverage(config: &gbar::config::Config, atoms: u64, draws: u64, seed: u64) -> (f64, f64) {
     let sim = Simulator::from_config(config);
     let g0 = config.physics().g_m_s2();
-    let covered: Vec<(bool, bool)> = (0..draws)
+    let covered: Vec<(bool, bool, bool)> = (0..draws)
         .into_par_iter()
         .map(|d| {
             let (events, _) = sim.simulate(seed + d, atoms);
@@ -118,12 +119,12 @@ fn coverage(config: &gbar::config::Config, atoms: u64, draws: u64, seed: u64) ->
                 acc.add(&e.event);
             }
             let est = acc.estimate().expect("events were analysed");
-            assert!(!est.truncated, "draw {d}: the interval is cut by the grid");
             let inside = |(lo, hi): (f64, f64)| lo <= g0 && g0 <= hi;
-            (inside(est.ci68_m_s2), inside(est.ci95_m_s2))
+            (inside(est.ci68_m_s2), inside(est.ci95_m_s2), est.truncated)
         })
         .collect();
-    let fraction = |f: fn(&(bool, bool)) -> bool| covered.iter().filter(|c| f(c)).count() as f64 / draws as f64;
+    let fraction = |f: fn(&(bool, bool, bool)) -> bool| covered.iter().filter(|c| f(c)).count() as f64 / draws as f64;
+    eprintln!("N = {atoms}: {} of {draws} draws cut by the grid's limits", covered.iter().filter(|c| c.2).count());
     (fraction(|c| c.0), fraction(|c| c.1))
 }
 

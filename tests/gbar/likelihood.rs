@@ -587,8 +587,8 @@ fn reflected_integrals(current: &CurrentModel, panels_per_second: usize, n_r: us
 
 #[test]
 fn with_quantum_reflection_the_current_integrates_to_the_simulated_fractions() {
-    // The model holds the direct path and the reflected paths with any number of wall bounces
-    // and at most one plane bounce, each weighted by the probability of annihilating at R: its
+    // The model holds the direct path and one reflection (closed chamber: see
+    // gbar::reflected::is_modelled), each weighted by the probability of annihilating at R: its
     // integral must equal the simulated fraction of atoms annihilating on each chamber surface
     // along such a path. Tolerance: 4 binomial σ plus the quadrature error (difference of two
     // resolutions, times 2).
@@ -606,7 +606,7 @@ fn with_quantum_reflection_the_current_integrates_to_the_simulated_fractions() {
     {
         let on = || events.iter().filter(|e| e.event.surface == surface);
         let p0 = on().filter(|e| e.reflections == 0).count() as f64 / atoms as f64;
-        let p1 = on().filter(|e| e.has_modelled_path()).count() as f64 / atoms as f64;
+        let p1 = on().filter(|e| gbar::reflected::is_modelled(&sim.model, e)).count() as f64 / atoms as f64;
         let model = direct[k] + fine[k];
         let q_err = 2.0 * (fine[k] - coarse[k]).abs();
         let sigma = (p1 * (1.0 - p1) / atoms as f64).sqrt();
@@ -675,8 +675,8 @@ fn in_the_open_cylinder_the_multiply_reflected_current_integrates_to_the_simulat
         })
     };
     let fraction = |n: usize| n as f64 / atoms as f64;
-    let p = fraction(band().filter(|e| e.has_modelled_path()).count());
-    let p_multi = fraction(band().filter(|e| e.has_modelled_path() && e.reflections >= 2).count());
+    let p = fraction(band().filter(|e| gbar::reflected::is_modelled(&m, e)).count());
+    let p_multi = fraction(band().filter(|e| gbar::reflected::is_modelled(&m, e) && e.reflections >= 2).count());
     let sigma = (p * (1.0 - p) / atoms as f64).sqrt();
     let tolerance = 4.0 * sigma + 2.0 * (fine - coarse).abs() + 1e-5;
     eprintln!(
@@ -702,7 +702,7 @@ fn reflected_events_inside_the_direct_shadow_follow_the_reflected_current() {
     for (k, surface) in [Surface::Wall, Surface::Floor].into_iter().enumerate() {
         let in_shadow = events
             .iter()
-            .filter(|e| e.event.surface == surface && e.reflections >= 1 && e.has_modelled_path())
+            .filter(|e| e.event.surface == surface && e.reflections >= 1 && gbar::reflected::is_modelled(&sim.model, e))
             .filter(|e| {
                 !geo.allowed_q(surface, &e.event.position_m)
                     .contains(0.5 * 9.81 * e.tof_s * e.tof_s)
@@ -917,7 +917,7 @@ fn the_multiple_reflection_map_scales_with_g_as_the_multiply_reflected_fraction(
         let (events, _) = gbar::simulate::Simulator::new(m).simulate(99, ATOMS);
         let chamber = events.iter().filter(|e| e.event.surface.is_chamber());
         (
-            chamber.clone().filter(|e| !e.has_modelled_path()).count() as f64,
+            chamber.clone().filter(|e| !gbar::reflected::is_modelled(&model, e)).count() as f64,
             chamber.count() as f64,
         )
     };
@@ -961,7 +961,7 @@ fn the_multiple_reflection_map_holds_the_simulated_fraction_of_multiply_reflecte
     for surface in [Surface::Wall, Surface::Floor, Surface::Ceiling] {
         let n = events
             .iter()
-            .filter(|e| e.event.surface == surface && !e.has_modelled_path())
+            .filter(|e| e.event.surface == surface && !gbar::reflected::is_modelled(&model, e))
             .count() as f64;
         let p_sim = n / ATOMS as f64;
         let p_map = map.probability(surface, rc);
@@ -986,7 +986,7 @@ fn the_multiple_reflection_map_holds_the_simulated_fraction_of_multiply_reflecte
     let floor = gbar::likelihood::multiple_reflection_density(&model);
     let multi: Vec<_> = events
         .iter()
-        .filter(|e| e.event.surface.is_chamber() && !e.has_modelled_path())
+        .filter(|e| e.event.surface.is_chamber() && !gbar::reflected::is_modelled(&model, e))
         .collect();
     let empty = multi.iter().filter(|e| map.density(&e.event) == 0.0).count();
     eprintln!(
