@@ -759,7 +759,13 @@ impl MultipleReflectionMap {
                 .map(|c| {
                     let out = Self::simulate_chunk(&sim, c);
                     let chamber = out.iter().filter(|e| e.event.surface.is_chamber());
-                    (chamber.clone().filter(|e| !crate::reflected::is_modelled(model, e)).count(), chamber.count())
+                    (
+                        chamber
+                            .clone()
+                            .filter(|e| !crate::reflected::is_modelled(model, e))
+                            .count(),
+                        chamber.count(),
+                    )
                 })
                 .reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1))
         };

@@ -191,7 +191,11 @@ pub fn for_each_path(
     let geo = &model.geometry;
     let z = r.z;
     // Speeds of this frame, times `to_prune`, are the speeds at `prune_g`.
-    let to_prune = if g == 0.0 || prune_g == 0.0 { 1.0 } else { (prune_g / g).abs().sqrt() };
+    let to_prune = if g == 0.0 || prune_g == 0.0 {
+        1.0
+    } else {
+        (prune_g / g).abs().sqrt()
+    };
     let speed_bound = model.velocity.speed_bound_m_s() / to_prune;
     // Horizontal planes: floor, ceiling, the disks' planes (both faces).
     let mut planes: [(f64, Surface); 4] = [(0.0, Surface::Floor); 4];
@@ -217,16 +221,28 @@ pub fn for_each_path(
         }
         bounce_times[k] = if g == 0.0 {
             let denom = 2.0 * h - z;
-            if denom == 0.0 { ([0.0; 3], 0) } else { ([h * t / denom, 0.0, 0.0], 1) }
+            if denom == 0.0 {
+                ([0.0; 3], 0)
+            } else {
+                ([h * t / denom, 0.0, 0.0], 1)
+            }
         } else {
             crate::numerics::cubic_roots(g, -1.5 * g * t, -(2.0 * h - z - 0.5 * g * t * t), h * t)
         };
     }
     let rho = r.xy().norm();
     let rc = geo.chamber_radius_m;
-    let dir = if rho > 0.0 { Vec3::new(r.x / rho, r.y / rho, 0.0) } else { Vec3::new(1.0, 0.0, 0.0) };
+    let dir = if rho > 0.0 {
+        Vec3::new(r.x / rho, r.y / rho, 0.0)
+    } else {
+        Vec3::new(1.0, 0.0, 0.0)
+    };
     let multiple = models_multiple_wall_bounces(model);
-    let max_walls = if multiple { max_reflections.min(MAX_WALL_BOUNCES) } else { 1 };
+    let max_walls = if multiple {
+        max_reflections.min(MAX_WALL_BOUNCES)
+    } else {
+        1
+    };
     for n in 0..=max_walls {
         // The horizontal motion: n = 0 the straight line to R; n ≥ 1 radial through the axis,
         // unfolded a line of length (2n + 1) R_c to a wall point (launched away from R for n
@@ -244,7 +260,7 @@ pub fn for_each_path(
         };
         let mut alive = false;
         for (path_length, sign) in candidates {
-            if !(path_length >= 0.0) || (n == 0 && sign < 0.0) {
+            if path_length.is_nan() || path_length < 0.0 || (n == 0 && sign < 0.0) {
                 continue;
             }
             let u = path_length / t;
@@ -261,10 +277,10 @@ pub fn for_each_path(
             let jac_h = if n == 0 { t * t } else { t * rho / u };
             if n > 0 {
                 let v0 = Vec3::new(v_h.x, v_h.y, z / t + 0.5 * g * t);
-                if v0.norm() <= speed_bound {
-                    if let Some(path) = follow(model, v0, n, wall_probability, None, surface, r, t, g, |_| t * jac_h) {
-                        f(&path);
-                    }
+                if v0.norm() <= speed_bound
+                    && let Some(path) = follow(model, v0, n, wall_probability, None, surface, r, t, g, |_| t * jac_h)
+                {
+                    f(&path);
                 }
             }
             if n + 1 > max_reflections || (n > 0 && !multiple) {
@@ -281,7 +297,11 @@ pub fn for_each_path(
                     // following): its distance from the axis, folded by the wall bounces.
                     let plane_radius = if plane.is_chamber() { rc } else { geo.disk_radius_m };
                     let s = u * tb;
-                    let radius = if n == 0 { s } else { ((s + rc).rem_euclid(2.0 * rc) - rc).abs() };
+                    let radius = if n == 0 {
+                        s
+                    } else {
+                        ((s + rc).rem_euclid(2.0 * rc) - rc).abs()
+                    };
                     if radius > plane_radius {
                         continue;
                     }
@@ -291,7 +311,8 @@ pub fn for_each_path(
                         continue;
                     }
                     let jacobian = |t_b: f64| jac_h * (t + 2.0 * g * t_b * (t - t_b) / w).abs();
-                    if let Some(path) = follow(model, v0, n, wall_probability, Some(plane), surface, r, t, g, jacobian) {
+                    if let Some(path) = follow(model, v0, n, wall_probability, Some(plane), surface, r, t, g, jacobian)
+                    {
                         f(&path);
                     }
                 }

@@ -124,7 +124,10 @@ fn coverage(config: &gbar::config::Config, atoms: u64, draws: u64, seed: u64) ->
         })
         .collect();
     let fraction = |f: fn(&(bool, bool, bool)) -> bool| covered.iter().filter(|c| f(c)).count() as f64 / draws as f64;
-    eprintln!("N = {atoms}: {} of {draws} draws cut by the grid's limits", covered.iter().filter(|c| c.2).count());
+    eprintln!(
+        "N = {atoms}: {} of {draws} draws cut by the grid's limits",
+        covered.iter().filter(|c| c.2).count()
+    );
     (fraction(|c| c.0), fraction(|c| c.1))
 }
 
@@ -136,8 +139,14 @@ fn assert_covers(what: &str, (c68, c95): (f64, f64), draws: u64) {
         3.0 * se(0.68),
         3.0 * se(0.95)
     );
-    assert!((c68 - 0.68).abs() < 0.02 + 3.0 * se(0.68), "{what}: 68 % coverage {c68}");
-    assert!((c95 - 0.95).abs() < 0.01 + 3.0 * se(0.95), "{what}: 95 % coverage {c95}");
+    assert!(
+        (c68 - 0.68).abs() < 0.02 + 3.0 * se(0.68),
+        "{what}: 68 % coverage {c68}"
+    );
+    assert!(
+        (c95 - 0.95).abs() < 0.01 + 3.0 * se(0.95),
+        "{what}: 95 % coverage {c95}"
+    );
 }
 
 #[test]

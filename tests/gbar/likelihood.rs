@@ -644,7 +644,13 @@ fn in_the_open_cylinder_the_multiply_reflected_current_integrates_to_the_simulat
     let rc = m.geometry.chamber_radius_m;
     let integral = |panels: usize, n_z: usize| -> f64 {
         let t_nodes: Vec<(f64, f64)> = (0..panels)
-            .flat_map(|k| crate::gl(3, t_max * k as f64 / panels as f64, t_max * (k + 1) as f64 / panels as f64))
+            .flat_map(|k| {
+                crate::gl(
+                    3,
+                    t_max * k as f64 / panels as f64,
+                    t_max * (k + 1) as f64 / panels as f64,
+                )
+            })
             .collect();
         let n_phi = 8;
         crate::gl(n_z, z_lo, z_hi)
@@ -676,13 +682,20 @@ fn in_the_open_cylinder_the_multiply_reflected_current_integrates_to_the_simulat
     };
     let fraction = |n: usize| n as f64 / atoms as f64;
     let p = fraction(band().filter(|e| gbar::reflected::is_modelled(&m, e)).count());
-    let p_multi = fraction(band().filter(|e| gbar::reflected::is_modelled(&m, e) && e.reflections >= 2).count());
+    let p_multi = fraction(
+        band()
+            .filter(|e| gbar::reflected::is_modelled(&m, e) && e.reflections >= 2)
+            .count(),
+    );
     let sigma = (p * (1.0 - p) / atoms as f64).sqrt();
     let tolerance = 4.0 * sigma + 2.0 * (fine - coarse).abs() + 1e-5;
     eprintln!(
         "wall band: reflected current {fine:.6} (coarse {coarse:.6}), simulated {p:.6} ± {sigma:.6}, of which ≥ 2 reflections {p_multi:.6}; tolerance {tolerance:.6}"
     );
-    assert!(p_multi > 3.0 * tolerance, "the test cannot see the multiply-reflected paths: {p_multi} vs {tolerance}");
+    assert!(
+        p_multi > 3.0 * tolerance,
+        "the test cannot see the multiply-reflected paths: {p_multi} vs {tolerance}"
+    );
     assert!((fine - p).abs() < tolerance, "model {fine} vs simulated {p}");
 }
 
@@ -917,7 +930,10 @@ fn the_multiple_reflection_map_scales_with_g_as_the_multiply_reflected_fraction(
         let (events, _) = gbar::simulate::Simulator::new(m).simulate(99, ATOMS);
         let chamber = events.iter().filter(|e| e.event.surface.is_chamber());
         (
-            chamber.clone().filter(|e| !gbar::reflected::is_modelled(&model, e)).count() as f64,
+            chamber
+                .clone()
+                .filter(|e| !gbar::reflected::is_modelled(&model, e))
+                .count() as f64,
             chamber.count() as f64,
         )
     };

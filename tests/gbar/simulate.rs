@@ -134,7 +134,10 @@ fn a_simulation_inside_a_parallel_loop_finishes_with_the_same_events() {
     let sim = Simulator::from_config(&config);
     let (tx, rx) = std::sync::mpsc::channel();
     std::thread::spawn(move || {
-        let inside: Vec<_> = (0..8u64).into_par_iter().map(|d| sim.simulate(500 + d, 20_000)).collect();
+        let inside: Vec<_> = (0..8u64)
+            .into_par_iter()
+            .map(|d| sim.simulate(500 + d, 20_000))
+            .collect();
         tx.send((sim, inside)).ok();
     });
     let (sim, inside) = rx
