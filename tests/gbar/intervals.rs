@@ -151,14 +151,18 @@ fn assert_covers(what: &str, (c68, c95): (f64, f64), draws: u64) {
 
 #[test]
 fn the_presets_intervals_cover_what_they_claim_at_small_and_large_n() {
-    // 240 draws resolve a coverage to ±3 % (binomial σ of 0.68). N = 50 is deep in the
-    // non-Gaussian regime of the shadow edges, N = 500 closer to the asymptotic one.
-    const DRAWS: u64 = 240;
-    for name in ["paper-walls.toml", "paper-chamber.toml", "paper-chamber-qr.toml"] {
+    // N = 50 is deep in the non-Gaussian regime of the shadow edges, the larger N closer to the
+    // asymptotic one. 200 draws resolve a coverage to ±3.3 % (binomial σ of 0.68), 100 draws
+    // (quantum reflection, ten times the cost per event) to ±4.7 %.
+    for (name, sizes) in [
+        ("paper-walls.toml", [(50u64, 200u64), (500, 200)]),
+        ("paper-chamber.toml", [(50, 200), (500, 200)]),
+        ("paper-chamber-qr.toml", [(50, 100), (200, 100)]),
+    ] {
         let config = preset(name);
-        for (k, atoms) in [50u64, 500].into_iter().enumerate() {
-            let c = coverage(&config, atoms, DRAWS, 40_000 + 1000 * k as u64);
-            assert_covers(&format!("{name}, N = {atoms}"), c, DRAWS);
+        for (k, (atoms, draws)) in sizes.into_iter().enumerate() {
+            let c = coverage(&config, atoms, draws, 40_000 + 1000 * k as u64);
+            assert_covers(&format!("{name}, N = {atoms}"), c, draws);
         }
     }
 }

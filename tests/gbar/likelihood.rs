@@ -634,7 +634,8 @@ fn in_the_open_cylinder_the_multiply_reflected_current_integrates_to_the_simulat
     // times of flight below 1.7 s (an atom launched up at 5 m/s is past z = −1.5 m by 1.3 s) must
     // equal the simulated fraction of reflected atoms annihilating there along such paths.
     // Without the multiply-reflected paths the model lacks their fraction, which is checked to
-    // be far beyond the tolerance (4 binomial σ plus twice the difference of two resolutions).
+    // be at least twice the tolerance (4 binomial σ plus twice the difference of two
+    // resolutions).
     let mut raw = preset("paper-walls.toml").raw().clone();
     raw.physics.quantum_reflection = true;
     let config = gbar::config::Config::from_raw(raw, gbar::config::Origin::Inline).unwrap();
