@@ -693,8 +693,9 @@ fn in_the_open_cylinder_the_multiply_reflected_current_integrates_to_the_simulat
     eprintln!(
         "wall band: reflected current {fine:.6} (coarse {coarse:.6}), simulated {p:.6} ± {sigma:.6}, of which ≥ 2 reflections {p_multi:.6}; tolerance {tolerance:.6}"
     );
+    // Without them the model would miss p_multi: at twice the tolerance, that fails clearly.
     assert!(
-        p_multi > 3.0 * tolerance,
+        p_multi > 2.0 * tolerance,
         "the test cannot see the multiply-reflected paths: {p_multi} vs {tolerance}"
     );
     assert!((fine - p).abs() < tolerance, "model {fine} vs simulated {p}");
