@@ -223,15 +223,20 @@ impl Simulator {
         C: FnMut(T, &Summary) -> Result<(), E>,
     {
         let chunks = atoms.div_ceil(CHUNK_ATOMS);
+        // Chunk `c`'s events through `map`, with its counts.
+        let chunk = |c: u64| {
+            let start = c * CHUNK_ATOMS;
+            let end = (start + CHUNK_ATOMS).min(atoms);
+            let mut events = Vec::with_capacity((end - start) as usize);
+            let mut summary = Summary::default();
+            self.simulate_range(seed, start, end, &mut events, &mut summary);
+            (map(&events), summary)
+        };
         if rayon::current_thread_index().is_some() {
             let mut total = Summary::default();
             for c in 0..chunks {
-                let start = c * CHUNK_ATOMS;
-                let end = (start + CHUNK_ATOMS).min(atoms);
-                let mut events = Vec::with_capacity((end - start) as usize);
-                let mut summary = Summary::default();
-                self.simulate_range(seed, start, end, &mut events, &mut summary);
-                consume(map(&events), &summary)?;
+                let (t, summary) = chunk(c);
+                consume(t, &summary)?;
                 total.merge(&summary);
             }
             return Ok(total);
@@ -244,17 +249,7 @@ impl Simulator {
                 let mut first = 0u64;
                 while first < chunks && !stop.load(std::sync::atomic::Ordering::Relaxed) {
                     let last = (first + batch).min(chunks);
-                    let results: Vec<(T, Summary)> = (first..last)
-                        .into_par_iter()
-                        .map(|c| {
-                            let start = c * CHUNK_ATOMS;
-                            let end = (start + CHUNK_ATOMS).min(atoms);
-                            let mut events = Vec::with_capacity((end - start) as usize);
-                            let mut summary = Summary::default();
-                            self.simulate_range(seed, start, end, &mut events, &mut summary);
-                            (map(&events), summary)
-                        })
-                        .collect();
+                    let results: Vec<(T, Summary)> = (first..last).into_par_iter().map(chunk).collect();
                     if tx.send(results).is_err() {
                         break;
                     }
