@@ -25,8 +25,8 @@
 //! In `exact` mode the reflected terms' own steps are located (sampled, then bisected) and the
 //! pieces convolved separately, in both modes. The paths [`crate::reflected::is_modelled`] does
 //! not hold (two or more reflections; in the open cylinder two or more on horizontal surfaces)
-//! are given a uniform density
-//! floor ([`multiple_reflection_density`]) or, optionally, a map ([`MultipleReflectionMap`]).
+//! are given a uniform density floor ([`multiple_reflection_density`]) or, optionally, a map
+//! ([`MultipleReflectionMap`]).
 //! Without either, an event that only they can explain has J = 0 for every g of the grid and is
 //! refused as impossible (counted by the accumulator, never folded in as −∞).
 //!
@@ -898,11 +898,11 @@ pub const FLOOR_ATOMS: u64 = 200_000;
 const FLOOR_SEED: u64 = 0x6D75_6C74_6952_6566;
 
 /// The density of chamber events along unmodelled paths ([`crate::reflected::is_modelled`]),
-/// spread uniformly over the region they occupy: P(unmodelled path) / Σ_s (area of surface s × time
-/// span of those events on s), in m⁻² s⁻¹ per atom (the wall's area is taken over the heights
-/// those events reach, so that an open cylinder works too). These events are outside the model
-/// ([`crate::reflected::is_modelled`]); without this floor a single one
-/// would set the likelihood to zero wherever the modelled terms cannot produce it, which can be everywhere but a distant g. The floor is about
+/// spread uniformly over the region they occupy: P(unmodelled path) / Σ_s (area of surface s ×
+/// time span of those events on s), in m⁻² s⁻¹ per atom (the wall's area is taken over the
+/// heights those events reach, so that an open cylinder works too). Without this floor a single
+/// such event would set the likelihood to zero wherever the modelled terms cannot produce it,
+/// which can be everywhere but a distant g. The floor is about
 /// 1e-3 of a typical current, so ordinary events are not affected. Deterministic (fixed seed).
 pub fn multiple_reflection_density(model: &Model) -> f64 {
     let sim = crate::simulate::Simulator::new(*model);

@@ -13,18 +13,19 @@
 //!   ρ by two paths, |v_h| = (2 R_c ∓ ρ) / t (before or after re-crossing the axis).
 //!
 //! Beyond the seed, in the open cylinder (no floor, see [`models_multiple_wall_bounces`]), paths
-//! with any number n of wall reflections and at most one on a horizontal plane are modelled too. A radial path stays radial: its horizontal speed |v_h|, and so its
-//! normal speed at every wall bounce, are unchanged; unfolded it is a straight line of length
-//! (2n + 1) R_c to a wall point, 2n R_c ± ρ to a floor or ceiling point, launched towards R for
-//! n even (away for n odd) on the wall. The vertical motion does not see the wall bounces, so a
-//! plane bounce among them has the bounce times of the cubic above, and |v_h| = (path length)/t.
-//! In the open (walls-only) cylinder slow atoms bounce across many times and fall for seconds
-//! (about 3 % of the wall events of `paper-walls.toml` with reflection, most with one bounce
-//! on a disk as well); left to the uniform floor of
-//! [`crate::likelihood::multiple_reflection_density`] these deep events, which carry much
-//! information on g (∂z/∂g = −T²/2), made the likelihood about 15× too sharp (68 % intervals
-//! covering 22 % of the draws). Paths with two or more plane bounces stay outside the model
-//! (about 0.1 % of the chamber events in `paper-walls.toml` with reflection).
+//! with any number n of wall reflections and at most one on a horizontal plane are modelled too.
+//! A radial path stays radial: its horizontal speed |v_h|, and so its normal speed at every wall
+//! bounce, are unchanged; unfolded it is a straight line of length (2n + 1) R_c to a wall point,
+//! 2n R_c ± ρ to a floor or ceiling point, launched towards R for n even (away for n odd) on the
+//! wall. The vertical motion does not see the wall bounces, so a plane bounce among them has the
+//! bounce times of the cubic above, and |v_h| = (path length)/t. There slow atoms bounce across
+//! many times and fall for seconds (2.3 % of the wall events of `paper-walls.toml` with
+//! reflection have two or more reflections, most of the rest of them after the wall bounces one
+//! on a disk); left to the uniform floor of [`crate::likelihood::multiple_reflection_density`]
+//! these deep events, which carry much information on g (∂z/∂g = −T²/2), made the likelihood
+//! about 15× too sharp (68 % intervals covering 22 % of the draws). Paths with two or more plane
+//! bounces stay outside the model (about 0.1 % of the chamber events of `paper-walls.toml` with
+//! reflection).
 //!
 //! Each candidate is accepted only if following it with the geometry's exact first-hit solver
 //! meets the intended surface at every bounce, and R at t after the last. Its current is

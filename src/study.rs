@@ -49,9 +49,10 @@ pub enum Selection {
     /// Every event, as an experiment sees them.
     #[default]
     All,
-    /// Only the events along the paths the likelihood models (any number of wall reflections,
-    /// at most one on a horizontal surface, [`crate::reflected::is_modelled`]). A
-    /// diagnostic only a simulation can make: with the same draws as `All`, the difference is
+    /// Only the events along the paths the likelihood models ([`crate::reflected::is_modelled`]:
+    /// the direct path and one reflection, in the open cylinder also any number of wall
+    /// reflections with at most one on a horizontal surface). A diagnostic only a simulation can
+    /// make: with the same draws as `All`, the difference is
     /// the effect of the paths the model leaves out.
     ModelledPaths,
 }
