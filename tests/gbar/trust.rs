@@ -202,12 +202,20 @@ fn estimator(p: &str, idle_s: &str) -> Command {
     c
 }
 
-fn source(p: &str, atoms: u64) -> Command {
+/// `gbar source` of `atoms` atoms (seed 11, paper-walls) over `transport`, waiting up to
+/// `wait_s` seconds for one reader; the caller adds the transport's own arguments.
+fn source_over(transport: &str, atoms: u64, wait_s: u32) -> Command {
     let mut c = Command::new(gbar_bin());
     c.args(["source", "--config"])
         .arg(preset_path("paper-walls.toml"))
-        .args(["--atoms", &atoms.to_string(), "--seed", "11", "--transport", "iox2"])
-        .args(["--wait-for-readers", "1", "--wait-timeout", "20", "--iox2-prefix", p]);
+        .args(["--atoms", &atoms.to_string(), "--seed", "11", "--transport", transport])
+        .args(["--wait-for-readers", "1", "--wait-timeout", &wait_s.to_string()]);
+    c
+}
+
+fn source(p: &str, atoms: u64) -> Command {
+    let mut c = source_over("iox2", atoms, 20);
+    c.args(["--iox2-prefix", p]);
     c
 }
 
@@ -673,12 +681,9 @@ fn dds_sockets_are_bound_to_the_configured_interface_not_to_every_interface() {
 /// `gbar source` of `atoms` atoms (seed 11, paper-walls) over ROS 2 in DDS domain `domain`,
 /// waiting up to 30 s for one reader.
 fn ros2_source(domain: &str, atoms: u64) -> Command {
-    let mut s = Command::new(gbar_bin());
-    s.args(["source", "--config"])
-        .arg(preset_path("paper-walls.toml"))
-        .args(["--atoms", &atoms.to_string(), "--seed", "11", "--transport", "ros2"])
-        .args(["--wait-for-readers", "1", "--wait-timeout", "30", "--domain-id", domain]);
-    s
+    let mut c = source_over("ros2", atoms, 30);
+    c.args(["--domain-id", domain]);
+    c
 }
 
 /// `gbar estimator` over ROS 2 in DDS domain `domain`, exiting after `idle_s` idle seconds.
