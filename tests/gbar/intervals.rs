@@ -185,3 +185,40 @@ fn in_the_open_cylinder_with_quantum_reflection_the_intervals_cover_what_they_cl
     let c = coverage(&config, 200, DRAWS, 50_000);
     assert_covers("paper-walls.toml with quantum reflection, N = 200", c, DRAWS);
 }
+
+#[test]
+#[ignore = "the full coverage table, about 1.5 hours on 2 cores: cargo nextest run --run-ignored ignored-only -E 'test(full_coverage_table)'"]
+fn the_full_coverage_table_meets_the_targets() {
+    // The table: N ∈ {20, 50, 100, 200, 500, 1000, 10 000} × the three presets and the
+    // open cylinder with quantum reflection, analysed with the live estimator's settings, as
+    // `gbar study paper --only coverage` computes and reports it. Each cell must lie within the
+    // target (68 ± 2 %, 95 ± 1 %) widened by two binomial standard errors of its draws at the
+    // target. The cells of few draws (quantum reflection at N = 10 000) only check gross errors.
+    let dir = tempfile::tempdir().unwrap();
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_gbar"))
+        .args(["study", "paper", "--only", "coverage", "--out"])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let csv = std::fs::read_to_string(dir.path().join("coverage.csv")).unwrap();
+    let mut short = Vec::new();
+    let mut cells = 0;
+    for line in csv.lines().skip(1) {
+        let f: Vec<&str> = line.split(',').collect();
+        let draws: f64 = f[2].parse().unwrap();
+        for (value, target, tolerance) in [(f[3], 0.68, 0.02), (f[5], 0.95, 0.01)] {
+            let c: f64 = value.parse().unwrap();
+            let se = (target * (1.0 - target) / draws).sqrt();
+            cells += 1;
+            if (c - target).abs() > tolerance + 2.0 * se {
+                short.push(format!(
+                    "{} N = {}: {c:.3} against {target} (± {tolerance} ± 2 × {se:.3})",
+                    f[0], f[1]
+                ));
+            }
+        }
+    }
+    assert_eq!(cells, 2 * 4 * 7, "{csv}");
+    assert!(short.is_empty(), "cells short of the target:\n{}", short.join("\n"));
+}
