@@ -350,12 +350,16 @@ impl RawConfig {
     pub fn parse(text: &str, origin: Origin) -> Result<Self, ConfigError> {
         toml::from_str(text).map_err(|e| ConfigError::Parse {
             origin,
-            // toml quotes the offending line: each line of its message is cut.
+            // toml quotes the offending line: each line of its message is cut, except the list
+            // of what was expected (the keys or variants of our own sections, a bounded text).
             message: e
                 .to_string()
                 .trim_end()
                 .lines()
-                .map(crate::text::excerpt)
+                .map(|line| match line.find(", expected ") {
+                    Some(at) => format!("{}{}", crate::text::excerpt(&line[..at]), &line[at..]),
+                    None => crate::text::excerpt(line).into_owned(),
+                })
                 .collect::<Vec<_>>()
                 .join("\n"),
         })

@@ -138,7 +138,7 @@ pub(super) fn to_json(acc: &Accumulator, e: Option<&Estimate>, mode: CurrentMode
         "ci68_m_s2": e.map(|e| [e.ci68_m_s2.0, e.ci68_m_s2.1]),
         "ci95_m_s2": e.map(|e| [e.ci95_m_s2.0, e.ci95_m_s2.1]),
         "support_m_s2": e.map(|e| [e.support_m_s2.0, e.support_m_s2.1]),
-        "truncated_by_grid": e.map(|e| e.truncated),
+        "truncated": e.map(|e| e.truncated),
         "grid": { "min": g[0], "max": g[g.len() - 1], "points": g.len() },
         "mode": mode.to_string(),
         "adaptive": acc.is_adaptive(),
@@ -171,8 +171,10 @@ pub(super) fn to_text(acc: &Accumulator, e: Option<&Estimate>, mode: CurrentMode
             s += &format!("68 % interval [{:.6}, {:.6}] m/s²\n", e.ci68_m_s2.0, e.ci68_m_s2.1);
             s += &format!("95 % interval [{:.6}, {:.6}] m/s²\n", e.ci95_m_s2.0, e.ci95_m_s2.1);
             s += &format!("support [{:.6}, {:.6}] m/s²\n", e.support_m_s2.0, e.support_m_s2.1);
-            if e.truncated {
-                s += "warning: the likelihood does not vanish at the ends of the grid; widen estimator.g_min_m_s2 / g_max_m_s2\n";
+            if e.truncated && acc.is_adaptive() {
+                s += "warning: truncated: the likelihood does not vanish at the adaptive grid's limits (estimator.g_limits_m_s2); the intervals above are cut there\n";
+            } else if e.truncated {
+                s += "warning: truncated: the likelihood does not vanish at the ends of the grid; the intervals above are cut there (widen estimator.g_min_m_s2 / g_max_m_s2, or set estimator.adaptive = true)\n";
             }
         }
     }

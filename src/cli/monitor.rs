@@ -2,8 +2,9 @@
 //! likelihood streams over iceoryx2 or ROS 2. What it shows is computed by
 //! [`gbar::live::monitor::MonitorState`]; this file only reads the transport and draws.
 //!
-//! Without a terminal (or with `--plain`) it prints one status line per second instead and
-//! exits once the estimator is gone, so a launch file with a monitor also runs unattended.
+//! Without a terminal (or with `--plain`) it prints instead a status line (run state, estimate,
+//! intervals, rate) when something changed, at most one per second, and exits once the estimator
+//! is gone, so a launch file with a monitor also runs unattended.
 
 use std::io::{IsTerminal, Write};
 use std::path::PathBuf;
@@ -311,9 +312,13 @@ fn plain_line(v: &View) -> String {
             rate_text(v)
         ),
         Some(e) => format!(
-            "gbar monitor · {status} · {} · {} · {}",
+            "gbar monitor · {status} · {} · {} · 68 %  [{:.4}, {:.4}] m/s² · 95 %  [{:.4}, {:.4}] m/s² · {}",
             run_state_text(e),
             summary(e),
+            e.ci68_low_m_s2,
+            e.ci68_high_m_s2,
+            e.ci95_low_m_s2,
+            e.ci95_high_m_s2,
             rate_text(v)
         ),
     }

@@ -614,3 +614,43 @@ fn a_huge_configuration_value_is_not_echoed_whole() {
     }
     failures.assert_none();
 }
+
+#[test]
+fn an_offline_estimate_cut_by_the_grid_says_truncated_under_the_live_key() {
+    // The offline JSON called it `truncated_by_grid` where the live estimate (GravityEstimate,
+    // the live JSON) calls it `truncated`: one name for one fact. A fixed grid of ±0.01 m/s²
+    // around g0 cuts the likelihood of 300 atoms (σ ≈ 0.1 m/s²); the preset's adaptive grid
+    // does not.
+    let dir = tempfile::tempdir().unwrap();
+    let csv = simulated_csv(dir.path(), "run.csv", 300);
+    let (v, _) = json_estimate(dir.path(), &csv);
+    assert_eq!(v["truncated"], false, "{v}");
+    let narrow = dir.path().join("narrow.toml");
+    let text = std::fs::read_to_string(preset_path("paper-walls.toml")).unwrap();
+    let text = text
+        .replace("g_min_m_s2 = 8.81", "g_min_m_s2 = 9.80")
+        .replace("g_max_m_s2 = 10.81", "g_max_m_s2 = 9.82\nadaptive = false");
+    assert!(
+        text.contains("adaptive = false"),
+        "the preset's grid keys moved:\n{text}"
+    );
+    std::fs::write(&narrow, text).unwrap();
+    for json in [true, false] {
+        let mut args = os(&["estimate", "--config"]);
+        args.push(narrow.clone().into_os_string());
+        args.push("--events".into());
+        args.push(csv.clone().into_os_string());
+        if json {
+            args.push("--json".into());
+        }
+        let o = gbar_in(dir.path(), &args);
+        assert_eq!(o.code, Some(0), "{}", o.stderr);
+        if json {
+            let v: serde_json::Value = serde_json::from_str(&o.stdout).unwrap();
+            assert_eq!(v["truncated"], true, "{v}");
+            assert!(v.get("truncated_by_grid").is_none(), "{v}");
+        } else {
+            assert!(o.stdout.contains("warning: truncated"), "{}", o.stdout);
+        }
+    }
+}

@@ -109,6 +109,28 @@ fn unknown_keys_wrong_types_and_bad_names_are_refused() {
 }
 
 #[test]
+fn an_unknown_key_is_refused_with_the_whole_list_of_valid_keys() {
+    // Found: each line of toml's message was cut to 80 characters, the list of valid keys with
+    // it ("expected one of `g_min_m_s2`, `g_max_m_s2`, `grid_poi… (230 bytes)"). The list is
+    // our own and bounded: whole. A long unknown key is still cut.
+    let e = error_of(&format!("{GOOD}[estimator]\nbogus_key = 3\n")).to_string();
+    for key in [
+        "bogus_key",
+        "g_min_m_s2",
+        "grid_points",
+        "adaptive",
+        "g_limits_m_s2",
+        "mode",
+    ] {
+        assert!(e.contains(&format!("`{key}`")), "{key} missing from: {e}");
+    }
+    assert!(!e.contains('…'), "{e}");
+    let long = "k".repeat(5000);
+    let e = error_of(&format!("{GOOD}[estimator]\n{long} = 3\n")).to_string();
+    assert!(e.len() < 2000 && e.contains("`grid_points`"), "{e}");
+}
+
+#[test]
 fn per_axis_trap_frequencies_are_accepted() {
     let c = Config::from_toml_str(
         &GOOD.replacen("trap_frequency_hz = 1.0e6", "trap_frequencies_hz = [1e6, 1e6, 2e6]", 1),

@@ -330,7 +330,8 @@ fn monitor_over_ros2_starts_after_the_run_from_the_latched_state_and_quits_on_ct
     let lines = plain.finish(Duration::from_secs(40));
     let last = lines.lines().last().unwrap_or_default();
     assert!(last.contains("GONE"), "{lines}");
-    assert_shows(last, &expected[..2]);
+    // The estimate and both intervals (the intervals were missing from the plain line).
+    assert_shows(last, &[&expected[..2], &expected[3..5]].concat());
 
     tmux.keys("C-c");
     assert_left_clean(&tmux, dir.path());
