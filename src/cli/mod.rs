@@ -215,6 +215,18 @@ pub fn main() -> i32 {
     // only when asked for with RUST_LOG (e.g. `RUST_LOG=rustdds=debug`): the default prints
     // nothing, so a dashboard or a JSON stdout stays clean.
     env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("off")).init();
+    if matches!(
+        cli.command,
+        Command::Simulate(_) | Command::Estimate(_) | Command::Fisher(_) | Command::Study(_) | Command::Plot(_)
+    ) {
+        // The offline commands are filters: `gbar estimate … | head -3` must end quietly when
+        // the reader closes the pipe, as `cat` does, not panic in println! (Rust ignores
+        // SIGPIPE by default). Not for the nodes: a peer that closes a socket must not kill them.
+        // SAFETY: setting a signal's disposition to the default before any thread is started.
+        unsafe {
+            libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+        }
+    }
     if let Some(n) = cli.threads {
         if let Err(f) = count(
             n,

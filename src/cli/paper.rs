@@ -838,8 +838,10 @@ fn section5_choices(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Result<()
 /// and with only the events along the paths the likelihood models.
 fn section5_bias(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Result<()> {
     let draws = ctx.draws(30, 1500);
-    // A fixed grid of ±2 m/s² (about 20 σ): no draw is cut.
+    // A fixed grid of ±2 m/s² (about 20 σ): no draw is cut. The uniform floor first (the
+    // preset's map is the third line).
     let cfg = variant(qr, |r| {
+        r.estimator.multiple_reflection_map = false;
         r.estimator.g_min_m_s2 = 7.81;
         r.estimator.g_max_m_s2 = 11.81;
         r.estimator.grid_points = 601;
@@ -882,9 +884,9 @@ fn section5_bias(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Result<()> {
     )
     .ok();
     for (label, res, failed) in [
-        ("every event (the experiment)", &all, &all_failed),
+        ("every event, uniform floor", &all, &all_failed),
         ("events along modelled paths (simulation truth)", &one, &one_failed),
-        ("every event, multiple-reflection map", &map, &map_failed),
+        ("every event, multiple-reflection map (the preset)", &map, &map_failed),
     ] {
         if let Some(row) = summarise(res, failed, 9.81, 0.0, 0.0).first() {
             writeln!(
@@ -950,7 +952,7 @@ fn coverage_table(ctx: &mut Ctx, walls: &Config, qr: &Config) -> anyhow::Result<
     let walls_qr = variant(walls, |r| r.physics.quantum_reflection = true)?;
     let atoms = [20u64, 50, 100, 200, 500, 1000, 10_000];
     // (label, configuration, draws per N for the full run, the quick run's sizes and draws).
-    let cheap = |n: u64| if n >= 10_000 { 300 } else { 1000 };
+    let cheap = |n: u64| if n >= 10_000 { 600 } else { 2000 };
     let chamber_qr_draws = |n: u64| match n {
         0..=200 => 400,
         201..=1000 => 200,

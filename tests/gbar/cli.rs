@@ -213,3 +213,22 @@ fn fisher_reports_the_cramer_rao_bound_with_and_without_disks() {
         assert!(v["with_disks"][key].as_f64().is_some(), "{key} in {v}");
     }
 }
+
+#[test]
+fn an_offline_command_piped_into_head_ends_quietly() {
+    // Found: `gbar estimate … | head -3` panicked ("failed printing to stdout: Broken pipe")
+    // with a backtrace on stderr. Filters end as `cat` does when the reader goes: by SIGPIPE,
+    // silently. 200 000 events are far more than the pipe's buffer holds.
+    let o = Command::new("bash")
+        .arg("-c")
+        .arg(format!(
+            "\"$0\" simulate --config {} --atoms 200000 --seed 1 --out - | head -2 >/dev/null; echo \"status ${{PIPESTATUS[0]}}\" >&2",
+            preset_path("paper-walls.toml").display()
+        ))
+        .arg(env!("CARGO_BIN_EXE_gbar"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!err.contains("panicked") && !err.contains("Broken pipe"), "{err}");
+    assert!(err.contains("status 141") || err.contains("status 0"), "{err}");
+}
