@@ -130,10 +130,11 @@ fn follow(
 
 /// Whether the model holds the paths with several wall reflections (and a plane bounce among
 /// them): in the open cylinder (no floor) only. There slow atoms fall for seconds and those paths
-/// decide the calibration; in a closed chamber the floor ends the fall, the direct and
-/// singly-reflected paths with the density floor (or map) for the rest keep the intervals
-/// calibrated (68 % coverage 0.673 at N = 600 with `paper-chamber-qr.toml`), and the full set of
-/// paths costs 14 to 25 times more per event there.
+/// decide the calibration; in a closed chamber the floor ends the fall, and the direct and
+/// singly-reflected paths with the multiple-reflection map for the rest keep the intervals
+/// calibrated (`paper-chamber-qr.toml`, N = 200: 68 % / 95 % coverage 0.690 / 0.930 with the map,
+/// 0.615 / 0.895 with a uniform floor instead), while the full set of paths costs 14 to 25 times
+/// more per event there.
 pub fn models_multiple_wall_bounces(model: &Model) -> bool {
     model.geometry.floor_z_m.is_none()
 }

@@ -104,31 +104,24 @@ fn with_quantum_reflection_fast_and_exact_agree_per_draw() {
 }
 
 /// The fractions of `draws` independent runs of `atoms` atoms at the configuration's g whose 68 %
-/// and 95 % intervals contain it, from the configuration's own accumulator (what `gbar estimate`
-/// and the live estimator use: its mode, the adaptive grid). An interval the grid's limits
-/// ([G0/2, 2 G0]) cut is counted as published (flagged `truncated`); how many were is printed.
+/// and 95 % intervals contain it, from the configuration's own analysis (what `gbar estimate`,
+/// the live estimator and `gbar study paper --only coverage` use: its mode, the adaptive grid, its
+/// density floor or map; `Study` builds the model once, a map included). An interval the grid's
+/// limits ([G0/2, 2 G0]) cut is counted as published (flagged `truncated`); how many were is
+/// printed.
 fn coverage(config: &gbar::config::Config, atoms: u64, draws: u64, seed: u64) -> (f64, f64) {
-    let sim = Simulator::from_config(config);
-    let g0 = config.physics().g_m_s2();
-    let covered: Vec<(bool, bool, bool)> = (0..draws)
+    use gbar::study::{Selection, Study};
+    let study = Study::from_config(config, config.estimator().mode(), seed, Selection::All);
+    let results: Vec<_> = (0..draws)
         .into_par_iter()
-        .map(|d| {
-            let (events, _) = sim.simulate(seed + d, atoms);
-            let mut acc = Accumulator::from_config(config);
-            for e in &events {
-                acc.add(&e.event);
-            }
-            let est = acc.estimate().expect("events were analysed");
-            let inside = |(lo, hi): (f64, f64)| lo <= g0 && g0 <= hi;
-            (inside(est.ci68_m_s2), inside(est.ci95_m_s2), est.truncated)
-        })
+        .map(|d| study.draw(atoms, d).expect("events were analysed"))
         .collect();
-    let fraction = |f: fn(&(bool, bool, bool)) -> bool| covered.iter().filter(|c| f(c)).count() as f64 / draws as f64;
+    let fraction = |f: fn(&gbar::study::DrawResult) -> bool| results.iter().filter(|r| f(r)).count() as f64 / draws as f64;
     eprintln!(
         "N = {atoms}: {} of {draws} draws cut by the grid's limits",
-        covered.iter().filter(|c| c.2).count()
+        results.iter().filter(|r| r.truncated).count()
     );
-    (fraction(|c| c.0), fraction(|c| c.1))
+    (fraction(|r| r.ci68_covers), fraction(|r| r.ci95_covers))
 }
 
 /// Asserts the targets (68 ± 2 %, 95 ± 1 %) widened by 3 binomial σ of `draws`.
