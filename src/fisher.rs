@@ -26,6 +26,19 @@ use crate::config::CurrentMode;
 use crate::likelihood::CurrentModel;
 use crate::simulate::{Fate, Model, Simulator};
 
+/// Whether the Fisher information per atom is finite in this geometry. In the open cylinder
+/// without disks it is not: an atom whose time of flight is T carries information growing as T²
+/// (∂z/∂g = −T²/2 against a spread of z growing as T), and T = R_c/u is long for a small
+/// horizontal launch speed u, whose density is ∝ u near 0, so P(T > t) ∝ 1/t² and
+/// E[T²] = ∫ t² t⁻³ dt diverges logarithmically. The Monte Carlo value then grows slowly with
+/// the number of atoms and is decided by its few slowest atoms (10⁶ atoms: σ/g·√N from 0.21 to
+/// 0.56 between seeds), and its standard error means nothing. A floor bounds T; disks stop the
+/// nearly vertical launches (to leave the gap between them an atom needs
+/// u > R_d √(g / 2H_d), 0.44 m/s in the presets).
+pub fn information_is_finite(model: &Model) -> bool {
+    model.geometry.floor_z_m.is_some() || model.geometry.has_disks()
+}
+
 /// Results of [`fisher`], all per initial atom.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FisherReport {

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use serde_json::json;
 
 use gbar::config::CurrentMode;
-use gbar::fisher::{FisherReport, fisher};
+use gbar::fisher::{FisherReport, fisher, information_is_finite};
 use gbar::simulate::Model;
 
 use super::{Failure, MAX_FISHER_ATOMS, count, load_config};
@@ -40,18 +40,19 @@ pub fn run(a: Args) -> Result<(), Failure> {
     if a.json {
         println!(
             "{}",
-            json!({ "with_disks": to_json(&with), "no_disks": to_json(&without), "mode": mode.to_string(),
+            json!({ "with_disks": to_json(&with, &model), "no_disks": to_json(&without, &bare), "mode": mode.to_string(),
             "crb_rel_sigma_sqrt_n": with.crb_rel_sigma_sqrt_n })
         );
     } else {
-        print!("{}", to_text("with the disks", &with));
-        print!("{}", to_text("without the disks", &without));
+        print!("{}", to_text("with the disks", &with, &model));
+        print!("{}", to_text("without the disks", &without, &bare));
     }
     Ok(())
 }
 
-fn to_json(r: &FisherReport) -> serde_json::Value {
+fn to_json(r: &FisherReport, model: &Model) -> serde_json::Value {
     json!({
+        "information_finite": information_is_finite(model),
         "atoms": r.atoms,
         "seed": r.seed,
         "g_m_s2": r.g_m_s2,
@@ -78,11 +79,16 @@ fn finite(x: f64) -> Option<f64> {
     x.is_finite().then_some(x)
 }
 
-fn to_text(title: &str, r: &FisherReport) -> String {
+fn to_text(title: &str, r: &FisherReport, model: &Model) -> String {
+    let warning = if information_is_finite(model) {
+        ""
+    } else {
+        "  warning: in an open cylinder without disks the information per atom diverges (slowly: atoms launched nearly vertically fall for ever); the values above depend on the atoms and the seed, their errors mean nothing\n"
+    };
     format!(
         "{title} (g = {} m/s², τ = {} s, {} atoms, seed {}):\n  chamber fraction {:.4}, mean time of flight {:.4} s\n  \
          Fisher information per atom {:.4e} ± {:.1e} (m/s²)⁻²\n  Cramér–Rao: σ/g × √N ≥ {:.5} ± {:.5}\n  \
-         edge term I2 {:.4e} ± {:.1e} (δg = {} m/s²)\n  min-max: f_max {:.5}, f_min {:.5}, f_mm {:.5} per m/s²; σ_mm/g × N = {:.4}; N* ≈ {:.0}\n",
+         edge term I2 {:.4e} ± {:.1e} (δg = {} m/s²)\n  min-max: f_max {:.5}, f_min {:.5}, f_mm {:.5} per m/s²; σ_mm/g × N = {:.4}; N* ≈ {:.0}\n{warning}",
         r.g_m_s2,
         r.tau_s,
         r.atoms,

@@ -485,7 +485,15 @@ fn fig_two_tau(ctx: &mut Ctx, walls: &Config, _: &Config) -> anyhow::Result<()> 
     let mut series = Vec::new();
     let mut bare = Model::from_config(walls);
     bare.geometry.disk_radius_m = 0.0;
-    let no_disk = fisher(&bare, ctx.mode, ctx.draws(300_000, 1_000_000), ctx.seed);
+    // Without disks in the open cylinder the information per atom diverges (logarithmically,
+    // gbar::fisher::information_is_finite): four independent batches show how far the Monte Carlo
+    // value is from a number; the line is their pooled information.
+    let batch_atoms = ctx.draws(75_000, 250_000);
+    let batches: Vec<_> = (0..4u64)
+        .map(|k| fisher(&bare, ctx.mode, batch_atoms, ctx.seed + k))
+        .collect();
+    let pooled_information = batches.iter().map(|b| b.information).sum::<f64>() / 4.0;
+    let pooled_crb = 1.0 / (bare.g_m_s2 * pooled_information.sqrt());
     for tau in [1e-3, 1e-4] {
         let cfg = variant(walls, |r| r.source.tau_s = tau)?;
         let (rows, _) = rows_for(ctx, &cfg, &atoms, draws, ctx.seed ^ 0x33, 200_000)?;
@@ -499,7 +507,7 @@ fn fig_two_tau(ctx: &mut Ctx, walls: &Config, _: &Config) -> anyhow::Result<()> 
         "Cramér–Rao without disks",
         atoms
             .iter()
-            .map(|&n| (n as f64, no_disk.crb_rel_sigma_sqrt_n / (n as f64).sqrt()))
+            .map(|&n| (n as f64, pooled_crb / (n as f64).sqrt()))
             .collect(),
         Style::Line,
     ));
@@ -517,6 +525,26 @@ fn fig_two_tau(ctx: &mut Ctx, walls: &Config, _: &Config) -> anyhow::Result<()> 
         &ctx.out,
         "fig05_sigma_vs_n_two_tau",
     )?;
+    let values: Vec<String> = batches
+        .iter()
+        .map(|b| {
+            format!(
+                "{:.3} (± {:.3} claimed)",
+                b.crb_rel_sigma_sqrt_n, b.crb_rel_sigma_sqrt_n_se
+            )
+        })
+        .collect();
+    writeln!(
+        ctx.report,
+        "## Section IV: two τ (Figure 5)\n\n\
+         Figure `fig05_sigma_vs_n_two_tau`, {draws} draws per point. Its line, the Cramér–Rao bound without disks in the open cylinder, is not a finite number: \
+         an atom falling for a time T carries information growing as T², and P(T > t) falls only as 1/t² (a horizontal launch speed u has a density ∝ u near 0, T = R_c/u), \
+         so the information per atom diverges logarithmically and its Monte Carlo value is decided by the few slowest atoms. \
+         Four independent batches of {batch_atoms} atoms give σ/g·√N = {} (each with the error its sample claims); the line uses their pooled information, {pooled_crb:.3}. \
+         With the disks (or a floor) the bound is finite: the disks stop the nearly vertical launches.\n",
+        values.join(", ")
+    )
+    .ok();
     Ok(())
 }
 

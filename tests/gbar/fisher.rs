@@ -175,3 +175,40 @@ fn spread_matches_the_cramer_rao_bound_at_large_n_and_the_68_interval_covers() {
     assert!((sd / crb - 1.0).abs() < 0.10, "spread {sd} vs CRB {crb}");
     assert!((coverage - 0.68).abs() < 0.05, "coverage {coverage}");
 }
+
+#[test]
+fn the_open_cylinder_without_disks_says_its_information_is_not_a_number() {
+    // Issue 13: the Cramér–Rao bound without disks in the walls-only cylinder varied from 0.27
+    // to 0.55 between seeds of 10⁶ atoms, each with a claimed error of a few %: the information
+    // per atom diverges there (logarithmically, see gbar::fisher::information_is_finite; the
+    // analytic argument is there, a statistical check of a divergence would be a flaky test).
+    // Here the flag: on for that geometry only, in `gbar fisher`'s JSON and text.
+    use gbar::fisher::information_is_finite;
+    let walls = Model::from_config(&crate::preset("paper-walls.toml"));
+    let mut bare = walls;
+    bare.geometry.disk_radius_m = 0.0;
+    assert!(information_is_finite(&walls) && !information_is_finite(&bare));
+    let mut closed = Model::from_config(&crate::preset("paper-chamber.toml"));
+    closed.geometry.disk_radius_m = 0.0;
+    assert!(information_is_finite(&closed));
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_gbar"))
+        .args(["fisher", "--atoms", "3000", "--mode", "fast", "--json", "--config"])
+        .arg(crate::preset_path("paper-walls.toml"))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["no_disks"]["information_finite"], false, "{v}");
+    assert_eq!(v["with_disks"]["information_finite"], true, "{v}");
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_gbar"))
+        .args(["fisher", "--atoms", "3000", "--mode", "fast", "--config"])
+        .arg(crate::preset_path("paper-walls.toml"))
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&o.stdout);
+    let (with, without) = text.split_once("without the disks").unwrap();
+    assert!(
+        !with.contains("diverges") && without.contains("warning: in an open cylinder without disks"),
+        "{text}"
+    );
+}

@@ -116,7 +116,8 @@ fn coverage(config: &gbar::config::Config, atoms: u64, draws: u64, seed: u64) ->
         .into_par_iter()
         .map(|d| study.draw(atoms, d).expect("events were analysed"))
         .collect();
-    let fraction = |f: fn(&gbar::study::DrawResult) -> bool| results.iter().filter(|r| f(r)).count() as f64 / draws as f64;
+    let fraction =
+        |f: fn(&gbar::study::DrawResult) -> bool| results.iter().filter(|r| f(r)).count() as f64 / draws as f64;
     eprintln!(
         "N = {atoms}: {} of {draws} draws cut by the grid's limits",
         results.iter().filter(|r| r.truncated).count()
