@@ -979,26 +979,34 @@ fn coverage_table(ctx: &mut Ctx, walls: &Config, qr: &Config) -> anyhow::Result<
     let chamber = preset("paper-chamber.toml")?;
     let walls_qr = variant(walls, |r| r.physics.quantum_reflection = true)?;
     let atoms = [20u64, 50, 100, 200, 500, 1000, 10_000];
-    // (label, configuration, draws per N for the full run, the quick run's sizes and draws).
-    let cheap = |n: u64| if n >= 10_000 { 600 } else { 2000 };
-    let chamber_qr_draws = |n: u64| match n {
-        0..=200 => 400,
-        201..=1000 => 200,
-        _ => 20,
-    };
-    let walls_qr_draws = |n: u64| match n {
-        0..=200 => 300,
-        201..=1000 => 100,
-        _ => 10,
-    };
-    let configs: [(&str, &Config, &dyn Fn(u64) -> u64, &[(u64, u64)]); 4] = [
-        ("paper-walls", walls, &cheap, &[(50, 200), (500, 200)]),
-        ("paper-chamber", &chamber, &cheap, &[(50, 200), (500, 200)]),
-        ("paper-chamber-qr", qr, &chamber_qr_draws, &[(100, 24)]),
+    // Draws per N of the full run.
+    fn cheap(n: u64) -> u64 {
+        if n >= 10_000 { 600 } else { 2000 }
+    }
+    fn chamber_qr_draws(n: u64) -> u64 {
+        match n {
+            0..=200 => 400,
+            201..=1000 => 200,
+            _ => 20,
+        }
+    }
+    fn walls_qr_draws(n: u64) -> u64 {
+        match n {
+            0..=200 => 300,
+            201..=1000 => 100,
+            _ => 10,
+        }
+    }
+    /// A configuration of the table: its label, draws per N (full run), (N, draws) of --quick.
+    type Cell<'a> = (&'a str, &'a Config, fn(u64) -> u64, &'a [(u64, u64)]);
+    let configs: [Cell; 4] = [
+        ("paper-walls", walls, cheap, &[(50, 200), (500, 200)]),
+        ("paper-chamber", &chamber, cheap, &[(50, 200), (500, 200)]),
+        ("paper-chamber-qr", qr, chamber_qr_draws, &[(100, 24)]),
         (
             "paper-walls + quantum reflection",
             &walls_qr,
-            &walls_qr_draws,
+            walls_qr_draws,
             &[(100, 12)],
         ),
     ];
