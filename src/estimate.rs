@@ -20,8 +20,12 @@ use crate::config::Config;
 use crate::event::Event;
 use crate::likelihood::CurrentModel;
 
-/// How far from its declared surface a detected point may lie, m.
-pub const SURFACE_TOLERANCE_M: f64 = 1e-6;
+/// How far from its declared surface a detected point may lie, m: 1 mm. A detector reports
+/// positions rounded and calibrated (0.1 mm rounding moves a wall point by up to 87 µm off the
+/// cylinder); a valid event is projected onto its surface before the likelihood
+/// ([`Accumulator::projected`]), which moves it by less than the shadow edges move for a change
+/// of g of 0.01 m/s². Farther off, the event is refused as off its surface.
+pub const SURFACE_TOLERANCE_M: f64 = 1e-3;
 
 /// The uniform g grid g_k = first + k step, k = 0 … points − 1 (m/s²).
 #[derive(Debug, Clone, PartialEq)]
@@ -115,7 +119,7 @@ impl fmt::Display for Rejection {
         f.write_str(match self {
             Rejection::NonFinite => "a coordinate or the time is not a finite number",
             Rejection::NonPositiveTime => "the detected time is not > 0",
-            Rejection::OffSurface => "the point does not lie on its declared surface",
+            Rejection::OffSurface => "the point lies more than 1 mm off its declared surface",
             Rejection::Impossible => "no g of the grid can produce this event",
             Rejection::Malformed => "the record could not be decoded",
             Rejection::UnknownSurface => "the surface code is none of the SURFACE_* constants",

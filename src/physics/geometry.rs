@@ -60,6 +60,10 @@ pub struct Hit {
 }
 
 /// Chamber and disks, validated (see [`crate::config`]).
+/// How far inside the wall's edges (its meeting lines with the floor and the ceiling) a wall
+/// point is placed by [`Geometry::project_onto`], m: 1 nm, far below any detector's resolution.
+pub const WALL_EDGE_INSET_M: f64 = 1e-9;
+
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Geometry {
     pub chamber_radius_m: f64,
@@ -143,7 +147,8 @@ impl Geometry {
         }
     }
 
-    /// The point of `surface` nearest to `point`: a detector reports positions rounded and
+    /// The point of `surface` nearest to `point` (a wall point at most [`WALL_EDGE_INSET_M`]
+    /// inside the wall's edges): a detector reports positions rounded and
     /// calibrated, a hair off the surface; the analysis uses the point on it, so that nothing
     /// depends on a point lying exactly on a surface (an event one ulp below the floor was
     /// refused for every g). Wall: (x, y) scaled to the radius, z kept between floor and
@@ -165,12 +170,15 @@ impl Geometry {
                 } else {
                     (rc, 0.0)
                 };
+                // Onto the wall strictly between floor and ceiling: at the edge itself the path
+                // meets the floor at the same instant, and the wall's current there is its limit
+                // from above, taken WALL_EDGE_INSET_M inside.
                 let mut z = point.z;
                 if let Some(f) = self.floor_z_m {
-                    z = z.max(f);
+                    z = z.max(f + WALL_EDGE_INSET_M);
                 }
                 if let Some(c) = self.ceiling_z_m {
-                    z = z.min(c);
+                    z = z.min(c - WALL_EDGE_INSET_M);
                 }
                 Vec3::new(x, y, z)
             }

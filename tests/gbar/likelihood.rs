@@ -1061,7 +1061,7 @@ fn a_point_one_ulp_off_its_surface_is_analysed_as_the_point_on_it() {
 
 #[test]
 fn points_moved_off_their_surface_within_the_tolerance_give_the_same_likelihood() {
-    // Every surface, ±0.9 µm along the normal (the validation tolerance is 1 µm): the same
+    // Every surface, ±0.9 mm along the normal (the validation tolerance is 1 mm): the same
     // log J to 1e-9 relative, as for the point on the surface.
     let config = preset("paper-chamber.toml");
     let geometry = Simulator::from_config(&config).model.geometry;
@@ -1071,7 +1071,7 @@ fn points_moved_off_their_surface_within_the_tolerance_give_the_same_likelihood(
     for s in sim.iter().filter(|s| s.event.surface.is_chamber()).take(200) {
         let e = s.event;
         let mut moved = e;
-        let d = rng.random_range(-0.9e-6..0.9e-6);
+        let d = rng.random_range(-0.9e-3..0.9e-3);
         match e.surface {
             Surface::Wall => {
                 let scale = (geometry.chamber_radius_m + d) / e.position_m.xy().norm();
@@ -1120,4 +1120,83 @@ fn a_study_draw_is_analysed_like_gbar_estimate_with_the_disk_count_term() {
     }
     assert!(acc.counts().disk > 50);
     assert_eq!(d.g_mean_m_s2, acc.estimate().unwrap().g_mean_m_s2);
+}
+
+#[test]
+fn positions_rounded_to_a_tenth_of_a_millimetre_as_a_detector_gives_them_are_all_used() {
+    // Found by an adversarial run: the events of 200 paper-chamber atoms with x, y, z rounded to
+    // 0.1 mm (as a detector reports them) were refused as off their surface but 6 of 112 (the
+    // tolerance was 1 µm). Every chamber event must be used, and the estimate must be that of
+    // the exact positions within a small fraction of σ (the rounding moves each point by at
+    // most 87 µm, against shadow edges that move by millimetres per 0.1 m/s²).
+    let config = preset("paper-chamber.toml");
+    let (sim, _) = Simulator::from_config(&config).simulate(7, 600);
+    let round = |x: f64| (x * 1e4).round() / 1e4;
+    let rounded: Vec<Event> = sim
+        .iter()
+        .map(|s| {
+            let mut e = s.event;
+            e.position_m =
+                gbar::physics::geometry::Vec3::new(round(e.position_m.x), round(e.position_m.y), round(e.position_m.z));
+            e
+        })
+        .collect();
+    let exact: Vec<Event> = sim.iter().map(|s| s.event).collect();
+    let mut a = Accumulator::from_config(&config);
+    let mut b = Accumulator::from_config(&config);
+    a.add_batch(&exact);
+    let outcomes = b.add_batch(&rounded);
+    let refused: Vec<_> = outcomes
+        .iter()
+        .zip(&rounded)
+        .filter(|(o, _)| matches!(o, Outcome::Rejected(_)))
+        .collect();
+    assert!(
+        refused.is_empty(),
+        "{} refused, e.g. {:?}",
+        refused.len(),
+        refused.first()
+    );
+    assert_eq!(a.counts().used, b.counts().used);
+    let (ea, eb) = (a.estimate().unwrap(), b.estimate().unwrap());
+    assert!(
+        (ea.g_mean_m_s2 - eb.g_mean_m_s2).abs() < 0.05 * ea.g_std_m_s2,
+        "exact {ea:?}\nrounded {eb:?}"
+    );
+}
+
+#[test]
+fn a_wall_event_at_the_floors_edge_is_analysed_as_the_wall_just_above_it() {
+    // Found by an adversarial run: a wall event at z = −0.30 exactly (the wall meets the floor
+    // there; a detector's rounding puts wall events on that line) was refused as impossible for
+    // every g, while at z = −0.2999999 it was used. Its current is the limit from the wall.
+    let config = preset("paper-chamber.toml");
+    let (sim, _) = Simulator::from_config(&config).simulate(3, 20_000);
+    let wall = sim
+        .iter()
+        .map(|s| s.event)
+        .filter(|e| e.surface == Surface::Wall)
+        .min_by(|a, b| a.position_m.z.total_cmp(&b.position_m.z))
+        .expect("wall events");
+    let mut at_edge = wall;
+    at_edge.position_m.z = -0.30;
+    let mut below = wall;
+    below.position_m.z = -0.3000004;
+    let mut inside = wall;
+    inside.position_m.z = -0.2999999;
+    let (o_in, l_in) = log_l_of(&config, &[inside]);
+    assert_eq!(o_in, vec![Outcome::Used], "{inside:?}");
+    for e in [at_edge, below] {
+        let (o, l) = log_l_of(&config, &[e]);
+        assert_eq!(o, vec![Outcome::Used], "{e:?}");
+        for (a, b) in l.iter().zip(&l_in) {
+            assert_eq!(a.is_finite(), b.is_finite(), "{e:?}: {a} vs {b} at 0.1 µm inside");
+            if a.is_finite() {
+                assert!(
+                    (a - b).abs() <= 1e-3 * a.abs().max(1.0),
+                    "{e:?}: {a} vs {b} at 0.1 µm inside"
+                );
+            }
+        }
+    }
 }
