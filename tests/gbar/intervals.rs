@@ -151,9 +151,9 @@ fn the_presets_intervals_cover_what_they_claim_at_small_and_large_n() {
     for (name, sizes) in [
         ("paper-walls.toml", [(50u64, 200u64), (500, 200)]),
         ("paper-chamber.toml", [(50, 200), (500, 200)]),
-        // N = 50 with reflection: the likelihood of about half the draws reaches the grid's
-        // limits [G0/2, 2 G0] and the 95 % interval covers 0.87 (a cell short of the target,
-        // see the closing note of issue 13); from N = 100 on it is inside.
+        // With reflection, the preset's multiple-reflection map: with the uniform floor instead
+        // the intervals undercovered (N = 200: 0.615 / 0.895 of 200 draws, with the map 0.690 /
+        // 0.930). The full table (N = 20 … 10 000) is `the_full_coverage_table_meets_the_targets`.
         ("paper-chamber-qr.toml", [(100, 100), (400, 100)]),
     ] {
         let config = preset(name);
