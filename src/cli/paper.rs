@@ -1028,7 +1028,7 @@ fn coverage_table(ctx: &mut Ctx, walls: &Config, qr: &Config) -> anyhow::Result<
         let cells: Vec<(u64, u64)> = if ctx.quick {
             quick.to_vec()
         } else {
-            atoms.iter().map(|&n| (n, draws_for(n))).collect()
+            atoms.iter().map(|&n| (n, ctx.draws(0, draws_for(n)))).collect()
         };
         let study = Study::from_config(config, mode, ctx.seed ^ (0xC0 + k as u64), Selection::All);
         let jobs: Vec<(u64, u64)> = cells.iter().flat_map(|&(n, d)| (0..d).map(move |i| (n, i))).collect();
