@@ -1,62 +1,41 @@
 //! # gbar: simulation and statistical analysis of the GBAR antihydrogen free fall
 //!
-//! GBAR times the free fall of ultra-cold antihydrogen atoms: an ion in a trap loses its extra
-//! positron to a laser pulse (the start), the neutral atom flies and falls, and annihilates on a
-//! surface of the detection chamber (the stop). Two disks around the trap cast a shadow on the
-//! chamber whose edges move with g. This crate implements the model and analysis of Rousselle,
-//! Cladé, Guellati-Khélifa, Guérout and Reynaud, "Improving the statistical analysis of
-//! anti-hydrogen free fall by using near edge events" (arXiv:2111.06722), the *seed paper*.
+//! The facade of the workspace: it re-exports the layers under the paths the tests, benches and
+//! docs use (`gbar::likelihood`, `gbar::live::estimator`, `gbar::transport::iox2`, …), and holds
+//! no code of its own. ARCHITECTURE.md draws the layers:
 //!
-//! Internal units are SI throughout (m, s, kg, m/s²); names carry them (`radius_m`, `tau_s`).
-//! Frame: origin at the source, z up, gravity (0, 0, −g); g may be ≤ 0.
+//! - [`gbar_core`] (`crates/gbar-core`): the physics and statistics of the seed paper (Rousselle,
+//!   Cladé, Guellati-Khélifa, Guérout and Reynaud, arXiv:2111.06722) — configuration, physics,
+//!   simulator, likelihood, estimators, Fisher information, studies, event CSV files. No
+//!   network, no terminal, no drawing.
+//! - [`gbar_live`] (`crates/gbar-live`): the live nodes without a transport (source, estimator,
+//!   run journal, what the monitor shows), the messages, the channel names, the transport traits.
+//! - [`gbar_transport`] (`crates/gbar-transport`): iceoryx2, ROS 2 (ros2-client / RustDDS), MCAP.
+//! - [`gbar_launch`] (`crates/gbar-launch`): ROS 2 YAML launch files and the process supervisor.
 //!
-//! ## Map of the modules
-//! - [`constants`]: physical constants, one place.
-//! - [`config`]: the experiment TOML, parsed then validated into [`config::Config`].
-//! - [`physics`]: the model. [`physics::geometry`] (chamber, disks, exact first hit of a
-//!   ballistic path), [`physics::velocity`] (trap ground state + p-wave recoil: sampling and the
-//!   closed-form density), [`physics::photodetachment`] (logistic start time),
-//!   [`physics::reflection`] (quantum reflection probability, specular bounce).
-//! - [`event`]: surfaces and annihilation events.
-//! - [`simulate`]: the seeded, parallel Monte Carlo simulator.
-//! - [`current`]: the detection current j0 and the shadow function λ of direct paths.
-//! - [`shadow`]: the allowed times of flight of direct paths for a detection point (the step
-//!   times of the disks' shadow), computed once per event for every g.
-//! - [`likelihood`]: the current J(R, T; g) convolved with the photodetachment spread, `exact`
-//!   and `fast` modes.
-//! - [`reflected`]: the paths with one quantum reflection to a chamber point, and their current.
-//! - [`disk_count`]: the optional disk-count term N_disk ln P_disk(g).
-//! - [`estimate`]: the running log-likelihood on a g grid, event validation, and the estimators
-//!   (ǧ, σ, maximum, credible intervals, support).
-//! - [`fisher`]: Fisher information, Cramér–Rao bound, the edge term I2 and the min-max model.
-//! - [`logistic_gauss`]: Gauss rules for the logistic weight, whole and truncated at a step.
-//! - [`study`]: Monte Carlo studies of the estimator (per-draw seeding, shards, summaries).
-//! - [`numerics`]: quadrature and small numerical helpers.
-//! - [`text`]: input quoted in messages, cut to a readable length.
-//! - [`msg`]: the messages of the live nodes (one type per `msg/*.msg` file of `gbar_msgs`).
-//! - [`live`]: the source and estimator nodes, independent of any transport, and what the
-//!   monitor shows (`live::monitor`).
-//! - [`transport`]: thin adapters to iceoryx2 shared memory and ROS 2 (ros2-client / RustDDS).
-//! - [`io`]: adapters to files (event CSV, MCAP recordings). The binary `gbar` (src/main.rs) only parses flags and
-//!   wires these together; the core never prints.
+//! The binary `gbar` (src/main.rs, src/cli/) parses flags, prints, draws the figures and the
+//! monitor's terminal, and wires the layers together.
 
-pub mod config;
-pub mod constants;
-pub mod current;
-pub mod disk_count;
-pub mod estimate;
-pub mod event;
-pub mod fisher;
-pub mod io;
-pub mod likelihood;
-pub mod live;
-pub mod logistic_gauss;
-pub mod msg;
-pub mod numerics;
-pub mod physics;
-pub mod reflected;
-pub mod shadow;
-pub mod simulate;
-pub mod study;
-pub mod text;
-pub mod transport;
+pub use gbar_core;
+pub use gbar_launch;
+pub use gbar_live;
+pub use gbar_transport;
+
+/// The parts of the likelihood, also at the top level (`gbar::current`, `gbar::reflected`, …).
+pub use gbar_core::likelihood::{current, disk_count, logistic_gauss, reflected, shadow};
+pub use gbar_core::{config, constants, estimate, event, fisher, likelihood, numerics, physics, simulate, study, text};
+
+/// The launch files (`gbar_launch`).
+pub use gbar_launch as launch;
+/// The live nodes (`gbar_live`).
+pub use gbar_live as live;
+/// The messages of the live nodes (`gbar_live::msg`).
+pub use gbar_live::msg;
+/// The transport adapters (`gbar_transport`).
+pub use gbar_transport as transport;
+
+/// Adapters to files: event CSV files (core) and MCAP recordings (transport).
+pub mod io {
+    pub use gbar_core::csv;
+    pub use gbar_transport::mcap;
+}

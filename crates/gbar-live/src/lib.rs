@@ -1,13 +1,17 @@
 //! The live nodes, independent of any transport: the source (events of a simulation or a
 //! recording, in order, at a rate) and the estimator (a running likelihood updated per event,
-//! exactly-once per `(run_id, event_id)`). The transports (`crate::transport`) implement the
+//! exactly-once per `(run_id, event_id)`). The transports (the `gbar-transport` crate) implement the
 //! traits below; the binary wires them together.
 
 pub mod estimator;
 pub mod journal;
 pub mod monitor;
+pub mod msg;
+pub mod names;
 pub mod source;
 
+use std::fmt;
+use std::str::FromStr;
 use std::time::Duration;
 
 use crate::msg::{AnnihilationEvent, GravityEstimate, Likelihood, RunInfo};
@@ -100,4 +104,52 @@ pub trait EstimateInput {
     fn publishers(&mut self) -> Option<usize> {
         None
     }
+}
+
+/// A transport of the live nodes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Transport {
+    /// iceoryx2 shared memory (this machine).
+    Iox2,
+    /// ROS 2 topics over DDS.
+    Ros2,
+}
+
+impl Transport {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Transport::Iox2 => "iox2",
+            Transport::Ros2 => "ros2",
+        }
+    }
+}
+
+impl fmt::Display for Transport {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl FromStr for Transport {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "iox2" => Ok(Transport::Iox2),
+            "ros2" => Ok(Transport::Ros2),
+            _ => Err(format!("unknown transport `{s}`, expected iox2 or ros2")),
+        }
+    }
+}
+
+/// Parse a comma-separated list such as `iox2,ros2` (no repeats, at least one).
+pub fn transport_list(s: &str) -> Result<Vec<Transport>, String> {
+    let mut out: Vec<Transport> = Vec::new();
+    for part in s.split(',') {
+        let t: Transport = part.trim().parse()?;
+        if out.contains(&t) {
+            return Err(format!("transport `{t}` given twice in `{s}`"));
+        }
+        out.push(t);
+    }
+    Ok(out)
 }

@@ -14,18 +14,13 @@ use std::time::{Duration, Instant};
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 
-use crate::live::{EstimateInput, EstimateSink, EventInput, EventSink, Incoming, TransportError};
-use crate::msg::{self, Time};
+use gbar_live::msg::{self, Time};
+use gbar_live::{EstimateInput, EstimateSink, EventInput, EventSink, Incoming, TransportError};
 
 const NAME: &str = "iceoryx2";
 
-/// Service names.
-pub const EVENTS_SERVICE: &str = "gbar/events";
-pub const ESTIMATE_SERVICE: &str = "gbar/estimate";
-pub const LIKELIHOOD_SERVICE: &str = "gbar/likelihood";
-/// The run's announcement and end (`RunInfo.msg`); its readers are woken through the event
-/// service of `gbar/events`.
-pub const RUN_INFO_SERVICE: &str = "gbar/run_info";
+/// Service names (one source of truth: `gbar_live::names`).
+pub use gbar_live::names::{ESTIMATE_SERVICE, EVENTS_SERVICE, LIKELIHOOD_SERVICE, RUN_INFO_SERVICE};
 
 /// `gbar/events`: the last this many events are kept for subscribers that join late.
 ///

@@ -287,7 +287,7 @@ impl RawJournal {
     pub fn dir(&self) -> Option<&str> {
         self.dir.as_deref()
     }
-    pub fn fsync(&self) -> crate::live::journal::Fsync {
+    pub fn fsync(&self) -> Fsync {
         self.fsync
     }
 }
@@ -309,6 +309,43 @@ fn default_dds_interfaces() -> Vec<String> {
     vec!["127.0.0.1".to_string()]
 }
 
+/// When the journal is forced to disk. Every record is written to the operating system at once
+/// (a killed process loses nothing); this decides what survives a power cut.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Fsync {
+    /// fdatasync after every event (the default: an estimate never shows an event that is not
+    /// on disk).
+    #[default]
+    Event,
+    /// fdatasync once per burst, before the estimate that includes it is published.
+    Burst,
+    /// Leave it to the operating system.
+    Never,
+}
+
+impl std::str::FromStr for Fsync {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "event" => Ok(Fsync::Event),
+            "burst" => Ok(Fsync::Burst),
+            "never" => Ok(Fsync::Never),
+            _ => Err(format!("unknown fsync policy `{s}`, expected event, burst or never")),
+        }
+    }
+}
+
+impl std::fmt::Display for Fsync {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Fsync::Event => "event",
+            Fsync::Burst => "burst",
+            Fsync::Never => "never",
+        })
+    }
+}
+
 /// `[journal]` as written: the estimator's run journal (see `live::journal`).
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -318,11 +355,11 @@ pub struct RawJournal {
     pub dir: Option<String>,
     /// `event` (default), `burst` or `never`.
     #[serde(default = "default_fsync")]
-    pub fsync: crate::live::journal::Fsync,
+    pub fsync: Fsync,
 }
 
-fn default_fsync() -> crate::live::journal::Fsync {
-    crate::live::journal::Fsync::Event
+fn default_fsync() -> Fsync {
+    Fsync::Event
 }
 
 /// The whole file as written.

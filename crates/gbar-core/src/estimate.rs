@@ -83,7 +83,7 @@ pub enum Rejection {
     /// A message of another run than the one being estimated.
     WrongRun,
     /// An event id at or beyond the end of its run (the source said how many events the run
-    /// has), or more than [`crate::live::estimator::ID_WINDOW`] beyond the ids received so far
+    /// has), or more than `ID_WINDOW` (the live estimator's, `gbar_live::estimator::ID_WINDOW`) beyond the ids received so far
     /// (a foreign writer: it could otherwise fake millions of missing events).
     IdOutOfRange,
 }
@@ -219,10 +219,10 @@ impl Accumulator {
         }
     }
 
-    /// Add N_disk ln P_disk(g) to the likelihood (see [`crate::disk_count`]); call before adding
+    /// Add N_disk ln P_disk(g) to the likelihood (see [`crate::likelihood::disk_count`]); call before adding
     /// events.
     pub fn with_disk_count_term(mut self) -> Accumulator {
-        self.disk_log_p = Some(crate::disk_count::log_disk_probability(
+        self.disk_log_p = Some(crate::likelihood::disk_count::log_disk_probability(
             &self.current.model,
             &self.grid.g_m_s2,
         ));
@@ -515,7 +515,7 @@ impl Accumulator {
         self.grid = Grid::uniform(a, b, self.grid.len());
         self.log_l.iter_mut().for_each(|l| *l = 0.0);
         if self.disk_log_p.is_some() {
-            let d = crate::disk_count::log_disk_probability(&self.current.model, &self.grid.g_m_s2);
+            let d = crate::likelihood::disk_count::log_disk_probability(&self.current.model, &self.grid.g_m_s2);
             for (l, x) in self.log_l.iter_mut().zip(&d) {
                 *l += self.counts.disk as f64 * x;
             }

@@ -2,14 +2,14 @@
 //! (eq. def_likelihood): log L(g) = Σ_i log J(R_i, T_i; g).
 //!
 //! Direct paths: j(R, t) = λ_g(R, t) j0(R, t) (eq. J_obs), with the exact shadow λ of
-//! [`crate::shadow`], convolved with the logistic law of the photodetachment time (eq. logistic):
+//! [`crate::likelihood::shadow`], convolved with the logistic law of the photodetachment time (eq. logistic):
 //!
 //!   J(R, T) = ∫ j(R, T − t0) δ_τ(t0) dt0 = Σ_intervals ∫_{t_lo}^{t_hi} j0(R, t) δ_τ(T − t) dt.
 //!
 //! Two evaluations ([`CurrentMode`]):
 //! - `exact`: each allowed interval is integrated separately (never across a step) in the
 //!   variable y = (T − t)/τ, limited to |y| < 25 (weight < 1.4e-11 beyond), by Gauss rules for
-//!   the logistic weight itself ([`crate::logistic_gauss`]): three evaluations of j0 when the
+//!   the logistic weight itself ([`crate::likelihood::logistic_gauss`]): three evaluations of j0 when the
 //!   interval covers the window or has one end in it (whole-line or half-line rule, exact for
 //!   polynomials of degree 5), fixed panels ([`PANEL_EDGES`]) when both ends are inside. Relative
 //!   accuracy ~2e-8 (the degree-6 term for j0 varying on 10 ms with τ = 500 µs), also for events
@@ -21,9 +21,9 @@
 //!
 //! Quantum reflection (seed Section V): with `physics.quantum_reflection = true`, J = J_dir +
 //! Σ_s J_QR^(s). Every term carries the probability 1 − |r|²(v⊥ at R) that the atom annihilates
-//! at R, and each reflected term (see [`crate::reflected`]) the probability |r|² at its bounce.
+//! at R, and each reflected term (see [`crate::likelihood::reflected`]) the probability |r|² at its bounce.
 //! In `exact` mode the reflected terms' own steps are located (sampled, then bisected) and the
-//! pieces convolved separately, in both modes. The paths [`crate::reflected::is_modelled`] does
+//! pieces convolved separately, in both modes. The paths [`crate::likelihood::reflected::is_modelled`] does
 //! not hold (two or more reflections; in the open cylinder two or more on horizontal surfaces)
 //! are given a uniform density floor ([`multiple_reflection_density`]) or, optionally, a map
 //! ([`MultipleReflectionMap`]).
@@ -34,18 +34,24 @@
 //! the same units as J) is added, J + b, so that a detector background event cannot make the
 //! likelihood vanish.
 
+pub mod current;
+pub mod disk_count;
+pub mod logistic_gauss;
+pub mod reflected;
+pub mod shadow;
+
 use crate::config::CurrentMode;
 use crate::event::{Event, Surface};
-use crate::logistic_gauss::{WHOLE_NODE, WHOLE_W0, WHOLE_W1};
+use crate::likelihood::logistic_gauss::{WHOLE_NODE, WHOLE_W0, WHOLE_W1};
+use crate::likelihood::shadow::AllowedQ;
 use crate::numerics::gauss_legendre;
 use crate::physics::geometry::Vec3;
 use crate::physics::photodetachment::logistic_cdf;
-use crate::shadow::AllowedQ;
 use crate::simulate::Model;
 
 /// Half-width of the convolution window, in units of τ (the logistic weight is below 1.4e-11
 /// beyond it).
-pub const WINDOW_TAUS: f64 = crate::logistic_gauss::Y_MAX;
+pub const WINDOW_TAUS: f64 = crate::likelihood::logistic_gauss::Y_MAX;
 
 /// Gauss–Legendre nodes per panel where a narrow allowed interval lies within the window.
 pub const EXACT_NODES: usize = 6;
@@ -140,7 +146,7 @@ pub struct CurrentModel {
     pub mode: CurrentMode,
     pub background_per_m2_s: f64,
     /// With quantum reflection and `estimator.multiple_reflection_map`: the density of events
-    /// along unmodelled paths ([`crate::reflected::is_modelled`]) by position and time, added to
+    /// along unmodelled paths ([`crate::likelihood::reflected::is_modelled`]) by position and time, added to
     /// the background per event.
     pub multiple_reflection_map: Option<std::sync::Arc<MultipleReflectionMap>>,
     /// Gauss–Legendre nodes and weights on [−1, 1] for each panel of the `exact` convolution.
@@ -215,7 +221,7 @@ impl CurrentModel {
     /// j0(R, t; g) = p(v0) (v(t)·n) / t³ for the prepared point.
     #[inline]
     pub fn j0(&self, ev: &PreparedEvent, t_s: f64, g: f64) -> f64 {
-        let (j0, flux) = crate::current::j0_through(&self.model, &ev.r_m, &ev.normal, t_s, g);
+        let (j0, flux) = crate::likelihood::current::j0_through(&self.model, &ev.r_m, &ev.normal, t_s, g);
         if j0 == 0.0 {
             return 0.0;
         }
@@ -229,7 +235,7 @@ impl CurrentModel {
         if !self.model.reflection.enabled {
             return 0.0;
         }
-        crate::reflected::j_reflected(&self.model, ev.surface, &ev.r_m, &ev.normal, t_s, g)
+        crate::likelihood::reflected::j_reflected(&self.model, ev.surface, &ev.r_m, &ev.normal, t_s, g)
     }
 
     /// J_QR(R, T; g): the single-reflection current convolved with δ_τ, piece by piece, in both
@@ -268,7 +274,7 @@ impl CurrentModel {
     }
 
     /// The pieces of scaled time s ∈ [s_lo, s_hi] on which the set of reflected paths to the
-    /// event (pruned at `prune_g`, see [`crate::reflected::for_each_path`]) is constant and not
+    /// event (pruned at `prune_g`, see [`crate::likelihood::reflected::for_each_path`]) is constant and not
     /// empty, into `out`.
     ///
     /// Which paths exist depends on t and g only through s = t √|g|: a trajectory x0 + v0 t +
@@ -291,7 +297,7 @@ impl CurrentModel {
     ) {
         out.clear();
         let m = &self.model;
-        let sig = |s: f64| crate::reflected::signature(m, ev.surface, &ev.r_m, s, g_ref, prune_g);
+        let sig = |s: f64| crate::likelihood::reflected::signature(m, ev.surface, &ev.r_m, s, g_ref, prune_g);
         let step = REFLECTED_SAMPLE_STEP_TAUS * m.photodetachment.tau_s * crate::constants::G0_M_S2.sqrt();
         let (k_lo, k_hi) = ((s_lo / step).floor() as i64, (s_hi / step).ceil() as i64);
         let mut start = f64::NEG_INFINITY;
@@ -353,7 +359,7 @@ impl CurrentModel {
         let (g_ref, _) = scaled_time(g_a);
         let (s_lo, s_hi) = span(g_a, g_b);
         let mut pieces = Vec::new();
-        // Pruned where launch speeds are lowest (see [`crate::reflected::for_each_path`]).
+        // Pruned where launch speeds are lowest (see [`crate::likelihood::reflected::for_each_path`]).
         let prune_g = if g_a.abs() < g_b.abs() { g_a } else { g_b };
         self.reflected_pieces(ev, g_ref, prune_g, s_lo, s_hi, &mut pieces);
         if pieces.is_empty() {
@@ -417,7 +423,7 @@ impl CurrentModel {
 
     /// ∫ f(t) δ_τ(T − t) dt over the allowed `intervals` (τ > 0), the way of `exact` mode:
     /// in y = (T − t)/τ, an interval covering the window takes the whole-line logistic Gauss rule,
-    /// one with a single end inside the window the half-line rule of [`crate::logistic_gauss`]
+    /// one with a single end inside the window the half-line rule of [`crate::likelihood::logistic_gauss`]
     /// (three evaluations of f each, exact to degree 5), and one with both ends inside panels.
     fn convolve(&self, intervals: &[(f64, f64)], t_det: f64, f: impl Fn(f64) -> f64) -> f64 {
         let tau = self.model.photodetachment.tau_s;
@@ -436,8 +442,8 @@ impl CurrentModel {
                     sum += WHOLE_W0 * f(t_det) + WHOLE_W1 * (f(t_det - d) + f(t_det + d));
                     continue;
                 }
-                (true, false) => crate::logistic_gauss::upper_rule(y_lo),
-                (false, true) => crate::logistic_gauss::lower_rule(y_hi),
+                (true, false) => crate::likelihood::logistic_gauss::upper_rule(y_lo),
+                (false, true) => crate::likelihood::logistic_gauss::lower_rule(y_hi),
                 (true, true) => {
                     sum += self.panels(y_lo, y_hi, t_det, &f);
                     continue;
@@ -461,7 +467,7 @@ impl CurrentModel {
             let (c, h) = (0.5 * (lo + next), 0.5 * (next - lo));
             for &(x, w) in &self.nodes {
                 let y = c + h * x;
-                sum += w * h * crate::logistic_gauss::weight(y) * f(t_det - tau * y);
+                sum += w * h * crate::likelihood::logistic_gauss::weight(y) * f(t_det - tau * y);
             }
             lo = next;
         }
@@ -661,7 +667,7 @@ pub const MAP_EMPTY_BIN_FRACTION: f64 = 0.25;
 /// The smallest weight of the map (far from g0, where the linear P₂(g) would reach zero).
 const MAP_MIN_WEIGHT: f64 = 0.05;
 
-/// The density of chamber events along the paths [`crate::reflected::is_modelled`] does not
+/// The density of chamber events along the paths [`crate::likelihood::reflected::is_modelled`] does not
 /// hold, by surface, position and time:
 /// histograms of [`MAP_ATOMS`] simulated atoms at the model's g (fixed seed), in m⁻² s⁻¹ per
 /// atom. Where a multiply-reflected event falls, the uniform floor can be far below the real
@@ -711,7 +717,7 @@ impl MultipleReflectionMap {
             .flat_map_iter(|c| {
                 Self::simulate_chunk(&sim, c)
                     .into_iter()
-                    .filter(|e| e.event.surface.is_chamber() && !crate::reflected::is_modelled(model, e))
+                    .filter(|e| e.event.surface.is_chamber() && !crate::likelihood::reflected::is_modelled(model, e))
                     .map(|e| e.event)
             })
             .collect();
@@ -762,7 +768,7 @@ impl MultipleReflectionMap {
                     (
                         chamber
                             .clone()
-                            .filter(|e| !crate::reflected::is_modelled(model, e))
+                            .filter(|e| !crate::likelihood::reflected::is_modelled(model, e))
                             .count(),
                         chamber.count(),
                     )
@@ -897,7 +903,7 @@ fn bin_area(surface: Surface, chamber_radius_m: f64, u_step: f64) -> f64 {
 pub const FLOOR_ATOMS: u64 = 200_000;
 const FLOOR_SEED: u64 = 0x6D75_6C74_6952_6566;
 
-/// The density of chamber events along unmodelled paths ([`crate::reflected::is_modelled`]),
+/// The density of chamber events along unmodelled paths ([`crate::likelihood::reflected::is_modelled`]),
 /// spread uniformly over the region they occupy: P(unmodelled path) / Σ_s (area of surface s ×
 /// time span of those events on s), in m⁻² s⁻¹ per atom (the wall's area is taken over the
 /// heights those events reach, so that an open cylinder works too). Without this floor a single
@@ -909,7 +915,7 @@ pub fn multiple_reflection_density(model: &Model) -> f64 {
     let (events, _) = sim.simulate(FLOOR_SEED, FLOOR_ATOMS);
     let multi: Vec<_> = events
         .iter()
-        .filter(|e| e.event.surface.is_chamber() && !crate::reflected::is_modelled(model, e))
+        .filter(|e| e.event.surface.is_chamber() && !crate::likelihood::reflected::is_modelled(model, e))
         .collect();
     if multi.is_empty() {
         return 0.0;

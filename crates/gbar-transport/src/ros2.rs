@@ -22,17 +22,14 @@ use ros2_client::{
 use rustdds::StatusEvented;
 use rustdds::mio1::{Events, Interest, Poll, Token};
 
-use crate::config::Config;
-use crate::live::{EstimateInput, EstimateSink, EventInput, EventSink, Incoming, TransportError};
-use crate::msg::{AnnihilationEvent, GravityEstimate, Likelihood, RosMessage, RunInfo};
+use gbar_core::config::Config;
+use gbar_live::msg::{AnnihilationEvent, GravityEstimate, Likelihood, RosMessage, RunInfo};
+use gbar_live::{EstimateInput, EstimateSink, EventInput, EventSink, Incoming, TransportError};
 
 const NAME: &str = "ROS 2";
 
-/// Topic names (ROS 2 form; DDS adds the `rt/` prefix).
-pub const EVENTS_TOPIC: &str = "/gbar/events";
-pub const ESTIMATE_TOPIC: &str = "/gbar/estimate";
-pub const LIKELIHOOD_TOPIC: &str = "/gbar/likelihood";
-pub const RUN_INFO_TOPIC: &str = "/gbar/run_info";
+/// Topic names (one source of truth: `gbar_live::names`).
+pub use gbar_live::names::{ESTIMATE_TOPIC, EVENTS_TOPIC, LIKELIHOOD_TOPIC, RUN_INFO_TOPIC};
 
 /// Keep-last depth of the `/gbar/events` writer: also its reliable send window (RustDDS blocks
 /// the publisher while this many events are unacknowledged, so the writer itself never drops).
@@ -86,11 +83,11 @@ pub fn domain_id(config: &Config) -> Result<u16, TransportError> {
         Err(_) => Ok(0),
         Ok(s) if s.trim().is_empty() => Ok(0),
         Ok(s) => match s.trim().parse::<u16>() {
-            Ok(id) if id <= crate::config::MAX_ROS_DOMAIN_ID => Ok(id),
+            Ok(id) if id <= gbar_core::config::MAX_ROS_DOMAIN_ID => Ok(id),
             _ => Err(TransportError::new(
                 NAME,
                 "reading ROS_DOMAIN_ID",
-                format!("`{s}` is not a domain id 0..={}", crate::config::MAX_ROS_DOMAIN_ID),
+                format!("`{s}` is not a domain id 0..={}", gbar_core::config::MAX_ROS_DOMAIN_ID),
             )),
         },
     }
@@ -264,7 +261,7 @@ impl Ros2 {
         self.node
             .create_topic(
                 &Name::new(ns, base).map_err(|e| err(format!("topic name {name}"), e))?,
-                MessageTypeName::new(crate::msg::PACKAGE, M::NAME),
+                MessageTypeName::new(gbar_live::msg::PACKAGE, M::NAME),
                 qos,
             )
             .map_err(|e| err(format!("creating topic {name}"), e))
@@ -812,7 +809,7 @@ impl EstimateInput for EstimateSubscriber {
                     if out.len() > before {
                         last_new = Instant::now();
                     }
-                    let newest_age_ns = crate::msg::now_ns() - self.last_estimate_ns;
+                    let newest_age_ns = gbar_live::msg::now_ns() - self.last_estimate_ns;
                     let fresh = newest_age_ns >= 0 && (newest_age_ns as u128) < SETTLE.as_nanos();
                     if fresh || last_new.elapsed() >= SETTLE || start.elapsed() >= SETTLE_MAX {
                         break;

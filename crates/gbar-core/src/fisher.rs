@@ -18,7 +18,7 @@
 //!   f_max = F'_max(g0), f_mm the mean of f_max and f_min, σ_mm = 1/(√2 N f_mm) (eq.
 //!   min_max_model), and the crossover N* ≈ (⟨T⟩/2τ)/(g f_mm) (eq. limit_N).
 //!
-//! Everything is computed from the allowed sets A_R of [`crate::shadow`], exact for the geometry.
+//! Everything is computed from the allowed sets A_R of [`crate::likelihood::shadow`], exact for the geometry.
 
 use rayon::prelude::*;
 

@@ -9,18 +9,18 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::estimate::Estimate;
-use crate::event::{Event, Surface};
-use crate::physics::geometry::Vec3;
+use gbar_core::estimate::Estimate;
+use gbar_core::event::{Event, Surface};
+use gbar_core::physics::geometry::Vec3;
 
 /// The ROS 2 package that holds the `.msg` files.
 pub const PACKAGE: &str = "gbar_msgs";
 
 /// The `.msg` files, embedded (the schemas written into MCAP recordings, and the test's truth).
-pub const ANNIHILATION_EVENT_MSG: &str = include_str!("../msg/msg/AnnihilationEvent.msg");
-pub const GRAVITY_ESTIMATE_MSG: &str = include_str!("../msg/msg/GravityEstimate.msg");
-pub const LIKELIHOOD_MSG: &str = include_str!("../msg/msg/Likelihood.msg");
-pub const RUN_INFO_MSG: &str = include_str!("../msg/msg/RunInfo.msg");
+pub const ANNIHILATION_EVENT_MSG: &str = include_str!("../../../msg/msg/AnnihilationEvent.msg");
+pub const GRAVITY_ESTIMATE_MSG: &str = include_str!("../../../msg/msg/GravityEstimate.msg");
+pub const LIKELIHOOD_MSG: &str = include_str!("../../../msg/msg/Likelihood.msg");
+pub const RUN_INFO_MSG: &str = include_str!("../../../msg/msg/RunInfo.msg");
 
 /// A message type of `gbar_msgs`: its name and `.msg` text.
 pub trait RosMessage {

@@ -49,7 +49,7 @@ pub enum Selection {
     /// Every event, as an experiment sees them.
     #[default]
     All,
-    /// Only the events along the paths the likelihood models ([`crate::reflected::is_modelled`]:
+    /// Only the events along the paths the likelihood models ([`crate::likelihood::reflected::is_modelled`]:
     /// the direct path and one reflection, in the open cylinder also any number of wall
     /// reflections with at most one on a horizontal surface). A diagnostic only a simulation can
     /// make: with the same draws as `All`, the difference is
@@ -104,7 +104,7 @@ impl Study {
             self.disk_count_term,
         );
         for e in &events {
-            if self.selection == Selection::All || crate::reflected::is_modelled(&self.simulator.model, e) {
+            if self.selection == Selection::All || crate::likelihood::reflected::is_modelled(&self.simulator.model, e) {
                 acc.add(&e.event);
             }
         }

@@ -8,10 +8,10 @@
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use crate::config::Config;
-use crate::event::Event;
 use crate::msg::{AnnihilationEvent, RunInfo, Time};
-use crate::simulate::Simulator;
+use gbar_core::config::Config;
+use gbar_core::event::Event;
+use gbar_core::simulate::Simulator;
 
 use super::{EventSink, TransportError};
 

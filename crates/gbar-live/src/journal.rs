@@ -36,42 +36,8 @@ pub const KIND_EVENT: u32 = PAYLOAD_BYTES as u32;
 /// Record kind of the end of the run.
 pub const KIND_RUN_END: u32 = 0x454E_4452; // "RDNE" little-endian: "REND" read as bytes reversed
 
-/// When the journal is forced to disk. Every record is written to the operating system at once
-/// (a killed process loses nothing); this decides what survives a power cut.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Fsync {
-    /// fdatasync after every event (the default: an estimate never shows an event that is not
-    /// on disk).
-    #[default]
-    Event,
-    /// fdatasync once per burst, before the estimate that includes it is published.
-    Burst,
-    /// Leave it to the operating system.
-    Never,
-}
-
-impl std::str::FromStr for Fsync {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        match s {
-            "event" => Ok(Fsync::Event),
-            "burst" => Ok(Fsync::Burst),
-            "never" => Ok(Fsync::Never),
-            _ => Err(format!("unknown fsync policy `{s}`, expected event, burst or never")),
-        }
-    }
-}
-
-impl std::fmt::Display for Fsync {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(match self {
-            Fsync::Event => "event",
-            Fsync::Burst => "burst",
-            Fsync::Never => "never",
-        })
-    }
-}
+/// When the journal is forced to disk (a setting of the configuration's `[journal]`).
+pub use gbar_core::config::Fsync;
 
 /// A journal error, with the file.
 #[derive(Debug, thiserror::Error)]

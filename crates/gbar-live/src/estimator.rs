@@ -8,9 +8,9 @@ use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use crate::config::Config;
-use crate::estimate::{Accumulator, Outcome, Rejection, estimate_from_normalised, normalise};
 use crate::msg::{AnnihilationEvent, GravityEstimate, Likelihood, RunInfo, Time};
+use gbar_core::config::Config;
+use gbar_core::estimate::{Accumulator, Outcome, Rejection, estimate_from_normalised, normalise};
 use std::path::{Path, PathBuf};
 
 use super::journal::{Fsync, Journal, JournalError};
@@ -50,7 +50,7 @@ pub fn fingerprint(m: &AnnihilationEvent) -> u64 {
 }
 
 /// [`fingerprint`] of a detector event (the same value as for its message).
-pub fn event_fingerprint(e: &crate::event::Event) -> u64 {
+pub fn event_fingerprint(e: &gbar_core::event::Event) -> u64 {
     let p = e.position_m;
     digest([
         p.x.to_bits(),
@@ -169,7 +169,7 @@ pub struct LiveEstimator {
     run_end: Option<RunInfo>,
     analysis_toml: String,
     /// Accepted (and journaled) events waiting to be folded in, in order.
-    to_fold: VecDeque<(AnnihilationEvent, crate::event::Event)>,
+    to_fold: VecDeque<(AnnihilationEvent, gbar_core::event::Event)>,
     journal_dir: Option<(PathBuf, Fsync)>,
     journal: Option<Journal>,
     notes: Vec<String>,
@@ -350,7 +350,7 @@ impl LiveEstimator {
                 info.run_id
             )));
         }
-        let theirs = match Config::from_toml_str(&info.config_toml, crate::config::Origin::Inline) {
+        let theirs = match Config::from_toml_str(&info.config_toml, gbar_core::config::Origin::Inline) {
             Ok(c) => c.analysis_toml_string(),
             Err(e) => {
                 self.refused_runs.insert(info.run_id);

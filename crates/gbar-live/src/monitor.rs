@@ -56,10 +56,10 @@ pub const FISHER_ATOMS: u64 = 300_000;
 
 impl Expectation {
     /// The expectation for a configuration: its g and the Cramér–Rao bound per event
-    /// ([`crate::fisher::FisherReport::crb_sigma_sqrt_events_m_s2`], seed 1).
-    pub fn of(config: &crate::config::Config) -> Expectation {
-        let model = crate::simulate::Model::from_config(config);
-        let report = crate::fisher::fisher(&model, config.estimator().mode(), FISHER_ATOMS, 1);
+    /// ([`gbar_core::fisher::FisherReport::crb_sigma_sqrt_events_m_s2`], seed 1).
+    pub fn of(config: &gbar_core::config::Config) -> Expectation {
+        let model = gbar_core::simulate::Model::from_config(config);
+        let report = gbar_core::fisher::fisher(&model, config.estimator().mode(), FISHER_ATOMS, 1);
         Expectation {
             g_m_s2: model.g_m_s2,
             sigma_sqrt_n_m_s2: report.crb_sigma_sqrt_events_m_s2(),

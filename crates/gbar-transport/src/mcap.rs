@@ -10,8 +10,8 @@ use std::path::Path;
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 
-use crate::msg::{AnnihilationEvent, GravityEstimate, Likelihood, RosMessage, RunInfo};
-use crate::transport::ros2::{ESTIMATE_TOPIC, EVENTS_TOPIC, LIKELIHOOD_TOPIC, RUN_INFO_TOPIC};
+use gbar_live::msg::{AnnihilationEvent, GravityEstimate, Likelihood, RosMessage, RunInfo};
+use gbar_live::names::{ESTIMATE_TOPIC, EVENTS_TOPIC, LIKELIHOOD_TOPIC, RUN_INFO_TOPIC};
 
 /// CDR little-endian encapsulation header (XCDR1), as in ROS 2 bags.
 const CDR_LE_HEADER: [u8; 4] = [0, 1, 0, 0];

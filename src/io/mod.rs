@@ -1,4 +1,0 @@
-//! Adapters between the core and files. The core never reads or writes files itself.
-
-pub mod csv;
-pub mod mcap;
