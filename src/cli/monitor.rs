@@ -70,8 +70,8 @@ pub fn run(a: Args) -> Result<(), Failure> {
     let mut last_draw: Option<Instant> = None;
     let mut last_key = None;
     while !stop.load(std::sync::atomic::Ordering::Relaxed) {
-        let estimates = reader.input.estimates(Duration::from_millis(50))?;
-        let likelihoods = reader.input.likelihoods()?;
+        let estimates = reader.estimates(Duration::from_millis(50))?;
+        let likelihoods = reader.likelihoods()?;
         let now = wall_s();
         for l in likelihoods {
             state.on_likelihood(l);
@@ -80,7 +80,7 @@ pub fn run(a: Args) -> Result<(), Failure> {
             state.on_estimate(e, now);
         }
         if last_presence.is_none_or(|t| t.elapsed() >= PRESENCE_EVERY) {
-            state.set_publishers(reader.input.publishers());
+            state.set_publishers(reader.publishers());
             last_presence = Some(Instant::now());
         }
         if crb.as_ref().is_some_and(|h| h.is_finished()) {

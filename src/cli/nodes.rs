@@ -11,8 +11,9 @@ use gbar::io::csv::EventReader;
 use gbar::live::estimator::{Hooks, LiveEstimator, LoopOptions, Received};
 use gbar::live::journal::Fsync;
 use gbar::live::source::{EventStream, SourceOptions};
-use gbar::live::{EstimateInput, EstimateSink, EventInput, EventSink, Incoming};
-use gbar::transport::{Transport, iox2::Iox2, parse_list, ros2::Ros2};
+use gbar::live::{EstimateInput, EstimateSink, EventSink, Incoming};
+use gbar::transport::open::Nodes;
+use gbar::transport::{Transport, parse_list};
 
 use super::{Failure, bad_input, load_config, rate_hz, seconds, speed_factor};
 
@@ -111,20 +112,12 @@ pub fn source(a: SourceArgs) -> Result<(), Failure> {
     let kinds = transports(&a.transport, "--transport")?;
     let stop = super::interrupt_flag();
 
+    let mut nodes = Nodes::new(&config, "gbar_source");
     let mut sinks: Vec<Box<dyn EventSink>> = Vec::new();
-    for t in &kinds {
-        match t {
-            Transport::Iox2 => {
-                let node = Iox2::new(config.transport().iox2_prefix(), "gbar_source")?;
-                sinks.push(Box::new(IoxOwned::new(node, |n| n.event_publisher())?));
-            }
-            Transport::Ros2 => {
-                let mut node = Ros2::new(&config, "gbar_source")?;
-                let p = node.event_publisher()?;
-                sinks.push(Box::new(RosOwned { _node: node, inner: p }));
-            }
-        }
+    for &t in &kinds {
+        sinks.push(nodes.event_sink(t)?);
     }
+    drop(nodes);
 
     let stream = match &a.replay {
         None => EventStream::Simulate {
@@ -229,72 +222,6 @@ fn check_replay_id(name: &str, at: &str, k: u64, id: u64) -> Result<(), Failure>
     }
 }
 
-/// An iceoryx2 port together with the node it lives on (the node must outlive it).
-struct IoxOwned<P> {
-    inner: P,
-    _node: Iox2,
-}
-
-impl<P> IoxOwned<P> {
-    fn new(node: Iox2, make: impl FnOnce(&Iox2) -> Result<P, gbar::live::TransportError>) -> Result<Self, Failure> {
-        let inner = make(&node)?;
-        Ok(IoxOwned { inner, _node: node })
-    }
-}
-
-/// A ROS 2 endpoint together with its node.
-struct RosOwned<P> {
-    inner: P,
-    _node: Ros2,
-}
-
-macro_rules! forward_sink {
-    ($owner:ident) => {
-        impl<P: EventSink> EventSink for $owner<P> {
-            fn run_info(&mut self, i: &gbar::msg::RunInfo) -> Result<(), gbar::live::TransportError> {
-                self.inner.run_info(i)
-            }
-            fn event(&mut self, e: &gbar::msg::AnnihilationEvent) -> Result<(), gbar::live::TransportError> {
-                self.inner.event(e)
-            }
-            fn flush(&mut self) -> Result<(), gbar::live::TransportError> {
-                self.inner.flush()
-            }
-            fn readers(&mut self) -> usize {
-                self.inner.readers()
-            }
-            fn finish(&mut self, t: Duration) -> Result<(), gbar::live::TransportError> {
-                self.inner.finish(t)
-            }
-        }
-        impl<P: EventInput> EventInput for $owner<P> {
-            fn wait(&mut self, t: Duration, out: &mut Vec<Incoming>) -> Result<(), gbar::live::TransportError> {
-                self.inner.wait(t, out)
-            }
-            fn max_queued(&self) -> usize {
-                self.inner.max_queued()
-            }
-        }
-        impl<P: EstimateSink> EstimateSink for $owner<P> {
-            fn publish(
-                &mut self,
-                e: &gbar::msg::GravityEstimate,
-                l: &gbar::msg::Likelihood,
-            ) -> Result<(), gbar::live::TransportError> {
-                self.inner.publish(e, l)
-            }
-            fn finish(&mut self, t: Duration) -> Result<(), gbar::live::TransportError> {
-                EstimateSink::finish(&mut self.inner, t)
-            }
-            fn poll(&mut self) -> Result<(), gbar::live::TransportError> {
-                self.inner.poll()
-            }
-        }
-    };
-}
-forward_sink!(IoxOwned);
-forward_sink!(RosOwned);
-
 #[derive(Debug, clap::Args)]
 pub struct EstimatorArgs {
     /// Experiment configuration (TOML): the model and the [estimator] grid and mode.
@@ -344,27 +271,13 @@ pub fn estimator(a: EstimatorArgs) -> Result<(), Failure> {
     let grid_points = config.estimator().grid_points() as usize;
 
     // One node per transport, shared by the input and the publishers.
-    let mut iox: Option<Iox2> = None;
-    let mut ros: Option<Ros2> = None;
-    if a.input == Transport::Iox2 || publish.contains(&Transport::Iox2) {
-        iox = Some(Iox2::new(config.transport().iox2_prefix(), "gbar_estimator")?);
-    }
-    if a.input == Transport::Ros2 || publish.contains(&Transport::Ros2) {
-        ros = Some(Ros2::new(&config, "gbar_estimator")?);
-    }
+    let mut nodes = Nodes::new(&config, "gbar_estimator");
     let mut sinks: Vec<Box<dyn EstimateSink>> = Vec::new();
-    for t in &publish {
-        match t {
-            Transport::Iox2 => sinks.push(Box::new(
-                iox.as_ref().expect("created above").estimate_publisher(grid_points)?,
-            )),
-            Transport::Ros2 => sinks.push(Box::new(ros.as_mut().expect("created above").estimate_publisher()?)),
-        }
+    for &t in &publish {
+        sinks.push(nodes.estimate_sink(t, grid_points)?);
     }
-    let mut input: Box<dyn EventInput> = match a.input {
-        Transport::Iox2 => Box::new(iox.as_ref().expect("created above").event_subscriber()?),
-        Transport::Ros2 => Box::new(ros.as_mut().expect("created above").event_subscriber()?),
-    };
+    let mut input = nodes.event_input(a.input)?;
+    drop(nodes);
     let mut state = LiveEstimator::new(&config, a.run_id);
     let journal_dir = a
         .journal_dir
@@ -566,18 +479,7 @@ pub fn echo(a: EchoArgs) -> Result<(), Failure> {
     let slice = Duration::from_millis(100);
     match a.what {
         EchoWhat::Events => {
-            let (_iox, _ros, mut input): (Option<Iox2>, Option<Ros2>, Box<dyn EventInput>) = match a.input {
-                Transport::Iox2 => {
-                    let n = Iox2::new(config.transport().iox2_prefix(), "gbar_echo")?;
-                    let s = n.event_subscriber()?;
-                    (Some(n), None, Box::new(s))
-                }
-                Transport::Ros2 => {
-                    let mut n = Ros2::new(&config, "gbar_echo")?;
-                    let s = n.event_subscriber()?;
-                    (None, Some(n), Box::new(s))
-                }
-            };
+            let mut input = Nodes::new(&config, "gbar_echo").event_input(a.input)?;
             let mut batch = Vec::new();
             // Ids seen per run, so that the end of a run says whether it arrived whole.
             let mut seen: std::collections::BTreeMap<u32, gbar::live::estimator::IdTracker> = Default::default();
@@ -622,8 +524,7 @@ pub fn echo(a: EchoArgs) -> Result<(), Failure> {
             }
         }
         EchoWhat::Estimate | EchoWhat::Likelihood => {
-            let mut reader = estimate_reader(&config, a.input, "gbar_echo")?;
-            let input = &mut reader.input;
+            let mut input = estimate_reader(&config, a.input, "gbar_echo")?;
             let mut last_used = None;
             'outer2: while running() {
                 let estimates = input.estimates(slice)?;
@@ -675,34 +576,9 @@ pub fn echo(a: EchoArgs) -> Result<(), Failure> {
     Ok(())
 }
 
-/// A reader of the estimator's output on one transport, with the node that owns it (dropped
-/// after the reader).
-pub struct EstimateReader {
-    pub input: Box<dyn EstimateInput>,
-    _iox: Option<Iox2>,
-    _ros: Option<Ros2>,
-}
-
-/// Subscribe to the estimate and likelihood as node `node`.
-pub fn estimate_reader(config: &Config, transport: Transport, node: &str) -> Result<EstimateReader, Failure> {
-    Ok(match transport {
-        Transport::Iox2 => {
-            let n = Iox2::new(config.transport().iox2_prefix(), node)?;
-            EstimateReader {
-                input: Box::new(n.estimate_subscriber()?),
-                _iox: Some(n),
-                _ros: None,
-            }
-        }
-        Transport::Ros2 => {
-            let mut n = Ros2::new(config, node)?;
-            EstimateReader {
-                input: Box::new(n.estimate_subscriber()?),
-                _iox: None,
-                _ros: Some(n),
-            }
-        }
-    })
+/// Subscribe to the estimate and likelihood as node `node` (the port owns its node).
+pub fn estimate_reader(config: &Config, transport: Transport, node: &str) -> Result<Box<dyn EstimateInput>, Failure> {
+    Ok(Nodes::new(config, node).estimate_input(transport)?)
 }
 
 #[derive(Debug, clap::Args)]
@@ -729,80 +605,29 @@ pub fn record(a: RecordArgs) -> Result<(), Failure> {
     let idle = a.exit_when_idle.map(|x| seconds(x, "--exit-when-idle")).transpose()?;
     let stop = super::interrupt_flag();
     let mut rec = gbar::io::mcap::Recorder::create(&a.out)?;
-    type Inputs = (Option<Iox2>, Option<Ros2>, Box<dyn EventInput>, Box<dyn EstimateInput>);
-    let (_iox, _ros, mut events, mut estimates): Inputs = match a.input {
-        Transport::Iox2 => {
-            let n = Iox2::new(config.transport().iox2_prefix(), "gbar_record")?;
-            let e = Box::new(n.event_subscriber()?);
-            let s = Box::new(n.estimate_subscriber()?);
-            (Some(n), None, e, s)
-        }
-        Transport::Ros2 => {
-            let mut n = Ros2::new(&config, "gbar_record")?;
-            let e = Box::new(n.event_subscriber()?);
-            let s = Box::new(n.estimate_subscriber()?);
-            (None, Some(n), e, s)
-        }
-    };
+    let mut nodes = Nodes::new(&config, "gbar_record");
+    let mut events = nodes.event_input(a.input)?;
+    let mut estimates = nodes.estimate_input(a.input)?;
     eprintln!("gbar record: recording {} into {}", a.input, a.out.display());
-    let now = || gbar::msg::now_ns().max(0) as u64;
-    let mut last = std::time::Instant::now();
-    let mut batch = Vec::new();
-    // Per run: the event ids recorded and the end of run, to say at exit what is whole.
-    let mut runs: std::collections::BTreeMap<u32, (gbar::live::estimator::IdTracker, Option<u64>)> = Default::default();
-    while !stop.load(std::sync::atomic::Ordering::Relaxed) && idle.is_none_or(|i| last.elapsed() < i) {
-        batch.clear();
-        events.wait(Duration::from_millis(20), &mut batch)?;
-        let mut any = !batch.is_empty();
-        for m in &batch {
-            match m {
-                Incoming::Event(e) => {
-                    runs.entry(e.run_id)
-                        .or_default()
-                        .0
-                        .insert(e.event_id, gbar::live::estimator::fingerprint(e));
-                    rec.event(e, now()).map_err(anyhow::Error::new)?
-                }
-                Incoming::RunInfo(i) => {
-                    if i.ended && !i.interrupted {
-                        runs.entry(i.run_id).or_default().1.get_or_insert(i.n_events);
-                    }
-                    rec.run_info(i, now()).map_err(anyhow::Error::new)?
-                }
-                Incoming::Malformed { what } => eprintln!("gbar record: undecodable sample not recorded: {what}"),
-            }
-        }
-        let est = estimates.estimates(Duration::ZERO)?;
-        // Each likelihood is published just before its estimate: write them in that order.
-        for l in estimates.likelihoods()? {
-            rec.likelihood(&l, now()).map_err(anyhow::Error::new)?;
-            any = true;
-        }
-        for e in &est {
-            rec.estimate(e, now()).map_err(anyhow::Error::new)?;
-            any = true;
-        }
-        if any {
-            last = std::time::Instant::now();
-        }
-    }
+    let runs = gbar::live::recorder::run(&mut *events, &mut *estimates, &mut rec, &stop, idle, &mut |what| {
+        eprintln!("gbar record: undecodable sample not recorded: {what}")
+    })
+    .map_err(anyhow::Error::new)?;
     let counts: Vec<String> = rec.counts.iter().map(|(t, n)| format!("{t} {n}")).collect();
     rec.finish().map_err(anyhow::Error::new)?;
     eprintln!("gbar record: wrote {} ({})", a.out.display(), counts.join(", "));
-    for (run, (ids, end)) in &runs {
-        match end {
-            Some(n) if ids.missing_below(*n) == 0 && ids.distinct() == *n => {
-                eprintln!("gbar record: run {run}: all {n} events recorded")
-            }
+    for r in &runs {
+        let run = r.run_id;
+        match r.n_run_events {
+            Some(n) if r.is_whole() => eprintln!("gbar record: run {run}: all {n} events recorded"),
             Some(n) => eprintln!(
                 "gbar record: WARNING: run {run}: {} of its {n} events recorded ({} missing): an incomplete \
                  recording, which `gbar source --replay` refuses",
-                ids.distinct(),
-                ids.missing_below(*n)
+                r.events, r.missing
             ),
             None => eprintln!(
                 "gbar record: WARNING: run {run}: no end of run recorded: {} events, not known to be the whole run",
-                ids.distinct()
+                r.events
             ),
         }
     }

@@ -11,12 +11,14 @@ use anyhow::Context;
 use rayon::prelude::*;
 
 use gbar::config::{Config, CurrentMode, Origin, RawConfig};
+use gbar::constants::G0_M_S2;
 use gbar::estimate::{Accumulator, Grid};
 use gbar::event::Surface;
 use gbar::fisher::fisher;
 use gbar::likelihood::CurrentModel;
 use gbar::physics::geometry::Vec3;
 use gbar::simulate::{Model, Simulator, Summary};
+use gbar::study::paper::{self as paper_stats, COVERAGE_TARGETS, CoverageVerdict};
 use gbar::study::{DrawResult, Row, Selection, Study, draw_seed, summarise};
 
 use super::figures::{Figure, HeatMap, Series, Style, save, save_heat};
@@ -470,7 +472,7 @@ fn fig_dispersion(ctx: &mut Ctx, walls: &Config, _: &Config) -> anyhow::Result<(
             r.minmax_rel_sigma_sqrt_n,
             r.kurtosis,
             r.rel_bias,
-            r.bias_se_m_s2 / 9.81,
+            r.bias_se_m_s2 / G0_M_S2,
             r.truncated_draws
         )
         .ok();
@@ -493,13 +495,13 @@ fn fig_two_tau(ctx: &mut Ctx, walls: &Config, _: &Config) -> anyhow::Result<()> 
         .map(|k| fisher(&bare, ctx.mode, batch_atoms, ctx.seed + k))
         .collect();
     let pooled_information = batches.iter().map(|b| b.information).sum::<f64>() / 4.0;
-    let pooled_crb = 1.0 / (bare.g_m_s2 * pooled_information.sqrt());
+    let pooled_crb = gbar::fisher::crb_rel_sigma_sqrt_n(bare.g_m_s2, pooled_information);
     for tau in [1e-3, 1e-4] {
         let cfg = variant(walls, |r| r.source.tau_s = tau)?;
         let (rows, _) = rows_for(ctx, &cfg, &atoms, draws, ctx.seed ^ 0x33, 200_000)?;
         series.push(Series::new(
             format!("Monte Carlo, τ = {} ms", tau * 1e3),
-            rows.iter().map(|r| (r.atoms as f64, r.g_std_m_s2 / 9.81)).collect(),
+            rows.iter().map(|r| (r.atoms as f64, r.g_std_m_s2 / G0_M_S2)).collect(),
             Style::Points,
         ));
     }
@@ -560,7 +562,7 @@ fn fig_tau(ctx: &mut Ctx, walls: &Config, _: &Config) -> anyhow::Result<()> {
         for (k, r) in rows.iter().enumerate() {
             per_n[k].push((tau, r.rel_std_sqrt_n));
         }
-        crb.push((tau, 1.0 / (9.81 * report.edge_term.sqrt())));
+        crb.push((tau, gbar::fisher::crb_rel_sigma_sqrt_n(G0_M_S2, report.edge_term)));
     }
     let mut series: Vec<Series> = ns
         .iter()
@@ -585,30 +587,11 @@ fn fig_tau(ctx: &mut Ctx, walls: &Config, _: &Config) -> anyhow::Result<()> {
 
 /// Histogram of standardised values with Gauss and Laplace curves.
 fn histogram_figure(values: &[f64], caption: String) -> Figure {
-    let n = values.len() as f64;
-    let m = values.iter().sum::<f64>() / n;
-    let sd = (values.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1.0)).sqrt();
-    let (lo, hi, bins) = (-5.0, 5.0, 50usize);
-    let w = (hi - lo) / bins as f64;
-    let mut counts = vec![0.0; bins];
-    for x in values {
-        let u = (x - m) / sd;
-        if u >= lo && u < hi {
-            counts[((u - lo) / w) as usize] += 1.0;
-        }
-    }
-    let hist: Vec<(f64, f64)> = counts
-        .iter()
-        .enumerate()
-        .map(|(i, c)| (lo + (i as f64 + 0.5) * w, c / (n * w)))
-        .collect();
+    let (lo, hi) = (-5.0, 5.0);
+    let hist = paper_stats::standardised_histogram(values, lo, hi, 50);
     let xs: Vec<f64> = (0..201).map(|i| lo + (hi - lo) * i as f64 / 200.0).collect();
-    let gauss = xs
-        .iter()
-        .map(|&x| (x, (-0.5 * x * x).exp() / (2.0 * std::f64::consts::PI).sqrt()))
-        .collect();
-    let b = 1.0 / std::f64::consts::SQRT_2;
-    let laplace = xs.iter().map(|&x| (x, (-x.abs() / b).exp() / (2.0 * b))).collect();
+    let gauss = xs.iter().map(|&x| (x, paper_stats::unit_gauss_density(x))).collect();
+    let laplace = xs.iter().map(|&x| (x, paper_stats::unit_laplace_density(x))).collect();
     Figure {
         caption,
         x_label: "(ǧ − mean) / σ".into(),
@@ -715,7 +698,7 @@ fn fig_quantum_reflection(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Res
         let cfg_grid = grid_for(&cfg, 1000)?;
         let (res, failed) = run_draws(ctx, &cfg_grid, &[1000], draws, ctx.seed ^ 0x77);
         let label = if on { "with QR" } else { "without QR" };
-        let Some(&row) = summarise(&res, &failed, 9.81, 0.0, 0.0).first() else {
+        let Some(&row) = summarise(&res, &failed, G0_M_S2, 0.0, 0.0).first() else {
             writeln!(ctx.report, "| (interrupted: too few draws {label}) | | | |").ok();
             continue;
         };
@@ -740,7 +723,7 @@ fn fig_quantum_reflection(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Res
                 ctx.report,
                 "| relative bias, with QR | 0.03 % | {:+.3} % | {:.3} % |",
                 100.0 * row.rel_bias,
-                100.0 * row.bias_se_m_s2 / 9.81
+                100.0 * row.bias_se_m_s2 / G0_M_S2
             )
             .ok();
             let g: Vec<f64> = res.iter().map(|r| r.g_mean_m_s2).collect();
@@ -753,8 +736,8 @@ fn fig_quantum_reflection(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Res
             ctx.report,
             "| relative σ, {label} | {} | {:.3} % | {:.3} % |",
             if on { "0.54 %" } else { "0.36 %" },
-            100.0 * row.g_std_m_s2 / 9.81,
-            100.0 * row.g_std_se_m_s2 / 9.81
+            100.0 * row.g_std_m_s2 / G0_M_S2,
+            100.0 * row.g_std_se_m_s2 / G0_M_S2
         )
         .ok();
         writeln!(
@@ -821,8 +804,8 @@ fn section5_choices(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Result<()
         for (k, on) in [false, true].into_iter().enumerate() {
             let cfg = grid_for(&closed_chamber(qr, h, tau, on)?, 1000)?;
             let (res, failed) = run_draws(ctx, &cfg, &[1000], draws, ctx.seed ^ 0x5C);
-            if let Some(row) = summarise(&res, &failed, 9.81, 0.0, 0.0).first() {
-                sigma[k] = (row.g_std_m_s2 / 9.81, row.g_std_se_m_s2 / 9.81);
+            if let Some(row) = summarise(&res, &failed, G0_M_S2, 0.0, 0.0).first() {
+                sigma[k] = (row.g_std_m_s2 / G0_M_S2, row.g_std_se_m_s2 / G0_M_S2);
             }
         }
         let (_, s) = Simulator::from_config(&closed_chamber(qr, h, tau, true)?).simulate(ctx.seed, 200_000);
@@ -887,22 +870,10 @@ fn section5_bias(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Result<()> {
         .iter()
         .filter(|e| e.event.surface.is_chamber() && !gbar::reflected::is_modelled(&sim.model, e))
         .count();
+    let g0 = cfg.physics().g_m_s2();
     let by_draw: std::collections::HashMap<u64, f64> = one.iter().map(|r| (r.draw, r.g_mean_m_s2)).collect();
-    let paired = |res: &[DrawResult]| -> Vec<f64> {
-        res.iter()
-            .filter_map(|r| by_draw.get(&r.draw).map(|g1| (r.g_mean_m_s2 - g1) / 9.81))
-            .collect()
-    };
-    let diffs = paired(&all);
-    let map_diffs = paired(&map);
-    let mean_se = |x: &[f64]| {
-        let n = x.len() as f64;
-        let m = x.iter().sum::<f64>() / n;
-        let v = x.iter().map(|v| (v - m) * (v - m)).sum::<f64>() / (n - 1.0);
-        (m, (v / n).sqrt())
-    };
-    let (d, d_se) = mean_se(&diffs);
-    let (dm, dm_se) = mean_se(&map_diffs);
+    let (d, d_se) = paper_stats::mean_and_se(&paper_stats::paired_differences(&all, &one, g0));
+    let (dm, dm_se) = paper_stats::mean_and_se(&paper_stats::paired_differences(&map, &one, g0));
     writeln!(
         ctx.report,
         "## Section V: where the bias with quantum reflection comes from (N = 1000, {draws} draws, grid ±2 m/s²)\n\n\
@@ -916,12 +887,12 @@ fn section5_bias(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Result<()> {
         ("events along modelled paths (simulation truth)", &one, &one_failed),
         ("every event, multiple-reflection map (the preset)", &map, &map_failed),
     ] {
-        if let Some(row) = summarise(res, failed, 9.81, 0.0, 0.0).first() {
+        if let Some(row) = summarise(res, failed, G0_M_S2, 0.0, 0.0).first() {
             writeln!(
                 ctx.report,
                 "| {label} | {:+.3} % | {:.3} % | {} |",
                 100.0 * row.rel_bias,
-                100.0 * row.bias_se_m_s2 / 9.81,
+                100.0 * row.bias_se_m_s2 / G0_M_S2,
                 row.truncated_draws
             )
             .ok();
@@ -950,22 +921,12 @@ fn section5_bias(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The coverage targets of the published intervals (issue 13): the 68 % interval must contain
-/// g0 in 68 ± 2 % of repeated experiments, the 95 % one in 95 ± 1 %.
-pub const COVERAGE_TARGETS: [(f64, f64); 2] = [(0.68, 0.02), (0.95, 0.01)];
-
-/// Whether a coverage `c` measured over `draws` draws is consistent with `target` ± `tolerance`:
-/// within the tolerance widened by two binomial standard errors at the target (not at `c`,
-/// whose error vanishes when every draw covers). A cell whose error exceeds the tolerance does
-/// not resolve the target, and says so.
-fn coverage_verdict(c: f64, draws: u64, (target, tolerance): (f64, f64)) -> &'static str {
-    let se = (target * (1.0 - target) / draws as f64).sqrt();
-    if (c - target).abs() > tolerance + 2.0 * se {
-        "**short**"
-    } else if se > tolerance {
-        "unresolved"
-    } else {
-        "yes"
+/// A coverage cell's verdict as the report writes it.
+fn coverage_verdict(c: f64, draws: u64, target: (f64, f64)) -> &'static str {
+    match paper_stats::coverage_verdict(c, draws, target) {
+        CoverageVerdict::Meets => "yes",
+        CoverageVerdict::Short => "**short**",
+        CoverageVerdict::Unresolved => "unresolved",
     }
 }
 

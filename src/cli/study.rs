@@ -2,11 +2,9 @@
 
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::Ordering;
 
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
-use rayon::prelude::*;
 use serde_json::json;
 
 use gbar::config::CurrentMode;
@@ -203,9 +201,9 @@ fn run_dispersion(config: &gbar::config::Config, c: &Common, shard: Shard) -> Re
     })
 }
 
-/// Run the draws `jobs` = (N, draw index) in parallel, with a progress bar on a terminal; after
-/// Ctrl-C no new draw starts. Returns the results, the draws without an estimate, and
-/// whether the run was interrupted.
+/// Run the draws `jobs` = (N, draw index) with [`gbar::study::run_draws`], a progress bar on a
+/// terminal and Ctrl-C (no new draw starts). Returns the results, the draws without an
+/// estimate, and whether the run was interrupted.
 pub(super) fn run_jobs(study: &Study, jobs: &[(u64, u64)]) -> (Vec<DrawResult>, Vec<(u64, u64)>, bool) {
     let stop = super::interrupt_flag();
     let progress = std::io::stderr().is_terminal().then(|| {
@@ -217,42 +215,25 @@ pub(super) fn run_jobs(study: &Study, jobs: &[(u64, u64)]) -> (Vec<DrawResult>, 
         );
         pb
     });
-    let outcomes: Vec<Option<(u64, u64, Option<DrawResult>)>> = jobs
-        .par_iter()
-        .map(|&(n, d)| {
-            if stop.load(Ordering::SeqCst) {
-                return None;
-            }
-            let r = study.draw(n, d);
-            if let Some(pb) = &progress {
-                pb.inc(1);
-            }
-            Some((n, d, r))
-        })
-        .collect();
+    let run = gbar::study::run_draws(study, jobs, &stop, &|| {
+        if let Some(pb) = &progress {
+            pb.inc(1);
+        }
+    });
     if let Some(pb) = &progress {
         pb.finish_and_clear();
     }
-    let interrupted = outcomes.iter().any(Option::is_none);
-    let mut results = Vec::new();
-    let mut failed = Vec::new();
-    for (n, d, r) in outcomes.into_iter().flatten() {
-        match r {
-            Some(r) => results.push(r),
-            None => failed.push((n, d)),
-        }
-    }
-    if interrupted {
+    if run.interrupted() {
         eprintln!(
             "gbar study: interrupted: {} of {} draws complete, kept",
-            results.len() + failed.len(),
+            run.results.len() + run.failed.len(),
             jobs.len()
         );
     }
-    (results, failed, interrupted)
+    let interrupted = run.interrupted();
+    (run.results, run.failed, interrupted)
 }
 
-/// Set once by Ctrl-C (SIGINT): no new draw starts, the finished ones are kept.
 fn tau(a: TauArgs) -> Result<(), Failure> {
     let config = load_config(&a.config)?;
     a.common.validate()?;
@@ -284,7 +265,7 @@ fn tau(a: TauArgs) -> Result<(), Failure> {
             let mut v = serde_json::to_value(r)?;
             v["tau_s"] = json!(t);
             // The seed's dotted line: the Cramér–Rao bound from the edge term alone.
-            v["crb_edge_term_rel_sigma_sqrt_n"] = json!(1.0 / (p.g_m_s2.abs() * edge.edge_term.sqrt()));
+            v["crb_edge_term_rel_sigma_sqrt_n"] = json!(gbar::fisher::crb_rel_sigma_sqrt_n(p.g_m_s2, edge.edge_term));
             rows.push(v);
         }
     }

@@ -98,6 +98,12 @@ const RB_WINDOW_TAUS: f64 = 12.0;
 /// Gauss–Legendre nodes of that average, in the cumulative variable of t0.
 const RB_NODES: usize = 32;
 
+/// The Cramér–Rao bound on the relative spread, σ/|g| · √N = 1/(|g| √I), of `information` I per
+/// atom (in s⁴/m²) at g = `g_m_s2`: the number the seed's figures draw as lines.
+pub fn crb_rel_sigma_sqrt_n(g_m_s2: f64, information: f64) -> f64 {
+    1.0 / (g_m_s2.abs() * information.sqrt())
+}
+
 /// Fisher information and the edge quantities for a model at its g, from `atoms` simulated
 /// atoms (and as many simulated without the disks for I2 and the min-max model).
 pub fn fisher(model: &Model, mode: CurrentMode, atoms: u64, seed: u64) -> FisherReport {
@@ -172,7 +178,7 @@ pub fn fisher(model: &Model, mode: CurrentMode, atoms: u64, seed: u64) -> Fisher
     let n = atoms as f64;
     let information = sums.s1 / n;
     let information_se = ((sums.s2 / n - information * information).max(0.0) / n).sqrt();
-    let crb = 1.0 / (g0.abs() * information.sqrt());
+    let crb = crb_rel_sigma_sqrt_n(g0, information);
     let crb_se = 0.5 * crb * information_se / information;
     let mean_tof = sums.tof / sums.chamber.max(1) as f64;
 

@@ -8,6 +8,7 @@ pub mod journal;
 pub mod monitor;
 pub mod msg;
 pub mod names;
+pub mod recorder;
 pub mod source;
 
 use std::fmt;
@@ -18,18 +19,48 @@ use crate::msg::{AnnihilationEvent, GravityEstimate, Likelihood, RunInfo};
 
 /// Why a transport call failed, with what was being done.
 #[derive(Debug, thiserror::Error)]
-#[error("{transport}: {what}: {message}")]
-pub struct TransportError {
-    /// `iceoryx2` or `ROS 2`.
-    pub transport: &'static str,
-    /// What was being done, e.g. `publishing on gbar/events`.
-    pub what: String,
-    pub message: String,
+pub enum TransportError {
+    /// A call of the transport library failed; `source` is its error, `detail` the library's
+    /// own name for it (e.g. iceoryx2's `IncompatibleTypes`), which users search for.
+    #[error("{transport}: {what}: {detail}")]
+    Library {
+        /// `iceoryx2` or `ROS 2`.
+        transport: &'static str,
+        /// What was being done, e.g. `publishing on gbar/events`.
+        what: String,
+        detail: String,
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync + 'static>,
+    },
+    /// The transport works but gbar refuses to go on: a setting it cannot use, a second
+    /// estimator on the same channels, a reader that never acknowledged; `message` says what to
+    /// do.
+    #[error("{transport}: {what}: {message}")]
+    Refused {
+        transport: &'static str,
+        what: String,
+        message: String,
+    },
 }
 
 impl TransportError {
+    /// A failed library call: the error is kept as the source.
+    pub fn library(
+        transport: &'static str,
+        what: impl Into<String>,
+        source: impl std::error::Error + Send + Sync + 'static,
+    ) -> Self {
+        TransportError::Library {
+            transport,
+            what: what.into(),
+            detail: format!("{source:?}"),
+            source: Box::new(source),
+        }
+    }
+
+    /// A refusal with its explanation.
     pub fn new(transport: &'static str, what: impl Into<String>, message: impl std::fmt::Display) -> Self {
-        TransportError {
+        TransportError::Refused {
             transport,
             what: what.into(),
             message: message.to_string(),

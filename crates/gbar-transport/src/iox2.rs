@@ -211,8 +211,8 @@ pub struct LikelihoodHeader {
     pub g_step_m_s2: f64,
 }
 
-fn err(what: impl Into<String>, e: impl std::fmt::Debug) -> TransportError {
-    TransportError::new(NAME, what, format!("{e:?}"))
+fn err(what: impl Into<String>, e: impl std::error::Error + Send + Sync + 'static) -> TransportError {
+    TransportError::library(NAME, what, e)
 }
 
 fn service_name(name: &str) -> Result<ServiceName, TransportError> {
@@ -345,7 +345,7 @@ impl Iox2 {
     /// Open or create the service `name` with `open` (`what` names it in errors); when its creator died half-way (iceoryx2
     /// reports `HangsInCreation` after its creation timeout), remove the unfinished description
     /// and try once more.
-    fn open_service<T, E: std::fmt::Debug>(
+    fn open_service<T, E: std::error::Error + Send + Sync + 'static>(
         &self,
         name: &str,
         what: &str,

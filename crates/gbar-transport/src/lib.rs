@@ -5,6 +5,7 @@
 
 pub mod iox2;
 pub mod mcap;
+pub mod open;
 pub mod ros2;
 
 pub use gbar_live::Transport;

@@ -194,3 +194,19 @@ pub fn read(path: &Path) -> Result<Recording, McapError> {
     }
     Ok(out)
 }
+
+impl<W: Write + Seek> gbar_live::recorder::Recording for Recorder<W> {
+    type Error = mcap::McapError;
+    fn event(&mut self, m: &AnnihilationEvent, log_time_ns: u64) -> Result<(), mcap::McapError> {
+        Recorder::event(self, m, log_time_ns)
+    }
+    fn run_info(&mut self, m: &RunInfo, log_time_ns: u64) -> Result<(), mcap::McapError> {
+        Recorder::run_info(self, m, log_time_ns)
+    }
+    fn likelihood(&mut self, m: &Likelihood, log_time_ns: u64) -> Result<(), mcap::McapError> {
+        Recorder::likelihood(self, m, log_time_ns)
+    }
+    fn estimate(&mut self, m: &GravityEstimate, log_time_ns: u64) -> Result<(), mcap::McapError> {
+        Recorder::estimate(self, m, log_time_ns)
+    }
+}

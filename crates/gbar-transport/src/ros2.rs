@@ -70,8 +70,8 @@ pub fn state_qos() -> QosProfile {
         .history(History::KeepLast { depth: 1 })
 }
 
-fn err(what: impl Into<String>, e: impl std::fmt::Debug) -> TransportError {
-    TransportError::new(NAME, what, format!("{e:?}"))
+fn err(what: impl Into<String>, e: impl std::error::Error + Send + Sync + 'static) -> TransportError {
+    TransportError::library(NAME, what, e)
 }
 
 /// The domain id: the configuration's, else `ROS_DOMAIN_ID`, else 0.
@@ -428,7 +428,7 @@ impl Ros2 {
 
 /// A writer's wait for its readers' acknowledgements of `what` it wrote on `topic` (within
 /// `timeout`), as our error.
-fn acknowledged<E: std::fmt::Debug>(
+fn acknowledged<E: std::error::Error + Send + Sync + 'static>(
     topic: &str,
     what: &str,
     r: Result<bool, E>,

@@ -7,6 +7,8 @@
 //! exactly the unsharded study: the summary of a set of draws is computed from the draws sorted
 //! by (N, index), never from partial sums.
 
+pub mod paper;
+
 use serde::{Deserialize, Serialize};
 
 use crate::estimate::{Accumulator, Grid};
@@ -122,6 +124,58 @@ impl Study {
             truncated: e.truncated,
         })
     }
+}
+
+/// What [`run_draws`] did: the results, the draws without an estimate, the draws not started.
+#[derive(Debug, Clone, Default)]
+pub struct DrawRun {
+    pub results: Vec<DrawResult>,
+    /// The draws (N, index) that gave no estimate (no event used, or a vanishing likelihood).
+    pub failed: Vec<(u64, u64)>,
+    /// The draws not started because `stop` was set.
+    pub not_started: usize,
+}
+
+impl DrawRun {
+    /// Whether some draws were not run (a stop request).
+    pub fn interrupted(&self) -> bool {
+        self.not_started > 0
+    }
+}
+
+/// The draw scheduler of every study: run `jobs`, each (N, draw index), of `study` in parallel
+/// on rayon's pool. `progress` is called once per finished draw, from the worker threads (a
+/// progress bar, a counter). Once `stop` is set (the binary sets it on Ctrl-C) no new draw
+/// starts and the finished ones are kept, so an interrupted study still reports what it has.
+/// Results are in the order of `jobs`, whatever the thread count.
+pub fn run_draws(
+    study: &Study,
+    jobs: &[(u64, u64)],
+    stop: &std::sync::atomic::AtomicBool,
+    progress: &(dyn Fn() + Sync),
+) -> DrawRun {
+    use rayon::prelude::*;
+    use std::sync::atomic::Ordering;
+    let outcomes: Vec<Option<(u64, u64, Option<DrawResult>)>> = jobs
+        .par_iter()
+        .map(|&(n, d)| {
+            if stop.load(Ordering::SeqCst) {
+                return None;
+            }
+            let r = study.draw(n, d);
+            progress();
+            Some((n, d, r))
+        })
+        .collect();
+    let mut run = DrawRun::default();
+    for outcome in outcomes {
+        match outcome {
+            None => run.not_started += 1,
+            Some((_, _, Some(r))) => run.results.push(r),
+            Some((n, d, None)) => run.failed.push((n, d)),
+        }
+    }
+    run
 }
 
 /// Which draws a shard runs: `index`/`count`, 1-based index.
