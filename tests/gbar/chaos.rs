@@ -18,7 +18,7 @@ use rand_xoshiro::Xoshiro256PlusPlus;
 
 use gbar::estimate::Accumulator;
 
-use crate::live::{Proc, enter_private_network, estimator_cmd_idle, gbar_bin, peer, prefix, python};
+use crate::support::{Proc, enter_private_network, estimator_cmd_idle, gbar_bin, peer, prefix, python};
 use crate::{preset, preset_path};
 
 #[derive(Clone, Copy, PartialEq)]

@@ -3,10 +3,7 @@
 use std::process::Command;
 
 use crate::preset_path;
-
-fn gbar() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_gbar"))
-}
+use crate::support::gbar;
 
 #[test]
 fn simulate_writes_the_documented_header_and_summary() {

@@ -191,7 +191,7 @@ fn the_open_cylinder_without_disks_says_its_information_is_not_a_number() {
     let mut closed = Model::from_config(&crate::preset("paper-chamber.toml"));
     closed.geometry.disk_radius_m = 0.0;
     assert!(information_is_finite(&closed));
-    let o = std::process::Command::new(env!("CARGO_BIN_EXE_gbar"))
+    let o = crate::support::gbar()
         .args(["fisher", "--atoms", "3000", "--mode", "fast", "--json", "--config"])
         .arg(crate::preset_path("paper-walls.toml"))
         .output()
@@ -200,7 +200,7 @@ fn the_open_cylinder_without_disks_says_its_information_is_not_a_number() {
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(v["no_disks"]["information_finite"], false, "{v}");
     assert_eq!(v["with_disks"]["information_finite"], true, "{v}");
-    let o = std::process::Command::new(env!("CARGO_BIN_EXE_gbar"))
+    let o = crate::support::gbar()
         .args(["fisher", "--atoms", "3000", "--mode", "fast", "--config"])
         .arg(crate::preset_path("paper-walls.toml"))
         .output()

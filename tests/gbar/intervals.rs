@@ -189,7 +189,7 @@ fn the_full_coverage_table_meets_the_targets() {
     // target (68 ± 2 %, 95 ± 1 %) widened by two binomial standard errors of its draws at the
     // target. The cells of few draws (quantum reflection at N = 10 000) only check gross errors.
     let dir = tempfile::tempdir().unwrap();
-    let o = std::process::Command::new(env!("CARGO_BIN_EXE_gbar"))
+    let o = crate::support::gbar()
         .args(["study", "paper", "--only", "coverage", "--out"])
         .arg(dir.path())
         .output()

@@ -1200,3 +1200,52 @@ fn a_wall_event_at_the_floors_edge_is_analysed_as_the_wall_just_above_it() {
         }
     }
 }
+
+#[test]
+fn a_floor_event_at_or_just_beyond_the_walls_edge_is_analysed_as_the_floor_just_inside_it() {
+    // Found by an adversarial run: with quantum reflection a floor event at r = R_c exactly, or a
+    // hair beyond (1e-15 … 0.9 mm, accepted within the surface tolerance), got an erratic
+    // likelihood (ǧ of one event 8.6–9.8 against 10.33 just inside), because the reflected
+    // paths were traced to the corner itself. Every such point is analysed 1 nm inside the edge,
+    // as wall points are at the floor's edge.
+    let mut raw = preset("paper-chamber-qr.toml").raw().clone();
+    raw.estimator.multiple_reflection_map = false;
+    raw.estimator.adaptive = false;
+    raw.estimator.grid_points = 101;
+    let config = gbar::config::Config::from_raw(raw, gbar::config::Origin::Inline).unwrap();
+    let (sim, _) = Simulator::from_config(&config).simulate(77, 50_000);
+    let floor = sim
+        .iter()
+        .map(|s| s.event)
+        .filter(|e| e.surface == Surface::Floor)
+        .max_by(|a, b| a.position_m.xy().norm().total_cmp(&b.position_m.xy().norm()))
+        .expect("floor events");
+    let rc = config.chamber().radius_m();
+    let at_radius = |r: f64| {
+        let mut e = floor;
+        let rho = e.position_m.xy().norm();
+        e.position_m.x *= r / rho;
+        e.position_m.y *= r / rho;
+        e
+    };
+    let (o_in, l_in) = log_l_of(&config, &[at_radius(rc - 1e-9)]);
+    assert_eq!(o_in, vec![Outcome::Used]);
+    for r in [rc - 3e-15, rc, rc + 3e-15, rc + 1e-12, rc + 1e-9, rc + 5e-4, rc + 9e-4] {
+        let e = at_radius(r);
+        let (o, l) = log_l_of(&config, &[e]);
+        assert_eq!(o, vec![Outcome::Used], "r = {r}");
+        for (k, (a, b)) in l.iter().zip(&l_in).enumerate() {
+            assert_eq!(
+                a.is_finite(),
+                b.is_finite(),
+                "r = {r}, grid point {k}: {a} vs {b} 1 nm inside"
+            );
+            if a.is_finite() {
+                assert!(
+                    (a - b).abs() <= 1e-9 * a.abs().max(1.0),
+                    "r = {r}, grid point {k}: {a} vs {b} 1 nm inside"
+                );
+            }
+        }
+    }
+}

@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 use gbar::constants::G0_M_S2;
 use gbar::live::monitor::Expectation;
 
-use crate::live::{Proc, enter_private_network, gbar_bin, prefix, reference};
+use crate::support::{Proc, enter_private_network, gbar_bin, prefix, reference};
 use crate::{preset, preset_path};
 
 /// A tmux server of its own (socket `-L name`) with one session running `command`.

@@ -3,10 +3,7 @@
 use std::process::Command;
 
 use crate::preset_path;
-
-fn gbar() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_gbar"))
-}
+use crate::support::gbar;
 
 /// The small study that the whole-run and sharded tests share.
 const STUDY_ARGS: [&str; 10] = [

@@ -9,7 +9,7 @@ use gbar::live::estimator::{IdTracker, LiveEstimator, Received, Seen};
 use gbar::live::journal::{Fsync, RECORD_BYTES, header, path_of};
 use gbar::msg::{RunInfo, RunState, Time};
 
-use crate::live::{Proc, echo_cmd, estimator_cmd_idle, gbar_bin, message, prefix, reference};
+use crate::support::{Proc, echo_cmd, estimator_cmd_idle, gbar_bin, message, prefix, reference};
 use crate::{preset, preset_path};
 
 fn end_of_run(run_id: u32, n_events: u64) -> RunInfo {
@@ -553,7 +553,7 @@ fn a_late_ros2_reader_gets_the_latest_estimate_not_the_oldest() {
     // Found by an adversarial run: over ROS 2 a late `gbar echo estimate --count 1` printed the
     // run's first estimate (n_used 0, NO ESTIMATE) while the estimator held the whole run: the
     // writer sends a late reader every estimate it still holds, oldest first.
-    crate::live::enter_private_network();
+    crate::support::enter_private_network();
     let dir = tempfile::tempdir().unwrap();
     let config = preset("paper-walls.toml");
     let (_, reference) = reference(&config, 11, 2000);
@@ -631,7 +631,7 @@ fn dds_sockets_are_bound_to_the_configured_interface_not_to_every_interface() {
     // Found by an adversarial run: with `dds_interfaces = ["127.0.0.1"]` (the default) every
     // DDS socket of a gbar node was bound to 0.0.0.0, open to datagrams from any interface.
     // A second interface in the namespace makes "every interface" more than loopback.
-    crate::live::enter_private_network();
+    crate::support::enter_private_network();
     for cmd in [
         "ip link add gbar0 type veth peer name gbar1",
         "ip addr add 10.77.0.1/24 dev gbar0",
@@ -698,7 +698,7 @@ fn a_second_ros2_estimator_in_one_domain_refuses_to_start_but_a_restart_after_a_
     // Two estimators in one DDS domain alternated on /gbar/estimate: readers could not tell
     // them apart. A killed estimator's writer stays discovered until its lease expires, so the
     // restart after a crash (the normal recovery) must still start.
-    crate::live::enter_private_network();
+    crate::support::enter_private_network();
     let dir = tempfile::tempdir().unwrap();
     let mut first = Proc::start(dir.path(), "first", &mut ros2_estimator("33", "30"));
     std::thread::sleep(Duration::from_secs(4));
@@ -730,7 +730,7 @@ fn a_ros2_estimator_paused_and_resumed_still_gets_the_whole_run() {
     // attaching) interrupted RustDDS's poll with EINTR, and its event and discovery loops ended
     // for good: the node still said "ready" but never received another event (RUN OPEN, exit
     // 4), and a second estimator could start beside it.
-    crate::live::enter_private_network();
+    crate::support::enter_private_network();
     let dir = tempfile::tempdir().unwrap();
     let est = Proc::start(dir.path(), "estimator", &mut ros2_estimator("36", "8"));
     std::thread::sleep(Duration::from_secs(3));
@@ -752,7 +752,7 @@ fn dds_interfaces_that_are_not_a_local_ipv4_interface_are_refused_with_the_addre
     // Found by an adversarial run: "0.0.0.0", a multicast or broadcast address and IPv6 were
     // accepted (IPv6 then bound 0.0.0.0 and found nobody, silently); an address no interface
     // has failed with "Could not find free ParticipantId".
-    crate::live::enter_private_network();
+    crate::support::enter_private_network();
     let dir = tempfile::tempdir().unwrap();
     let base = std::fs::read_to_string(preset_path("paper-walls.toml")).unwrap();
     let with = |list: &str| {
@@ -796,7 +796,7 @@ fn a_late_ros2_reader_of_a_busy_estimator_gets_a_fresh_estimate() {
     // Found by an adversarial run: with the estimator publishing after every few events (200
     // events/s from iceoryx2), a late `gbar echo estimate --input ros2 --count 1` printed an
     // estimate 1.5–4.6 s old: the newest of the first 0.3 s of the writer's backlog.
-    crate::live::enter_private_network();
+    crate::support::enter_private_network();
     let dir = tempfile::tempdir().unwrap();
     let p = prefix("busy_ros2");
     let mut e = Command::new(gbar_bin());

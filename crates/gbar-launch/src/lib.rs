@@ -98,85 +98,7 @@ pub fn parse(text: &str, dirname: &Path, given: &BTreeMap<String, String>) -> an
                 };
                 vars.insert(name, value);
             }
-            "executable" => {
-                let cmd = substitute(
-                    &str_field(body, "cmd").with_context(|| at("executable"))?,
-                    &vars,
-                    dirname,
-                )
-                .with_context(|| at("executable cmd"))?;
-                let mut argv = shlex::split(&cmd)
-                    .ok_or_else(|| anyhow!("{}: unbalanced quotes in `{cmd}`", at("executable cmd")))?;
-                if let Some(a) = body.get("args") {
-                    let a = substitute(&scalar(a)?, &vars, dirname).with_context(|| at("executable args"))?;
-                    argv.extend(shlex::split(&a).ok_or_else(|| anyhow!("{}: unbalanced quotes", at("args")))?);
-                }
-                if argv.is_empty() {
-                    bail!("{}: empty command", at("executable"));
-                }
-                let name = match body.get("name") {
-                    Some(n) => substitute(&scalar(n)?, &vars, dirname)?,
-                    None => Path::new(&argv[0])
-                        .file_name()
-                        .map_or("process".into(), |n| n.to_string_lossy().into_owned()),
-                };
-                let cwd = match body.get("cwd") {
-                    Some(c) => Some(PathBuf::from(substitute(&scalar(c)?, &vars, dirname)?)),
-                    None => None,
-                };
-                let mut env = Vec::new();
-                if let Some(list) = body.get("env") {
-                    for e in list
-                        .as_sequence()
-                        .ok_or_else(|| anyhow!("{}: `env` must be a list of {{name, value}}", at("executable")))?
-                    {
-                        env.push((
-                            str_field(e, "name").with_context(|| at("env"))?,
-                            substitute(&str_field(e, "value").with_context(|| at("env"))?, &vars, dirname)?,
-                        ));
-                    }
-                }
-                if out.iter().any(|p: &Process| p.name == name) {
-                    bail!("{}: two processes are named `{name}`", at("executable"));
-                }
-                let output = match body.get("output").map(scalar).transpose()?.as_deref() {
-                    None | Some("screen") => Output::Screen,
-                    Some("log") => Output::Log,
-                    Some("both") => Output::Both,
-                    Some(o) => bail!("{}: `output: {o}`: expected screen, log or both", at("executable")),
-                };
-                let flag = |key: &str| -> anyhow::Result<bool> {
-                    match body.get(key).map(scalar).transpose()?.as_deref() {
-                        None | Some("false") | Some("False") => Ok(false),
-                        Some("true") | Some("True") => Ok(true),
-                        Some(o) => bail!("{}: `{key}: {o}`: expected true or false", at("executable")),
-                    }
-                };
-                let terminal = flag("emulate_tty")?;
-                let shutdown_on_exit = match body.get("on_exit").map(scalar).transpose()?.as_deref() {
-                    None => false,
-                    Some("shutdown") => true,
-                    Some(o) => bail!(
-                        "{}: `on_exit: {o}`: gbar launch supports `on_exit: shutdown` only",
-                        at("executable")
-                    ),
-                };
-                if terminal && out.iter().any(|p: &Process| p.terminal) {
-                    bail!(
-                        "{}: only one process can have the terminal (emulate_tty)",
-                        at("executable")
-                    );
-                }
-                out.push(Process {
-                    name,
-                    argv,
-                    cwd,
-                    env,
-                    output,
-                    terminal,
-                    shutdown_on_exit,
-                });
-            }
+            "executable" => out.push(parse_executable(body, &at, &vars, dirname, &out)?),
             "node" | "include" | "group" | "let" | "set_env" => bail!(
                 "{}: `{kind}` actions need a ROS 2 installation (`ros2 launch`); gbar launch runs `executable` and `arg`",
                 at(kind)
@@ -196,6 +118,95 @@ pub fn parse(text: &str, dirname: &Path, given: &BTreeMap<String, String>) -> an
         bail!("the launch file starts no process");
     }
     Ok(out)
+}
+
+/// One `executable:` action: its command (with `args`) split as a shell would, name, cwd, env,
+/// output, terminal and exit policy. `at` names the action in errors; `earlier` are the
+/// processes before it (names are unique, one process at most has the terminal).
+fn parse_executable(
+    body: &Value,
+    at: &dyn Fn(&str) -> String,
+    vars: &BTreeMap<String, String>,
+    dirname: &Path,
+    earlier: &[Process],
+) -> anyhow::Result<Process> {
+    let cmd = substitute(
+        &str_field(body, "cmd").with_context(|| at("executable"))?,
+        vars,
+        dirname,
+    )
+    .with_context(|| at("executable cmd"))?;
+    let mut argv =
+        shlex::split(&cmd).ok_or_else(|| anyhow!("{}: unbalanced quotes in `{cmd}`", at("executable cmd")))?;
+    if let Some(a) = body.get("args") {
+        let a = substitute(&scalar(a)?, vars, dirname).with_context(|| at("executable args"))?;
+        argv.extend(shlex::split(&a).ok_or_else(|| anyhow!("{}: unbalanced quotes", at("args")))?);
+    }
+    if argv.is_empty() {
+        bail!("{}: empty command", at("executable"));
+    }
+    let name = match body.get("name") {
+        Some(n) => substitute(&scalar(n)?, vars, dirname)?,
+        None => Path::new(&argv[0])
+            .file_name()
+            .map_or("process".into(), |n| n.to_string_lossy().into_owned()),
+    };
+    let cwd = match body.get("cwd") {
+        Some(c) => Some(PathBuf::from(substitute(&scalar(c)?, vars, dirname)?)),
+        None => None,
+    };
+    let mut env = Vec::new();
+    if let Some(list) = body.get("env") {
+        for e in list
+            .as_sequence()
+            .ok_or_else(|| anyhow!("{}: `env` must be a list of {{name, value}}", at("executable")))?
+        {
+            env.push((
+                str_field(e, "name").with_context(|| at("env"))?,
+                substitute(&str_field(e, "value").with_context(|| at("env"))?, vars, dirname)?,
+            ));
+        }
+    }
+    if earlier.iter().any(|p: &Process| p.name == name) {
+        bail!("{}: two processes are named `{name}`", at("executable"));
+    }
+    let output = match body.get("output").map(scalar).transpose()?.as_deref() {
+        None | Some("screen") => Output::Screen,
+        Some("log") => Output::Log,
+        Some("both") => Output::Both,
+        Some(o) => bail!("{}: `output: {o}`: expected screen, log or both", at("executable")),
+    };
+    let flag = |key: &str| -> anyhow::Result<bool> {
+        match body.get(key).map(scalar).transpose()?.as_deref() {
+            None | Some("false") | Some("False") => Ok(false),
+            Some("true") | Some("True") => Ok(true),
+            Some(o) => bail!("{}: `{key}: {o}`: expected true or false", at("executable")),
+        }
+    };
+    let terminal = flag("emulate_tty")?;
+    let shutdown_on_exit = match body.get("on_exit").map(scalar).transpose()?.as_deref() {
+        None => false,
+        Some("shutdown") => true,
+        Some(o) => bail!(
+            "{}: `on_exit: {o}`: gbar launch supports `on_exit: shutdown` only",
+            at("executable")
+        ),
+    };
+    if terminal && earlier.iter().any(|p: &Process| p.terminal) {
+        bail!(
+            "{}: only one process can have the terminal (emulate_tty)",
+            at("executable")
+        );
+    }
+    Ok(Process {
+        name,
+        argv,
+        cwd,
+        env,
+        output,
+        terminal,
+        shutdown_on_exit,
+    })
 }
 
 fn scalar(v: &Value) -> anyhow::Result<String> {
@@ -495,5 +506,107 @@ fn stop_all(children: &mut [Launched]) {
                 Ok(None) => std::thread::sleep(Duration::from_millis(20)),
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn given(pairs: &[(&str, &str)]) -> BTreeMap<String, String> {
+        pairs.iter().map(|(k, v)| (k.to_string(), v.to_string())).collect()
+    }
+
+    const FILE: &str = r#"
+launch:
+- arg: {name: config, default: "$(dirname)/paper-walls.toml"}
+- arg: {name: rate, default: "10"}
+- executable:
+    cmd: gbar source --config $(var config) --rate $(var rate)
+    name: source
+    args: "--atoms 300 --label 'two words'"
+    env: [{name: RUST_LOG, value: "info"}]
+- executable:
+    cmd: gbar monitor --config $(var config)
+    name: monitor
+    output: log
+    emulate_tty: true
+    on_exit: shutdown
+"#;
+
+    #[test]
+    fn a_launch_file_gives_its_processes_with_defaults_and_given_arguments() {
+        let dir = Path::new("/lab/configs");
+        let p = parse(FILE, dir, &given(&[("rate", "2.5")])).unwrap();
+        assert_eq!(p.len(), 2);
+        assert_eq!(
+            p[0].argv,
+            [
+                "gbar",
+                "source",
+                "--config",
+                "/lab/configs/paper-walls.toml",
+                "--rate",
+                "2.5",
+                "--atoms",
+                "300",
+                "--label",
+                "two words"
+            ]
+        );
+        assert_eq!(p[0].env, [("RUST_LOG".to_string(), "info".to_string())]);
+        assert_eq!(
+            (p[0].output, p[0].terminal, p[0].shutdown_on_exit),
+            (Output::Screen, false, false)
+        );
+        assert_eq!(p[1].name, "monitor");
+        assert_eq!(
+            (p[1].output, p[1].terminal, p[1].shutdown_on_exit),
+            (Output::Log, true, true)
+        );
+    }
+
+    #[test]
+    fn substitutions_expand_var_env_and_dirname_and_refuse_the_rest() {
+        let vars = given(&[("x", "1")]);
+        let dir = Path::new("/d");
+        assert_eq!(substitute("a$(var x)b$(dirname)", &vars, dir).unwrap(), "a1b/d");
+        assert_eq!(
+            substitute("$(env GBAR_LAUNCH_TEST_UNSET fall back)", &vars, dir).unwrap(),
+            "fall back"
+        );
+        let e = substitute("$(env GBAR_LAUNCH_TEST_UNSET)", &vars, dir)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("not set"), "{e}");
+        let e = substitute("$(var y)", &vars, dir).unwrap_err().to_string();
+        assert!(e.contains("no argument `y`"), "{e}");
+        let e = substitute("$(find-pkg-share gbar)", &vars, dir)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("unsupported substitution"), "{e}");
+        let e = substitute("$(var x", &vars, dir).unwrap_err().to_string();
+        assert!(e.contains("unclosed"), "{e}");
+    }
+
+    #[test]
+    fn files_it_cannot_run_are_refused_with_the_reason() {
+        let dir = Path::new(".");
+        let refused = |text: &str, args: &[(&str, &str)]| -> String {
+            format!("{:#}", parse(text, dir, &given(args)).unwrap_err())
+        };
+        assert!(refused("launch:\n- node: {pkg: x, exec: y}\n", &[]).contains("need a ROS 2 installation"));
+        assert!(refused("launch:\n- arg: {name: a}\n- executable: {cmd: gbar}\n", &[]).contains("has no default"));
+        assert!(refused(FILE, &[("nope", "1")]).contains("is not declared"));
+        assert!(refused("launch:\n- executable: {cmd: \"gbar 'x\"}\n", &[]).contains("unbalanced quotes"));
+        let two_terminals =
+            "launch:\n- executable: {cmd: a, emulate_tty: true}\n- executable: {cmd: b, emulate_tty: true}\n";
+        assert!(refused(two_terminals, &[]).contains("only one process can have the terminal"));
+        let same_name = "launch:\n- executable: {cmd: a, name: n}\n- executable: {cmd: b, name: n}\n";
+        assert!(refused(same_name, &[]).contains("two processes are named `n`"));
+        assert!(refused("launch: []\n", &[]).contains("starts no process"));
+        assert!(
+            refused("launch:\n- executable: {cmd: a, output: tty}\n", &[]).contains("expected screen, log or both")
+        );
     }
 }

@@ -60,8 +60,10 @@ pub struct Hit {
 }
 
 /// Chamber and disks, validated (see [`crate::config`]).
-/// How far inside the wall's edges (its meeting lines with the floor and the ceiling) a wall
-/// point is placed by [`Geometry::project_onto`], m: 1 nm, far below any detector's resolution.
+/// How far inside the edges where the wall meets the floor and the ceiling a point is placed by
+/// [`Geometry::project_onto`] (a wall point above the floor's plane and below the ceiling's, a
+/// floor or ceiling point inside the wall's radius), m: 1 nm, far below any detector's
+/// resolution.
 pub const WALL_EDGE_INSET_M: f64 = 1e-9;
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -147,8 +149,8 @@ impl Geometry {
         }
     }
 
-    /// The point of `surface` nearest to `point` (a wall point at most [`WALL_EDGE_INSET_M`]
-    /// inside the wall's edges): a detector reports positions rounded and
+    /// The point of `surface` nearest to `point` (at least [`WALL_EDGE_INSET_M`] inside the edges
+    /// where the wall meets the floor and the ceiling): a detector reports positions rounded and
     /// calibrated, a hair off the surface; the analysis uses the point on it, so that nothing
     /// depends on a point lying exactly on a surface (an event one ulp below the floor was
     /// refused for every g). Wall: (x, y) scaled to the radius, z kept between floor and
@@ -188,7 +190,9 @@ impl Geometry {
                     _ => self.ceiling_z_m,
                 }
                 .unwrap_or(point.z);
-                let (x, y) = within(self.chamber_radius_m);
+                // Strictly inside the wall's circle, as wall points are inside its edges: at
+                // r = R_c the reflected paths would be traced into the corner itself.
+                let (x, y) = within(self.chamber_radius_m - WALL_EDGE_INSET_M);
                 Vec3::new(x, y, z)
             }
             Surface::DiskUpper | Surface::DiskLower => {

@@ -1,0 +1,183 @@
+//! The run journal, crashes and restarts: an estimator killed mid-stream (20 times), a source
+//! killed and restarted, a torn last record: nothing lost, nothing counted twice.
+
+use std::time::Duration;
+
+use gbar::estimate::Accumulator;
+use gbar::live::estimator::LiveEstimator;
+use gbar::msg::AnnihilationEvent;
+
+use crate::support::*;
+
+// ---- the journal, crashes and restarts ----
+
+#[test]
+fn journal_recovers_from_a_torn_last_record_and_keeps_the_rest() {
+    use gbar::live::journal::{Fsync, Journal, JournalError, RECORD_BYTES, header, path_of};
+    let dir = tempfile::tempdir().unwrap();
+    let config = preset("paper-walls.toml");
+    let analysis = config.analysis_toml_string();
+    let (events, _) = reference(&config, 4, 100);
+    let msgs: Vec<AnnihilationEvent> = events
+        .iter()
+        .enumerate()
+        .map(|(i, e)| message(8, i as u64, e))
+        .collect();
+    {
+        let (mut j, rec) = Journal::open(dir.path(), 8, Fsync::Event, &analysis).unwrap();
+        assert!(rec.events.is_empty());
+        for m in &msgs {
+            j.append(m).unwrap();
+        }
+    }
+    let path = path_of(dir.path(), 8);
+    // A crash in mid-write: half a record at the end.
+    let mut bytes = std::fs::read(&path).unwrap();
+    bytes.extend_from_slice(&gbar::live::journal::encode(&msgs[0])[..RECORD_BYTES / 2]);
+    std::fs::write(&path, &bytes).unwrap();
+    let (mut j, rec) = Journal::open(dir.path(), 8, Fsync::Burst, &analysis).unwrap();
+    assert_eq!(rec.events, msgs, "every whole record is kept, in order, to the bit");
+    assert_eq!(rec.torn_tail_bytes, (RECORD_BYTES / 2) as u64);
+    assert!(rec.corrupt_records.is_empty(), "a torn tail is not corruption");
+    // Appending goes on after the last good record.
+    j.append(&msgs[1]).unwrap();
+    j.sync().unwrap();
+    drop(j);
+    let (_, rec) = Journal::open(dir.path(), 8, Fsync::Never, &analysis).unwrap();
+    assert_eq!(rec.events.len(), 101);
+    assert_eq!(rec.torn_tail_bytes, 0);
+    // A flipped bit in record 50: that record alone is dropped, as corruption; the 50 records
+    // after it are kept.
+    let mut bytes = std::fs::read(&path).unwrap();
+    let records_at = header(&analysis).len();
+    bytes[records_at + 50 * RECORD_BYTES + 30] ^= 0x10;
+    std::fs::write(&path, &bytes).unwrap();
+    let (_, rec) = Journal::open(dir.path(), 8, Fsync::Never, &analysis).unwrap();
+    assert_eq!(rec.events.len(), 100);
+    assert_eq!(rec.events[..50], msgs[..50]);
+    assert_eq!(rec.events[50..99], msgs[51..]);
+    assert_eq!(rec.corrupt_records, vec![(50, (records_at + 50 * RECORD_BYTES) as u64)]);
+    assert_eq!(rec.torn_tail_bytes, 0);
+    // Not a journal: refused, not overwritten.
+    std::fs::write(path_of(dir.path(), 9), b"event_id,x_m,y_m,z_m,t_s,surface\n").unwrap();
+    assert!(matches!(
+        Journal::open(dir.path(), 9, Fsync::Event, &analysis),
+        Err(JournalError::Foreign { .. })
+    ));
+}
+
+#[test]
+fn restarted_estimator_replays_its_journal_and_ignores_what_comes_again() {
+    use gbar::live::journal::Fsync;
+    let dir = tempfile::tempdir().unwrap();
+    let config = preset("paper-walls.toml");
+    let (events, reference) = reference(&config, 12, 600);
+    let msgs: Vec<AnnihilationEvent> = events
+        .iter()
+        .enumerate()
+        .map(|(i, e)| message(2, i as u64, e))
+        .collect();
+    {
+        let mut first = LiveEstimator::new(&config, None)
+            .with_journal(dir.path(), Fsync::Never)
+            .unwrap();
+        for m in &msgs[..350] {
+            first.on_event(m).unwrap();
+        }
+    } // a crash: the state is gone, the journal stays
+    let mut again = LiveEstimator::new(&config, None)
+        .with_journal(dir.path(), Fsync::Never)
+        .unwrap();
+    // The run is not known until an event of it arrives; then its journal is replayed first.
+    for m in &msgs[300..] {
+        again.on_event(m).unwrap();
+    }
+    assert!(again.take_notes().iter().any(|n| n.contains("replaying 350 events")));
+    assert_eq!(again.n_duplicate(), 50);
+    assert_eq!(again.n_missing(), 0);
+    let c = again.accumulator().counts();
+    assert_eq!(c.used, reference.counts().used);
+    // Same events in the same order: the same likelihood to the bit.
+    assert_eq!(again.accumulator().log_likelihood(), reference.log_likelihood());
+}
+
+/// The final estimate equals the reference (counts and ǧ to 1e-12), nothing refused,
+/// duplicates allowed.
+fn assert_same_estimate_after_restarts(json: &str, reference: &Accumulator) {
+    let v = assert_estimate_matches(json, reference);
+    assert_eq!(v["n_rejected"], 0, "{v}");
+}
+
+#[test]
+fn estimator_killed_20_times_mid_stream_loses_and_double_counts_nothing() {
+    use rand::{RngExt, SeedableRng};
+    const EVENTS: u64 = 20_000;
+    let dir = tempfile::tempdir().unwrap();
+    let journal = dir.path().join("journal");
+    let p = prefix("kill");
+    let config = preset("paper-walls.toml");
+    let (events, reference) = reference(&config, SEED, EVENTS);
+    assert_eq!(events.len() as u64, EVENTS, "paper-walls: every atom meets a surface");
+    let estimator = |n: usize| {
+        Proc::start(
+            dir.path(),
+            &format!("estimator{n}"),
+            estimator_cmd("iox2", "iox2")
+                .args(["--iox2-prefix", &p, "--fsync", "never", "--journal-dir"])
+                .arg(&journal),
+        )
+    };
+    let mut est = estimator(0);
+    let src = Proc::start(
+        dir.path(),
+        "source",
+        source_cmd_atoms("iox2", 1, EVENTS).args(["--iox2-prefix", &p, "--rate", "5000"]),
+    );
+    // 20 kills at random times over the 4 s stream, each followed by a restart.
+    let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(2026);
+    for n in 1..=20 {
+        std::thread::sleep(Duration::from_millis(rng.random_range(60..200)));
+        est.kill();
+        est = estimator(n);
+    }
+    src.finish(Duration::from_secs(120));
+    let json = est.finish(Duration::from_secs(120));
+    // Every restart must have started: a restarted estimator once found the killed one's
+    // publisher slot still taken (its node not yet seen dead), refused to start, and the
+    // events sent meanwhile reached nobody (14005 of 20000 missing under load).
+    for n in 0..=20 {
+        let err = std::fs::read_to_string(dir.path().join(format!("estimator{n}.err"))).unwrap();
+        assert!(!err.contains("gbar: error"), "estimator{n} failed:\n{err}");
+    }
+    assert_same_estimate_after_restarts(&json, &reference);
+}
+
+#[test]
+fn source_killed_and_restarted_mid_run_changes_nothing() {
+    const EVENTS: u64 = 6000;
+    let dir = tempfile::tempdir().unwrap();
+    let p = prefix("srckill");
+    let config = preset("paper-walls.toml");
+    let (_, reference) = reference(&config, SEED, EVENTS);
+    let est = Proc::start(
+        dir.path(),
+        "estimator",
+        estimator_cmd("iox2", "iox2").args(["--iox2-prefix", &p]),
+    );
+    let source = |n: usize| {
+        Proc::start(
+            dir.path(),
+            &format!("source{n}"),
+            source_cmd_atoms("iox2", 1, EVENTS).args(["--iox2-prefix", &p, "--rate", "6000"]),
+        )
+    };
+    let mut src = source(0);
+    std::thread::sleep(Duration::from_millis(400));
+    src.kill();
+    // The restarted source publishes the whole run again: what arrived before is duplicate.
+    source(1).finish(Duration::from_secs(60));
+    let json = est.finish(Duration::from_secs(60));
+    assert_same_estimate_after_restarts(&json, &reference);
+    let v: serde_json::Value = serde_json::from_str(json.trim()).unwrap();
+    assert!(v["n_duplicate"].as_u64().unwrap() > 0, "{v}");
+}

@@ -1,0 +1,181 @@
+//! Recording (MCAP) and replay: the Python `mcap` readers read our recordings, a replay gives
+//! the same estimate, duplicate and missing ids are counted as the estimator counts them.
+
+use std::process::Command;
+use std::time::Duration;
+
+use crate::support::*;
+
+// ---- recording (MCAP) and replay ----
+
+#[test]
+fn a_recorded_run_is_read_by_the_python_mcap_readers_and_replays_to_the_same_estimate() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = prefix("rec");
+    let config = preset("paper-walls.toml");
+    let (events, reference) = reference(&config, SEED, ATOMS);
+    let mcap = dir.path().join("run.mcap");
+    let est = Proc::start(
+        dir.path(),
+        "estimator",
+        estimator_cmd("iox2", "iox2").args(["--iox2-prefix", &p]),
+    );
+    let rec = Proc::start(
+        dir.path(),
+        "record",
+        Command::new(gbar_bin())
+            .args(["record", "--exit-when-idle", "3", "--iox2-prefix", &p, "--out"])
+            .arg(&mcap),
+    );
+    Proc::start(
+        dir.path(),
+        "source",
+        source_cmd("iox2", 2).args(["--iox2-prefix", &p, "--rate", "3000"]),
+    )
+    .finish(Duration::from_secs(60));
+    assert_same_estimate(&est.finish(Duration::from_secs(60)), &reference);
+    rec.finish(Duration::from_secs(60));
+
+    // Independent readers: the Python mcap package with mcap-ros2-support, decoding each
+    // message with the schema stored in the file.
+    let script = r#"
+import json, sys
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+r = make_reader(open(sys.argv[1], 'rb'), decoder_factories=[DecoderFactory()])
+out = {'profile': r.get_header().profile, 'events': [], 'estimates': [], 'likelihood_lens': [], 'schemas': {}}
+for schema, channel, message, msg in r.iter_decoded_messages():
+    out['schemas'][channel.topic] = [schema.name, schema.encoding, channel.message_encoding]
+    if channel.topic == '/gbar/events':
+        out['events'].append([msg.event_id, msg.x_m, msg.z_m, msg.t_s, msg.surface, msg.stamp.sec])
+    elif channel.topic == '/gbar/estimate':
+        # NaN (no estimate before any event) is not JSON: null.
+        out['estimates'].append([msg.n_used, msg.g_mean_m_s2 if msg.g_mean_m_s2 == msg.g_mean_m_s2 else None])
+    elif channel.topic == '/gbar/likelihood':
+        out['likelihood_lens'].append(len(msg.likelihood))
+print(json.dumps(out))
+"#;
+    let o = Command::new(python()).args(["-c", script]).arg(&mcap).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["profile"], "ros2");
+    assert_eq!(
+        v["schemas"]["/gbar/estimate"],
+        serde_json::json!(["gbar_msgs/msg/GravityEstimate", "ros2msg", "cdr"])
+    );
+    let got = v["events"].as_array().unwrap();
+    assert_eq!(got.len(), events.len());
+    for (i, (g, e)) in got.iter().zip(&events).enumerate() {
+        assert_eq!(g[0], i as u64);
+        assert_eq!(g[1].as_f64().unwrap(), e.position_m.x, "event {i}");
+        assert_eq!(g[2].as_f64().unwrap(), e.position_m.z, "event {i}");
+        assert_eq!(g[3].as_f64().unwrap(), e.t_s, "event {i}");
+        assert_eq!(g[4], e.surface.code());
+        assert!(g[5].as_i64().unwrap() > 1_700_000_000, "stamps are wall-clock times");
+    }
+    let last = v["estimates"].as_array().unwrap().last().unwrap().clone();
+    assert_eq!(last[0], reference.counts().used);
+    assert!(
+        v["likelihood_lens"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|n| *n == config.estimator().grid_points())
+    );
+
+    // Replaying the recording through a fresh estimator reproduces the recorded final estimate.
+    let p2 = prefix("replay");
+    let est = Proc::start(
+        dir.path(),
+        "estimator2",
+        estimator_cmd("iox2", "iox2").args(["--iox2-prefix", &p2]),
+    );
+    Proc::start(
+        dir.path(),
+        "replay",
+        Command::new(gbar_bin())
+            .args(["source", "--config"])
+            .arg(preset_path("paper-walls.toml"))
+            .args([
+                "--transport",
+                "iox2",
+                "--wait-for-readers",
+                "1",
+                "--as-fast-as-possible",
+            ])
+            .args(["--iox2-prefix", &p2, "--replay"])
+            .arg(&mcap),
+    )
+    .finish(Duration::from_secs(60));
+    let j: serde_json::Value = serde_json::from_str(est.finish(Duration::from_secs(60)).trim()).unwrap();
+    assert_eq!(j["n_used"], last[0]);
+    assert_eq!(j["g_mean_m_s2"].as_f64().unwrap(), last[1].as_f64().unwrap());
+
+    // gbar plot draws the recording: the likelihood's CSV is the last recorded likelihood.
+    let plots = dir.path().join("plots");
+    let o = Command::new(gbar_bin())
+        .arg("plot")
+        .arg(&mcap)
+        .arg("--out")
+        .arg(&plots)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    for f in [
+        "likelihood.svg",
+        "likelihood.png",
+        "estimate_history.svg",
+        "estimate_history.png",
+    ] {
+        assert!(std::fs::metadata(plots.join(f)).unwrap().len() > 1000, "{f}");
+    }
+    let csv = std::fs::read_to_string(plots.join("likelihood.csv")).unwrap();
+    assert_eq!(
+        csv.lines().count(),
+        1 + config.estimator().grid_points() as usize,
+        "{}",
+        &csv[..200]
+    );
+}
+
+#[test]
+fn gbar_estimate_counts_duplicate_and_missing_event_ids_like_the_estimator() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = preset("paper-walls.toml");
+    let csv = write_csv(dir.path(), &config, 5, 300);
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    // Drop rows 11..=15 (ids 10..14) and repeat rows 31..=33.
+    let mut edited: Vec<&str> = Vec::new();
+    for (i, l) in lines.iter().enumerate() {
+        if (11..=15).contains(&i) {
+            continue;
+        }
+        edited.push(l);
+        if (31..=33).contains(&i) {
+            edited.push(l);
+        }
+    }
+    // And row 41 (id 40) again with another time: a conflict, not a duplicate.
+    let conflicting = {
+        let mut f: Vec<String> = lines[41].split(',').map(String::from).collect();
+        f[4] = format!("{}", f[4].parse::<f64>().unwrap() * 1.5);
+        f.join(",")
+    };
+    edited.push(&conflicting);
+    let path = dir.path().join("edited.csv");
+    std::fs::write(&path, edited.join("\n") + "\n").unwrap();
+    let o = Command::new(gbar_bin())
+        .args(["estimate", "--json", "--config"])
+        .arg(preset_path("paper-walls.toml"))
+        .arg("--events")
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["n_missing"], 5, "{v}");
+    assert_eq!(v["n_duplicate"], 3, "{v}");
+    assert_eq!(v["n_conflicting"], 1, "{v}");
+    assert_eq!(v["n_events"], 295, "{v}");
+}

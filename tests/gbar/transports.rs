@@ -1,0 +1,494 @@
+//! The real processes over the real transports: `gbar source` → `gbar estimator` over
+//! iceoryx2 and over ROS 2 (DDS), Python peers written with the `iceoryx2` and `cyclonedds`
+//! packages alone, lost datagrams, late discovery, and floods of a million events.
+//!
+//! Every DDS test enters a network namespace of its own first (`unshare(CLONE_NEWNET)`, then
+//! `ip link set lo up`), so no DDS packet can leave the machine; every iceoryx2 test uses its
+//! own prefix. Processes are bounded by timeouts; readiness is awaited (the source's
+//! `--wait-for-readers`), not slept for.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use crate::support::*;
+
+// ---- processes over iceoryx2 ----
+
+#[test]
+fn iox2_source_to_estimator_equals_gbar_estimate_and_late_readers_get_the_state() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = prefix("e2e");
+    let config = preset("paper-walls.toml");
+    let (_, reference) = reference(&config, SEED, ATOMS);
+    let est = Proc::start(
+        dir.path(),
+        "estimator",
+        estimator_cmd("iox2", "iox2").args(["--iox2-prefix", &p]),
+    );
+    // The source runs for about a second; a reader of the events that joins during the run gets
+    // it from the start (the publisher's history, 4096 ≥ 3000 events).
+    let src = Proc::start(
+        dir.path(),
+        "source",
+        source_cmd("iox2", 1).args(["--iox2-prefix", &p, "--rate", "3000"]),
+    );
+    let echo_events = Proc::start(
+        dir.path(),
+        "echo_events",
+        Command::new(gbar_bin()).args(["echo", "events", "--count", "5", "--timeout", "20", "--iox2-prefix", &p]),
+    );
+    src.finish(Duration::from_secs(60));
+    // A reader that joins after the run gets the latest estimate (history 1).
+    let echo = Proc::start(dir.path(), "echo", &mut echo_cmd("estimate", "1", "20", &p));
+    let line = echo.finish(Duration::from_secs(30));
+    let v: serde_json::Value = serde_json::from_str(line.trim()).unwrap();
+    assert_eq!(v["n_used"], reference.counts().used, "{v}");
+    assert_eq!(
+        v["g_mean_m_s2"].as_f64().unwrap(),
+        reference.estimate().unwrap().g_mean_m_s2
+    );
+    let out = echo_events.finish(Duration::from_secs(30));
+    let ids: Vec<u64> = out
+        .lines()
+        .map(|l| {
+            serde_json::from_str::<serde_json::Value>(l).unwrap()["event_id"]
+                .as_u64()
+                .unwrap()
+        })
+        .collect();
+    assert_eq!(ids, [0, 1, 2, 3, 4]);
+    assert_same_estimate(&est.finish(Duration::from_secs(60)), &reference);
+}
+
+#[test]
+fn a_bad_ros_domain_id_in_the_environment_is_refused() {
+    let o = Command::new(gbar_bin())
+        .args(["echo", "estimate", "--input", "ros2", "--timeout", "1"])
+        .env("ROS_DOMAIN_ID", "banana")
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("ROS_DOMAIN_ID"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
+#[test]
+fn python_iceoryx2_peer_reads_our_services_and_feeds_our_estimator() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = prefix("py");
+    let config = preset("paper-walls.toml");
+    let (events, reference) = reference(&config, SEED, ATOMS);
+    let py = python();
+
+    // 1. Python reads the events our source publishes and the estimate our estimator publishes.
+    let est = Proc::start(
+        dir.path(),
+        "estimator",
+        estimator_cmd("iox2", "iox2").args(["--iox2-prefix", &p]),
+    );
+    let py_events = Proc::start(
+        dir.path(),
+        "py_events",
+        Command::new(&py).arg(peer("iox2_peer.py")).args([
+            "read-events",
+            "--prefix",
+            &p,
+            "--count",
+            &events.len().to_string(),
+        ]),
+    );
+    let used = reference.counts().used.to_string();
+    let py_estimate = Proc::start(
+        dir.path(),
+        "py_estimate",
+        Command::new(&py)
+            .arg(peer("iox2_peer.py"))
+            .args(["read-estimate", "--prefix", &p, "--until-used", &used]),
+    );
+    Proc::start(dir.path(), "source", source_cmd("iox2", 2).args(["--iox2-prefix", &p]))
+        .finish(Duration::from_secs(60));
+    let lines = py_events.finish(Duration::from_secs(60));
+    let got: Vec<serde_json::Value> = lines.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert_eq!(got.len(), events.len());
+    for (i, (g, e)) in got.iter().zip(&events).enumerate() {
+        assert_eq!(g["event_id"], i as u64);
+        assert_eq!(g["run_id"], 1);
+        assert_eq!(g["surface"], e.surface.code());
+        // JSON floats round-trip: the values are the simulator's to the bit.
+        assert_eq!(g["x_m"].as_f64().unwrap(), e.position_m.x, "event {i}");
+        assert_eq!(g["z_m"].as_f64().unwrap(), e.position_m.z, "event {i}");
+        assert_eq!(g["t_s"].as_f64().unwrap(), e.t_s, "event {i}");
+    }
+    let v: serde_json::Value = serde_json::from_str(py_estimate.finish(Duration::from_secs(60)).trim()).unwrap();
+    let e = reference.estimate().unwrap();
+    assert_eq!(v["estimate"]["g_mean_m_s2"].as_f64().unwrap(), e.g_mean_m_s2);
+    assert_eq!(v["estimate"]["ci95_high_m_s2"].as_f64().unwrap(), e.ci95_m_s2.1);
+    let l = v["likelihood"]["likelihood"].as_array().unwrap();
+    assert_eq!(l.len(), config.estimator().grid_points() as usize);
+    let step = v["likelihood"]["g_step_m_s2"].as_f64().unwrap();
+    let integral: f64 = l.iter().map(|x| x.as_f64().unwrap()).sum::<f64>() * step;
+    assert!((integral - 1.0).abs() < 1e-9, "{integral}");
+    assert_same_estimate(&est.finish(Duration::from_secs(60)), &reference);
+
+    // 2. Python publishes a CSV's events; our estimator folds them in.
+    let csv = write_csv(dir.path(), &config, SEED, ATOMS);
+    let est = Proc::start(
+        dir.path(),
+        "estimator2",
+        estimator_cmd("iox2", "iox2").args(["--iox2-prefix", &p]),
+    );
+    Proc::start(
+        dir.path(),
+        "py_publish",
+        Command::new(&py)
+            .arg(peer("iox2_peer.py"))
+            .args([
+                "publish",
+                "--prefix",
+                &p,
+                "--run-id",
+                "9",
+                "--wait-readers",
+                "1",
+                "--csv",
+            ])
+            .arg(&csv)
+            .arg("--config")
+            .arg(preset_path("paper-walls.toml")),
+    )
+    .finish(Duration::from_secs(60));
+    // The peer announced and ended the run on gbar/run_info (gbar::RunInfoHeader + the TOML):
+    // the estimator knows it whole.
+    let json = est.finish(Duration::from_secs(60));
+    let j: serde_json::Value = serde_json::from_str(json.trim()).unwrap();
+    assert_eq!(j["complete"], true, "{j}");
+    assert_eq!(j["run_id"], 9);
+    assert_same_estimate(&json, &reference);
+}
+
+// ---- processes over ROS 2 (DDS), each test in its own network namespace ----
+
+#[test]
+fn ros2_source_to_estimator_equals_gbar_estimate_and_late_readers_get_the_state() {
+    enter_private_network();
+    let dir = tempfile::tempdir().unwrap();
+    let config = preset("paper-walls.toml");
+    let (_, reference) = reference(&config, SEED, ATOMS);
+    // The estimator takes its domain from ROS_DOMAIN_ID, the source from the flag. It stays 10 s
+    // after the last event, for the late reader below.
+    let est = Proc::start(
+        dir.path(),
+        "estimator",
+        estimator_cmd_idle("ros2", "ros2", "10")
+            .args(["--max-rate", "4"])
+            .env("ROS_DOMAIN_ID", "21"),
+    );
+    let used = reference.counts().used.to_string();
+    let echo = |name: &str, args: &[&str]| {
+        Proc::start(
+            dir.path(),
+            name,
+            Command::new(gbar_bin())
+                .args([
+                    "echo",
+                    "estimate",
+                    "--input",
+                    "ros2",
+                    "--domain-id",
+                    "21",
+                    "--timeout",
+                    "40",
+                ])
+                .args(args),
+        )
+    };
+    // A reader there from the start follows the estimate until the whole run is in it.
+    let early = echo("echo_early", &["--until-used", &used]);
+    Proc::start(dir.path(), "source", source_cmd("ros2", 1).args(["--domain-id", "21"]))
+        .finish(Duration::from_secs(60));
+    let out = early.finish(Duration::from_secs(60));
+    let last: serde_json::Value = serde_json::from_str(out.lines().last().expect("one estimate at least")).unwrap();
+    assert_eq!(last["n_used"], reference.counts().used, "{last}");
+    assert_eq!(
+        last["g_mean_m_s2"].as_f64().unwrap(),
+        reference.estimate().unwrap().g_mean_m_s2
+    );
+    // Transient local: a reader that joins after the run gets the state. RustDDS's writer keeps
+    // every sample no reader has acknowledged, so a late reader is sent the earlier estimates
+    // first (in order), then the final one: read until it arrives. `--max-rate` keeps that
+    // history short.
+    let late = echo("echo_late", &["--until-used", &used]).finish(Duration::from_secs(60));
+    let v: serde_json::Value = serde_json::from_str(late.lines().last().expect("an estimate")).unwrap();
+    assert_eq!(v["n_used"], reference.counts().used, "{v}");
+    assert_eq!(v["g_mean_m_s2"], last["g_mean_m_s2"], "{v}");
+    assert_same_estimate(&est.finish(Duration::from_secs(60)), &reference);
+}
+
+#[test]
+fn python_cyclonedds_peer_reads_our_topics_and_feeds_our_estimator_past_garbage() {
+    enter_private_network();
+    let dir = tempfile::tempdir().unwrap();
+    let config = preset("paper-walls.toml");
+    let (_, reference) = reference(&config, SEED, ATOMS);
+    let csv = write_csv(dir.path(), &config, SEED, ATOMS);
+    let py = python();
+    let est = Proc::start(
+        dir.path(),
+        "estimator",
+        estimator_cmd("ros2", "ros2").args(["--domain-id", "22"]),
+    );
+    let used = reference.counts().used.to_string();
+    let reader = Proc::start(
+        dir.path(),
+        "py_read",
+        Command::new(&py)
+            .arg(peer("dds_peer.py"))
+            .args(["read-estimate", "--domain", "22", "--until-used", &used]),
+    );
+    const GARBAGE: u64 = 7;
+    Proc::start(
+        dir.path(),
+        "py_publish",
+        Command::new(&py)
+            .arg(peer("dds_peer.py"))
+            .args(["publish", "--domain", "22", "--run-id", "5", "--wait-readers", "1"])
+            .args(["--garbage", &GARBAGE.to_string(), "--csv"])
+            .arg(&csv),
+    )
+    .finish(Duration::from_secs(60));
+    let v: serde_json::Value = serde_json::from_str(reader.finish(Duration::from_secs(60)).trim()).unwrap();
+    let e = reference.estimate().unwrap();
+    assert_eq!(v["estimate"]["g_mean_m_s2"].as_f64().unwrap(), e.g_mean_m_s2, "{v}");
+    assert_eq!(v["estimate"]["n_rejected"], GARBAGE, "{v}");
+    assert_eq!(v["estimate"]["run_id"], 5);
+    let l = v["likelihood"]["likelihood"].as_array().unwrap();
+    assert_eq!(l.len(), config.estimator().grid_points() as usize);
+    let json = finish_open_run(est);
+    let j: serde_json::Value = serde_json::from_str(json.trim()).unwrap();
+    assert_eq!(j["n_rejected"], GARBAGE, "{j}");
+    assert_same_estimate(&json, &reference);
+}
+
+#[test]
+fn node_commands_refuse_bad_flags_with_exit_code_2() {
+    for args in [
+        vec!["source", "--transport", "iox2,carrier-pigeon"],
+        vec!["source", "--transport", "iox2,iox2"],
+        vec!["source", "--rate", "-3"],
+        vec!["source", "--iox2-prefix", "has/slash"],
+        vec!["estimator", "--publish", "udp"],
+        vec!["estimator", "--max-rate", "0"],
+        vec!["estimator", "--domain-id", "999"],
+    ] {
+        let o = Command::new(gbar_bin())
+            .args(&args)
+            .arg("--config")
+            .arg(preset_path("paper-walls.toml"))
+            .output()
+            .unwrap();
+        assert_eq!(
+            o.status.code(),
+            Some(2),
+            "{args:?}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        assert!(!o.stderr.is_empty());
+    }
+}
+
+// ---- floods: a million events over each transport ----
+
+/// Peak resident memory of a process so far (VmHWM), MiB.
+fn peak_rss_mib(pid: u32) -> Option<f64> {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib / 1024.0)
+}
+
+/// Flood the estimator with 10⁶ events as fast as the source can: every one is received and
+/// used or counted (none missing), and the estimator's peak memory stays under `bound_mib`.
+fn flood(transport: &str, extra: &[&str], bound_mib: f64) {
+    const EVENTS: u64 = 1_000_000;
+    let dir = tempfile::tempdir().unwrap();
+    // A light analysis (fast mode, 101 points) so the flood takes seconds, not minutes.
+    let text = std::fs::read_to_string(preset_path("paper-walls.toml"))
+        .unwrap()
+        .replace("grid_points = 601", "grid_points = 101")
+        .replace("mode = \"exact\"", "mode = \"fast\"");
+    let cfg = dir.path().join("flood.toml");
+    std::fs::write(&cfg, text).unwrap();
+    // Over DDS a loaded machine can stall delivery for seconds (repairs wait for heartbeats):
+    // the estimator must not take such a pause for the end of the run.
+    let idle = if transport == "ros2" { "10" } else { "3" };
+    let mut est_cmd = Command::new(gbar_bin());
+    est_cmd
+        .args(["estimator", "--config"])
+        .arg(&cfg)
+        .args([
+            "--input",
+            transport,
+            "--publish",
+            transport,
+            "--exit-when-idle",
+            idle,
+            "--json",
+        ])
+        .args(["--max-rate", "20"])
+        .args(extra);
+    let est = Proc::start(dir.path(), "estimator", &mut est_cmd);
+    let pid = est.pid();
+    let mut src_cmd = Command::new(gbar_bin());
+    src_cmd
+        .args(["source", "--config"])
+        .arg(&cfg)
+        .args([
+            "--atoms",
+            &EVENTS.to_string(),
+            "--transport",
+            transport,
+            "--wait-for-readers",
+            "1",
+        ])
+        .args(extra);
+    let src = Proc::start(dir.path(), "source", &mut src_cmd);
+    let start = Instant::now();
+    let mut peak: f64 = 0.0;
+    let src_out = std::thread::spawn(move || src.finish(Duration::from_secs(300)));
+    while let Some(m) = peak_rss_mib(pid) {
+        peak = peak.max(m);
+        if start.elapsed() > Duration::from_secs(300) {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    src_out.join().unwrap();
+    let json = est.finish(Duration::from_secs(300));
+    let v: serde_json::Value = serde_json::from_str(json.trim()).unwrap();
+    assert_eq!(v["n_events"], EVENTS, "{v}");
+    assert_eq!(v["n_missing"], 0, "{v}");
+    assert_eq!(v["n_rejected"], 0, "{v}");
+    assert_eq!(v["n_duplicate"], 0, "{v}");
+    assert_eq!(
+        v["n_used"].as_u64().unwrap() + v["n_disk"].as_u64().unwrap(),
+        EVENTS,
+        "{v}"
+    );
+    eprintln!(
+        "{transport}: 10^6 events in {:.1} s, estimator peak RSS {peak:.0} MiB",
+        start.elapsed().as_secs_f64()
+    );
+    assert!(peak < bound_mib, "peak RSS {peak:.0} MiB above {bound_mib} MiB");
+}
+
+#[test]
+fn a_million_events_over_iceoryx2_lose_nothing_in_bounded_memory() {
+    let p = prefix("flood");
+    flood("iox2", &["--iox2-prefix", &p], 100.0);
+}
+
+/// `tests/fixtures/lossy_udp.c` built as an LD_PRELOAD library in `dir`.
+fn lossy_udp_library(dir: &Path) -> PathBuf {
+    let lib = dir.join("lossy_udp.so");
+    let out = Command::new("gcc")
+        .args(["-shared", "-fPIC", "-O2", "-Wall", "-Werror", "-o"])
+        .arg(&lib)
+        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/lossy_udp.c"))
+        .arg("-ldl")
+        .output()
+        .expect("gcc runs");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    lib
+}
+
+/// RTPS's reliable protocol must repair lost datagrams: here the source and the estimator each
+/// drop 20 % of the data, heartbeats and acknowledgements they send (discovery is spared; see
+/// the fixture), and the estimator must still get every event exactly once, whatever was lost.
+/// (On loopback RustDDS packs up to 64 kB, about a thousand events, in one datagram: a lost
+/// datagram is a lost thousand.)
+#[test]
+fn events_over_ros2_lose_nothing_when_datagrams_are_lost() {
+    enter_private_network();
+    let dir = tempfile::tempdir().unwrap();
+    let lib = lossy_udp_library(dir.path());
+    let config = preset("paper-walls.toml");
+    const LOSSY_ATOMS: u64 = 20_000;
+    let (_, reference) = reference(&config, SEED, LOSSY_ATOMS);
+    let lossy = |c: &mut Command, seed: &str| {
+        c.env("LD_PRELOAD", &lib)
+            .env("LOSSY_UDP_PERCENT", "20")
+            .env("LOSSY_UDP_DOMAIN", "25")
+            .env("LOSSY_UDP_SEED", seed);
+    };
+    let mut e = estimator_cmd_idle("ros2", "ros2", "10");
+    e.args(["--domain-id", "25"]);
+    lossy(&mut e, "1");
+    let est = Proc::start(dir.path(), "estimator", &mut e);
+    let mut s = source_cmd_atoms("ros2", 1, LOSSY_ATOMS);
+    s.args(["--domain-id", "25"]);
+    lossy(&mut s, "2");
+    Proc::start(dir.path(), "source", &mut s).finish(Duration::from_secs(60));
+    let src = std::fs::read_to_string(dir.path().join("source.err")).unwrap();
+    assert!(
+        !src.contains("fewer than"),
+        "the source did not see the estimator: {src}"
+    );
+    let json = est.finish(Duration::from_secs(60));
+    let v: serde_json::Value = serde_json::from_str(json.trim()).unwrap();
+    // Both sides did lose datagrams (the shim reports at exit).
+    for name in ["source", "estimator"] {
+        let err = std::fs::read_to_string(dir.path().join(format!("{name}.err"))).unwrap();
+        let dropped: u64 = err
+            .lines()
+            .find_map(|l| l.strip_prefix("lossy_udp: dropped "))
+            .and_then(|r| r.split(' ').next()?.parse().ok())
+            .unwrap_or_else(|| panic!("no lossy_udp report from the {name}: {err}"));
+        assert!(dropped > 0, "the {name} dropped no datagram: {err}");
+    }
+    assert_eq!(v["n_events"], LOSSY_ATOMS, "{v}");
+    assert_eq!(v["n_missing"], 0, "{v}");
+    assert_same_estimate(&json, &reference);
+}
+
+/// The estimator learns of the source's events writer late: the first three datagrams the
+/// source sends that name the topic (its discovery announcements) are lost, so they come only
+/// with the discovery repair while the writer may already be sending. Every event must still
+/// reach the estimator's application side. (RustDDS 0.15.1 lost part of a run in about one round
+/// in seven here, acknowledging events its DataReader never delivered; four rounds.)
+#[test]
+fn events_over_ros2_arrive_whole_when_the_writer_is_discovered_late() {
+    enter_private_network();
+    let dir = tempfile::tempdir().unwrap();
+    let lib = lossy_udp_library(dir.path());
+    let config = preset("paper-walls.toml");
+    let (_, reference) = reference(&config, SEED, ATOMS);
+    for round in 0..4 {
+        let domain = (27 + round).to_string();
+        // Idle 5 s: discovery here can take a few seconds (the repair of what was lost).
+        let mut e = estimator_cmd_idle("ros2", "ros2", "5");
+        e.args(["--domain-id", &domain]);
+        let est = Proc::start(dir.path(), &format!("estimator{round}"), &mut e);
+        let mut s = source_cmd("ros2", 1);
+        s.args(["--domain-id", &domain])
+            .env("LD_PRELOAD", &lib)
+            .env("LOSSY_UDP_DROP_FIRST_WITH", "rt/gbar/events")
+            .env("LOSSY_UDP_DROP_FIRST_COUNT", "3");
+        Proc::start(dir.path(), &format!("source{round}"), &mut s).finish(Duration::from_secs(60));
+        let err = std::fs::read_to_string(dir.path().join(format!("source{round}.err"))).unwrap();
+        assert!(err.contains("lossy_udp: dropped 3 "), "round {round}: {err}");
+        let json = est.finish(Duration::from_secs(60));
+        let v: serde_json::Value = serde_json::from_str(json.trim()).unwrap();
+        assert_eq!(v["n_events"], ATOMS, "round {round}: {v}");
+        assert_same_estimate(&json, &reference);
+    }
+}
+
+#[test]
+fn a_million_events_over_ros2_lose_nothing_in_bounded_memory() {
+    enter_private_network();
+    flood("ros2", &["--domain-id", "23"], 400.0);
+}
