@@ -1,7 +1,7 @@
 """The shared-memory layouts of gbar (iceoryx2 services gbar/events, gbar/estimate,
 gbar/likelihood) as Python ctypes structures, for the `iceoryx2` Python package.
 
-They mirror `src/transport/iox2.rs` and `msg/include/gbar_shm.h`; the test suite checks the
+They mirror `crates/gbar-transport/src/iox2.rs` and `msg/include/gbar_shm.h`; the test suite checks the
 offsets of all three against each other (tests/gbar/live.rs).
 """
 

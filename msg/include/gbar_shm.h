@@ -1,5 +1,5 @@
 /* The shared-memory layouts of gbar (iceoryx2 services gbar/events, gbar/estimate,
- * gbar/likelihood, gbar/run_info) for C and C++ peers. They mirror src/transport/iox2.rs and
+ * gbar/likelihood, gbar/run_info) for C and C++ peers. They mirror crates/gbar-transport/src/iox2.rs and
  * python/gbar_shm.py; the test suite compiles this header and checks every offset.
  * Use them with the iceoryx2 C/C++ bindings under the type names given below.
  */

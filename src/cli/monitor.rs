@@ -358,39 +358,7 @@ fn draw(f: &mut Frame, v: &View) {
         rows[0],
     );
 
-    let bold = Style::default().add_modifier(Modifier::BOLD);
-    let estimate_lines: Vec<Line> = match v.state.latest().filter(|e| e.n_used > 0 && e.g_mean_m_s2.is_finite()) {
-        None => vec![Line::from("no estimate yet: no event used")],
-        Some(e) => {
-            let crb = match (v.state.expectation, v.computing_crb, v.has_config) {
-                (Some(x), _, _) => {
-                    let s = x.sigma_m_s2(e.n_used);
-                    format!(
-                        "Cramér–Rao σ ≥ {s:.4} m/s² at N = {} (σ/σ_CR = {:.2})",
-                        e.n_used,
-                        e.g_std_m_s2 / s
-                    )
-                }
-                (None, true, _) => "Cramér–Rao bound: computing…".into(),
-                (None, false, true) => "Cramér–Rao bound: not available".into(),
-                (None, false, false) => "Cramér–Rao bound: give --config".into(),
-            };
-            vec![
-                Line::from(vec![
-                    Span::styled(format!("ǧ = {:.4} ± {:.4} m/s²", e.g_mean_m_s2, e.g_std_m_s2), bold),
-                    Span::raw(format!(
-                        "   ǧ/9.81 = {:.5} ± {:.5}",
-                        e.g_mean_m_s2 / G0_M_S2,
-                        e.g_std_m_s2 / G0_M_S2
-                    )),
-                ]),
-                Line::from(format!("68 %  {}", interval(e.ci68_low_m_s2, e.ci68_high_m_s2))),
-                Line::from(format!("95 %  {}", interval(e.ci95_low_m_s2, e.ci95_high_m_s2))),
-                Line::from(format!("maximum of the likelihood {:.4} m/s²", e.g_mle_m_s2)),
-                Line::from(crb),
-            ]
-        }
-    };
+    let estimate_lines = estimate_lines(v);
     f.render_widget(
         Paragraph::new(estimate_lines).block(Block::bordered().title(" estimate of g ")),
         rows[1],
@@ -428,6 +396,44 @@ fn draw(f: &mut Frame, v: &View) {
         ))),
         rows[4],
     );
+}
+
+/// The estimate box: ǧ ± σ (also relative to g0), both intervals, the maximum, and the
+/// Cramér–Rao bound at the current N (or why it is not shown).
+fn estimate_lines(v: &View) -> Vec<Line<'static>> {
+    let bold = Style::default().add_modifier(Modifier::BOLD);
+    match v.state.latest().filter(|e| e.n_used > 0 && e.g_mean_m_s2.is_finite()) {
+        None => vec![Line::from("no estimate yet: no event used")],
+        Some(e) => {
+            let crb = match (v.state.expectation, v.computing_crb, v.has_config) {
+                (Some(x), _, _) => {
+                    let s = x.sigma_m_s2(e.n_used);
+                    format!(
+                        "Cramér–Rao σ ≥ {s:.4} m/s² at N = {} (σ/σ_CR = {:.2})",
+                        e.n_used,
+                        e.g_std_m_s2 / s
+                    )
+                }
+                (None, true, _) => "Cramér–Rao bound: computing…".into(),
+                (None, false, true) => "Cramér–Rao bound: not available".into(),
+                (None, false, false) => "Cramér–Rao bound: give --config".into(),
+            };
+            vec![
+                Line::from(vec![
+                    Span::styled(format!("ǧ = {:.4} ± {:.4} m/s²", e.g_mean_m_s2, e.g_std_m_s2), bold),
+                    Span::raw(format!(
+                        "   ǧ/9.81 = {:.5} ± {:.5}",
+                        e.g_mean_m_s2 / G0_M_S2,
+                        e.g_std_m_s2 / G0_M_S2
+                    )),
+                ]),
+                Line::from(format!("68 %  {}", interval(e.ci68_low_m_s2, e.ci68_high_m_s2))),
+                Line::from(format!("95 %  {}", interval(e.ci95_low_m_s2, e.ci95_high_m_s2))),
+                Line::from(format!("maximum of the likelihood {:.4} m/s²", e.g_mle_m_s2)),
+                Line::from(crb),
+            ]
+        }
+    }
 }
 
 fn draw_likelihood(f: &mut Frame, area: Rect, v: &View) {

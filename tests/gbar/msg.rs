@@ -307,7 +307,10 @@ fn python_service_limits_equal_the_rust_limits() {
         .map(|x| x.parse().unwrap())
         .collect();
     let rust: Vec<usize> = names.iter().map(|(_, v)| *v).collect();
-    assert_eq!(py, rust, "python/gbar_shm.py limits differ from src/transport/iox2.rs");
+    assert_eq!(
+        py, rust,
+        "python/gbar_shm.py limits differ from crates/gbar-transport/src/iox2.rs"
+    );
 }
 
 #[test]

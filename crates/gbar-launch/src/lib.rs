@@ -305,64 +305,121 @@ pub fn supervise(processes: &[Process], gbar: &Path, stop: Arc<AtomicBool>) -> a
         } else {
             PathBuf::from(&p.argv[0])
         };
-        let mut cmd = Command::new(&program);
-        cmd.args(&p.argv[1..]);
-        if owner == Some(i) {
-            // In the launch's process group, the terminal's foreground: it may read the keys.
-            cmd.stdin(Stdio::inherit())
-                .stdout(Stdio::inherit())
-                .stderr(Stdio::inherit());
-        } else {
-            // A process group of its own, so that stopping it stops what it started too.
-            std::os::unix::process::CommandExt::process_group(&mut cmd, 0);
-            cmd.stdin(Stdio::null()).stdout(Stdio::piped()).stderr(Stdio::piped());
-        }
-        if let Some(c) = &p.cwd {
-            cmd.current_dir(c);
-        }
-        for (k, v) in &p.env {
-            cmd.env(k, v);
-        }
-        let mut child = match cmd.spawn() {
-            Ok(c) => c,
+        let placement = Placement {
+            has_terminal: owner == Some(i),
+            terminal_taken: owner.is_some(),
+            log_dir: log_dir.as_deref(),
+            tag: format!("[{:width$}]", p.name),
+        };
+        match start(p, &program, &placement)? {
+            Ok((launched, r)) => {
+                say.line(format!("[launch] started {} (pid {})", p.name, launched.child.id()));
+                relays.extend(r);
+                children.push(launched);
+            }
             Err(e) => {
                 say.release();
                 eprintln!("[launch] cannot start {} ({}): {e}", p.name, program.display());
                 stop_all(&mut children);
                 return Ok(1);
             }
-        };
-        if owner != Some(i) {
-            let to_log = p.output != Output::Screen || owner.is_some();
-            let log = match &log_dir {
-                Some(d) if to_log => {
-                    let path = d.join(format!("{}.log", p.name));
-                    let f =
-                        std::fs::File::create(&path).with_context(|| format!("cannot create {}", path.display()))?;
-                    Some(std::sync::Arc::new(std::sync::Mutex::new(f)))
-                }
-                _ => None,
-            };
-            let screen = p.output != Output::Log && owner.is_none();
-            let tag = format!("[{:width$}]", p.name);
-            let out = child.stdout.take().expect("piped");
-            let err = child.stderr.take().expect("piped");
-            relays.push(relay(out, tag.clone(), Sink::Stdout, screen, log.clone()));
-            relays.push(relay(err, tag, Sink::Stderr, screen, log));
         }
-        say.line(format!("[launch] started {} (pid {})", p.name, child.id()));
-        children.push(Launched {
+    }
+    let code = watch(&mut children, processes, owner, &stop, &mut say)?;
+    say.release();
+    // The relays end when the last writer of each pipe is gone; something a process started
+    // outside its group could hold a pipe: wait for that 2 s at most.
+    let deadline = Instant::now() + Duration::from_secs(2);
+    while relays.iter().any(|r| !r.is_finished()) && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    Ok(code)
+}
+
+/// Where a process's terminal and output go.
+struct Placement<'a> {
+    /// It gets the launch's terminal (standard input, output and error as they are).
+    has_terminal: bool,
+    /// Some process has the terminal: the others' output goes to their logs only.
+    terminal_taken: bool,
+    log_dir: Option<&'a Path>,
+    /// The prefix of its lines on the screen, `[name]` padded.
+    tag: String,
+}
+
+/// Start one process (`program` with the arguments of `p`) and the threads that relay its
+/// output. The outer error is the launch's own (a log file it cannot create); the inner one
+/// says the process could not be started.
+fn start(
+    p: &Process,
+    program: &Path,
+    at: &Placement<'_>,
+) -> anyhow::Result<std::io::Result<(Launched, Vec<std::thread::JoinHandle<()>>)>> {
+    let mut cmd = Command::new(program);
+    cmd.args(&p.argv[1..]);
+    if at.has_terminal {
+        // In the launch's process group, the terminal's foreground: it may read the keys.
+        cmd.stdin(Stdio::inherit())
+            .stdout(Stdio::inherit())
+            .stderr(Stdio::inherit());
+    } else {
+        // A process group of its own, so that stopping it stops what it started too.
+        std::os::unix::process::CommandExt::process_group(&mut cmd, 0);
+        cmd.stdin(Stdio::null()).stdout(Stdio::piped()).stderr(Stdio::piped());
+    }
+    if let Some(c) = &p.cwd {
+        cmd.current_dir(c);
+    }
+    for (k, v) in &p.env {
+        cmd.env(k, v);
+    }
+    let mut child = match cmd.spawn() {
+        Ok(c) => c,
+        Err(e) => return Ok(Err(e)),
+    };
+    let mut relays = Vec::new();
+    if !at.has_terminal {
+        let to_log = p.output != Output::Screen || at.terminal_taken;
+        let log = match at.log_dir {
+            Some(d) if to_log => {
+                let path = d.join(format!("{}.log", p.name));
+                let f = std::fs::File::create(&path).with_context(|| format!("cannot create {}", path.display()))?;
+                Some(std::sync::Arc::new(std::sync::Mutex::new(f)))
+            }
+            _ => None,
+        };
+        let screen = p.output != Output::Log && !at.terminal_taken;
+        let out = child.stdout.take().expect("piped");
+        let err = child.stderr.take().expect("piped");
+        relays.push(relay(out, at.tag.clone(), Sink::Stdout, screen, log.clone()));
+        relays.push(relay(err, at.tag.clone(), Sink::Stderr, screen, log));
+    }
+    Ok(Ok((
+        Launched {
             name: p.name.clone(),
             child,
-            own_group: owner != Some(i),
-        });
-    }
+            own_group: !at.has_terminal,
+        },
+        relays,
+    )))
+}
+
+/// Watch the started processes until a stop request (every process stopped), a failure (the
+/// others stopped, code 1), an `on_exit: shutdown` process's end (the others stopped, code 0),
+/// or the end of them all. `owner` is the index of the process with the terminal.
+fn watch(
+    children: &mut [Launched],
+    processes: &[Process],
+    owner: Option<usize>,
+    stop: &AtomicBool,
+    say: &mut Say,
+) -> anyhow::Result<i32> {
     let mut code = 0;
     let mut running: Vec<bool> = vec![true; children.len()];
     while running.iter().any(|r| *r) {
         if stop.load(Ordering::Relaxed) {
             say.line("[launch] stopping every process".into());
-            stop_all(&mut children);
+            stop_all(children);
             say.release();
             for (i, c) in children.iter_mut().enumerate() {
                 if running[i]
@@ -398,17 +455,10 @@ pub fn supervise(processes: &[Process], gbar: &Path, stop: Arc<AtomicBool>) -> a
         }
         if failed || shutdown {
             code = i32::from(failed);
-            stop_all(&mut children);
+            stop_all(children);
             break;
         }
         std::thread::sleep(Duration::from_millis(50));
-    }
-    say.release();
-    // The relays end when the last writer of each pipe is gone; something a process started
-    // outside its group could hold a pipe: wait for that 2 s at most.
-    let deadline = Instant::now() + Duration::from_secs(2);
-    while relays.iter().any(|r| !r.is_finished()) && Instant::now() < deadline {
-        std::thread::sleep(Duration::from_millis(20));
     }
     Ok(code)
 }
