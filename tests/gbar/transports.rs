@@ -492,3 +492,36 @@ fn a_million_events_over_ros2_lose_nothing_in_bounded_memory() {
     enter_private_network();
     flood("ros2", &["--domain-id", "23"], 400.0);
 }
+
+#[test]
+fn a_transport_library_error_is_named_once_in_what_gbar_prints() {
+    // Found by the adversarial pass of issue 14: with the library's error kept as the source,
+    // `gbar: error:` printed it twice ("…: ExceedsMaxSupportedPublishers:
+    // PublisherCreateError::ExceedsMaxSupportedPublishers"). gbar/events takes 4 publishers.
+    let dir = tempfile::tempdir().unwrap();
+    let p = prefix("pub_limit");
+    let holders: Vec<Proc> = (0..4)
+        .map(|k| {
+            Proc::start(
+                dir.path(),
+                &format!("source{k}"),
+                source_cmd_atoms("iox2", 1, 10).args(["--iox2-prefix", &p]),
+            )
+        })
+        .collect();
+    // The four hold their publishers while they wait for a reader (up to 20 s).
+    std::thread::sleep(Duration::from_millis(1500));
+    let fifth = Proc::start(
+        dir.path(),
+        "source4",
+        source_cmd_atoms("iox2", 1, 10).args(["--iox2-prefix", &p]),
+    );
+    let (code, _, err) = fifth.finish_any(Duration::from_secs(30));
+    assert_eq!(code, Some(1), "{err}");
+    assert_eq!(err.matches("ExceedsMaxSupportedPublishers").count(), 1, "{err}");
+    assert!(
+        err.contains("gbar: error: iceoryx2: creating a publisher on gbar/events: ExceedsMaxSupportedPublishers"),
+        "{err}"
+    );
+    drop(holders);
+}

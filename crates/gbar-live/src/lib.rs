@@ -20,17 +20,14 @@ use crate::msg::{AnnihilationEvent, GravityEstimate, Likelihood, RunInfo};
 /// Why a transport call failed, with what was being done.
 #[derive(Debug, thiserror::Error)]
 pub enum TransportError {
-    /// A call of the transport library failed; `source` is its error, `detail` the library's
-    /// own name for it (e.g. iceoryx2's `IncompatibleTypes`), which users search for.
-    #[error("{transport}: {what}: {detail}")]
+    /// A call of the transport library failed; `library` holds its error.
+    #[error("{transport}: {what}: {library}")]
     Library {
         /// `iceoryx2` or `ROS 2`.
         transport: &'static str,
         /// What was being done, e.g. `publishing on gbar/events`.
         what: String,
-        detail: String,
-        #[source]
-        source: Box<dyn std::error::Error + Send + Sync + 'static>,
+        library: LibraryError,
     },
     /// The transport works but gbar refuses to go on: a setting it cannot use, a second
     /// estimator on the same channels, a reader that never acknowledged; `message` says what to
@@ -43,18 +40,46 @@ pub enum TransportError {
     },
 }
 
+/// The error of a transport library call. It shows as the library's own name for it (its
+/// `Debug` form, e.g. iceoryx2's `ExceedsMaxSupportedPublishers`, which users search for), and
+/// keeps the error itself ([`LibraryError::error`]). It is part of the message, not a
+/// `source()`: error printers that follow the chain (anyhow's `{:#}`, as `gbar` prints) would
+/// otherwise print the library's error twice, once by name and once by its own text.
+#[derive(Debug)]
+pub struct LibraryError {
+    name: String,
+    error: Box<dyn std::error::Error + Send + Sync + 'static>,
+}
+
+impl LibraryError {
+    /// The library's error.
+    pub fn error(&self) -> &(dyn std::error::Error + Send + Sync + 'static) {
+        &*self.error
+    }
+}
+
+impl fmt::Display for LibraryError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.name)
+    }
+}
+
+impl std::error::Error for LibraryError {}
+
 impl TransportError {
-    /// A failed library call: the error is kept as the source.
+    /// A failed library call: the library's error is kept (`library`).
     pub fn library(
         transport: &'static str,
         what: impl Into<String>,
-        source: impl std::error::Error + Send + Sync + 'static,
+        error: impl std::error::Error + Send + Sync + 'static,
     ) -> Self {
         TransportError::Library {
             transport,
             what: what.into(),
-            detail: format!("{source:?}"),
-            source: Box::new(source),
+            library: LibraryError {
+                name: format!("{error:?}"),
+                error: Box::new(error),
+            },
         }
     }
 
