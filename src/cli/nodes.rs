@@ -272,12 +272,14 @@ pub fn estimator(a: EstimatorArgs) -> Result<(), Failure> {
 
     // One node per transport, shared by the input and the publishers.
     let mut nodes = Nodes::new(&config, "gbar_estimator");
+    let mut used = publish.clone();
+    used.push(a.input);
+    nodes.create(&used)?;
     let mut sinks: Vec<Box<dyn EstimateSink>> = Vec::new();
     for &t in &publish {
         sinks.push(nodes.estimate_sink(t, grid_points)?);
     }
     let mut input = nodes.event_input(a.input)?;
-    drop(nodes);
     let mut state = LiveEstimator::new(&config, a.run_id);
     let journal_dir = a
         .journal_dir

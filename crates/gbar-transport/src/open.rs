@@ -40,6 +40,17 @@ impl<'c> Nodes<'c> {
         }
     }
 
+    /// Create now the nodes of `transports` (iceoryx2 first, then ROS 2), before any port.
+    pub fn create(&mut self, transports: &[Transport]) -> Result<(), TransportError> {
+        if transports.contains(&Transport::Iox2) {
+            self.iox()?;
+        }
+        if transports.contains(&Transport::Ros2) {
+            self.ros()?;
+        }
+        Ok(())
+    }
+
     fn iox(&mut self) -> Result<Rc<Iox2>, TransportError> {
         if self.iox.is_none() {
             self.iox = Some(Rc::new(Iox2::new(self.config.transport().iox2_prefix(), &self.name)?));
