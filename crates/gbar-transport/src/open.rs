@@ -65,39 +65,39 @@ impl<'c> Nodes<'c> {
         Ok(self.ros.clone().expect("created above"))
     }
 
+    /// A port made on this process's iceoryx2 node, owning a share of it.
+    fn on_iox<P>(
+        &mut self,
+        make: impl FnOnce(&Iox2) -> Result<P, TransportError>,
+    ) -> Result<Owned<P, Iox2>, TransportError> {
+        let node = self.iox()?;
+        let inner = make(&node)?;
+        Ok(Owned { inner, _node: node })
+    }
+
+    /// A port made on this process's ROS 2 node, owning a share of it.
+    fn on_ros<P>(
+        &mut self,
+        make: impl FnOnce(&mut Ros2) -> Result<P, TransportError>,
+    ) -> Result<Owned<P, std::cell::RefCell<Ros2>>, TransportError> {
+        let node = self.ros()?;
+        let inner = make(&mut node.borrow_mut())?;
+        Ok(Owned { inner, _node: node })
+    }
+
     /// Where a source publishes its events on `transport`.
     pub fn event_sink(&mut self, transport: Transport) -> Result<Box<dyn EventSink>, TransportError> {
         Ok(match transport {
-            Transport::Iox2 => {
-                let node = self.iox()?;
-                Box::new(Owned {
-                    inner: node.event_publisher()?,
-                    _node: node,
-                })
-            }
-            Transport::Ros2 => {
-                let node = self.ros()?;
-                let inner = node.borrow_mut().event_publisher()?;
-                Box::new(Owned { inner, _node: node })
-            }
+            Transport::Iox2 => Box::new(self.on_iox(|n| n.event_publisher())?),
+            Transport::Ros2 => Box::new(self.on_ros(|n| n.event_publisher())?),
         })
     }
 
     /// Where an estimator (or a recorder, an echo) reads the events on `transport`.
     pub fn event_input(&mut self, transport: Transport) -> Result<Box<dyn EventInput>, TransportError> {
         Ok(match transport {
-            Transport::Iox2 => {
-                let node = self.iox()?;
-                Box::new(Owned {
-                    inner: node.event_subscriber()?,
-                    _node: node,
-                })
-            }
-            Transport::Ros2 => {
-                let node = self.ros()?;
-                let inner = node.borrow_mut().event_subscriber()?;
-                Box::new(Owned { inner, _node: node })
-            }
+            Transport::Iox2 => Box::new(self.on_iox(|n| n.event_subscriber())?),
+            Transport::Ros2 => Box::new(self.on_ros(|n| n.event_subscriber())?),
         })
     }
 
@@ -108,36 +108,16 @@ impl<'c> Nodes<'c> {
         grid_points: usize,
     ) -> Result<Box<dyn EstimateSink>, TransportError> {
         Ok(match transport {
-            Transport::Iox2 => {
-                let node = self.iox()?;
-                Box::new(Owned {
-                    inner: node.estimate_publisher(grid_points)?,
-                    _node: node,
-                })
-            }
-            Transport::Ros2 => {
-                let node = self.ros()?;
-                let inner = node.borrow_mut().estimate_publisher()?;
-                Box::new(Owned { inner, _node: node })
-            }
+            Transport::Iox2 => Box::new(self.on_iox(|n| n.estimate_publisher(grid_points))?),
+            Transport::Ros2 => Box::new(self.on_ros(|n| n.estimate_publisher())?),
         })
     }
 
     /// Where a reader of the estimator's output (monitor, echo, recorder) reads.
     pub fn estimate_input(&mut self, transport: Transport) -> Result<Box<dyn EstimateInput>, TransportError> {
         Ok(match transport {
-            Transport::Iox2 => {
-                let node = self.iox()?;
-                Box::new(Owned {
-                    inner: node.estimate_subscriber()?,
-                    _node: node,
-                })
-            }
-            Transport::Ros2 => {
-                let node = self.ros()?;
-                let inner = node.borrow_mut().estimate_subscriber()?;
-                Box::new(Owned { inner, _node: node })
-            }
+            Transport::Iox2 => Box::new(self.on_iox(|n| n.estimate_subscriber())?),
+            Transport::Ros2 => Box::new(self.on_ros(|n| n.estimate_subscriber())?),
         })
     }
 }
