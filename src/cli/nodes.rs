@@ -45,14 +45,15 @@ impl TransportArgs {
         if self.iox2_prefix.is_none() && self.domain_id.is_none() {
             return Ok(config);
         }
-        let mut raw = config.raw().clone();
-        if let Some(p) = &self.iox2_prefix {
-            raw.transport.iox2_prefix = p.clone();
-        }
-        if let Some(d) = self.domain_id {
-            raw.transport.ros_domain_id = Some(d);
-        }
-        Config::from_raw(raw, gbar::config::Origin::Inline)
+        config
+            .variant(|raw| {
+                if let Some(p) = &self.iox2_prefix {
+                    raw.transport.iox2_prefix = p.clone();
+                }
+                if let Some(d) = self.domain_id {
+                    raw.transport.ros_domain_id = Some(d);
+                }
+            })
             .map_err(|e| bad_input(anyhow::Error::new(e).context("--iox2-prefix / --domain-id")))
     }
 }

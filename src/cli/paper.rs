@@ -8,18 +8,12 @@ use std::path::PathBuf;
 use std::sync::atomic::Ordering;
 
 use anyhow::Context;
-use rayon::prelude::*;
-
-use gbar::config::{Config, CurrentMode, Origin, RawConfig};
+use gbar::config::{Config, CurrentMode, RawConfig};
 use gbar::constants::G0_M_S2;
-use gbar::estimate::{Accumulator, Grid};
-use gbar::event::Surface;
-use gbar::fisher::fisher;
-use gbar::likelihood::CurrentModel;
-use gbar::physics::geometry::Vec3;
-use gbar::simulate::{Model, Simulator, Summary};
+use gbar::simulate::Model;
+use gbar::study::figures::{self as numbers, WallMap, linspace};
 use gbar::study::paper::{self as paper_stats, COVERAGE_TARGETS, CoverageVerdict};
-use gbar::study::{DrawResult, Row, Selection, Study, draw_seed, summarise};
+use gbar::study::{DrawRun, Row, Selection, Study, summarise};
 
 use super::figures::{Figure, HeatMap, Series, Style, save, save_heat};
 use super::{Failure, bad_input};
@@ -57,9 +51,7 @@ fn preset(name: &str) -> anyhow::Result<Config> {
 
 /// A variant of a configuration (validated again).
 fn variant(base: &Config, edit: impl FnOnce(&mut RawConfig)) -> anyhow::Result<Config> {
-    let mut raw = base.raw().clone();
-    edit(&mut raw);
-    Config::from_raw(raw, Origin::Inline).map_err(anyhow::Error::new)
+    base.variant(edit).map_err(anyhow::Error::new)
 }
 
 /// One part of the paper run: writes its figures and its section of the report.
@@ -175,93 +167,39 @@ pub fn run(a: Args) -> Result<(), Failure> {
     Ok(())
 }
 
-/// Run `draws` draws of each N of a configuration (parallel, per-draw seeds).
-fn run_draws(ctx: &Ctx, config: &Config, atoms: &[u64], draws: u64, seed: u64) -> (Vec<DrawResult>, Vec<(u64, u64)>) {
-    run_selected_draws(ctx, config, atoms, draws, seed, Selection::All)
+/// The draw runner of every part: the study's draws with a progress bar on a terminal and the
+/// Ctrl-C flag (an interrupted part keeps the draws it completed).
+fn runner() -> impl Fn(&Study, &[(u64, u64)]) -> DrawRun {
+    |study, jobs| super::study::run_with_progress(study, jobs)
 }
 
-/// [`run_draws`] analysing only the `selection` of each draw's events.
-fn run_selected_draws(
-    ctx: &Ctx,
-    config: &Config,
-    atoms: &[u64],
-    draws: u64,
-    seed: u64,
-    selection: Selection,
-) -> (Vec<DrawResult>, Vec<(u64, u64)>) {
-    let study = Study::from_config(config, ctx.mode, seed, selection);
-    let jobs: Vec<(u64, u64)> = atoms.iter().flat_map(|&n| (0..draws).map(move |d| (n, d))).collect();
-    let (results, failed, _) = super::study::run_jobs(&study, &jobs);
-    (results, failed)
-}
-
-/// A fixed grid wide enough for N atoms: ±30/√N m/s² around g0 (at least ±0.15, at most ±5),
-/// about 12 standard deviations of ǧ for σ√N/g ≈ 0.25, in 401 points (at least 7 per σ). Fixed,
-/// not adaptive: the range is chosen for N beforehand (the draws cut by it are counted in the
-/// report), and the adaptive grid's re-grids would cost several times the analysis with
-/// quantum reflection.
-fn grid_for(config: &Config, atoms: u64) -> anyhow::Result<Config> {
-    let half = (30.0 / (atoms as f64).sqrt()).clamp(0.15, 5.0);
-    let g0 = config.physics().g_m_s2();
-    variant(config, |r| {
-        r.estimator.g_min_m_s2 = g0 - half;
-        r.estimator.g_max_m_s2 = g0 + half;
-        r.estimator.grid_points = 401;
-        r.estimator.adaptive = false;
-    })
+/// A [`WallMap`] as a heat map.
+fn heat(map: WallMap, caption: &str, value_label: &str) -> HeatMap {
+    HeatMap {
+        caption: caption.into(),
+        x_label: "time of flight t (s)".into(),
+        y_label: "height z (m)".into(),
+        value_label: value_label.into(),
+        xs: map.ts_s,
+        ys: map.zs_m,
+        values: map.values,
+    }
 }
 
 fn fig_currents(ctx: &mut Ctx, walls: &Config, _: &Config) -> anyhow::Result<()> {
     let model = Model::from_config(walls);
-    let g = model.g_m_s2;
-    let rc = model.geometry.chamber_radius_m;
-    let (nz, nt) = (100usize, 140usize);
-    let zs: Vec<f64> = (0..nz).map(|i| -0.5 + 0.8 * i as f64 / (nz - 1) as f64).collect();
-    let ts: Vec<f64> = (0..nt).map(|i| 0.04 + 0.46 * i as f64 / (nt - 1) as f64).collect();
-    let values: Vec<Vec<f64>> = zs
-        .iter()
-        .map(|&z| {
-            ts.iter()
-                .map(|&t| gbar::current::j_direct(&model, Surface::Wall, &Vec3::new(0.0, rc, z), t, g))
-                .collect()
-        })
-        .collect();
+    let map = numbers::wall_current_map(&model, linspace(-0.5, 0.3, 100), linspace(0.04, 0.5, 140));
     save_heat(
-        &HeatMap {
-            caption: "wall current j(z, t) at X = 0, Y = R_c, two disks (seed Fig. 2); R_d 2 cm, H_d 1 cm, R_c 25 cm, 1 MHz, 30 µeV".into(),
-            x_label: "time of flight t (s)".into(),
-            y_label: "height z (m)".into(),
-            value_label: "j (1/(s m²) per atom)".into(),
-            xs: ts,
-            ys: zs,
-            values,
-        },
+        &heat(
+            map,
+            "wall current j(z, t) at X = 0, Y = R_c, two disks (seed Fig. 2); R_d 2 cm, H_d 1 cm, R_c 25 cm, 1 MHz, 30 µeV",
+            "j (1/(s m²) per atom)",
+        ),
         &ctx.out,
         "fig02_wall_current",
     )?;
     // The cut at z = −0.17 m: j (τ = 0) against J (τ = 500 µs, exact convolution).
-    let conv = variant(walls, |r| r.source.tau_s = 500e-6)?;
-    let cm = CurrentModel::from_config_with_mode(&conv, CurrentMode::Exact);
-    let r = Vec3::new(0.0, rc, -0.17);
-    let mut scratch = Vec::new();
-    let ts: Vec<f64> = (0..900).map(|i| 0.06 + 0.26 * i as f64 / 899.0).collect();
-    let j: Vec<(f64, f64)> = ts
-        .iter()
-        .map(|&t| (t, gbar::current::j_direct(&model, Surface::Wall, &r, t, g)))
-        .collect();
-    let big_j: Vec<(f64, f64)> = ts
-        .iter()
-        .map(|&t| {
-            let e = gbar::event::Event {
-                event_id: 0,
-                position_m: r,
-                t_s: t,
-                surface: Surface::Wall,
-            };
-            let p = cm.prepare(&e);
-            (t, cm.current(&p, g, &mut scratch))
-        })
-        .collect();
+    let cut = numbers::current_cut(walls, -0.17, 500e-6, &linspace(0.06, 0.32, 900))?;
     save(
         &Figure {
             caption: "j before and J after the convolution, τ = 500 µs, wall at z = −0.17 m (seed Fig. 3)".into(),
@@ -270,8 +208,8 @@ fn fig_currents(ctx: &mut Ctx, walls: &Config, _: &Config) -> anyhow::Result<()>
             x_log: false,
             y_log: false,
             series: vec![
-                Series::new("j(t), τ = 0", j, Style::Line),
-                Series::new("J(T), τ = 500 µs", big_j, Style::Dashed),
+                Series::new("j(t), τ = 0", cut.j, Style::Line),
+                Series::new("J(T), τ = 500 µs", cut.big_j, Style::Dashed),
             ],
         },
         &ctx.out,
@@ -281,33 +219,12 @@ fn fig_currents(ctx: &mut Ctx, walls: &Config, _: &Config) -> anyhow::Result<()>
     Ok(())
 }
 
+/// [`numbers::likelihood_samples`] as one series per draw.
 fn likelihood_samples(ctx: &Ctx, config: &Config, atoms: u64, draws: u64, seed: u64) -> anyhow::Result<Vec<Series>> {
-    let cfg = grid_for(config, atoms)?;
-    let sim = Simulator::from_config(&cfg);
-    let cm = CurrentModel::from_config_with_mode(&cfg, ctx.mode);
-    let grid = Grid::from_config(&cfg);
-    Ok((0..draws)
-        .into_par_iter()
-        .map(|d| {
-            let mut events = Vec::new();
-            sim.simulate_range(
-                draw_seed(seed, atoms, d),
-                0,
-                atoms,
-                &mut events,
-                &mut Summary::default(),
-            );
-            let mut acc = Accumulator::new(cm.clone(), grid.clone());
-            for e in &events {
-                acc.add(&e.event);
-            }
-            let ell = acc.normalised().unwrap_or_else(|| vec![0.0; grid.len()]);
-            Series::new(
-                format!("draw {d}"),
-                grid.g_m_s2.iter().copied().zip(ell).collect(),
-                Style::Line,
-            )
-        })
+    Ok(numbers::likelihood_samples(config, ctx.mode, atoms, draws, seed)?
+        .into_iter()
+        .enumerate()
+        .map(|(d, points)| Series::new(format!("draw {d}"), points, Style::Line))
         .collect())
 }
 
@@ -336,49 +253,20 @@ fn fig_likelihoods(ctx: &mut Ctx, walls: &Config, _: &Config) -> anyhow::Result<
 
 fn fig_shadow_zones(ctx: &mut Ctx, walls: &Config, _: &Config) -> anyhow::Result<()> {
     let model = Model::from_config(walls);
-    let g0 = model.g_m_s2;
-    let rc = model.geometry.chamber_radius_m;
-    let (nz, nt) = (120usize, 160usize);
-    let zs: Vec<f64> = (0..nz).map(|i| -0.5 + 0.8 * i as f64 / (nz - 1) as f64).collect();
-    let ts: Vec<f64> = (0..nt).map(|i| 0.04 + 0.46 * i as f64 / (nt - 1) as f64).collect();
-    // 0: shadow at g0; 1: allowed at g0, 1.2 g0 and 0.8 g0; 2: allowed at g0, shadow at 1.2 g0;
-    // 3: allowed at g0, shadow at 0.8 g0 (3 and 2 cannot overlap here).
-    let values: Vec<Vec<f64>> = zs
-        .iter()
-        .map(|&z| {
-            let allowed = model.geometry.allowed_q(Surface::Wall, &Vec3::new(0.0, rc, z));
-            ts.iter()
-                .map(|&t| {
-                    let lam = |g: f64| allowed.contains(0.5 * g * t * t);
-                    if !lam(g0) {
-                        0.0
-                    } else if !lam(1.2 * g0) {
-                        2.0
-                    } else if !lam(0.8 * g0) {
-                        3.0
-                    } else {
-                        1.0
-                    }
-                })
-                .collect()
-        })
-        .collect();
+    let map = numbers::shadow_zone_map(&model, linspace(-0.5, 0.3, 120), linspace(0.04, 0.5, 160));
     save_heat(
-        &HeatMap {
-            caption: "shadow zones: 0 shadow at g0, 1 allowed, 2 allowed at g0 but shadowed at 1.2 g0, 3 at 0.8 g0 (seed Fig. 7)".into(),
-            x_label: "time of flight t (s)".into(),
-            y_label: "height z (m)".into(),
-            value_label: "zone (0–3)".into(),
-            xs: ts,
-            ys: zs,
-            values,
-        },
+        &heat(
+            map,
+            "shadow zones: 0 shadow at g0, 1 allowed, 2 allowed at g0 but shadowed at 1.2 g0, 3 at 0.8 g0 (seed Fig. 7)",
+            "zone (0–3)",
+        ),
         &ctx.out,
         "fig07_shadow_zones",
     )?;
     Ok(())
 }
 
+/// [`numbers::dispersion_rows`] in this run's mode.
 fn rows_for(
     ctx: &Ctx,
     config: &Config,
@@ -387,21 +275,15 @@ fn rows_for(
     seed: u64,
     fisher_atoms: u64,
 ) -> anyhow::Result<(Vec<Row>, gbar::fisher::FisherReport)> {
-    let model = Model::from_config(config);
-    let report = fisher(&model, ctx.mode, fisher_atoms, seed);
-    let mut rows = Vec::new();
-    for &n in atoms {
-        let cfg = grid_for(config, n)?;
-        let (res, failed) = run_draws(ctx, &cfg, &[n], draws, seed);
-        rows.extend(summarise(
-            &res,
-            &failed,
-            model.g_m_s2,
-            report.crb_rel_sigma_sqrt_n,
-            report.minmax_rel_sigma_times_n,
-        ));
-    }
-    Ok((rows, report))
+    Ok(numbers::dispersion_rows(
+        &runner(),
+        config,
+        ctx.mode,
+        atoms,
+        draws,
+        seed,
+        fisher_atoms,
+    )?)
 }
 
 fn fig_dispersion(ctx: &mut Ctx, walls: &Config, _: &Config) -> anyhow::Result<()> {
@@ -485,17 +367,12 @@ fn fig_two_tau(ctx: &mut Ctx, walls: &Config, _: &Config) -> anyhow::Result<()> 
     let atoms: Vec<u64> = vec![30, 100, 300, 1000, 3000, 10000];
     let draws = ctx.draws(150, 2000);
     let mut series = Vec::new();
-    let mut bare = Model::from_config(walls);
-    bare.geometry.disk_radius_m = 0.0;
     // Without disks in the open cylinder the information per atom diverges (logarithmically,
     // gbar::fisher::information_is_finite): four independent batches show how far the Monte Carlo
     // value is from a number; the line is their pooled information.
     let batch_atoms = ctx.draws(75_000, 250_000);
-    let batches: Vec<_> = (0..4u64)
-        .map(|k| fisher(&bare, ctx.mode, batch_atoms, ctx.seed + k))
-        .collect();
-    let pooled_information = batches.iter().map(|b| b.information).sum::<f64>() / 4.0;
-    let pooled_crb = gbar::fisher::crb_rel_sigma_sqrt_n(bare.g_m_s2, pooled_information);
+    let bound = numbers::bare_cylinder_bound(walls, ctx.mode, batch_atoms, ctx.seed);
+    let (batches, pooled_crb) = (&bound.batches, bound.pooled_crb_rel_sigma_sqrt_n);
     for tau in [1e-3, 1e-4] {
         let cfg = variant(walls, |r| r.source.tau_s = tau)?;
         let (rows, _) = rows_for(ctx, &cfg, &atoms, draws, ctx.seed ^ 0x33, 200_000)?;
@@ -609,9 +486,9 @@ fn histogram_figure(values: &[f64], caption: String) -> Figure {
 fn fig_histograms(ctx: &mut Ctx, walls: &Config, _: &Config) -> anyhow::Result<()> {
     for (n, quick, full) in [(200u64, 2000u64, 50_000u64), (10000, 300, 12_000)] {
         let draws = ctx.draws(quick, full);
-        let cfg = grid_for(walls, n)?;
-        let (res, _) = run_draws(ctx, &cfg, &[n], draws, ctx.seed ^ 0x55);
-        let g: Vec<f64> = res.iter().map(|r| r.g_mean_m_s2).collect();
+        let cfg = numbers::grid_for(walls, n)?;
+        let run = numbers::draws_of(&runner(), &cfg, ctx.mode, &[n], draws, ctx.seed ^ 0x55, Selection::All);
+        let g: Vec<f64> = run.results.iter().map(|r| r.g_mean_m_s2).collect();
         save(
             &histogram_figure(
                 &g,
@@ -626,47 +503,17 @@ fn fig_histograms(ctx: &mut Ctx, walls: &Config, _: &Config) -> anyhow::Result<(
 
 fn fig_quantum_reflection(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Result<()> {
     // The current on the wall with quantum reflection (τ = 0 view, X = 0, Y = R_c).
-    let model = Model::from_config(qr);
-    let cm = CurrentModel::new(model, CurrentMode::Fast, 0.0);
-    let g = model.g_m_s2;
-    let rc = model.geometry.chamber_radius_m;
-    let (nz, nt) = (90usize, 120usize);
-    let zs: Vec<f64> = (0..nz).map(|i| -0.3 + 0.6 * i as f64 / (nz - 1) as f64).collect();
-    let ts: Vec<f64> = (0..nt).map(|i| 0.04 + 0.46 * i as f64 / (nt - 1) as f64).collect();
-    let values: Vec<Vec<f64>> = zs
-        .par_iter()
-        .map(|&z| {
-            let r = Vec3::new(0.0, rc, z);
-            let p = cm.prepare(&gbar::event::Event {
-                event_id: 0,
-                position_m: r,
-                t_s: 1.0,
-                surface: Surface::Wall,
-            });
-            ts.iter()
-                .map(|&t| {
-                    let direct = if p.allowed.contains(0.5 * g * t * t) {
-                        cm.j0(&p, t, g)
-                    } else {
-                        0.0
-                    };
-                    direct + cm.j_reflected(&p, t, g)
-                })
-                .collect()
-        })
-        .collect();
+    let map = numbers::qr_wall_current_map(
+        &Model::from_config(qr),
+        linspace(-0.3, 0.3, 90),
+        linspace(0.04, 0.5, 120),
+    );
     save_heat(
-        &HeatMap {
-            caption:
-                "wall current with quantum reflection, closed chamber (floor −0.30 m, ceiling +0.30 m) (seed Fig. 12)"
-                    .into(),
-            x_label: "time of flight t (s)".into(),
-            y_label: "height z (m)".into(),
-            value_label: "j_dir + j_QR (1/(s m²) per atom)".into(),
-            xs: ts,
-            ys: zs,
-            values,
-        },
+        &heat(
+            map,
+            "wall current with quantum reflection, closed chamber (floor −0.30 m, ceiling +0.30 m) (seed Fig. 12)",
+            "j_dir + j_QR (1/(s m²) per atom)",
+        ),
         &ctx.out,
         "fig12_qr_wall_current",
     )?;
@@ -692,13 +539,10 @@ fn fig_quantum_reflection(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Res
     )
     .ok();
     let mut hist = None;
-    for on in [true, false] {
-        let cfg = variant(qr, |r| r.physics.quantum_reflection = on)?;
-        let (_, s) = Simulator::from_config(&cfg).simulate(ctx.seed, 1_000_000);
-        let cfg_grid = grid_for(&cfg, 1000)?;
-        let (res, failed) = run_draws(ctx, &cfg_grid, &[1000], draws, ctx.seed ^ 0x77);
+    for c in numbers::qr_comparison(&runner(), qr, ctx.mode, draws, ctx.seed ^ 0x77, ctx.seed)? {
+        let (on, s) = (c.reflection, c.fates);
         let label = if on { "with QR" } else { "without QR" };
-        let Some(&row) = summarise(&res, &failed, G0_M_S2, 0.0, 0.0).first() else {
+        let Some(row) = c.row else {
             writeln!(ctx.report, "| (interrupted: too few draws {label}) | | | |").ok();
             continue;
         };
@@ -709,7 +553,7 @@ fn fig_quantum_reflection(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Res
                 ctx.report,
                 "| chamber fraction, with QR | ≈ 66 % | {:.2} % | {:.2} % |",
                 100.0 * pc,
-                100.0 * (pc * (1.0 - pc) / 1e6).sqrt()
+                100.0 * (pc * (1.0 - pc) / c.fate_atoms as f64).sqrt()
             )
             .ok();
             writeln!(
@@ -726,9 +570,8 @@ fn fig_quantum_reflection(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Res
                 100.0 * row.bias_se_m_s2 / G0_M_S2
             )
             .ok();
-            let g: Vec<f64> = res.iter().map(|r| r.g_mean_m_s2).collect();
             hist = Some(histogram_figure(
-                &g,
+                &c.g_mean_m_s2,
                 format!("standardised ǧ with quantum reflection, N = 1000, {draws} draws (seed Fig. 14)"),
             ));
         }
@@ -768,16 +611,6 @@ fn fig_quantum_reflection(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Res
     Ok(())
 }
 
-/// One closed chamber of the Section V scans: floor at −h, ceiling at +h, photodetachment τ.
-fn closed_chamber(qr: &Config, half_height_m: f64, tau_s: f64, reflection: bool) -> anyhow::Result<Config> {
-    variant(qr, |r| {
-        r.chamber.floor_z_m = Some(-half_height_m);
-        r.chamber.ceiling_z_m = Some(half_height_m);
-        r.source.tau_s = tau_s;
-        r.physics.quantum_reflection = reflection;
-    })
-}
-
 /// The seed leaves Section V's chamber height and τ open: how the spreads with and without
 /// quantum reflection move with them (N = 1000; one parameter changed at a time from ours).
 fn section5_choices(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Result<()> {
@@ -800,15 +633,8 @@ fn section5_choices(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Result<()
         (0.30, 100.0),
     ] {
         let tau = tau_us * 1e-6;
-        let mut sigma = [(f64::NAN, f64::NAN); 2];
-        for (k, on) in [false, true].into_iter().enumerate() {
-            let cfg = grid_for(&closed_chamber(qr, h, tau, on)?, 1000)?;
-            let (res, failed) = run_draws(ctx, &cfg, &[1000], draws, ctx.seed ^ 0x5C);
-            if let Some(row) = summarise(&res, &failed, G0_M_S2, 0.0, 0.0).first() {
-                sigma[k] = (row.g_std_m_s2 / G0_M_S2, row.g_std_se_m_s2 / G0_M_S2);
-            }
-        }
-        let (_, s) = Simulator::from_config(&closed_chamber(qr, h, tau, true)?).simulate(ctx.seed, 200_000);
+        let point = numbers::section5_choice(&runner(), qr, ctx.mode, (h, tau), draws, ctx.seed ^ 0x5C, ctx.seed)?;
+        let (s, sigma) = (point.fates, point.rel_sigma);
         writeln!(
             ctx.report,
             "| ±{h:.2} | {tau_us:.0} | {:.2} % | {:.2} % | {:.3} ± {:.3} % | {:.3} ± {:.3} % | {:.2} |",
@@ -849,45 +675,21 @@ fn section5_choices(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Result<()
 /// and with only the events along the paths the likelihood models.
 fn section5_bias(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Result<()> {
     let draws = ctx.draws(30, 1500);
-    // A fixed grid of ±2 m/s² (about 20 σ): no draw is cut. The uniform floor first (the
-    // preset's map is the third line).
-    let cfg = variant(qr, |r| {
-        r.estimator.multiple_reflection_map = false;
-        r.estimator.g_min_m_s2 = 7.81;
-        r.estimator.g_max_m_s2 = 11.81;
-        r.estimator.grid_points = 601;
-        r.estimator.adaptive = false;
-    })?;
-    let seed = ctx.seed ^ 0xB1A5;
-    let (all, all_failed) = run_selected_draws(ctx, &cfg, &[1000], draws, seed, Selection::All);
-    let (one, one_failed) = run_selected_draws(ctx, &cfg, &[1000], draws, seed, Selection::ModelledPaths);
-    // The same draws with the multiple-reflection density as a map (`estimator.multiple_reflection_map`).
-    let map_cfg = variant(&cfg, |r| r.estimator.multiple_reflection_map = true)?;
-    let (map, map_failed) = run_selected_draws(ctx, &map_cfg, &[1000], draws, seed, Selection::All);
-    let sim = Simulator::from_config(&cfg);
-    let (events, s) = sim.simulate(ctx.seed, 200_000);
-    let multi = events
-        .iter()
-        .filter(|e| e.event.surface.is_chamber() && !gbar::reflected::is_modelled(&sim.model, e))
-        .count();
-    let g0 = cfg.physics().g_m_s2();
-    let by_draw: std::collections::HashMap<u64, f64> = one.iter().map(|r| (r.draw, r.g_mean_m_s2)).collect();
-    let (d, d_se) = paper_stats::mean_and_se(&paper_stats::paired_differences(&all, &one, g0));
-    let (dm, dm_se) = paper_stats::mean_and_se(&paper_stats::paired_differences(&map, &one, g0));
+    let b = numbers::bias_decomposition(&runner(), qr, ctx.mode, draws, ctx.seed ^ 0xB1A5, ctx.seed)?;
     writeln!(
         ctx.report,
         "## Section V: where the bias with quantum reflection comes from (N = 1000, {draws} draws, grid ±2 m/s²)\n\n\
          {:.2} % of the chamber events come from paths the likelihood does not model (200 000 atoms): it models the direct path and one reflection (in the open cylinder also any number of wall reflections with at most one on a horizontal surface), and a uniform density floor stands for the rest.\n\n\
          | events analysed | relative bias | ± | draws cut by the grid |\n|---|---|---|---|",
-        100.0 * multi as f64 / s.chamber().max(1) as f64
+        100.0 * b.unmodelled_fraction
     )
     .ok();
-    for (label, res, failed) in [
-        ("every event, uniform floor", &all, &all_failed),
-        ("events along modelled paths (simulation truth)", &one, &one_failed),
-        ("every event, multiple-reflection map (the preset)", &map, &map_failed),
+    for (label, run) in [
+        ("every event, uniform floor", &b.all_floor),
+        ("events along modelled paths (simulation truth)", &b.modelled_paths),
+        ("every event, multiple-reflection map (the preset)", &b.all_map),
     ] {
-        if let Some(row) = summarise(res, failed, G0_M_S2, 0.0, 0.0).first() {
+        if let Some(row) = summarise(&run.results, &run.failed, G0_M_S2, 0.0, 0.0).first() {
             writeln!(
                 ctx.report,
                 "| {label} | {:+.3} % | {:.3} % | {} |",
@@ -904,18 +706,15 @@ fn section5_bias(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Result<()> {
          | difference with the map, draw by draw | {:+.3} % | {:.3} % | |\n\n\
          The difference is the shift the events outside the model cause; the second line is the bias left by the modelled terms themselves. \
          The map (`estimator.multiple_reflection_map = true`: the density of the events outside the model by surface, position and time, simulated at the configuration's g and scaled with g as their probability P₂(g), the current divided by P_c(g)/P_c(g0), P_c the chamber probability, so that the likelihood is normalised over the chamber at every g) puts the density where those events fall and restores the normalisation the modelled terms lack.\n",
-        100.0 * d,
-        100.0 * d_se,
-        100.0 * dm,
-        100.0 * dm_se
+        100.0 * b.difference.0,
+        100.0 * b.difference.1,
+        100.0 * b.difference_map.0,
+        100.0 * b.difference_map.1
     )
     .ok();
-    let map_by_draw: std::collections::HashMap<u64, f64> = map.iter().map(|r| (r.draw, r.g_mean_m_s2)).collect();
     let mut csv = String::from("draw,g_all_m_s2,g_at_most_one_reflection_m_s2,g_all_map_m_s2\n");
-    for r in &all {
-        if let (Some(g1), Some(gm)) = (by_draw.get(&r.draw), map_by_draw.get(&r.draw)) {
-            writeln!(csv, "{},{},{},{}", r.draw, r.g_mean_m_s2, g1, gm).ok();
-        }
+    for (d, g_all, g_one, g_map) in numbers::paired_g(&b.all_floor, &b.modelled_paths, &b.all_map) {
+        writeln!(csv, "{d},{g_all},{g_one},{g_map}").ok();
     }
     std::fs::write(ctx.out.join("section5_bias.csv"), csv)?;
     Ok(())
@@ -991,10 +790,7 @@ fn coverage_table(ctx: &mut Ctx, walls: &Config, qr: &Config) -> anyhow::Result<
         } else {
             atoms.iter().map(|&n| (n, ctx.draws(0, draws_for(n)))).collect()
         };
-        let study = Study::from_config(config, mode, ctx.seed ^ (0xC0 + k as u64), Selection::All);
-        let jobs: Vec<(u64, u64)> = cells.iter().flat_map(|&(n, d)| (0..d).map(move |i| (n, i))).collect();
-        let (results, failed, _) = super::study::run_jobs(&study, &jobs);
-        let rows = summarise(&results, &failed, config.physics().g_m_s2(), 0.0, 0.0);
+        let rows = numbers::coverage_rows(&runner(), config, &cells, ctx.seed ^ (0xC0 + k as u64));
         for r in &rows {
             writeln!(
                 ctx.report,

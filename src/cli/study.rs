@@ -202,9 +202,9 @@ fn run_dispersion(config: &gbar::config::Config, c: &Common, shard: Shard) -> Re
 }
 
 /// Run the draws `jobs` = (N, draw index) with [`gbar::study::run_draws`], a progress bar on a
-/// terminal and Ctrl-C (no new draw starts). Returns the results, the draws without an
-/// estimate, and whether the run was interrupted.
-pub(super) fn run_jobs(study: &Study, jobs: &[(u64, u64)]) -> (Vec<DrawResult>, Vec<(u64, u64)>, bool) {
+/// terminal and Ctrl-C (no new draw starts; the finished draws are kept and the interruption is
+/// said on stderr).
+pub(super) fn run_with_progress(study: &Study, jobs: &[(u64, u64)]) -> gbar::study::DrawRun {
     let stop = super::interrupt_flag();
     let progress = std::io::stderr().is_terminal().then(|| {
         let pb = ProgressBar::new(jobs.len() as u64);
@@ -230,6 +230,12 @@ pub(super) fn run_jobs(study: &Study, jobs: &[(u64, u64)]) -> (Vec<DrawResult>, 
             jobs.len()
         );
     }
+    run
+}
+
+/// [`run_with_progress`] as (results, draws without an estimate, interrupted).
+pub(super) fn run_jobs(study: &Study, jobs: &[(u64, u64)]) -> (Vec<DrawResult>, Vec<(u64, u64)>, bool) {
+    let run = run_with_progress(study, jobs);
     let interrupted = run.interrupted();
     (run.results, run.failed, interrupted)
 }
@@ -244,9 +250,9 @@ fn tau(a: TauArgs) -> Result<(), Failure> {
     }
     let mut rows = Vec::new();
     for &t in &a.taus {
-        let mut raw = config.raw().clone();
-        raw.source.tau_s = t;
-        let cfg = gbar::config::Config::from_raw(raw, gbar::config::Origin::Inline).map_err(|e| bad_input(e.into()))?;
+        let cfg = config
+            .variant(|raw| raw.source.tau_s = t)
+            .map_err(|e| bad_input(e.into()))?;
         let p = run_dispersion(&cfg, &a.common, Shard::WHOLE)?;
         let mode = a.common.mode.unwrap_or(cfg.estimator().mode());
         let edge = fisher(
@@ -299,10 +305,12 @@ fn qr(a: QrArgs) -> Result<(), Failure> {
     )?;
     let mut variants = Vec::new();
     for on in [false, true] {
-        let mut raw = config.raw().clone();
-        raw.physics.quantum_reflection = on;
-        raw.estimator.disk_count_term = false;
-        let cfg = gbar::config::Config::from_raw(raw, gbar::config::Origin::Inline).map_err(|e| bad_input(e.into()))?;
+        let cfg = config
+            .variant(|raw| {
+                raw.physics.quantum_reflection = on;
+                raw.estimator.disk_count_term = false;
+            })
+            .map_err(|e| bad_input(e.into()))?;
         // The same seeds: the same atoms (initial velocities and t0), reflected or not.
         let (_, s) = Simulator::from_config(&cfg).simulate(a.common.seed, a.fraction_atoms);
         let p = run_dispersion(&cfg, &a.common, Shard::WHOLE)?;

@@ -693,8 +693,14 @@ impl Config {
 
     /// A copy with another simulated g (validated like the file's value).
     pub fn with_g(&self, g_m_s2: f64) -> Result<Config, ConfigError> {
+        self.variant(|raw| raw.physics.g_m_s2 = g_m_s2)
+    }
+
+    /// A copy with `edit` applied to the values as written, validated again like a file (origin
+    /// inline): how studies derive the variants they scan (another τ, another chamber height).
+    pub fn variant(&self, edit: impl FnOnce(&mut RawConfig)) -> Result<Config, ConfigError> {
         let mut raw = self.raw.clone();
-        raw.physics.g_m_s2 = g_m_s2;
+        edit(&mut raw);
         Config::from_raw(raw, Origin::Inline)
     }
 }

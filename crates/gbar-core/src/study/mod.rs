@@ -7,6 +7,7 @@
 //! exactly the unsharded study: the summary of a set of draws is computed from the draws sorted
 //! by (N, index), never from partial sums.
 
+pub mod figures;
 pub mod paper;
 
 use serde::{Deserialize, Serialize};
