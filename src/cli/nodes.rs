@@ -7,9 +7,9 @@ use std::time::Duration;
 use anyhow::Context;
 
 use gbar::config::Config;
-use gbar::io::csv::EventReader;
 use gbar::live::estimator::{Hooks, LiveEstimator, LoopOptions, Received};
 use gbar::live::journal::Fsync;
+use gbar::live::replay::Replay;
 use gbar::live::source::{EventStream, SourceOptions};
 use gbar::live::{EstimateInput, EstimateSink, EventSink, Incoming};
 use gbar::transport::open::Nodes;
@@ -125,49 +125,16 @@ pub fn source(a: SourceArgs) -> Result<(), Failure> {
             seed: a.seed,
             atoms: a.atoms,
         },
-        Some(path) if path.extension().is_some_and(|e| e == "mcap") => {
-            let rec = gbar::io::mcap::read(path).map_err(|e| bad_input(e.into()))?;
-            let first = rec.events.first().map_or(0, |(t, _)| *t);
-            let name = path.display().to_string();
-            let mut items = Vec::with_capacity(rec.events.len());
-            for (k, (t, m)) in rec.events.iter().enumerate() {
-                let e = m.to_event().ok_or_else(|| {
-                    bad_input(anyhow::anyhow!(
-                        "{name}: event {} has an unknown surface code {}: not replayed",
-                        m.event_id,
-                        m.surface
-                    ))
-                })?;
-                check_replay_id(&name, &format!("message {k}"), k as u64, m.event_id)?;
-                items.push(Ok((e, Some(Duration::from_nanos(t.saturating_sub(first))))));
-            }
-            // A recording that holds only part of its run (started late, stopped early) would
-            // replay as a smaller run that looks whole.
-            if let Some(end) = rec.run_infos.iter().find(|i| i.ended && !i.interrupted)
-                && end.n_events != items.len() as u64
-            {
-                return Err(bad_input(anyhow::anyhow!(
-                    "{name}: the recording holds {} events of run {}, whose source ended it after {}: \
-                     an incomplete recording is not replayed (it would pass for a whole, smaller run)",
-                    items.len(),
-                    end.run_id,
-                    end.n_events
-                )));
-            }
-            EventStream::Replay(Box::new(items.into_iter()))
-        }
         Some(path) => {
-            let file = std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
-            let reader = EventReader::new(BufReader::new(file))
-                .map_err(|e| bad_input(anyhow::anyhow!("{}: {e}", path.display())))?;
             let name = path.display().to_string();
-            let mut items = Vec::new();
-            for (k, row) in reader.enumerate() {
-                let (line, e) = row.map_err(|e| bad_input(anyhow::anyhow!("{name}: {e}: not replayed")))?;
-                check_replay_id(&name, &format!("line {line}"), k as u64, e.event_id)?;
-                items.push(Ok((e, None)));
-            }
-            EventStream::Replay(Box::new(items.into_iter()))
+            let replay = if path.extension().is_some_and(|e| e == "mcap") {
+                let rec = gbar::io::mcap::read(path).map_err(|e| bad_input(e.into()))?;
+                Replay::from_recording(&name, &rec.events, &rec.run_infos)
+            } else {
+                let file = std::fs::File::open(path).with_context(|| format!("cannot open {name}"))?;
+                Replay::from_csv(&name, BufReader::new(file))
+            };
+            replay.map_err(|e| bad_input(e.into()))?.into_stream()
         }
     };
     let names: Vec<&str> = kinds.iter().map(|t| t.as_str()).collect();
@@ -206,21 +173,6 @@ pub fn source(a: SourceArgs) -> Result<(), Failure> {
         if summary.interrupted { " (interrupted)" } else { "" }
     );
     Ok(())
-}
-
-/// A replay publishes its events numbered 0, 1, … in order, so the k-th event must carry the
-/// id k: a file with a duplicated, missing or shifted id (or a refused row) would otherwise be
-/// renumbered into a run that looks whole but is not the file's (`gbar estimate` on the file
-/// would count the duplicate or the gap). Such a file is refused before anything is published.
-fn check_replay_id(name: &str, at: &str, k: u64, id: u64) -> Result<(), Failure> {
-    if id == k {
-        Ok(())
-    } else {
-        Err(bad_input(anyhow::anyhow!(
-            "{name}: {at} has event_id {id} where the replay needs {k} (events numbered 0, 1, … in order, \
-             each once): not replayed"
-        )))
-    }
 }
 
 #[derive(Debug, clap::Args)]

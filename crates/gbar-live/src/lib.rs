@@ -9,6 +9,7 @@ pub mod monitor;
 pub mod msg;
 pub mod names;
 pub mod recorder;
+pub mod replay;
 pub mod source;
 
 use std::fmt;
