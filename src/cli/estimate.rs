@@ -4,10 +4,9 @@ use std::io::BufReader;
 use std::path::PathBuf;
 
 use anyhow::Context;
-use serde_json::json;
 
 use gbar::config::CurrentMode;
-use gbar::estimate::{Accumulator, Estimate, Rejection};
+use gbar::estimate::{Accumulator, Estimate, EstimateReport, IdCounts};
 use gbar::io::csv::EventReader;
 
 use super::{EXIT_NO_ESTIMATE, Failure, bad_input, load_config};
@@ -90,11 +89,14 @@ pub fn run(a: Args) -> Result<(), Failure> {
 
     let estimate = acc.estimate();
     if a.json {
-        let mut j = to_json(&acc, estimate.as_ref(), mode);
-        j["n_duplicate"] = json!(n_duplicate);
-        j["n_conflicting"] = json!(n_conflicting);
-        j["n_missing"] = json!(ids.missing());
-        println!("{j}");
+        let ids = IdCounts {
+            n_duplicate,
+            n_conflicting,
+            n_missing: ids.missing(),
+        };
+        let report = EstimateReport::new(&acc, estimate.as_ref(), mode, ids);
+        // Through a Value: its keys in order, as every JSON gbar prints.
+        println!("{}", serde_json::to_value(&report).expect("a report serialises"));
     } else {
         print!("{}", to_text(&acc, estimate.as_ref(), mode));
         println!(
@@ -115,34 +117,6 @@ pub fn run(a: Args) -> Result<(), Failure> {
         });
     }
     Ok(())
-}
-
-/// The estimate as the JSON object of `gbar estimate --json`; without an estimate (`e` None) the
-/// counts and the grid are kept and every estimate field is null.
-pub(super) fn to_json(acc: &Accumulator, e: Option<&Estimate>, mode: CurrentMode) -> serde_json::Value {
-    let c = acc.counts();
-    let g = &acc.grid().g_m_s2;
-    let by: serde_json::Map<String, serde_json::Value> = Rejection::ALL
-        .iter()
-        .map(|r| (r.as_str().to_string(), json!(c.rejected_by[*r as usize])))
-        .collect();
-    json!({
-        "n_events": c.received,
-        "n_used": c.used,
-        "n_disk": c.disk,
-        "n_rejected": c.rejected(),
-        "rejected_by": by,
-        "g_mean_m_s2": e.map(|e| e.g_mean_m_s2),
-        "g_std_m_s2": e.map(|e| e.g_std_m_s2),
-        "g_mle_m_s2": e.map(|e| e.g_mle_m_s2),
-        "ci68_m_s2": e.map(|e| [e.ci68_m_s2.0, e.ci68_m_s2.1]),
-        "ci95_m_s2": e.map(|e| [e.ci95_m_s2.0, e.ci95_m_s2.1]),
-        "support_m_s2": e.map(|e| [e.support_m_s2.0, e.support_m_s2.1]),
-        "truncated": e.map(|e| e.truncated),
-        "grid": { "min": g[0], "max": g[g.len() - 1], "points": g.len() },
-        "mode": mode.to_string(),
-        "adaptive": acc.is_adaptive(),
-    })
 }
 
 /// The estimate as the text of `gbar estimate`; without an estimate, the counts and why.

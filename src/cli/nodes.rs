@@ -263,32 +263,21 @@ pub fn estimator(a: EstimatorArgs) -> Result<(), Failure> {
     drop(sinks);
 
     let acc = state.accumulator();
-    let final_msg = state.estimate_msg(gbar::msg::Time::now());
-    let run_state = final_msg.state();
-    // No event used: no estimate (the JSON's estimate fields are null), as for `gbar estimate`.
-    let estimate = acc.estimate();
     let mode = config.estimator().mode();
+    let now = gbar::msg::Time::now();
+    let report = state.final_report(mode, now);
+    let final_msg = state.estimate_msg(now);
+    let run_state = final_msg.state();
     if a.json {
-        let mut j = super::estimate::to_json(acc, estimate.as_ref(), mode);
-        j["run_id"] = serde_json::json!(state.run_id());
-        j["n_duplicate"] = serde_json::json!(state.n_duplicate());
-        j["n_conflicting"] = serde_json::json!(state.n_conflicting());
-        j["n_missing"] = serde_json::json!(state.n_missing());
-        j["run_ended"] = serde_json::json!(final_msg.run_ended);
-        j["n_run_events"] = serde_json::json!(final_msg.run_ended.then_some(final_msg.n_run_events));
-        j["truncated"] = serde_json::json!(final_msg.truncated);
-        j["complete"] = serde_json::json!(run_state.is_complete());
-        j["run_state"] = serde_json::json!(run_state.label());
-        println!("{j}");
+        // Through a Value: its keys in order, as every JSON gbar prints.
+        println!("{}", serde_json::to_value(&report).expect("a report serialises"));
     } else {
-        print!("{}", super::estimate::to_text(acc, estimate.as_ref(), mode));
+        print!("{}", super::estimate::to_text(acc, acc.estimate().as_ref(), mode));
         println!(
             "duplicates {}, conflicting {}, missing {}",
-            state.n_duplicate(),
-            state.n_conflicting(),
-            state.n_missing()
+            report.estimate.ids.n_duplicate, report.estimate.ids.n_conflicting, report.estimate.ids.n_missing
         );
-        println!("run: {}", run_state.label());
+        println!("run: {}", report.run_state);
     }
     eprintln!(
         "gbar estimator: final state of run {}: {}",

@@ -648,3 +648,85 @@ pub fn estimate_from_normalised(grid: &Grid, log_l: &[f64], ell: &[f64]) -> Esti
         truncated: ell[0].max(ell[n - 1]) > 1e-6 * ell[k_max],
     }
 }
+
+/// How many events of a stream were seen again (the same id) or are missing from its ids.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct IdCounts {
+    /// Seen again with the same content: ignored.
+    pub n_duplicate: u64,
+    /// Seen again with another content: ignored, the first kept.
+    pub n_conflicting: u64,
+    /// Ids below the highest seen that never came.
+    pub n_missing: u64,
+}
+
+/// The grid as reported: first and last point and the number of points (m/s²).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct GridRange {
+    pub min: f64,
+    pub max: f64,
+    pub points: usize,
+}
+
+/// The result of an analysis as `gbar estimate --json` prints it (and the estimator's final
+/// `--json`, which adds the run's state): the counts, the estimate, the grid and the settings.
+/// Without an estimate (no event used, or a vanishing likelihood) every estimate field is
+/// `None` (JSON null) and the counts say why.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct EstimateReport {
+    pub n_events: u64,
+    pub n_used: u64,
+    pub n_disk: u64,
+    pub n_rejected: u64,
+    /// Rejections by reason, keyed by [`Rejection::as_str`].
+    pub rejected_by: std::collections::BTreeMap<&'static str, u64>,
+    pub g_mean_m_s2: Option<f64>,
+    pub g_std_m_s2: Option<f64>,
+    pub g_mle_m_s2: Option<f64>,
+    pub ci68_m_s2: Option<[f64; 2]>,
+    pub ci95_m_s2: Option<[f64; 2]>,
+    pub support_m_s2: Option<[f64; 2]>,
+    /// Whether the grid cut the likelihood ([`Estimate::truncated`]).
+    pub truncated: Option<bool>,
+    pub grid: GridRange,
+    /// The evaluation mode of the current.
+    pub mode: String,
+    /// Whether the grid follows the posterior.
+    pub adaptive: bool,
+    #[serde(flatten)]
+    pub ids: IdCounts,
+}
+
+impl EstimateReport {
+    /// The report of `acc` with its estimate `e` (if any), analysed in `mode`.
+    pub fn new(acc: &Accumulator, e: Option<&Estimate>, mode: crate::config::CurrentMode, ids: IdCounts) -> Self {
+        let c = acc.counts();
+        let g = &acc.grid().g_m_s2;
+        let pair = |p: (f64, f64)| [p.0, p.1];
+        EstimateReport {
+            n_events: c.received,
+            n_used: c.used,
+            n_disk: c.disk,
+            n_rejected: c.rejected(),
+            rejected_by: Rejection::ALL
+                .iter()
+                .map(|r| (r.as_str(), c.rejected_by[*r as usize]))
+                .collect(),
+            g_mean_m_s2: e.map(|e| e.g_mean_m_s2),
+            g_std_m_s2: e.map(|e| e.g_std_m_s2),
+            g_mle_m_s2: e.map(|e| e.g_mle_m_s2),
+            ci68_m_s2: e.map(|e| pair(e.ci68_m_s2)),
+            ci95_m_s2: e.map(|e| pair(e.ci95_m_s2)),
+            support_m_s2: e.map(|e| pair(e.support_m_s2)),
+            truncated: e.map(|e| e.truncated),
+            grid: GridRange {
+                min: g[0],
+                max: g[g.len() - 1],
+                points: g.len(),
+            },
+            mode: mode.to_string(),
+            adaptive: acc.is_adaptive(),
+            ids,
+        }
+    }
+}

@@ -10,7 +10,9 @@ use std::time::{Duration, Instant};
 
 use crate::msg::{AnnihilationEvent, GravityEstimate, Likelihood, RunInfo, Time};
 use gbar_core::config::Config;
-use gbar_core::estimate::{Accumulator, Outcome, Rejection, estimate_from_normalised, normalise};
+use gbar_core::estimate::{
+    Accumulator, EstimateReport, IdCounts, Outcome, Rejection, estimate_from_normalised, normalise,
+};
 use std::path::{Path, PathBuf};
 
 use super::journal::{Fsync, Journal, JournalError};
@@ -155,6 +157,23 @@ pub enum Received {
     Conflict,
     /// A run announcement: accepted (the run is now followed), or refused with why.
     RunInfo(Result<(), String>),
+}
+
+/// The estimator's final report: [`EstimateReport`] and the state of its run.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct FinalReport {
+    #[serde(flatten)]
+    pub estimate: EstimateReport,
+    /// The run the estimator analysed (None before a run was announced or an event came).
+    pub run_id: Option<u32>,
+    /// Whether the source's end of run was received.
+    pub run_ended: bool,
+    /// The number of events of the run, once its end is known.
+    pub n_run_events: Option<u64>,
+    /// Whether every event of the run was received and none conflicted.
+    pub complete: bool,
+    /// The run state as the monitor shows it.
+    pub run_state: String,
 }
 
 /// The running estimate of one run.
@@ -523,6 +542,29 @@ impl LiveEstimator {
     /// The estimate message now (see [`Self::messages`]).
     pub fn estimate_msg(&self, stamp: Time) -> GravityEstimate {
         self.messages(stamp).0
+    }
+
+    /// What the estimator reports at its end (`gbar estimator --json`): the analysis of the
+    /// events it used, as `gbar estimate --json` gives it, with the run's state. `truncated` is
+    /// that of the last estimate message (false, not null, before an event is used).
+    pub fn final_report(&self, mode: gbar_core::config::CurrentMode, stamp: Time) -> FinalReport {
+        let m = self.estimate_msg(stamp);
+        let state = m.state();
+        let ids = IdCounts {
+            n_duplicate: self.n_duplicate(),
+            n_conflicting: self.n_conflicting(),
+            n_missing: self.n_missing(),
+        };
+        let mut estimate = EstimateReport::new(&self.acc, self.acc.estimate().as_ref(), mode, ids);
+        estimate.truncated = Some(m.truncated);
+        FinalReport {
+            estimate,
+            run_id: self.run_id,
+            run_ended: m.run_ended,
+            n_run_events: m.run_ended.then_some(m.n_run_events),
+            complete: state.is_complete(),
+            run_state: state.label(),
+        }
     }
 
     /// The normalised likelihood message now (see [`Self::messages`]).
