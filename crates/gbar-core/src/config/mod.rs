@@ -1,0 +1,426 @@
+//! Experiment configuration: the TOML file, parsed ([`RawConfig`]) then validated ([`Config`]).
+//!
+//! Two stages, as in ripgrep's flag handling: [`RawConfig`] mirrors the file one to one (serde,
+//! unknown keys refused), and [`Config::from_raw`] checks every value and builds a [`Config`]
+//! whose fields cannot hold an invalid value (they are private and only readable). Every error
+//! names the file and the key (`chamber.radius_m`), the value found and what was expected.
+//!
+//! Units are SI and are part of every key name (`radius_m`, `tau_s`, `g_m_s2`); the one exception
+//! demanded by usage is `excess_energy_ueV` (micro-electronvolts), converted on validation.
+//!
+//! ```toml
+//! [chamber]
+//! radius_m = 0.25
+//! floor_z_m = -0.30      # optional: no key, no floor
+//! ceiling_z_m = 0.30     # optional: no key, no ceiling
+//! [disks]
+//! radius_m = 0.02        # 0 = no disks
+//! height_m = 0.01        # disks at z = +height and z = -height
+//! [source]
+//! trap_frequency_hz = 1.0e6           # or trap_frequencies_hz = [fx, fy, fz]
+//! excess_energy_ueV = 30.0
+//! polarisation = "horizontal"         # or "vertical"
+//! tau_s = 200e-6
+//! [physics]
+//! g_m_s2 = 9.81
+//! quantum_reflection = false
+//! max_reflections = 1000
+//! [estimator]
+//! g_min_m_s2 = 8.81
+//! g_max_m_s2 = 10.81
+//! grid_points = 601
+//! mode = "exact"                      # or "fast"
+//! ```
+//!
+//! Three files: this one holds the validated configuration and its errors, `raw.rs` the file as
+//! written (one struct per section, with the defaults), `validate.rs` one validation per section.
+
+mod raw;
+mod validate;
+
+use validate::{
+    Validator, validate_chamber_and_disks, validate_estimator, validate_physics, validate_source, validate_transport,
+};
+
+pub use raw::*;
+
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+/// Where a configuration came from, for error messages.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Origin {
+    File(PathBuf),
+    /// Built in code or read from a string (e.g. a `RunInfo` message).
+    Inline,
+}
+
+impl fmt::Display for Origin {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Origin::File(p) => write!(f, "{}", p.display()),
+            Origin::Inline => write!(f, "<inline configuration>"),
+        }
+    }
+}
+
+/// Why a configuration was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("{origin}: cannot read the file: {source}")]
+    Io {
+        origin: Origin,
+        #[source]
+        source: std::io::Error,
+    },
+    /// Syntax error, unknown key or wrong type; toml's message names the key and the line.
+    #[error("{origin}: {message}")]
+    Parse { origin: Origin, message: String },
+    /// A value of the right type outside its allowed range.
+    #[error("{origin}: key `{key}` = {value}: {expected}")]
+    Invalid {
+        origin: Origin,
+        key: &'static str,
+        value: String,
+        expected: String,
+    },
+}
+
+/// Laser polarisation ε of the photodetachment laser.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Polarisation {
+    /// ε = x̂: recoils preferably horizontal, between the disks (the seed's default).
+    Horizontal,
+    /// ε = ẑ.
+    Vertical,
+}
+
+/// Evaluation of the current convolved with the photodetachment time spread (see `likelihood`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CurrentMode {
+    /// Piecewise numerical convolution between the step times.
+    Exact,
+    /// The seed's J_τ approximation: J0 times the logistic-smoothed steps.
+    Fast,
+}
+
+impl std::str::FromStr for CurrentMode {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "exact" => Ok(CurrentMode::Exact),
+            "fast" => Ok(CurrentMode::Fast),
+            other => Err(format!("unknown mode `{other}`, expected `exact` or `fast`")),
+        }
+    }
+}
+
+impl fmt::Display for CurrentMode {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            CurrentMode::Exact => "exact",
+            CurrentMode::Fast => "fast",
+        })
+    }
+}
+
+/// Chamber surfaces: a vertical cylinder around the source, optionally closed by a floor and a
+/// ceiling. Validated: `radius_m > 0`, `floor_z_m < -disk height`, `ceiling_z_m > disk height`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ChamberConfig {
+    radius_m: f64,
+    floor_z_m: Option<f64>,
+    ceiling_z_m: Option<f64>,
+}
+
+impl ChamberConfig {
+    pub fn radius_m(&self) -> f64 {
+        self.radius_m
+    }
+    pub fn floor_z_m(&self) -> Option<f64> {
+        self.floor_z_m
+    }
+    pub fn ceiling_z_m(&self) -> Option<f64> {
+        self.ceiling_z_m
+    }
+}
+
+/// The two disks at z = ±height. Validated: `0 <= radius_m < chamber radius`, `height_m > 0`
+/// when `radius_m > 0`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DisksConfig {
+    radius_m: f64,
+    height_m: f64,
+}
+
+impl DisksConfig {
+    pub fn radius_m(&self) -> f64 {
+        self.radius_m
+    }
+    pub fn height_m(&self) -> f64 {
+        self.height_m
+    }
+    /// Disks of zero radius are no disks.
+    pub fn present(&self) -> bool {
+        self.radius_m > 0.0
+    }
+}
+
+/// The ion source and the photodetachment. Validated: frequencies > 0, energy >= 0, τ >= 0.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SourceConfig {
+    trap_frequencies_hz: [f64; 3],
+    excess_energy_j: f64,
+    polarisation: Polarisation,
+    tau_s: f64,
+}
+
+impl SourceConfig {
+    /// Trap frequency per axis (x, y, z), in Hz.
+    pub fn trap_frequencies_hz(&self) -> [f64; 3] {
+        self.trap_frequencies_hz
+    }
+    /// Whether the trap is isotropic (the closed-form velocity density applies).
+    pub fn is_isotropic(&self) -> bool {
+        let [fx, fy, fz] = self.trap_frequencies_hz;
+        fx == fy && fy == fz
+    }
+    /// Excess energy δE taken by the positron, in J.
+    pub fn excess_energy_j(&self) -> f64 {
+        self.excess_energy_j
+    }
+    pub fn polarisation(&self) -> Polarisation {
+        self.polarisation
+    }
+    /// Logistic scale τ of the photodetachment time, in s.
+    pub fn tau_s(&self) -> f64 {
+        self.tau_s
+    }
+}
+
+/// Gravity and quantum reflection. Validated: g finite (any sign) with |g| ≤ [`MAX_ABS_G_M_S2`], |b| > 0.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PhysicsConfig {
+    g_m_s2: f64,
+    quantum_reflection: bool,
+    max_reflections: u32,
+    qr_scattering_length_m: f64,
+}
+
+impl PhysicsConfig {
+    /// The g the simulator uses, in m/s² (positive: atoms fall down).
+    pub fn g_m_s2(&self) -> f64 {
+        self.g_m_s2
+    }
+    pub fn quantum_reflection(&self) -> bool {
+        self.quantum_reflection
+    }
+    pub fn max_reflections(&self) -> u32 {
+        self.max_reflections
+    }
+    pub fn qr_scattering_length_m(&self) -> f64 {
+        self.qr_scattering_length_m
+    }
+}
+
+/// The g grid and the evaluation of the likelihood. Validated: `g_min < g_max`, finite, within
+/// ±[`MAX_ABS_G_M_S2`], 2 ≤ `grid_points` ≤ [`MAX_GRID_POINTS`] with distinct points, background
+/// >= 0.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EstimatorConfig {
+    g_min_m_s2: f64,
+    g_max_m_s2: f64,
+    grid_points: u32,
+    mode: CurrentMode,
+    background_per_m2_s: f64,
+    adaptive: bool,
+    g_limits_m_s2: (f64, f64),
+    multiple_reflection_density_per_m2_s: Option<f64>,
+    multiple_reflection_map: bool,
+    disk_count_term: bool,
+}
+
+impl EstimatorConfig {
+    pub fn g_min_m_s2(&self) -> f64 {
+        self.g_min_m_s2
+    }
+    pub fn g_max_m_s2(&self) -> f64 {
+        self.g_max_m_s2
+    }
+    pub fn grid_points(&self) -> u32 {
+        self.grid_points
+    }
+    pub fn mode(&self) -> CurrentMode {
+        self.mode
+    }
+    pub fn background_per_m2_s(&self) -> f64 {
+        self.background_per_m2_s
+    }
+    pub fn adaptive(&self) -> bool {
+        self.adaptive
+    }
+    /// The range the adaptive grid may cover (see `RawEstimator::g_limits_m_s2`).
+    pub fn g_limits_m_s2(&self) -> (f64, f64) {
+        self.g_limits_m_s2
+    }
+    /// The adaptive grid's limits when it is adaptive, `None` for the fixed grid (what
+    /// `Accumulator::with_settings` takes).
+    pub fn adaptive_limits_m_s2(&self) -> Option<(f64, f64)> {
+        self.adaptive.then_some(self.g_limits_m_s2)
+    }
+    pub fn multiple_reflection_density_per_m2_s(&self) -> Option<f64> {
+        self.multiple_reflection_density_per_m2_s
+    }
+    /// Whether the multiple-reflection density is a map (else uniform).
+    pub fn multiple_reflection_map(&self) -> bool {
+        self.multiple_reflection_map
+    }
+    /// Whether disk events add ln P_disk(g) to the likelihood.
+    pub fn disk_count_term(&self) -> bool {
+        self.disk_count_term
+    }
+}
+
+/// A validated experiment configuration.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Config {
+    chamber: ChamberConfig,
+    disks: DisksConfig,
+    source: SourceConfig,
+    physics: PhysicsConfig,
+    estimator: EstimatorConfig,
+    transport: TransportConfig,
+    raw: RawConfig,
+}
+
+/// The largest ROS 2 / DDS domain id (the RTPS port formula overflows above it).
+pub const MAX_ROS_DOMAIN_ID: u16 = 232;
+
+/// The largest |g| a configuration may give (simulated g and the grid's ends), m/s²: about a
+/// hundred times the Earth's, far beyond any hypothesis on antimatter gravity, and small enough
+/// that the grid's step (g_max − g_min)/(grid_points − 1) is always a finite number.
+pub const MAX_ABS_G_M_S2: f64 = 1000.0;
+
+/// The most points the g grid may have. Each event costs O(grid points), the log-likelihood
+/// is held per point, and the live nodes' `Likelihood` message carries ℓ on every point (the
+/// iceoryx2 service is sized for it): 100 000 points are 800 kB a message, far finer than any
+/// estimate needs (the default is 601).
+pub const MAX_GRID_POINTS: u32 = 100_000;
+
+/// Where the live nodes talk. Validated: a prefix usable in file names, a domain id ≤ 232,
+/// interface addresses that parse.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TransportConfig {
+    iox2_prefix: String,
+    ros_domain_id: Option<u16>,
+    dds_interfaces: Vec<std::net::IpAddr>,
+}
+
+impl TransportConfig {
+    pub fn iox2_prefix(&self) -> &str {
+        &self.iox2_prefix
+    }
+    /// The configured domain id, if the file names one.
+    pub fn ros_domain_id(&self) -> Option<u16> {
+        self.ros_domain_id
+    }
+    pub fn dds_interfaces(&self) -> &[std::net::IpAddr] {
+        &self.dds_interfaces
+    }
+}
+
+impl Config {
+    /// Read, parse and validate a TOML file.
+    pub fn load(path: &Path) -> Result<Config, ConfigError> {
+        let origin = Origin::File(path.to_path_buf());
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            origin: origin.clone(),
+            source,
+        })?;
+        Self::from_toml_str(&text, origin)
+    }
+
+    /// Parse and validate TOML text.
+    pub fn from_toml_str(text: &str, origin: Origin) -> Result<Config, ConfigError> {
+        RawConfig::parse(text, origin.clone())?.validate(origin)
+    }
+
+    /// Check every value of `raw`.
+    pub fn from_raw(raw: RawConfig, origin: Origin) -> Result<Config, ConfigError> {
+        let v = Validator { origin: &origin };
+        let (chamber, disks) = validate_chamber_and_disks(&v, &raw.chamber, &raw.disks)?;
+        let source = validate_source(&v, &raw.source)?;
+        let physics = validate_physics(&v, &raw.physics)?;
+        let estimator = validate_estimator(&v, &raw.estimator, &physics, &disks)?;
+        let transport = validate_transport(&v, &raw.transport)?;
+        Ok(Config {
+            transport,
+            chamber,
+            disks,
+            source,
+            physics,
+            estimator,
+            raw,
+        })
+    }
+
+    pub fn chamber(&self) -> &ChamberConfig {
+        &self.chamber
+    }
+    pub fn disks(&self) -> &DisksConfig {
+        &self.disks
+    }
+    pub fn source(&self) -> &SourceConfig {
+        &self.source
+    }
+    pub fn physics(&self) -> &PhysicsConfig {
+        &self.physics
+    }
+    pub fn estimator(&self) -> &EstimatorConfig {
+        &self.estimator
+    }
+    pub fn transport(&self) -> &TransportConfig {
+        &self.transport
+    }
+
+    /// The journal settings.
+    pub fn journal(&self) -> &RawJournal {
+        &self.raw.journal
+    }
+
+    /// The part of the configuration that decides the physics and the analysis (everything but
+    /// `[transport]` and `[journal]`), as TOML: two nodes agree on a run when these texts are equal.
+    pub fn analysis_toml_string(&self) -> String {
+        let mut raw = self.raw.clone();
+        raw.transport = RawTransport::default();
+        raw.journal = RawJournal::default();
+        toml::to_string(&raw).expect("a validated configuration always serialises")
+    }
+
+    /// The values as written (a copy to modify and validate again, e.g. to override g).
+    pub fn raw(&self) -> &RawConfig {
+        &self.raw
+    }
+
+    /// The validated configuration as TOML text (published as `RunInfo.config_toml`).
+    pub fn to_toml_string(&self) -> String {
+        toml::to_string(&self.raw).expect("a validated configuration always serialises")
+    }
+
+    /// A copy with another simulated g (validated like the file's value).
+    pub fn with_g(&self, g_m_s2: f64) -> Result<Config, ConfigError> {
+        self.variant(|raw| raw.physics.g_m_s2 = g_m_s2)
+    }
+
+    /// A copy with `edit` applied to the values as written, validated again like a file (origin
+    /// inline): how studies derive the variants they scan (another τ, another chamber height).
+    pub fn variant(&self, edit: impl FnOnce(&mut RawConfig)) -> Result<Config, ConfigError> {
+        let mut raw = self.raw.clone();
+        edit(&mut raw);
+        Config::from_raw(raw, Origin::Inline)
+    }
+}

@@ -1,0 +1,383 @@
+//! One validation per section of the file: each checks its values and builds the validated
+//! section, or says which key of which file is wrong, what was found and what was expected.
+
+use crate::constants::ELEMENTARY_CHARGE_C;
+
+use super::*;
+
+pub(super) struct Validator<'a> {
+    pub(super) origin: &'a Origin,
+}
+
+/// A physically meaningful acceleration: finite, |g| <= [`MAX_ABS_G_M_S2`].
+fn physical(g: f64) -> bool {
+    g.is_finite() && g.abs() <= MAX_ABS_G_M_S2
+}
+
+/// `[chamber]` and `[disks]`: positive sizes, disks inside the chamber, floor and ceiling
+/// beyond the disks.
+pub(super) fn validate_chamber_and_disks(
+    v: &Validator<'_>,
+    c: &RawChamber,
+    d: &RawDisks,
+) -> Result<(ChamberConfig, DisksConfig), ConfigError> {
+    v.check(
+        "chamber.radius_m",
+        c.radius_m,
+        c.radius_m.is_finite() && c.radius_m > 0.0,
+        "expected a finite radius > 0",
+    )?;
+
+    v.check(
+        "disks.radius_m",
+        d.radius_m,
+        d.radius_m.is_finite() && d.radius_m >= 0.0,
+        "expected a finite radius >= 0 (0 = no disks)",
+    )?;
+    v.check(
+        "disks.radius_m",
+        d.radius_m,
+        d.radius_m < c.radius_m,
+        &format!(
+            "the disks must be narrower than the chamber (chamber.radius_m = {})",
+            c.radius_m
+        ),
+    )?;
+    v.check(
+        "disks.height_m",
+        d.height_m,
+        d.height_m.is_finite() && d.height_m >= 0.0,
+        "expected a finite height >= 0",
+    )?;
+    if d.radius_m > 0.0 {
+        v.check(
+            "disks.height_m",
+            d.height_m,
+            d.height_m > 0.0,
+            "disks of non-zero radius need a height > 0 (the source sits between them)",
+        )?;
+    }
+    let disk_h = if d.radius_m > 0.0 { d.height_m } else { 0.0 };
+    if let Some(f) = c.floor_z_m {
+        v.check(
+            "chamber.floor_z_m",
+            f,
+            f.is_finite() && f < 0.0,
+            "the floor must lie below the source (z < 0)",
+        )?;
+        v.check(
+            "chamber.floor_z_m",
+            f,
+            f < -disk_h,
+            &format!("the floor must lie below the lower disk (z < -{disk_h})"),
+        )?;
+    }
+    if let Some(cz) = c.ceiling_z_m {
+        v.check(
+            "chamber.ceiling_z_m",
+            cz,
+            cz.is_finite() && cz > 0.0,
+            "the ceiling must lie above the source (z > 0)",
+        )?;
+        v.check(
+            "chamber.ceiling_z_m",
+            cz,
+            cz > disk_h,
+            &format!("the ceiling must lie above the upper disk (z > {disk_h})"),
+        )?;
+    }
+
+    Ok((
+        ChamberConfig {
+            radius_m: c.radius_m,
+            floor_z_m: c.floor_z_m,
+            ceiling_z_m: c.ceiling_z_m,
+        },
+        DisksConfig {
+            radius_m: d.radius_m,
+            height_m: d.height_m,
+        },
+    ))
+}
+
+/// `[source]`: one trap frequency or three, the excess energy, the photodetachment τ.
+pub(super) fn validate_source(v: &Validator<'_>, s: &RawSource) -> Result<SourceConfig, ConfigError> {
+    let freqs = match (s.trap_frequency_hz, s.trap_frequencies_hz) {
+        (Some(_), Some(_)) => {
+            return Err(v.invalid(
+                "source.trap_frequencies_hz",
+                "given",
+                "give either source.trap_frequency_hz or source.trap_frequencies_hz, not both",
+            ));
+        }
+        (None, None) => {
+            return Err(v.invalid(
+                "source.trap_frequency_hz",
+                "missing",
+                "expected the trap frequency in Hz (or trap_frequencies_hz = [fx, fy, fz])",
+            ));
+        }
+        (Some(f), None) => {
+            v.check(
+                "source.trap_frequency_hz",
+                f,
+                f.is_finite() && f > 0.0,
+                "expected a finite frequency > 0",
+            )?;
+            [f; 3]
+        }
+        (None, Some(fs)) => {
+            for f in fs {
+                v.check(
+                    "source.trap_frequencies_hz",
+                    f,
+                    f.is_finite() && f > 0.0,
+                    "expected three finite frequencies > 0",
+                )?;
+            }
+            fs
+        }
+    };
+    v.check(
+        "source.excess_energy_ueV",
+        s.excess_energy_uev,
+        s.excess_energy_uev.is_finite() && s.excess_energy_uev >= 0.0,
+        "expected a finite energy >= 0",
+    )?;
+    v.check(
+        "source.tau_s",
+        s.tau_s,
+        s.tau_s.is_finite() && s.tau_s >= 0.0,
+        "expected a finite time scale >= 0",
+    )?;
+
+    Ok(SourceConfig {
+        trap_frequencies_hz: freqs,
+        excess_energy_j: s.excess_energy_uev * 1e-6 * ELEMENTARY_CHARGE_C,
+        polarisation: s.polarisation,
+        tau_s: s.tau_s,
+    })
+}
+
+/// `[physics]`: g and the quantum-reflection scattering length.
+pub(super) fn validate_physics(v: &Validator<'_>, p: &RawPhysics) -> Result<PhysicsConfig, ConfigError> {
+    v.check(
+        "physics.g_m_s2",
+        p.g_m_s2,
+        physical(p.g_m_s2),
+        &format!("expected a finite acceleration (any sign) with |g| <= {MAX_ABS_G_M_S2} m/s²"),
+    )?;
+    v.check(
+        "physics.qr_scattering_length_m",
+        p.qr_scattering_length_m,
+        p.qr_scattering_length_m.is_finite() && p.qr_scattering_length_m > 0.0,
+        "expected a finite length > 0",
+    )?;
+
+    Ok(PhysicsConfig {
+        g_m_s2: p.g_m_s2,
+        quantum_reflection: p.quantum_reflection,
+        max_reflections: p.max_reflections,
+        qr_scattering_length_m: p.qr_scattering_length_m,
+    })
+}
+
+/// `[estimator]`: the grid (range, points, resolution, adaptive limits), the densities, and the
+/// disk-count term (which needs disks and no quantum reflection: `p`, `d` are validated).
+pub(super) fn validate_estimator(
+    v: &Validator<'_>,
+    e: &RawEstimator,
+    p: &PhysicsConfig,
+    d: &DisksConfig,
+) -> Result<EstimatorConfig, ConfigError> {
+    v.check(
+        "estimator.g_min_m_s2",
+        e.g_min_m_s2,
+        physical(e.g_min_m_s2),
+        &format!("expected a finite acceleration with |g| <= {MAX_ABS_G_M_S2} m/s²"),
+    )?;
+    v.check(
+        "estimator.g_max_m_s2",
+        e.g_max_m_s2,
+        physical(e.g_max_m_s2) && e.g_max_m_s2 > e.g_min_m_s2,
+        &format!(
+            "expected a finite value > estimator.g_min_m_s2 = {} with |g| <= {MAX_ABS_G_M_S2} m/s²",
+            e.g_min_m_s2
+        ),
+    )?;
+    v.check(
+        "estimator.grid_points",
+        e.grid_points,
+        (2..=MAX_GRID_POINTS).contains(&e.grid_points),
+        &format!("expected 2 to {MAX_GRID_POINTS} grid points (the Likelihood message carries every point)"),
+    )?;
+    if e.adaptive {
+        v.check(
+            "estimator.grid_points",
+            e.grid_points,
+            e.grid_points >= MIN_ADAPTIVE_GRID_POINTS,
+            &format!(
+                "expected at least {MIN_ADAPTIVE_GRID_POINTS} points for the adaptive grid, which narrows to about ±9 σ of the posterior (fewer leave the posterior unresolved, and its intervals wrong); or adaptive = false for a coarse fixed grid"
+            ),
+        )?;
+    }
+    let g_limits_m_s2 = match e.g_limits_m_s2.as_deref() {
+        None => default_g_limits(e.g_min_m_s2, e.g_max_m_s2),
+        Some(&[lo, hi]) => {
+            v.check(
+                "estimator.g_limits_m_s2",
+                format!("[{lo}, {hi}]"),
+                physical(lo) && physical(hi) && lo <= e.g_min_m_s2 && hi >= e.g_max_m_s2,
+                &format!(
+                    "expected [low, high] with |g| <= {MAX_ABS_G_M_S2} m/s² holding the grid [g_min_m_s2, g_max_m_s2] = [{}, {}]",
+                    e.g_min_m_s2, e.g_max_m_s2
+                ),
+            )?;
+            (lo, hi)
+        }
+        Some(other) => {
+            return Err(v.invalid(
+                "estimator.g_limits_m_s2",
+                format!("{other:?}"),
+                "expected two numbers, [low, high]",
+            ));
+        }
+    };
+    // Neighbouring grid points must be distinct numbers: the step at least a few units in
+    // the last place of the largest |g| of the grid.
+    let step = (e.g_max_m_s2 - e.g_min_m_s2) / f64::from(e.grid_points - 1);
+    let largest = e.g_min_m_s2.abs().max(e.g_max_m_s2.abs()).max(1.0);
+    v.check(
+        "estimator.grid_points",
+        e.grid_points,
+        step.is_finite() && step >= 4.0 * f64::EPSILON * largest,
+        &format!(
+            "the grid step (g_max_m_s2 - g_min_m_s2) / (grid_points - 1) = {step:e} m/s² is below the floating-point resolution at {largest} m/s²: fewer points or a wider range"
+        ),
+    )?;
+    v.check(
+        "estimator.background_per_m2_s",
+        e.background_per_m2_s,
+        e.background_per_m2_s.is_finite() && e.background_per_m2_s >= 0.0,
+        "expected a finite density >= 0",
+    )?;
+    if let Some(f) = e.multiple_reflection_density_per_m2_s {
+        v.check(
+            "estimator.multiple_reflection_density_per_m2_s",
+            f,
+            f.is_finite() && f >= 0.0,
+            "expected a finite density >= 0",
+        )?;
+    }
+    if e.disk_count_term {
+        v.check(
+            "estimator.disk_count_term",
+            "true",
+            !p.quantum_reflection,
+            "the disk-count term is modelled without quantum reflection only (set physics.quantum_reflection = false)",
+        )?;
+        v.check(
+            "estimator.disk_count_term",
+            "true",
+            d.radius_m > 0.0,
+            "the disk-count term needs disks (disks.radius_m > 0)",
+        )?;
+    }
+
+    Ok(EstimatorConfig {
+        g_min_m_s2: e.g_min_m_s2,
+        g_max_m_s2: e.g_max_m_s2,
+        grid_points: e.grid_points,
+        mode: e.mode,
+        background_per_m2_s: e.background_per_m2_s,
+        adaptive: e.adaptive,
+        g_limits_m_s2,
+        multiple_reflection_density_per_m2_s: e.multiple_reflection_density_per_m2_s,
+        multiple_reflection_map: e.multiple_reflection_map,
+        disk_count_term: e.disk_count_term,
+    })
+}
+
+/// `[transport]`: the iceoryx2 prefix, the ROS 2 domain, the DDS interface addresses.
+pub(super) fn validate_transport(v: &Validator<'_>, t: &RawTransport) -> Result<TransportConfig, ConfigError> {
+    v.check(
+        "transport.iox2_prefix",
+        &t.iox2_prefix,
+        !t.iox2_prefix.is_empty()
+            && t.iox2_prefix.len() <= 64
+            && t.iox2_prefix
+                .bytes()
+                .all(|b| b.is_ascii_alphanumeric() || b"_-.".contains(&b)),
+        "expected 1 to 64 characters among A-Z a-z 0-9 _ - . (it starts file names)",
+    )?;
+    if let Some(id) = t.ros_domain_id {
+        v.check(
+            "transport.ros_domain_id",
+            id,
+            id <= MAX_ROS_DOMAIN_ID,
+            &format!("expected a domain id 0..={MAX_ROS_DOMAIN_ID} (the RTPS port formula)"),
+        )?;
+    }
+    let mut dds_interfaces = Vec::with_capacity(t.dds_interfaces.len());
+    for a in &t.dds_interfaces {
+        match a.parse::<std::net::IpAddr>() {
+            // An address named twice is one interface (two would make RustDDS bind 0.0.0.0).
+            Ok(ip) if dds_interfaces.contains(&ip) => {}
+            Ok(std::net::IpAddr::V4(ip)) if !(ip.is_unspecified() || ip.is_multicast() || ip.is_broadcast()) => {
+                dds_interfaces.push(std::net::IpAddr::V4(ip))
+            }
+            Ok(ip) => {
+                return Err(v.invalid(
+                    "transport.dds_interfaces",
+                    ip,
+                    "expected the IPv4 address of a local interface, e.g. \"127.0.0.1\" (not 0.0.0.0, a multicast or broadcast address, or IPv6, which gbar's DDS set-up does not use)",
+                ));
+            }
+            Err(_) => {
+                return Err(v.invalid(
+                    "transport.dds_interfaces",
+                    a,
+                    "expected IP addresses of local interfaces, e.g. [\"127.0.0.1\"]",
+                ));
+            }
+        }
+    }
+    v.check(
+        "transport.dds_interfaces",
+        "[]",
+        !dds_interfaces.is_empty(),
+        "expected at least one interface address (\"127.0.0.1\" for this machine only)",
+    )?;
+
+    Ok(TransportConfig {
+        iox2_prefix: t.iox2_prefix.clone(),
+        ros_domain_id: t.ros_domain_id,
+        dds_interfaces,
+    })
+}
+
+impl Validator<'_> {
+    /// The refusal of `key` = `value`: a long number is shown in exponent form (1e300, not
+    /// 301 digits), other values cut to [`crate::text::EXCERPT_CHARS`] characters.
+    fn invalid(&self, key: &'static str, value: impl fmt::Display, expected: &str) -> ConfigError {
+        let value = value.to_string();
+        let value = match value.parse::<f64>() {
+            Ok(x) if value.len() > 24 => format!("{x:e}"),
+            _ => crate::text::excerpt(&value).into_owned(),
+        };
+        ConfigError::Invalid {
+            origin: self.origin.clone(),
+            key,
+            value,
+            expected: expected.to_string(),
+        }
+    }
+
+    fn check(&self, key: &'static str, value: impl fmt::Display, ok: bool, expected: &str) -> Result<(), ConfigError> {
+        if ok {
+            Ok(())
+        } else {
+            Err(self.invalid(key, value, expected))
+        }
+    }
+}
