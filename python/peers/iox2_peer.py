@@ -7,6 +7,8 @@ analysis through shared memory.
                              the first estimate (and its likelihood) with n_used >= N, as JSON
   iox2_peer.py publish       --prefix P --csv FILE --run-id R [--wait-readers N]
                              publish the events of an event CSV on gbar/events
+  iox2_peer.py create-first  --prefix P [--foreign-type] [--timeout S]
+                             create gbar/events before gbar, with iceoryx2's default limits
 
 Exit code 0 on success, 1 on a timeout (with a message on stderr).
 """
@@ -214,9 +216,29 @@ def publish(a) -> int:
     return 0
 
 
+class ForeignEvent(ctypes.Structure):
+    """The layout of gbar::AnnihilationEvent under the name a binding derives by itself."""
+
+    _fields_ = shm.AnnihilationEvent._fields_
+
+
+def create_first(a) -> int:
+    """A lab peer that opens gbar/events before gbar does, as a newcomer writes it: iceoryx2's
+    default limits, and (with --foreign-type) the type under a name of its own. Holds the
+    service for --timeout seconds."""
+    n = node(a.prefix, "py_first_creator")
+    payload = ForeignEvent if a.foreign_type else shm.AnnihilationEvent
+    service = n.service_builder(iox2.ServiceName.new(shm.EVENTS_SERVICE)).publish_subscribe(payload).open_or_create()
+    print("created", flush=True)
+    time.sleep(a.timeout)
+    del service
+    return 0
+
+
 def main() -> int:
     p = argparse.ArgumentParser()
-    p.add_argument("mode", choices=["read-events", "read-estimate", "publish"])
+    p.add_argument("mode", choices=["read-events", "read-estimate", "publish", "create-first"])
+    p.add_argument("--foreign-type", action="store_true")
     p.add_argument("--prefix", required=True)
     p.add_argument("--count", type=int, default=1)
     p.add_argument("--until-used", type=int, default=1)
@@ -226,7 +248,8 @@ def main() -> int:
     p.add_argument("--wait-readers", type=int, default=0)
     p.add_argument("--timeout", type=float, default=30.0)
     a = p.parse_args()
-    return {"read-events": read_events, "read-estimate": read_estimate, "publish": publish}[a.mode](a)
+    modes = {"read-events": read_events, "read-estimate": read_estimate, "publish": publish, "create-first": create_first}
+    return modes[a.mode](a)
 
 
 if __name__ == "__main__":

@@ -337,3 +337,112 @@ fn journal_payload_is_the_shared_memory_layout_byte_for_byte() {
     assert_eq!(&encode(&m)[4..4 + PAYLOAD_BYTES], bytes);
     assert_eq!(decode_payload(bytes.try_into().unwrap()), m);
 }
+
+/// The names, type names and limits a C or C++ peer needs, as Rust has them: (macro of
+/// msg/include/gbar_shm.h without `GBAR_`, value).
+fn shm_constants() -> Vec<(&'static str, String)> {
+    use gbar::live::names::*;
+    use gbar::transport::iox2::*;
+    let n = |v: usize| v.to_string();
+    vec![
+        ("IOX2_DEFAULT_PREFIX", gbar::config::RawTransport::default().iox2_prefix),
+        ("EVENTS_SERVICE", EVENTS_SERVICE.into()),
+        ("ESTIMATE_SERVICE", ESTIMATE_SERVICE.into()),
+        ("LIKELIHOOD_SERVICE", LIKELIHOOD_SERVICE.into()),
+        ("RUN_INFO_SERVICE", RUN_INFO_SERVICE.into()),
+        ("ANNIHILATION_EVENT_TYPE_NAME", ANNIHILATION_EVENT_TYPE_NAME.into()),
+        ("GRAVITY_ESTIMATE_TYPE_NAME", GRAVITY_ESTIMATE_TYPE_NAME.into()),
+        ("LIKELIHOOD_HEADER_TYPE_NAME", LIKELIHOOD_HEADER_TYPE_NAME.into()),
+        ("RUN_INFO_HEADER_TYPE_NAME", RUN_INFO_HEADER_TYPE_NAME.into()),
+        ("LIKELIHOOD_PAYLOAD_TYPE_NAME", std::any::type_name::<f64>().into()),
+        ("RUN_INFO_PAYLOAD_TYPE_NAME", std::any::type_name::<u8>().into()),
+        ("EVENTS_HISTORY", n(EVENTS_HISTORY)),
+        ("EVENTS_SUBSCRIBER_BUFFER", n(EVENTS_SUBSCRIBER_BUFFER)),
+        ("EVENTS_MAX_SUBSCRIBERS", n(EVENTS_MAX_SUBSCRIBERS)),
+        ("EVENTS_MAX_PUBLISHERS", n(EVENTS_MAX_PUBLISHERS)),
+        ("STATE_HISTORY", n(STATE_HISTORY)),
+        ("STATE_SUBSCRIBER_BUFFER", n(STATE_SUBSCRIBER_BUFFER)),
+        ("STATE_MAX_SUBSCRIBERS", n(STATE_MAX_SUBSCRIBERS)),
+        ("STATE_MAX_PUBLISHERS", n(STATE_MAX_PUBLISHERS)),
+        ("RUN_INFO_HISTORY", n(RUN_INFO_HISTORY)),
+        ("RUN_INFO_SUBSCRIBER_BUFFER", n(RUN_INFO_SUBSCRIBER_BUFFER)),
+        ("MAX_NODES", n(MAX_NODES)),
+        ("EVENT_SERVICE_MAX_NOTIFIERS", n(EVENT_SERVICE_MAX_NOTIFIERS)),
+        ("EVENT_SERVICE_MAX_LISTENERS", n(EVENT_SERVICE_MAX_LISTENERS)),
+        ("MAX_GRID_POINTS", gbar::config::MAX_GRID_POINTS.to_string()),
+    ]
+}
+
+/// Compile `source` with `compiler` (and `flags`) against msg/include, run it, return stdout.
+fn compile_and_run(compiler: &str, flags: &[&str], file: &str, source: &str) -> String {
+    let dir = tempfile::tempdir().unwrap();
+    let root = env!("CARGO_MANIFEST_DIR");
+    let src = dir.path().join(file);
+    std::fs::write(&src, source).unwrap();
+    let exe = dir.path().join("peer");
+    let out = Command::new(compiler)
+        .args(flags)
+        .args(["-Wall", "-Wextra", "-Werror", "-I"])
+        .arg(format!("{root}/msg/include"))
+        .arg(&src)
+        .arg("-o")
+        .arg(&exe)
+        .output()
+        .unwrap_or_else(|e| panic!("{compiler} runs: {e}"));
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = Command::new(&exe).output().unwrap();
+    assert!(out.status.success());
+    String::from_utf8(out.stdout).unwrap()
+}
+
+#[test]
+fn the_c_header_gives_the_service_names_type_names_limits_and_prefix_of_the_rust_side() {
+    // Issue 15: a C or C++ lab process could not open gbar's services from gbar_shm.h alone (the
+    // type names were only in comments, no names, limits or prefix).
+    let consts = shm_constants();
+    let mut c = String::from(
+        "#include <stdio.h>\n#include \"gbar_shm.h\"\n#define S(n) printf(\"%s=%s\\n\", #n, n)\n#define D(n) printf(\"%s=%d\\n\", #n, n)\nint main(void) {\n",
+    );
+    for (name, value) in &consts {
+        let macro_kind = if value.parse::<u64>().is_ok() { "D" } else { "S" };
+        c += &format!("    {macro_kind}(GBAR_{name});\n");
+    }
+    c += "    return 0;\n}\n";
+    let printed = compile_and_run("gcc", &["-std=c11"], "consts.c", &c);
+    let expected: String = consts.iter().map(|(n, v)| format!("GBAR_{n}={v}\n")).collect();
+    assert_eq!(printed, expected);
+}
+
+#[test]
+fn a_cxx_peer_finds_iceoryx2_type_names_on_the_header_structs_and_the_same_layouts() {
+    // iceoryx2's C++ binding takes a payload's type name from `T::IOX2_TYPE_NAME`; without it,
+    // it derives one from the C++ type and opening gbar's services fails with IncompatibleTypes.
+    let rust = rust_layouts();
+    let structs = [
+        ("AnnihilationEvent", "gbar_annihilation_event"),
+        ("GravityEstimate", "gbar_gravity_estimate"),
+        ("LikelihoodHeader", "gbar_likelihood_header"),
+        ("RunInfoHeader", "gbar_run_info_header"),
+    ];
+    let mut cc = String::from("#include <cstdio>\n#include <type_traits>\n#include \"gbar_shm.h\"\nint main() {\n");
+    for (name, c_name) in structs {
+        cc += &format!(
+            "    static_assert(std::is_standard_layout<{c_name}>::value && std::is_trivially_copyable<{c_name}>::value, \"{c_name}\");\n\
+             \x20   std::printf(\"{name} %s %zu\\n\", {c_name}::IOX2_TYPE_NAME, sizeof({c_name}));\n"
+        );
+    }
+    cc += "    return 0;\n}\n";
+    let printed = compile_and_run("g++", &["-std=c++17"], "peer.cpp", &cc);
+    let type_names = [
+        gbar::transport::iox2::ANNIHILATION_EVENT_TYPE_NAME,
+        gbar::transport::iox2::GRAVITY_ESTIMATE_TYPE_NAME,
+        gbar::transport::iox2::LIKELIHOOD_HEADER_TYPE_NAME,
+        gbar::transport::iox2::RUN_INFO_HEADER_TYPE_NAME,
+    ];
+    let expected: String = structs
+        .iter()
+        .zip(type_names)
+        .map(|((name, _), t)| format!("{name} {t} {}\n", rust[*name]["__size__"].0))
+        .collect();
+    assert_eq!(printed, expected);
+}

@@ -525,3 +525,62 @@ fn a_transport_library_error_is_named_once_in_what_gbar_prints() {
     );
     drop(holders);
 }
+
+/// Start the Python peer that creates `gbar/events` before gbar does (`create-first`), and wait
+/// until the service exists.
+fn peer_creating_events_first(dir: &Path, p: &str, foreign_type: bool) -> Proc {
+    let mut cmd = Command::new(python());
+    cmd.arg(peer("iox2_peer.py"))
+        .args(["create-first", "--prefix", p, "--timeout", "30"]);
+    if foreign_type {
+        cmd.arg("--foreign-type");
+    }
+    let name = if foreign_type {
+        "py_foreign_type"
+    } else {
+        "py_default_limits"
+    };
+    let first = Proc::start(dir, name, &mut cmd);
+    let out = dir.join(format!("{name}.out"));
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while !std::fs::read_to_string(&out).unwrap_or_default().contains("created") {
+        assert!(Instant::now() < deadline, "the Python peer did not create gbar/events");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    first
+}
+
+#[test]
+fn a_peer_that_created_the_events_service_first_with_other_settings_is_named_with_what_to_use() {
+    // Issue 15: a lab process that opens gbar/events first with iceoryx2's default limits (2
+    // publishers) or its own type name makes `gbar source` fail with the library's name for it
+    // alone (`DoesNotSupportRequestedAmountOfPublishers`, `IncompatibleTypes`); the message must
+    // say what happened and which settings a peer must use.
+    let dir = tempfile::tempdir().unwrap();
+    for (foreign_type, library_name) in [
+        (false, "DoesNotSupportRequestedAmountOfPublishers"),
+        (true, "IncompatibleTypes"),
+    ] {
+        let p = prefix(if foreign_type { "first_type" } else { "first_limits" });
+        let mut first = peer_creating_events_first(dir.path(), &p, foreign_type);
+        let source = Proc::start(
+            dir.path(),
+            "source",
+            source_cmd_atoms("iox2", 1, 5).args(["--iox2-prefix", &p]),
+        );
+        let (code, _, err) = source.finish_any(Duration::from_secs(30));
+        first.kill();
+        assert_eq!(code, Some(1), "{err}");
+        for needed in [
+            library_name,
+            "gbar/events",
+            &format!("prefix `{p}`"),
+            "another process",
+            "msg/include/gbar_shm.h",
+            "GBAR_EVENTS_MAX_PUBLISHERS",
+            "GBAR_ANNIHILATION_EVENT_TYPE_NAME",
+        ] {
+            assert!(err.contains(needed), "the message lacks `{needed}`:\n{err}");
+        }
+    }
+}

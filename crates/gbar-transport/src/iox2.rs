@@ -52,6 +52,25 @@ pub const PUBLISHER_LINGER: Duration = Duration::from_millis(500);
 pub const DEAD_PUBLISHER_GRACE: Duration = Duration::from_secs(3);
 /// Nodes that may open one service.
 pub const MAX_NODES: usize = 32;
+/// The event services (the wake-ups of `gbar/events` and `gbar/estimate`): notifiers and
+/// listeners, twice the publishers and subscribers of the busier service.
+pub const EVENT_SERVICE_MAX_NOTIFIERS: usize = 2 * if EVENTS_MAX_PUBLISHERS > STATE_MAX_PUBLISHERS {
+    EVENTS_MAX_PUBLISHERS
+} else {
+    STATE_MAX_PUBLISHERS
+};
+pub const EVENT_SERVICE_MAX_LISTENERS: usize = 2 * if EVENTS_MAX_SUBSCRIBERS > STATE_MAX_SUBSCRIBERS {
+    EVENTS_MAX_SUBSCRIBERS
+} else {
+    STATE_MAX_SUBSCRIBERS
+};
+
+/// The iceoryx2 type names of the payloads and user headers (the `type_name` attributes below;
+/// `msg/include/gbar_shm.h` gives them to C and C++ peers, `python/gbar_shm.py` to Python ones).
+pub const ANNIHILATION_EVENT_TYPE_NAME: &str = "gbar::AnnihilationEvent";
+pub const GRAVITY_ESTIMATE_TYPE_NAME: &str = "gbar::GravityEstimate";
+pub const LIKELIHOOD_HEADER_TYPE_NAME: &str = "gbar::LikelihoodHeader";
+pub const RUN_INFO_HEADER_TYPE_NAME: &str = "gbar::RunInfoHeader";
 
 /// `gbar::AnnihilationEvent`, 56 bytes.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
@@ -226,6 +245,11 @@ pub struct Iox2 {
 }
 
 impl Iox2 {
+    /// The iceoryx2 prefix of this node (`[transport] iox2_prefix`).
+    fn prefix(&self) -> String {
+        String::from_utf8_lossy(self.node.config().global.prefix.as_bytes()).into_owned()
+    }
+
     /// Create the node `name`. Resources left by dead nodes of the same prefix (a `kill -9`)
     /// are cleaned up first.
     pub fn new(prefix: &str, name: &str) -> Result<Iox2, TransportError> {
@@ -274,8 +298,8 @@ impl Iox2 {
             self.node
                 .service_builder(name)
                 .event()
-                .max_notifiers(EVENTS_MAX_PUBLISHERS.max(STATE_MAX_PUBLISHERS) * 2)
-                .max_listeners(EVENTS_MAX_SUBSCRIBERS.max(STATE_MAX_SUBSCRIBERS) * 2)
+                .max_notifiers(EVENT_SERVICE_MAX_NOTIFIERS)
+                .max_listeners(EVENT_SERVICE_MAX_LISTENERS)
                 .max_nodes(MAX_NODES)
                 .open_or_create()
         })
@@ -361,7 +385,25 @@ impl Iox2 {
             }
             r => r,
         }
-        .map_err(|e| err(format!("opening {what}"), e))
+        .map_err(|e| {
+            let library = format!("{e:?}");
+            if library.contains("Incompatible") || library.contains("DoesNotSupportRequested") {
+                TransportError::Refused {
+                    transport: NAME,
+                    what: format!("opening {what}"),
+                    message: format!(
+                        "{library}: {name} exists under the prefix `{prefix}` with another type or other limits than gbar's: \
+                         another process created it before gbar (gbar's nodes all create it alike). A peer must open gbar's \
+                         services with the type names and limits of msg/include/gbar_shm.h (GBAR_ANNIHILATION_EVENT_TYPE_NAME, \
+                         GBAR_EVENTS_MAX_PUBLISHERS, …) or python/gbar_shm.py, and should only open them: stop the processes \
+                         that hold it, start gbar first, then the peer",
+                        prefix = self.prefix(),
+                    ),
+                }
+            } else {
+                err(format!("opening {what}"), e)
+            }
+        })
     }
 
     /// The publisher of `gbar/events` (and its notifier).
@@ -923,5 +965,32 @@ impl EstimateInput for EstimateSubscriber {
             });
         }
         Ok(out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_published_type_names_are_those_iceoryx2_uses() {
+        // SAFETY: type_name only reads the derive's constant.
+        let used = unsafe {
+            [
+                AnnihilationEvent::type_name(),
+                GravityEstimate::type_name(),
+                LikelihoodHeader::type_name(),
+                RunInfoHeader::type_name(),
+            ]
+        };
+        assert_eq!(
+            used,
+            [
+                ANNIHILATION_EVENT_TYPE_NAME,
+                GRAVITY_ESTIMATE_TYPE_NAME,
+                LIKELIHOOD_HEADER_TYPE_NAME,
+                RUN_INFO_HEADER_TYPE_NAME
+            ]
+        );
     }
 }
