@@ -127,7 +127,7 @@ pub fn source(a: SourceArgs) -> Result<(), Failure> {
         },
         Some(path) => {
             let name = path.display().to_string();
-            let replay = if path.extension().is_some_and(|e| e == "mcap") {
+            let replay = if path.extension().is_some_and(|e| e == "mcap") || path.is_dir() {
                 let rec = gbar::io::mcap::read(path).map_err(|e| bad_input(e.into()))?;
                 Replay::from_recording(&name, &rec.events, &rec.run_infos)
             } else {
@@ -150,7 +150,7 @@ pub fn source(a: SourceArgs) -> Result<(), Failure> {
     let is_recording = a
         .replay
         .as_ref()
-        .is_some_and(|p| p.extension().is_some_and(|e| e == "mcap"));
+        .is_some_and(|p| p.extension().is_some_and(|e| e == "mcap") || p.is_dir());
     let speed = if is_recording && !a.as_fast_as_possible && a.rate.is_none() {
         Some(a.speed.unwrap_or(1.0))
     } else {
@@ -527,7 +527,9 @@ pub fn estimate_reader(config: &Config, transport: Transport, node: &str) -> Res
 
 #[derive(Debug, clap::Args)]
 pub struct RecordArgs {
-    /// The MCAP file to write (ROS 2 profile: CDR messages, ros2msg schemas).
+    /// Where to record: a `.mcap` file (ROS 2 profile: CDR messages, ros2msg schemas, each
+    /// topic's QoS), or else a rosbag2 bag directory, created (metadata.yaml and DIR_0.mcap), as
+    /// `ros2 bag record -o DIR` writes it.
     #[arg(long)]
     out: PathBuf,
     /// Configuration (for [transport]); default: the built-in transport defaults.
@@ -548,7 +550,11 @@ pub fn record(a: RecordArgs) -> Result<(), Failure> {
     let config = a.transport_args.transport_config(a.config.as_deref())?;
     let idle = a.exit_when_idle.map(|x| seconds(x, "--exit-when-idle")).transpose()?;
     let stop = super::interrupt_flag();
-    let mut rec = gbar::io::mcap::Recorder::create(&a.out)?;
+    let mut rec = if a.out.extension().is_some_and(|e| e == "mcap") {
+        gbar::io::mcap::Recorder::create(&a.out)?
+    } else {
+        gbar::io::mcap::Recorder::create_bag(&a.out)?
+    };
     let mut nodes = Nodes::new(&config, "gbar_record");
     let mut events = nodes.event_input(a.input)?;
     let mut estimates = nodes.estimate_input(a.input)?;

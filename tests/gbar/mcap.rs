@@ -179,3 +179,90 @@ fn gbar_estimate_counts_duplicate_and_missing_event_ids_like_the_estimator() {
     assert_eq!(v["n_conflicting"], 1, "{v}");
     assert_eq!(v["n_events"], 295, "{v}");
 }
+
+#[test]
+fn a_recording_keeps_the_qos_of_each_topic_as_rosbag2_does_and_rosbags_reads_the_bag() {
+    // Issue 15: recordings had no `offered_qos_profiles`: replayed with rosbag2, /gbar/estimate
+    // came back volatile instead of latched. `--out` without `.mcap` writes a rosbag2 bag
+    // directory (metadata.yaml and one MCAP file), as `ros2 bag record -o DIR` does; `rosbags`
+    // (PyPI), an independent reader, opens it.
+    let dir = tempfile::tempdir().unwrap();
+    let p = prefix("bag");
+    let bag = dir.path().join("run_bag");
+    let est = Proc::start(
+        dir.path(),
+        "estimator",
+        estimator_cmd("iox2", "iox2").args(["--iox2-prefix", &p]),
+    );
+    let rec = Proc::start(
+        dir.path(),
+        "record",
+        Command::new(gbar_bin())
+            .args(["record", "--exit-when-idle", "3", "--iox2-prefix", &p, "--out"])
+            .arg(&bag),
+    );
+    Proc::start(
+        dir.path(),
+        "source",
+        source_cmd_atoms("iox2", 2, 400).args(["--iox2-prefix", &p]),
+    )
+    .finish(Duration::from_secs(60));
+    let final_estimate: serde_json::Value = serde_json::from_str(est.finish(Duration::from_secs(60)).trim()).unwrap();
+    rec.finish(Duration::from_secs(60));
+    let script = r#"
+import json, sys
+from pathlib import Path
+from rosbags.rosbag2 import Reader
+from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+store = get_typestore(Stores.ROS2_HUMBLE)
+out = {'topics': {}, 'last_g': None, 'events': 0}
+with Reader(Path(sys.argv[1])) as r:
+    for c in r.connections:
+        q = c.ext.offered_qos_profiles
+        out['topics'][c.topic] = {'type': c.msgtype, 'count': c.msgcount,
+            'qos': [[p.history.name, p.depth, p.reliability.name, p.durability.name] for p in q]}
+        store.register(get_types_from_msg(c.msgdef.data, c.msgtype))
+    for c, t, raw in r.messages():
+        m = store.deserialize_cdr(raw, c.msgtype)
+        if c.topic == '/gbar/estimate' and m.n_used > 0:
+            out['last_g'] = m.g_mean_m_s2
+        if c.topic == '/gbar/events':
+            out['events'] += 1
+    out['message_count'] = r.message_count
+# The MCAP file alone (no metadata.yaml): each channel's own QoS, as rosbag2's MCAP storage reads it.
+from mcap.reader import make_reader
+from rosbags.rosbag2.metadata import parse_qos
+(f,) = Path(sys.argv[1]).glob('*.mcap')
+out['channels'] = {c.topic: [[p.history.name, p.depth, p.reliability.name, p.durability.name]
+                             for p in parse_qos(c.metadata['offered_qos_profiles'])]
+                   for c in make_reader(open(f, 'rb')).get_summary().channels.values()}
+print(json.dumps(out))
+"#;
+    let o = Command::new(python()).args(["-c", script]).arg(&bag).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let latched = serde_json::json!([["KEEP_LAST", 1, "RELIABLE", "TRANSIENT_LOCAL"]]);
+    for topic in ["/gbar/estimate", "/gbar/likelihood", "/gbar/run_info"] {
+        assert_eq!(v["topics"][topic]["qos"], latched, "{topic}: {v}");
+    }
+    assert_eq!(
+        v["topics"]["/gbar/events"]["qos"],
+        serde_json::json!([["KEEP_LAST", 4096, "RELIABLE", "TRANSIENT_LOCAL"]]),
+        "{v}"
+    );
+    for (topic, t) in v["topics"].as_object().unwrap() {
+        assert_eq!(v["channels"][topic], t["qos"], "{topic}: the MCAP channel and metadata.yaml agree");
+    }
+    assert_eq!(v["topics"]["/gbar/estimate"]["type"], "gbar_msgs/msg/GravityEstimate");
+    assert_eq!(v["events"], 400);
+    assert_eq!(v["topics"]["/gbar/events"]["count"], 400);
+    let total: u64 = v["topics"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|t| t["count"].as_u64().unwrap())
+        .sum();
+    assert_eq!(v["message_count"], total);
+    // The last recorded estimate is the estimator's final one, to the bit.
+    assert_eq!(v["last_g"], final_estimate["g_mean_m_s2"]);
+}

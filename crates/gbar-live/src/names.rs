@@ -21,3 +21,36 @@ pub const ESTIMATE_TOPIC: &str = "/gbar/estimate";
 pub const LIKELIHOOD_TOPIC: &str = "/gbar/likelihood";
 /// ROS 2 topic of the run's announcement and end.
 pub const RUN_INFO_TOPIC: &str = "/gbar/run_info";
+
+/// What a writer of a topic offers (every gbar writer is reliable): the part of the QoS a
+/// reader must match, one source of truth for the ROS 2 writers and for the QoS a recording
+/// stores (rosbag2's `offered_qos_profiles`), so that a replay restores it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct WriterQos {
+    /// Transient local (late readers get the last `depth` samples) or volatile.
+    pub transient_local: bool,
+    /// Keep-last depth.
+    pub depth: usize,
+}
+
+/// `/gbar/events`: transient local, keep-last 4096 (also the reliable send window: a full
+/// window blocks the publisher, never drops).
+pub const EVENTS_WRITER_QOS: WriterQos = WriterQos {
+    transient_local: true,
+    depth: 4096,
+};
+
+/// `/gbar/estimate`, `/gbar/likelihood`, `/gbar/run_info`: latched (transient local, keep-last 1).
+pub const STATE_WRITER_QOS: WriterQos = WriterQos {
+    transient_local: true,
+    depth: 1,
+};
+
+/// The writer QoS of one of gbar's topics.
+pub fn writer_qos(topic: &str) -> Option<WriterQos> {
+    match topic {
+        EVENTS_TOPIC => Some(EVENTS_WRITER_QOS),
+        ESTIMATE_TOPIC | LIKELIHOOD_TOPIC | RUN_INFO_TOPIC => Some(STATE_WRITER_QOS),
+        _ => None,
+    }
+}

@@ -2,6 +2,12 @@
 //! 4-byte encapsulation header ROS 2 uses), schemas `ros2msg` taken from `msg/` (with the
 //! definitions they depend on), topics `/gbar/events`, `/gbar/estimate`, `/gbar/likelihood`,
 //! `/gbar/run_info`. Foxglove and `ros2 bag` (MCAP storage) open them.
+//!
+//! As rosbag2 writes them: each channel carries the QoS its writers offer
+//! (`offered_qos_profiles`, the YAML of rosbag2's metadata version 9), so that a replay publishes
+//! `/gbar/estimate` latched again; the summary holds rosbag2's metadata record. A recording is
+//! one `.mcap` file, or a rosbag2 bag directory (`metadata.yaml` and one MCAP file,
+//! [`Recorder::create_bag`]) as `ros2 bag record -o DIR` writes it.
 
 use std::collections::BTreeMap;
 use std::io::{BufWriter, Seek, Write};
@@ -11,7 +17,7 @@ use serde::Serialize;
 use serde::de::DeserializeOwned;
 
 use gbar_live::msg::{AnnihilationEvent, GravityEstimate, Likelihood, RosMessage, RunInfo};
-use gbar_live::names::{ESTIMATE_TOPIC, EVENTS_TOPIC, LIKELIHOOD_TOPIC, RUN_INFO_TOPIC};
+use gbar_live::names::{ESTIMATE_TOPIC, EVENTS_TOPIC, LIKELIHOOD_TOPIC, RUN_INFO_TOPIC, WriterQos, writer_qos};
 
 /// CDR little-endian encapsulation header (XCDR1), as in ROS 2 bags.
 const CDR_LE_HEADER: [u8; 4] = [0, 1, 0, 0];
@@ -59,17 +65,49 @@ pub struct McapError {
     pub message: String,
 }
 
+/// rosbag2's serialisation of a writer's QoS (`offered_qos_profiles`, metadata version 9:
+/// enums by name, the infinite durations as rmw gives them).
+pub fn offered_qos_profiles_yaml(q: WriterQos) -> String {
+    let infinite = "\n    sec: 9223372036\n    nsec: 854775807";
+    format!(
+        "- history: keep_last\n  depth: {}\n  reliability: reliable\n  durability: {}\n  \
+         deadline:{infinite}\n  lifespan:{infinite}\n  liveliness: automatic\n  \
+         liveliness_lease_duration:{infinite}\n  avoid_ros_namespace_conventions: false\n",
+        q.depth,
+        if q.transient_local {
+            "transient_local"
+        } else {
+            "volatile"
+        }
+    )
+}
+
+/// One topic of a recording: its name, type and QoS, the messages written.
+#[derive(Debug, Clone)]
+struct Topic {
+    name: &'static str,
+    ros_type: String,
+    channel: u16,
+    count: u64,
+}
+
 /// Writes a run.
 pub struct Recorder<W: Write + Seek> {
     writer: mcap::Writer<W>,
-    events: u16,
-    estimate: u16,
-    likelihood: u16,
-    run_info: u16,
+    topics: [Topic; 4],
     sequence: u32,
+    /// First and last log time, ns since the Unix epoch.
+    span_ns: Option<(u64, u64)>,
+    /// When a bag: its directory and the MCAP file's name in it.
+    bag: Option<(std::path::PathBuf, String)>,
     /// Messages written per topic.
     pub counts: BTreeMap<&'static str, u64>,
 }
+
+const EVENTS: usize = 0;
+const ESTIMATE: usize = 1;
+const LIKELIHOOD: usize = 2;
+const RUN_INFO: usize = 3;
 
 impl Recorder<BufWriter<std::fs::File>> {
     pub fn create(path: &Path) -> Result<Self, McapError> {
@@ -80,6 +118,23 @@ impl Recorder<BufWriter<std::fs::File>> {
         let f = std::fs::File::create(path).map_err(|e| err(&e))?;
         Recorder::new(BufWriter::new(f)).map_err(|e| err(&e))
     }
+
+    /// A rosbag2 bag: the directory `dir` (created; it must not exist, as for `ros2 bag record
+    /// -o`) holding `<name>_0.mcap` and, once finished, `metadata.yaml`.
+    pub fn create_bag(dir: &Path) -> Result<Self, McapError> {
+        let err = |e: &dyn std::fmt::Display| McapError {
+            path: dir.display().to_string(),
+            message: e.to_string(),
+        };
+        std::fs::create_dir(dir).map_err(|e| err(&format!("cannot create the bag directory: {e}")))?;
+        let stem = dir
+            .file_name()
+            .map_or("bag".into(), |n| n.to_string_lossy().into_owned());
+        let file = format!("{stem}_0.mcap");
+        let mut r = Recorder::create(&dir.join(&file))?;
+        r.bag = Some((dir.to_path_buf(), file));
+        Ok(r)
+    }
 }
 
 impl<W: Write + Seek> Recorder<W> {
@@ -88,74 +143,131 @@ impl<W: Write + Seek> Recorder<W> {
             .profile("ros2")
             .library(concat!("gbar ", env!("CARGO_PKG_VERSION")))
             .create(w)?;
-        let mut channel = |topic: &str, name: String, schema: String| -> Result<u16, mcap::McapError> {
-            let id = writer.add_schema(&name, "ros2msg", schema.as_bytes())?;
-            writer.add_channel(id, topic, "cdr", &BTreeMap::new())
+        let mut topic = |name: &'static str, ros_type: String, schema: String| -> Result<Topic, mcap::McapError> {
+            let id = writer.add_schema(&ros_type, "ros2msg", schema.as_bytes())?;
+            let qos = writer_qos(name).expect("one of gbar's topics");
+            let metadata = BTreeMap::from([("offered_qos_profiles".to_string(), offered_qos_profiles_yaml(qos))]);
+            let channel = writer.add_channel(id, name, "cdr", &metadata)?;
+            Ok(Topic {
+                name,
+                ros_type,
+                channel,
+                count: 0,
+            })
         };
-        let events = channel(
-            EVENTS_TOPIC,
-            AnnihilationEvent::ros_type_name(),
-            ros2msg_schema::<AnnihilationEvent>(),
-        )?;
-        let estimate = channel(
-            ESTIMATE_TOPIC,
-            GravityEstimate::ros_type_name(),
-            ros2msg_schema::<GravityEstimate>(),
-        )?;
-        let likelihood = channel(
-            LIKELIHOOD_TOPIC,
-            Likelihood::ros_type_name(),
-            ros2msg_schema::<Likelihood>(),
-        )?;
-        let run_info = channel(RUN_INFO_TOPIC, RunInfo::ros_type_name(), ros2msg_schema::<RunInfo>())?;
+        let topics = [
+            topic(
+                EVENTS_TOPIC,
+                AnnihilationEvent::ros_type_name(),
+                ros2msg_schema::<AnnihilationEvent>(),
+            )?,
+            topic(
+                ESTIMATE_TOPIC,
+                GravityEstimate::ros_type_name(),
+                ros2msg_schema::<GravityEstimate>(),
+            )?,
+            topic(
+                LIKELIHOOD_TOPIC,
+                Likelihood::ros_type_name(),
+                ros2msg_schema::<Likelihood>(),
+            )?,
+            topic(RUN_INFO_TOPIC, RunInfo::ros_type_name(), ros2msg_schema::<RunInfo>())?,
+        ];
         Ok(Recorder {
             writer,
-            events,
-            estimate,
-            likelihood,
-            run_info,
+            topics,
             sequence: 0,
+            span_ns: None,
+            bag: None,
             counts: BTreeMap::new(),
         })
     }
 
     fn write<M: Serialize>(
         &mut self,
-        channel: u16,
-        topic: &'static str,
+        topic: usize,
         m: &M,
         log_time_ns: u64,
         publish_time_ns: i64,
     ) -> Result<(), mcap::McapError> {
         self.sequence += 1;
+        let t = &mut self.topics[topic];
         let header = mcap::records::MessageHeader {
-            channel_id: channel,
+            channel_id: t.channel,
             sequence: self.sequence,
             log_time: log_time_ns,
             publish_time: publish_time_ns.max(0) as u64,
         };
         self.writer.write_to_known_channel(&header, &to_cdr(m))?;
-        *self.counts.entry(topic).or_default() += 1;
+        t.count += 1;
+        *self.counts.entry(t.name).or_default() += 1;
+        self.span_ns = Some(match self.span_ns {
+            None => (log_time_ns, log_time_ns),
+            Some((a, b)) => (a.min(log_time_ns), b.max(log_time_ns)),
+        });
         Ok(())
     }
 
     /// Record an event received at `log_time_ns` (ns since the Unix epoch).
     pub fn event(&mut self, m: &AnnihilationEvent, log_time_ns: u64) -> Result<(), mcap::McapError> {
-        self.write(self.events, EVENTS_TOPIC, m, log_time_ns, m.stamp.as_ns())
+        self.write(EVENTS, m, log_time_ns, m.stamp.as_ns())
     }
     pub fn estimate(&mut self, m: &GravityEstimate, log_time_ns: u64) -> Result<(), mcap::McapError> {
-        self.write(self.estimate, ESTIMATE_TOPIC, m, log_time_ns, m.stamp.as_ns())
+        self.write(ESTIMATE, m, log_time_ns, m.stamp.as_ns())
     }
     pub fn likelihood(&mut self, m: &Likelihood, log_time_ns: u64) -> Result<(), mcap::McapError> {
-        self.write(self.likelihood, LIKELIHOOD_TOPIC, m, log_time_ns, m.stamp.as_ns())
+        self.write(LIKELIHOOD, m, log_time_ns, m.stamp.as_ns())
     }
     pub fn run_info(&mut self, m: &RunInfo, log_time_ns: u64) -> Result<(), mcap::McapError> {
-        self.write(self.run_info, RUN_INFO_TOPIC, m, log_time_ns, m.stamp.as_ns())
+        self.write(RUN_INFO, m, log_time_ns, m.stamp.as_ns())
     }
 
-    /// Write the summary and close.
-    pub fn finish(mut self) -> Result<(), mcap::McapError> {
-        self.writer.finish()?;
+    /// rosbag2's `metadata.yaml` of this recording as the single file `file` (version 9).
+    fn bag_metadata(&self, file: &str) -> String {
+        let (start, end) = self.span_ns.unwrap_or((0, 0));
+        let total: u64 = self.topics.iter().map(|t| t.count).sum();
+        let mut topics = String::new();
+        for t in &self.topics {
+            let qos = offered_qos_profiles_yaml(writer_qos(t.name).expect("one of gbar's topics"));
+            let qos: String = qos.lines().map(|l| format!("\n          {l}")).collect();
+            topics += &format!(
+                "    - topic_metadata:\n        name: {}\n        type: {}\n        serialization_format: cdr\n        \
+                 offered_qos_profiles:{qos}\n        type_description_hash: \"\"\n      message_count: {}\n",
+                t.name, t.ros_type, t.count
+            );
+        }
+        format!(
+            "rosbag2_bagfile_information:\n  version: 9\n  storage_identifier: mcap\n  duration:\n    nanoseconds: {d}\n  \
+             starting_time:\n    nanoseconds_since_epoch: {start}\n  message_count: {total}\n  topics_with_message_count:\n{topics}  \
+             compression_format: \"\"\n  compression_mode: \"\"\n  relative_file_paths:\n    - {file}\n  files:\n    - path: {file}\n      \
+             starting_time:\n        nanoseconds_since_epoch: {start}\n      duration:\n        nanoseconds: {d}\n      message_count: {total}\n  \
+             custom_data: ~\n  ros_distro: \"\"\n",
+            d = end - start
+        )
+    }
+
+    /// Write the summary (with rosbag2's metadata record) and close; a bag gets its
+    /// `metadata.yaml` last, so that a bag with one is whole.
+    pub fn finish(mut self) -> Result<(), McapError> {
+        let file = self
+            .bag
+            .as_ref()
+            .map_or("recording.mcap".to_string(), |(_, f)| f.clone());
+        let metadata = self.bag_metadata(&file);
+        let err = |message: String| McapError {
+            path: self.bag.as_ref().map_or(file.clone(), |(d, _)| d.display().to_string()),
+            message,
+        };
+        self.writer
+            .write_metadata(&mcap::records::Metadata {
+                name: "rosbag2".into(),
+                metadata: BTreeMap::from([("serialized_metadata".to_string(), metadata.clone())]),
+            })
+            .map_err(|e| err(e.to_string()))?;
+        self.writer.finish().map_err(|e| err(e.to_string()))?;
+        if let Some((dir, _)) = &self.bag {
+            std::fs::write(dir.join("metadata.yaml"), metadata).map_err(|e| err(format!("metadata.yaml: {e}")))?;
+        }
         Ok(())
     }
 }
@@ -170,8 +282,33 @@ pub struct Recording {
     pub run_infos: Vec<RunInfo>,
 }
 
-/// Read a recording made by [`Recorder`] (or any ROS 2 MCAP with these topics and types).
+/// The MCAP file of a recording: `path` itself, or the one `.mcap` file of a bag directory.
+fn recording_file(path: &Path) -> Result<std::path::PathBuf, McapError> {
+    if !path.is_dir() {
+        return Ok(path.to_path_buf());
+    }
+    let err = |message: String| McapError {
+        path: path.display().to_string(),
+        message,
+    };
+    let mut files: Vec<_> = std::fs::read_dir(path)
+        .map_err(|e| err(e.to_string()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|e| e == "mcap"))
+        .collect();
+    match files.len() {
+        1 => Ok(files.remove(0)),
+        0 => Err(err("a directory without an .mcap file: not a recording".into())),
+        n => Err(err(format!(
+            "a bag directory of {n} .mcap files: gbar reads bags of one file (name the file to read)"
+        ))),
+    }
+}
+
+/// Read a recording made by [`Recorder`] (or any ROS 2 MCAP with these topics and types): a
+/// `.mcap` file or a bag directory holding one.
 pub fn read(path: &Path) -> Result<Recording, McapError> {
+    let path = &recording_file(path)?;
     let err = |message: String| McapError {
         path: path.display().to_string(),
         message,

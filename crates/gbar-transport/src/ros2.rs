@@ -33,7 +33,7 @@ pub use gbar_live::names::{ESTIMATE_TOPIC, EVENTS_TOPIC, LIKELIHOOD_TOPIC, RUN_I
 
 /// Keep-last depth of the `/gbar/events` writer: also its reliable send window (RustDDS blocks
 /// the publisher while this many events are unacknowledged, so the writer itself never drops).
-pub const EVENTS_DEPTH: usize = 4096;
+pub const EVENTS_DEPTH: usize = gbar_live::names::EVENTS_WRITER_QOS.depth;
 /// Keep-last depth of our `/gbar/events` reader: the events received but not yet taken. Much
 /// deeper than the writer's window, so that a reader busy folding events in for a while (the
 /// writer can deliver a window every few ms) never overwrites unread events.
@@ -58,16 +58,25 @@ pub fn events_reader_qos() -> QosProfile {
 pub fn events_qos() -> QosProfile {
     QosProfile::publisher_default()
         .reliability_reliable(WhenFull::Block)
-        .durability(Durability::TransientLocal)
+        .durability(durability(gbar_live::names::EVENTS_WRITER_QOS))
         .history(History::KeepLast { depth: EVENTS_DEPTH })
 }
 
 /// QoS of the state topics: reliable, transient local, keep-last 1 (latched).
 pub fn state_qos() -> QosProfile {
+    let q = gbar_live::names::STATE_WRITER_QOS;
     QosProfile::publisher_default()
         .reliability_reliable(WhenFull::Wait(Duration::from_millis(500)))
-        .durability(Durability::TransientLocal)
-        .history(History::KeepLast { depth: 1 })
+        .durability(durability(q))
+        .history(History::KeepLast { depth: q.depth })
+}
+
+fn durability(q: gbar_live::names::WriterQos) -> Durability {
+    if q.transient_local {
+        Durability::TransientLocal
+    } else {
+        Durability::Volatile
+    }
 }
 
 fn err(what: impl Into<String>, e: impl std::error::Error + Send + Sync + 'static) -> TransportError {
