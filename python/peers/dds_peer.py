@@ -5,6 +5,8 @@ fields of msg/*.msg, as an rclpy node would see them.
 
   dds_peer.py read-estimate --domain D --until-used N [--timeout S]
         the first GravityEstimate with n_used >= N and the Likelihood of that n_used, as JSON
+  dds_peer.py read-rosout --domain D --until TEXT [--timeout S]
+        the /rosout lines (rcl_interfaces/msg/Log) as JSON, until one contains TEXT
   dds_peer.py publish --domain D --csv FILE --run-id R [--wait-readers N] [--garbage K]
         publish the events of an event CSV on /gbar/events (reliable, keep-last 4096); with
         --garbage K, first write K samples of random bytes of another type on the same topic
@@ -102,6 +104,8 @@ class Garbage_(IdlStruct, typename="gbar_msgs::msg::dds_::AnnihilationEvent_"):
 XCDR1 = Policy.DataRepresentation(use_cdrv0_representation=True)
 EVENTS_QOS = Qos(Policy.Reliability.Reliable(duration(seconds=10)), Policy.History.KeepLast(4096), Policy.Durability.Volatile, XCDR1)
 STATE_QOS = Qos(Policy.Reliability.Reliable(duration(seconds=1)), Policy.History.KeepLast(1), Policy.Durability.TransientLocal, XCDR1)
+# ROS 2's /rosout reader: reliable, volatile (matches the transient-local writers too), keep-last 1000.
+ROSOUT_QOS = Qos(Policy.Reliability.Reliable(duration(seconds=1)), Policy.Durability.Volatile, Policy.History.KeepLast(1000), XCDR1)
 
 
 def to_dict(m) -> dict:
@@ -111,6 +115,33 @@ def to_dict(m) -> dict:
     if "likelihood" in d:
         d["likelihood"] = list(m.likelihood)
     return d
+
+
+@dataclass
+class Log_(IdlStruct, typename="rcl_interfaces::msg::dds_::Log_"):
+    stamp: Time_
+    level: uint8
+    name: str
+    msg: str
+    file: str
+    function: str
+    line: uint32
+
+
+def read_rosout(a) -> int:
+    """Print each /rosout line as JSON until one contains --until (exit 0) or the timeout."""
+    dp = DomainParticipant(a.domain)
+    r = DataReader(dp, Topic(dp, "rt/rosout", Log_, qos=ROSOUT_QOS), qos=ROSOUT_QOS)
+    deadline = time.monotonic() + a.timeout
+    print("ready", file=sys.stderr, flush=True)
+    while time.monotonic() < deadline:
+        for m in r.take(N=64):
+            print(json.dumps({"name": m.name, "level": m.level, "msg": m.msg, "sec": m.stamp.sec}), flush=True)
+            if a.until in m.msg:
+                return 0
+        time.sleep(0.01)
+    print(f"timeout: no /rosout line containing {a.until!r}", file=sys.stderr)
+    return 1
 
 
 def read_estimate(a) -> int:
@@ -175,7 +206,8 @@ def publish(a) -> int:
 
 def main() -> int:
     p = argparse.ArgumentParser()
-    p.add_argument("mode", choices=["read-estimate", "publish"])
+    p.add_argument("mode", choices=["read-estimate", "publish", "read-rosout"])
+    p.add_argument("--until", default="")
     p.add_argument("--domain", type=int, required=True)
     p.add_argument("--until-used", type=int, default=1)
     p.add_argument("--csv")
@@ -184,7 +216,7 @@ def main() -> int:
     p.add_argument("--garbage", type=int, default=0)
     p.add_argument("--timeout", type=float, default=30.0)
     a = p.parse_args()
-    return {"read-estimate": read_estimate, "publish": publish}[a.mode](a)
+    return {"read-estimate": read_estimate, "publish": publish, "read-rosout": read_rosout}[a.mode](a)
 
 
 if __name__ == "__main__":

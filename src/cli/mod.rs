@@ -5,6 +5,7 @@ mod estimate;
 mod figures;
 mod fisher;
 mod launch;
+mod log;
 mod monitor;
 mod nodes;
 mod paper;

@@ -15,6 +15,7 @@ use gbar::live::{EstimateInput, EstimateSink, EventSink, Incoming};
 use gbar::transport::open::Nodes;
 use gbar::transport::{Transport, parse_list};
 
+use super::log::node_log;
 use super::{Failure, bad_input, load_config, rate_hz, seconds, speed_factor};
 
 /// Where the nodes talk, overriding the configuration's `[transport]`.
@@ -118,6 +119,7 @@ pub fn source(a: SourceArgs) -> Result<(), Failure> {
     for &t in &kinds {
         sinks.push(nodes.event_sink(t)?);
     }
+    super::log::to_rosout(nodes.ros_logger());
     drop(nodes);
 
     let stream = match &a.replay {
@@ -138,7 +140,8 @@ pub fn source(a: SourceArgs) -> Result<(), Failure> {
         }
     };
     let names: Vec<&str> = kinds.iter().map(|t| t.as_str()).collect();
-    eprintln!(
+    node_log!(
+        Info,
         "gbar source: run {} on {} ({})",
         a.run_id,
         names.join(", "),
@@ -164,10 +167,11 @@ pub fn source(a: SourceArgs) -> Result<(), Failure> {
         finish_timeout: Duration::from_secs(10),
     };
     let summary = gbar::live::source::run(&config, stream, &mut sinks, options, &stop, &mut |m| {
-        eprintln!("gbar source: {m}")
+        node_log!(Info, "gbar source: {m}")
     })
     .map_err(anyhow::Error::new)?;
-    eprintln!(
+    node_log!(
+        Info,
         "gbar source: published {} events{}",
         summary.events,
         if summary.interrupted { " (interrupted)" } else { "" }
@@ -233,6 +237,7 @@ pub fn estimator(a: EstimatorArgs) -> Result<(), Failure> {
         sinks.push(nodes.estimate_sink(t, grid_points)?);
     }
     let mut input = nodes.event_input(a.input)?;
+    super::log::to_rosout(nodes.ros_logger());
     let mut state = LiveEstimator::new(&config, a.run_id);
     let journal_dir = a
         .journal_dir
@@ -241,10 +246,11 @@ pub fn estimator(a: EstimatorArgs) -> Result<(), Failure> {
     if let Some(dir) = &journal_dir {
         let fsync = a.fsync.unwrap_or(config.journal().fsync());
         state = state.with_journal(dir, fsync).map_err(anyhow::Error::new)?;
-        eprintln!("gbar estimator: journal in {} (fsync: {fsync})", dir.display());
+        node_log!(Info, "gbar estimator: journal in {} (fsync: {fsync})", dir.display());
     }
     let names: Vec<&str> = publish.iter().map(|t| t.as_str()).collect();
-    eprintln!(
+    node_log!(
+        Info,
         "gbar estimator: ready, reading events from {}, publishing on {}",
         a.input,
         names.join(", ")
@@ -279,7 +285,8 @@ pub fn estimator(a: EstimatorArgs) -> Result<(), Failure> {
         );
         println!("run: {}", report.run_state);
     }
-    eprintln!(
+    node_log!(
+        Info,
         "gbar estimator: final state of run {}: {}",
         final_msg.run_id,
         run_state.label()
@@ -311,7 +318,8 @@ struct EstimatorLog {
 impl Hooks for EstimatorLog {
     fn received(&mut self, m: &Incoming, r: &Received) {
         match (m, r) {
-            (Incoming::RunInfo(i), Received::RunInfo(Ok(()))) if i.ended => eprintln!(
+            (Incoming::RunInfo(i), Received::RunInfo(Ok(()))) if i.ended => node_log!(
+                Info,
                 "gbar estimator: run {} ended by its source after {} events{}",
                 i.run_id,
                 i.n_events,
@@ -322,21 +330,30 @@ impl Hooks for EstimatorLog {
                 }
             ),
             (Incoming::RunInfo(i), Received::RunInfo(Ok(()))) => {
-                eprintln!("gbar estimator: following run {}", i.run_id)
+                node_log!(Info, "gbar estimator: following run {}", i.run_id)
             }
-            (_, Received::RunInfo(Err(why))) => eprintln!("gbar estimator: {why}"),
+            (_, Received::RunInfo(Err(why))) => node_log!(Info, "gbar estimator: {why}"),
             (Incoming::Event(e), Received::Rejected(why)) => {
-                eprintln!("gbar estimator: run {} event {} rejected: {why}", e.run_id, e.event_id)
+                node_log!(
+                    Warn,
+                    "gbar estimator: run {} event {} rejected: {why}",
+                    e.run_id,
+                    e.event_id
+                )
             }
-            (Incoming::Malformed { what }, _) => eprintln!("gbar estimator: undecodable sample rejected: {what}"),
-            (Incoming::Event(e), Received::Duplicate) => eprintln!(
+            (Incoming::Malformed { what }, _) => node_log!(Warn, "gbar estimator: undecodable sample rejected: {what}"),
+            (Incoming::Event(e), Received::Duplicate) => node_log!(
+                Info,
                 "gbar estimator: run {} event {} received twice: ignored",
-                e.run_id, e.event_id
+                e.run_id,
+                e.event_id
             ),
-            (Incoming::Event(e), Received::Conflict) => eprintln!(
+            (Incoming::Event(e), Received::Conflict) => node_log!(
+                Warn,
                 "gbar estimator: CONFLICT: run {} event {} received again with another content \
                  (two sources on one run id?): the first copy is kept, the run is flagged",
-                e.run_id, e.event_id
+                e.run_id,
+                e.event_id
             ),
             _ => {}
         }
@@ -348,7 +365,8 @@ impl Hooks for EstimatorLog {
             .is_none_or(|(t, n)| n != e.n_received && t.elapsed() >= self.status_every);
         if due && !self.status_every.is_zero() && e.n_used > 0 {
             self.last_status = Some((std::time::Instant::now(), e.n_received));
-            eprintln!(
+            node_log!(
+                Warn,
                 "gbar estimator: run {} events {} used {} rejected {} missing {}: g = {:.5} ± {:.5} m/s² (95 % [{:.5}, {:.5}])",
                 e.run_id,
                 e.n_received,
@@ -364,7 +382,7 @@ impl Hooks for EstimatorLog {
     }
 
     fn note(&mut self, message: &str) {
-        eprintln!("gbar estimator: {message}");
+        node_log!(Info, "gbar estimator: {message}");
     }
 }
 
@@ -441,7 +459,8 @@ pub fn echo(a: EchoArgs) -> Result<(), Failure> {
                         Incoming::RunInfo(i) if i.ended => {
                             let ids = seen.entry(i.run_id).or_default();
                             let missing = ids.missing_below(i.n_events);
-                            eprintln!(
+                            node_log!(
+                                Info,
                                 "gbar echo: run {} ended after {} events{}: {}",
                                 i.run_id,
                                 i.n_events,
@@ -558,24 +577,28 @@ pub fn record(a: RecordArgs) -> Result<(), Failure> {
     let mut nodes = Nodes::new(&config, "gbar_record");
     let mut events = nodes.event_input(a.input)?;
     let mut estimates = nodes.estimate_input(a.input)?;
-    eprintln!("gbar record: recording {} into {}", a.input, a.out.display());
+    super::log::to_rosout(nodes.ros_logger());
+    node_log!(Info, "gbar record: recording {} into {}", a.input, a.out.display());
     let runs = gbar::live::recorder::run(&mut *events, &mut *estimates, &mut rec, &stop, idle, &mut |what| {
-        eprintln!("gbar record: undecodable sample not recorded: {what}")
+        node_log!(Warn, "gbar record: undecodable sample not recorded: {what}")
     })
     .map_err(anyhow::Error::new)?;
     let counts: Vec<String> = rec.counts.iter().map(|(t, n)| format!("{t} {n}")).collect();
     rec.finish().map_err(anyhow::Error::new)?;
-    eprintln!("gbar record: wrote {} ({})", a.out.display(), counts.join(", "));
+    node_log!(Info, "gbar record: wrote {} ({})", a.out.display(), counts.join(", "));
     for r in &runs {
         let run = r.run_id;
         match r.n_run_events {
-            Some(n) if r.is_whole() => eprintln!("gbar record: run {run}: all {n} events recorded"),
-            Some(n) => eprintln!(
+            Some(n) if r.is_whole() => node_log!(Info, "gbar record: run {run}: all {n} events recorded"),
+            Some(n) => node_log!(
+                Warn,
                 "gbar record: WARNING: run {run}: {} of its {n} events recorded ({} missing): an incomplete \
                  recording, which `gbar source --replay` refuses",
-                r.events, r.missing
+                r.events,
+                r.missing
             ),
-            None => eprintln!(
+            None => node_log!(
+                Warn,
                 "gbar record: WARNING: run {run}: no end of run recorded: {} events, not known to be the whole run",
                 r.events
             ),

@@ -251,7 +251,10 @@ print(json.dumps(out))
         "{v}"
     );
     for (topic, t) in v["topics"].as_object().unwrap() {
-        assert_eq!(v["channels"][topic], t["qos"], "{topic}: the MCAP channel and metadata.yaml agree");
+        assert_eq!(
+            v["channels"][topic], t["qos"],
+            "{topic}: the MCAP channel and metadata.yaml agree"
+        );
     }
     assert_eq!(v["topics"]["/gbar/estimate"]["type"], "gbar_msgs/msg/GravityEstimate");
     assert_eq!(v["events"], 400);

@@ -584,3 +584,42 @@ fn a_peer_that_created_the_events_service_first_with_other_settings_is_named_wit
         }
     }
 }
+
+#[test]
+fn the_nodes_log_on_rosout_as_well_as_stderr_for_a_cyclonedds_reader() {
+    // Issue 15: `enable_rosout(true)` was set, yet a full run published no Log message; rqt_console
+    // and bags saw nothing. A Cyclone DDS reader of /rosout (rcl_interfaces/msg/Log, as rclpy
+    // subscribes) must see the estimator's lines, named gbar_estimator, while the run goes on.
+    enter_private_network();
+    let dir = tempfile::tempdir().unwrap();
+    let rosout = Proc::start(
+        dir.path(),
+        "py_rosout",
+        Command::new(python()).arg(peer("dds_peer.py")).args([
+            "read-rosout",
+            "--domain",
+            "39",
+            "--until",
+            "following run 1",
+            "--timeout",
+            "40",
+        ]),
+    );
+    let est = Proc::start(
+        dir.path(),
+        "estimator",
+        estimator_cmd_idle("ros2", "ros2", "3").args(["--domain-id", "39"]),
+    );
+    Proc::start(dir.path(), "source", source_cmd_atoms("ros2", 1, 300).args(["--domain-id", "39"]))
+        .finish(Duration::from_secs(60));
+    let lines = rosout.finish(Duration::from_secs(60));
+    est.finish_any(Duration::from_secs(60));
+    let logs: Vec<serde_json::Value> = lines.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let line = logs
+        .iter()
+        .find(|l| l["msg"] == "following run 1")
+        .unwrap_or_else(|| panic!("no `following run 1` on /rosout: {logs:?}"));
+    assert_eq!(line["name"], "gbar_estimator", "{line}");
+    assert_eq!(line["level"], 20, "INFO is 20 in rcl_interfaces/msg/Log: {line}");
+    assert!(line["sec"].as_i64().unwrap() > 1_700_000_000, "a wall-clock stamp: {line}");
+}

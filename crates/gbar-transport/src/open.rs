@@ -65,6 +65,11 @@ impl<'c> Nodes<'c> {
         Ok(self.ros.clone().expect("created above"))
     }
 
+    /// The `/rosout` writer of this process's ROS 2 node, once it exists.
+    pub fn ros_logger(&self) -> Option<crate::ros2::RosLogger> {
+        self.ros.as_ref().map(|n| n.borrow().logger())
+    }
+
     /// A port made on this process's iceoryx2 node, owning a share of it.
     fn on_iox<P>(
         &mut self,

@@ -202,6 +202,44 @@ fn local_ipv4_addresses() -> std::io::Result<Vec<(std::net::Ipv4Addr, String, bo
 
 /// A ROS 2 node on its own DDS participant, with its spinner running (the spinner answers
 /// discovery and parameter requests; it stops when the node is dropped).
+/// Writes a node's log lines on `/rosout` (`rcl_interfaces/msg/Log`, the logger named as the
+/// node), where rqt_console, `ros2 topic echo /rosout` and bags find them. Cheap to clone and
+/// usable from any thread.
+#[derive(Clone)]
+pub struct RosLogger {
+    handle: std::sync::Arc<ros2_client::rosout::NodeLoggingHandle>,
+}
+
+/// The severity of a log line (the ROS 2 levels gbar uses).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LogLevel {
+    Info,
+    Warn,
+    Error,
+}
+
+impl RosLogger {
+    /// Publish one line (`msg` without the node's name, which is the logger's name).
+    pub fn log(&self, level: LogLevel, msg: &str) {
+        use ros2_client::rosout::RosoutRaw;
+        let level = match level {
+            LogLevel::Info => ros2_client::log::LogLevel::Info,
+            LogLevel::Warn => ros2_client::log::LogLevel::Warn,
+            LogLevel::Error => ros2_client::log::LogLevel::Error,
+        };
+        let h = &*self.handle;
+        h.rosout_raw(
+            ros2_client::builtin_interfaces::Time::now(),
+            level,
+            h.base_name(),
+            msg,
+            "",
+            "",
+            0,
+        );
+    }
+}
+
 pub struct Ros2 {
     node: Node,
     context: Context,
@@ -209,6 +247,13 @@ pub struct Ros2 {
 }
 
 impl Ros2 {
+    /// The node's `/rosout` writer.
+    pub fn logger(&self) -> RosLogger {
+        RosLogger {
+            handle: std::sync::Arc::new(self.node.logging_handle()),
+        }
+    }
+
     /// Create node `name` (e.g. `gbar_estimator`) for `config`.
     pub fn new(config: &Config, name: &str) -> Result<Ros2, TransportError> {
         let domain = domain_id(config)?;
