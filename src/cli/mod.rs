@@ -10,6 +10,7 @@ mod monitor;
 mod nodes;
 mod paper;
 mod plot;
+mod ros_args;
 mod simulate;
 mod study;
 
@@ -211,7 +212,14 @@ pub fn count<T: PartialOrd + std::fmt::Display + Copy>(
 }
 
 pub fn main() -> i32 {
-    let cli = Cli::parse();
+    let args = match ros_args::split(std::env::args_os().collect()) {
+        Ok(a) => a,
+        Err(e) => {
+            eprintln!("gbar: error: {e}");
+            return EXIT_BAD_INPUT;
+        }
+    };
+    let cli = Cli::parse_from(args);
     // Diagnostics of the libraries (RustDDS, ros2-client, iceoryx2's log crate users) on stderr,
     // only when asked for with RUST_LOG (e.g. `RUST_LOG=rustdds=debug`): the default prints
     // nothing, so a dashboard or a JSON stdout stays clean.

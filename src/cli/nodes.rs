@@ -12,7 +12,6 @@ use gbar::live::journal::Fsync;
 use gbar::live::replay::Replay;
 use gbar::live::source::{EventStream, SourceOptions};
 use gbar::live::{EstimateInput, EstimateSink, EventSink, Incoming};
-use gbar::transport::open::Nodes;
 use gbar::transport::{Transport, parse_list};
 
 use super::log::node_log;
@@ -32,17 +31,26 @@ pub struct TransportArgs {
 impl TransportArgs {
     /// For a command that needs only `[transport]`: the given configuration (or the built-in
     /// defaults) with these overrides.
-    pub(super) fn transport_config(&self, path: Option<&std::path::Path>) -> Result<Config, Failure> {
+    pub(super) fn transport_config(&self, path: Option<&std::path::Path>, node: &str) -> Result<Config, Failure> {
         let config = match path {
             Some(p) => load_config(p)?,
             None => Config::from_toml_str(TRANSPORT_ONLY_CONFIG, gbar::config::Origin::Inline)
                 .expect("the built-in configuration is valid"),
         };
-        self.apply(config)
+        self.apply(config, node)
     }
 
-    /// The configuration with these overrides, validated again.
-    fn apply(&self, config: Config) -> Result<Config, Failure> {
+    /// The configuration with the ROS 2 parameters of node `node` (`--ros-args -p`,
+    /// `--params-file`) and these overrides, validated again.
+    pub(super) fn apply(&self, config: Config, node: &str) -> Result<Config, Failure> {
+        let params = super::ros_args::parameters(node).map_err(|e| bad_input(anyhow::anyhow!(e)))?;
+        let config = if params.is_empty() {
+            config
+        } else {
+            config
+                .with_parameters(&params, &super::ros_args::describe(&params))
+                .map_err(|e| bad_input(e.into()))?
+        };
         if self.iox2_prefix.is_none() && self.domain_id.is_none() {
             return Ok(config);
         }
@@ -103,7 +111,8 @@ pub struct SourceArgs {
 }
 
 pub fn source(a: SourceArgs) -> Result<(), Failure> {
-    let config = a.transport_args.apply(load_config(&a.config)?)?;
+    let node = super::ros_args::node_name("gbar_source");
+    let config = a.transport_args.apply(load_config(&a.config)?, &node)?;
     if let Some(r) = a.rate {
         rate_hz(r, "--rate")?;
     }
@@ -114,7 +123,7 @@ pub fn source(a: SourceArgs) -> Result<(), Failure> {
     let kinds = transports(&a.transport, "--transport")?;
     let stop = super::interrupt_flag();
 
-    let mut nodes = Nodes::new(&config, "gbar_source");
+    let mut nodes = super::ros_args::nodes(&config, &node);
     let mut sinks: Vec<Box<dyn EventSink>> = Vec::new();
     for &t in &kinds {
         sinks.push(nodes.event_sink(t)?);
@@ -217,7 +226,8 @@ pub struct EstimatorArgs {
 }
 
 pub fn estimator(a: EstimatorArgs) -> Result<(), Failure> {
-    let config = a.transport_args.apply(load_config(&a.config)?)?;
+    let node = super::ros_args::node_name("gbar_estimator");
+    let config = a.transport_args.apply(load_config(&a.config)?, &node)?;
     if let Some(r) = a.max_rate {
         rate_hz(r, "--max-rate")?;
     }
@@ -228,7 +238,7 @@ pub fn estimator(a: EstimatorArgs) -> Result<(), Failure> {
     let grid_points = config.estimator().grid_points() as usize;
 
     // One node per transport, shared by the input and the publishers.
-    let mut nodes = Nodes::new(&config, "gbar_estimator");
+    let mut nodes = super::ros_args::nodes(&config, &node);
     let mut used = publish.clone();
     used.push(a.input);
     nodes.create(&used)?;
@@ -421,7 +431,8 @@ pub struct EchoArgs {
 const TRANSPORT_ONLY_CONFIG: &str = include_str!("../../launch_configs/paper-walls.toml");
 
 pub fn echo(a: EchoArgs) -> Result<(), Failure> {
-    let config = a.transport_args.transport_config(a.config.as_deref())?;
+    let node = super::ros_args::node_name("gbar_echo");
+    let config = a.transport_args.transport_config(a.config.as_deref(), &node)?;
     let deadline = a
         .timeout
         .map(|t| seconds(t, "--timeout"))
@@ -441,7 +452,7 @@ pub fn echo(a: EchoArgs) -> Result<(), Failure> {
     let slice = Duration::from_millis(100);
     match a.what {
         EchoWhat::Events => {
-            let mut input = Nodes::new(&config, "gbar_echo").event_input(a.input)?;
+            let mut input = super::ros_args::nodes(&config, &node).event_input(a.input)?;
             let mut batch = Vec::new();
             // Ids seen per run, so that the end of a run says whether it arrived whole.
             let mut seen: std::collections::BTreeMap<u32, gbar::live::estimator::IdTracker> = Default::default();
@@ -487,7 +498,7 @@ pub fn echo(a: EchoArgs) -> Result<(), Failure> {
             }
         }
         EchoWhat::Estimate | EchoWhat::Likelihood => {
-            let mut input = estimate_reader(&config, a.input, "gbar_echo")?;
+            let mut input = estimate_reader(&config, a.input, &node)?;
             let mut last_used = None;
             'outer2: while running() {
                 let estimates = input.estimates(slice)?;
@@ -541,7 +552,7 @@ pub fn echo(a: EchoArgs) -> Result<(), Failure> {
 
 /// Subscribe to the estimate and likelihood as node `node` (the port owns its node).
 pub fn estimate_reader(config: &Config, transport: Transport, node: &str) -> Result<Box<dyn EstimateInput>, Failure> {
-    Ok(Nodes::new(config, node).estimate_input(transport)?)
+    Ok(super::ros_args::nodes(config, node).estimate_input(transport)?)
 }
 
 #[derive(Debug, clap::Args)]
@@ -566,7 +577,8 @@ pub struct RecordArgs {
 
 /// `gbar record`: the events, estimates, likelihoods and run info of a live run, into MCAP.
 pub fn record(a: RecordArgs) -> Result<(), Failure> {
-    let config = a.transport_args.transport_config(a.config.as_deref())?;
+    let node = super::ros_args::node_name("gbar_record");
+    let config = a.transport_args.transport_config(a.config.as_deref(), &node)?;
     let idle = a.exit_when_idle.map(|x| seconds(x, "--exit-when-idle")).transpose()?;
     let stop = super::interrupt_flag();
     let mut rec = if a.out.extension().is_some_and(|e| e == "mcap") {
@@ -574,7 +586,7 @@ pub fn record(a: RecordArgs) -> Result<(), Failure> {
     } else {
         gbar::io::mcap::Recorder::create_bag(&a.out)?
     };
-    let mut nodes = Nodes::new(&config, "gbar_record");
+    let mut nodes = super::ros_args::nodes(&config, &node);
     let mut events = nodes.event_input(a.input)?;
     let mut estimates = nodes.estimate_input(a.input)?;
     super::log::to_rosout(nodes.ros_logger());

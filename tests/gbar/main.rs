@@ -21,6 +21,7 @@ mod mcap;
 mod monitor;
 mod msg;
 mod reflection;
+mod ros_args;
 mod simulate;
 mod study;
 mod transports;

@@ -610,8 +610,12 @@ fn the_nodes_log_on_rosout_as_well_as_stderr_for_a_cyclonedds_reader() {
         "estimator",
         estimator_cmd_idle("ros2", "ros2", "3").args(["--domain-id", "39"]),
     );
-    Proc::start(dir.path(), "source", source_cmd_atoms("ros2", 1, 300).args(["--domain-id", "39"]))
-        .finish(Duration::from_secs(60));
+    Proc::start(
+        dir.path(),
+        "source",
+        source_cmd_atoms("ros2", 1, 300).args(["--domain-id", "39"]),
+    )
+    .finish(Duration::from_secs(60));
     let lines = rosout.finish(Duration::from_secs(60));
     est.finish_any(Duration::from_secs(60));
     let logs: Vec<serde_json::Value> = lines.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
@@ -621,5 +625,8 @@ fn the_nodes_log_on_rosout_as_well_as_stderr_for_a_cyclonedds_reader() {
         .unwrap_or_else(|| panic!("no `following run 1` on /rosout: {logs:?}"));
     assert_eq!(line["name"], "gbar_estimator", "{line}");
     assert_eq!(line["level"], 20, "INFO is 20 in rcl_interfaces/msg/Log: {line}");
-    assert!(line["sec"].as_i64().unwrap() > 1_700_000_000, "a wall-clock stamp: {line}");
+    assert!(
+        line["sec"].as_i64().unwrap() > 1_700_000_000,
+        "a wall-clock stamp: {line}"
+    );
 }

@@ -17,6 +17,8 @@ use crate::ros2::Ros2;
 pub struct Nodes<'c> {
     config: &'c Config,
     name: String,
+    /// The ROS 2 namespace (`/` by default).
+    namespace: String,
     iox: Option<Rc<Iox2>>,
     ros: Option<Rc<std::cell::RefCell<Ros2>>>,
 }
@@ -35,9 +37,16 @@ impl<'c> Nodes<'c> {
         Nodes {
             config,
             name: name.to_string(),
+            namespace: "/".to_string(),
             iox: None,
             ros: None,
         }
+    }
+
+    /// The same nodes in the ROS 2 namespace `namespace` (e.g. `/lab`; before any is created).
+    pub fn in_namespace(mut self, namespace: &str) -> Nodes<'c> {
+        self.namespace = namespace.to_string();
+        self
     }
 
     /// Create now the nodes of `transports` (iceoryx2 first, then ROS 2), before any port.
@@ -60,7 +69,11 @@ impl<'c> Nodes<'c> {
 
     fn ros(&mut self) -> Result<Rc<std::cell::RefCell<Ros2>>, TransportError> {
         if self.ros.is_none() {
-            self.ros = Some(Rc::new(std::cell::RefCell::new(Ros2::new(self.config, &self.name)?)));
+            self.ros = Some(Rc::new(std::cell::RefCell::new(Ros2::new(
+                self.config,
+                &self.namespace,
+                &self.name,
+            )?)));
         }
         Ok(self.ros.clone().expect("created above"))
     }

@@ -254,8 +254,8 @@ impl Ros2 {
         }
     }
 
-    /// Create node `name` (e.g. `gbar_estimator`) for `config`.
-    pub fn new(config: &Config, name: &str) -> Result<Ros2, TransportError> {
+    /// Create node `name` (e.g. `gbar_estimator`) in `namespace` (`/` by default) for `config`.
+    pub fn new(config: &Config, namespace: &str, name: &str) -> Result<Ros2, TransportError> {
         let domain = domain_id(config)?;
         let interfaces: Vec<IpAddr> = config.transport().dds_interfaces().to_vec();
         check_interfaces(&interfaces)?;
@@ -290,7 +290,8 @@ impl Ros2 {
         }
         let mut node = context
             .new_node(
-                NodeName::new("/", name).map_err(|e| err(format!("node name {name}"), e))?,
+                NodeName::new(namespace, name)
+                    .map_err(|e| err(format!("node name {name} in namespace {namespace}"), e))?,
                 options,
             )
             .map_err(|e| err(format!("creating node {name}"), e))?;

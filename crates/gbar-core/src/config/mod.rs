@@ -55,6 +55,12 @@ pub enum Origin {
     File(PathBuf),
     /// Built in code or read from a string (e.g. a `RunInfo` message).
     Inline,
+    /// A configuration with parameters set over it (`by` says how, e.g. `--ros-args -p
+    /// estimator.grid_points:=801`).
+    Overridden {
+        base: Box<Origin>,
+        by: String,
+    },
 }
 
 impl fmt::Display for Origin {
@@ -62,6 +68,7 @@ impl fmt::Display for Origin {
         match self {
             Origin::File(p) => write!(f, "{}", p.display()),
             Origin::Inline => write!(f, "<inline configuration>"),
+            Origin::Overridden { base, by } => write!(f, "{base} with {by}"),
         }
     }
 }
@@ -295,6 +302,8 @@ pub struct Config {
     estimator: EstimatorConfig,
     transport: TransportConfig,
     raw: RawConfig,
+    /// Where it came from (for the errors of a configuration derived from it).
+    origin: Origin,
 }
 
 /// The largest ROS 2 / DDS domain id (the RTPS port formula overflows above it).
@@ -365,6 +374,7 @@ impl Config {
             physics,
             estimator,
             raw,
+            origin,
         })
     }
 
@@ -414,6 +424,46 @@ impl Config {
     /// A copy with another simulated g (validated like the file's value).
     pub fn with_g(&self, g_m_s2: f64) -> Result<Config, ConfigError> {
         self.variant(|raw| raw.physics.g_m_s2 = g_m_s2)
+    }
+
+    /// A copy with parameters set: each `(key, value)` names a key as `section.key`
+    /// (`estimator.grid_points`) and gives its value in TOML (or YAML scalar) syntax (`801`,
+    /// `0.3`, `true`, `"exact"`; a value that parses as none of them is taken as a string). The
+    /// result is validated as a file is, with the same errors, under the origin `by` over this
+    /// configuration's. How ROS 2 parameters (`--ros-args -p`, `--params-file`) reach the
+    /// configuration.
+    pub fn with_parameters(&self, params: &[(String, String)], by: &str) -> Result<Config, ConfigError> {
+        let origin = Origin::Overridden {
+            base: Box::new(self.origin.clone()),
+            by: by.to_string(),
+        };
+        let refuse = |message: String| ConfigError::Parse {
+            origin: origin.clone(),
+            message,
+        };
+        let mut table = toml::Table::try_from(&self.raw).expect("a validated configuration always serialises");
+        for (key, value) in params {
+            let Some((section, name)) = key.split_once('.') else {
+                return Err(refuse(format!(
+                    "parameter `{key}`: a configuration key is `section.key`, e.g. `estimator.grid_points`"
+                )));
+            };
+            let value = toml::from_str::<toml::Table>(&format!("v = {value}"))
+                .ok()
+                .and_then(|mut t| t.remove("v"))
+                .unwrap_or_else(|| toml::Value::String(value.clone()));
+            match table
+                .entry(section.to_string())
+                .or_insert_with(|| toml::Value::Table(toml::Table::new()))
+            {
+                toml::Value::Table(t) => {
+                    t.insert(name.to_string(), value);
+                }
+                _ => return Err(refuse(format!("parameter `{key}`: `{section}` is not a section"))),
+            }
+        }
+        let text = toml::to_string(&table).expect("a table serialises");
+        RawConfig::parse(&text, origin.clone())?.validate(origin)
     }
 
     /// A copy with `edit` applied to the values as written, validated again like a file (origin

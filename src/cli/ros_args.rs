@@ -1,0 +1,182 @@
+//! ROS 2's command-line arguments on every node, as `ros2 run` and ROS 2's launch pass them:
+//!
+//! ```text
+//! gbar estimator --config C.toml --ros-args -r __node:=est_a -r __ns:=/lab \
+//!     -p estimator.grid_points:=801 --params-file params.yaml [--]
+//! ```
+//!
+//! `-r __node:=NAME` (or `__name`) and `-r __ns:=/NS` rename the node; `-p KEY:=VALUE` and
+//! `--params-file FILE` (the ROS 2 parameter file: `NODE:` or `/**:` → `ros__parameters:` →
+//! keys, nested maps joined with `.`) set configuration keys `section.key` over the `--config`
+//! file, validated as the file is (the file's parameters first, then `-p`, as in ROS 2).
+//! Topic remapping is refused: gbar's topics are fixed (msg/README.md).
+
+use std::ffi::OsString;
+use std::path::PathBuf;
+use std::sync::OnceLock;
+
+/// The ROS 2 arguments of this process.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct RosArgs {
+    /// `-r __node:=NAME`.
+    pub node: Option<String>,
+    /// `-r __ns:=/NS`.
+    pub namespace: Option<String>,
+    /// `-p KEY:=VALUE`, in order.
+    pub params: Vec<(String, String)>,
+    /// `--params-file FILE`, in order.
+    pub params_files: Vec<PathBuf>,
+}
+
+static ROS_ARGS: OnceLock<RosArgs> = OnceLock::new();
+
+/// This process's ROS 2 arguments (none before [`split`]).
+pub fn get() -> &'static RosArgs {
+    ROS_ARGS.get_or_init(RosArgs::default)
+}
+
+/// Take the `--ros-args … [--]` sections out of `args` (the command line, program name first),
+/// keep them for [`get`], and return the rest for clap.
+pub fn split(args: Vec<OsString>) -> Result<Vec<OsString>, String> {
+    let mut rest = Vec::new();
+    let mut ros = RosArgs::default();
+    let mut it = args.into_iter();
+    while let Some(a) = it.next() {
+        if a != "--ros-args" {
+            rest.push(a);
+            continue;
+        }
+        while let Some(a) = it.next() {
+            let a = a.to_string_lossy().into_owned();
+            let mut value = |flag: &str| {
+                it.next()
+                    .map(|v| v.to_string_lossy().into_owned())
+                    .ok_or_else(|| format!("--ros-args: {flag} needs a value"))
+            };
+            match a.as_str() {
+                "--" => break,
+                "--ros-args" => {}
+                "-r" | "--remap" => {
+                    let r = value(&a)?;
+                    let (from, to) = r
+                        .split_once(":=")
+                        .ok_or_else(|| format!("--ros-args -r {r}: a remap is FROM:=TO"))?;
+                    match from {
+                        "__node" | "__name" => ros.node = Some(to.to_string()),
+                        "__ns" => ros.namespace = Some(to.to_string()),
+                        _ => {
+                            return Err(format!(
+                                "--ros-args -r {r}: topic remapping is not supported: gbar's topics are fixed \
+                                 (/gbar/events, /gbar/estimate, /gbar/likelihood, /gbar/run_info; msg/README.md); \
+                                 use __node:= and __ns:= to rename the node"
+                            ));
+                        }
+                    }
+                }
+                "-p" | "--param" => {
+                    let p = value(&a)?;
+                    let (k, v) = p
+                        .split_once(":=")
+                        .ok_or_else(|| format!("--ros-args -p {p}: a parameter is NAME:=VALUE"))?;
+                    ros.params.push((k.to_string(), v.to_string()));
+                }
+                "--params-file" => ros.params_files.push(PathBuf::from(value(&a)?)),
+                other => {
+                    return Err(format!(
+                        "--ros-args: `{other}` is not supported (gbar takes -r __node:=, -r __ns:=, -p NAME:=VALUE, \
+                         --params-file FILE)"
+                    ));
+                }
+            }
+        }
+    }
+    ROS_ARGS.set(ros).ok();
+    Ok(rest)
+}
+
+/// The node's name: `-r __node:=` if given, else `default` (e.g. `gbar_estimator`).
+pub fn node_name(default: &str) -> String {
+    get().node.clone().unwrap_or_else(|| default.to_string())
+}
+
+/// The parameters of `--params-file` files for node `node` (the entries under `/**`, `node`,
+/// `/node` and `/ns/node`), then those of `-p`, as (`section.key`, TOML value).
+pub fn parameters(node: &str) -> Result<Vec<(String, String)>, String> {
+    let ros = get();
+    let ns = ros.namespace.as_deref().unwrap_or("").trim_end_matches('/');
+    let selectors = [
+        "/**".to_string(),
+        node.to_string(),
+        format!("/{node}"),
+        format!("{ns}/{node}"),
+    ];
+    let mut out = Vec::new();
+    for file in &ros.params_files {
+        let text = std::fs::read_to_string(file).map_err(|e| format!("--params-file {}: {e}", file.display()))?;
+        let doc: serde_yaml_ng::Value =
+            serde_yaml_ng::from_str(&text).map_err(|e| format!("--params-file {}: {e}", file.display()))?;
+        let Some(nodes) = doc.as_mapping() else {
+            return Err(format!(
+                "--params-file {}: expected a map of node names to `ros__parameters`",
+                file.display()
+            ));
+        };
+        for (selector, entry) in nodes {
+            let Some(selector) = selector.as_str() else { continue };
+            if !selectors.iter().any(|s| s == selector) {
+                continue;
+            }
+            let Some(params) = entry.get("ros__parameters") else {
+                return Err(format!(
+                    "--params-file {}: `{selector}` has no `ros__parameters`",
+                    file.display()
+                ));
+            };
+            flatten(params, "", &mut out).map_err(|e| format!("--params-file {}: {e}", file.display()))?;
+        }
+    }
+    out.extend(ros.params.iter().cloned());
+    Ok(out)
+}
+
+/// Nested maps joined with `.`; each leaf as a TOML value.
+fn flatten(v: &serde_yaml_ng::Value, prefix: &str, out: &mut Vec<(String, String)>) -> Result<(), String> {
+    use serde_yaml_ng::Value as Y;
+    match v {
+        Y::Mapping(m) => {
+            for (k, v) in m {
+                let k = k
+                    .as_str()
+                    .ok_or_else(|| format!("a key under `{prefix}` is not a string"))?;
+                let key = if prefix.is_empty() {
+                    k.to_string()
+                } else {
+                    format!("{prefix}.{k}")
+                };
+                flatten(v, &key, out)?;
+            }
+            Ok(())
+        }
+        leaf => {
+            let t: toml::Value =
+                serde_yaml_ng::from_value(leaf.clone()).map_err(|e| format!("parameter `{prefix}`: {e}"))?;
+            out.push((prefix.to_string(), t.to_string()));
+            Ok(())
+        }
+    }
+}
+
+/// How the parameters are named in errors (the origin of the configuration they make).
+pub fn describe(params: &[(String, String)]) -> String {
+    let list: Vec<String> = params.iter().map(|(k, v)| format!("{k}:={v}")).collect();
+    format!("ROS 2 parameters {}", list.join(", "))
+}
+
+/// The nodes of process `node` in the namespace of `-r __ns:=` (`/` by default).
+pub fn nodes<'c>(config: &'c gbar::config::Config, node: &str) -> gbar::transport::open::Nodes<'c> {
+    let nodes = gbar::transport::open::Nodes::new(config, node);
+    match &get().namespace {
+        Some(ns) => nodes.in_namespace(ns),
+        None => nodes,
+    }
+}

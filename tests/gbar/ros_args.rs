@@ -1,0 +1,176 @@
+//! ROS 2's command-line conventions on the nodes (issue 15): `--ros-args` with `-p NAME:=VALUE`,
+//! `--params-file FILE.yaml` (the ROS 2 parameter file format) mapped onto the configuration's
+//! keys with the same validation as the TOML, `-r __node:=` and `-r __ns:=` renaming the node.
+
+use std::process::Command;
+use std::time::Duration;
+
+use crate::support::*;
+
+/// The final JSON of an estimator run with `ros_args` and no source (it reports its grid and
+/// mode with null estimate fields, exit code 3). A source would have to be given the same
+/// parameters: the estimator refuses a run announced with another analysis configuration.
+fn estimator_with(dir: &std::path::Path, tag: &str, ros_args: &[&str]) -> serde_json::Value {
+    let est = Proc::start(
+        dir,
+        &format!("estimator_{tag}"),
+        estimator_cmd_idle("iox2", "iox2", "1")
+            .args(["--iox2-prefix", &prefix(tag), "--ros-args"])
+            .args(ros_args),
+    );
+    let (code, out, err) = est.finish_any(Duration::from_secs(60));
+    assert_eq!(code, Some(3), "no event, no estimate: {err}");
+    serde_json::from_str(out.trim()).unwrap()
+}
+
+#[test]
+fn ros_parameters_on_the_command_line_and_in_a_params_file_set_configuration_keys() {
+    let dir = tempfile::tempdir().unwrap();
+    // The preset: 601 points, exact mode.
+    let v = estimator_with(
+        dir.path(),
+        "p_cli",
+        &["-p", "estimator.grid_points:=801", "-p", "estimator.mode:=fast"],
+    );
+    assert_eq!(v["grid"]["points"], 801, "{v}");
+    assert_eq!(v["mode"], "fast", "{v}");
+    // The ROS 2 parameter file: the node's entry (or /**), nested keys; -p wins over the file.
+    let params = dir.path().join("params.yaml");
+    std::fs::write(
+        &params,
+        "/**:\n  ros__parameters:\n    estimator:\n      grid_points: 701\n      mode: fast\n\
+         gbar_estimator:\n  ros__parameters:\n    estimator.grid_points: 901\n\
+         gbar_other:\n  ros__parameters:\n    estimator.grid_points: 3\n",
+    )
+    .unwrap();
+    let p = params.to_str().unwrap();
+    let v = estimator_with(dir.path(), "p_file", &["--params-file", p]);
+    assert_eq!(v["grid"]["points"], 901, "the node's entry after /**: {v}");
+    assert_eq!(v["mode"], "fast", "{v}");
+    let v = estimator_with(
+        dir.path(),
+        "p_both",
+        &["--params-file", p, "-p", "estimator.grid_points:=501"],
+    );
+    assert_eq!(v["grid"]["points"], 501, "-p over the file: {v}");
+}
+
+#[test]
+fn a_bad_ros_parameter_is_refused_as_the_same_key_in_the_toml_would_be() {
+    let run = |args: &[&str]| {
+        let o = Command::new(gbar_bin())
+            .args(["estimator", "--config"])
+            .arg(preset_path("paper-walls.toml"))
+            .args([
+                "--input",
+                "iox2",
+                "--exit-when-idle",
+                "1",
+                "--iox2-prefix",
+                &prefix("bad_p"),
+                "--ros-args",
+            ])
+            .args(args)
+            .output()
+            .unwrap();
+        (o.status.code(), String::from_utf8_lossy(&o.stderr).into_owned())
+    };
+    let (code, err) = run(&["-p", "estimator.grid_points:=1"]);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(
+        err.contains("paper-walls.toml with ROS 2 parameters estimator.grid_points:=1"),
+        "{err}"
+    );
+    assert!(
+        err.contains("key `estimator.grid_points` = 1: expected 2 to 100000 grid points"),
+        "{err}"
+    );
+    let (code, err) = run(&["-p", "chamber.colour:=red"]);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(
+        err.contains("unknown field `colour`, expected one of `radius_m`"),
+        "{err}"
+    );
+    let (code, err) = run(&["-r", "/gbar/estimate:=/lab/estimate"]);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("topic remapping is not supported"), "{err}");
+    let (code, err) = run(&["--enclave", "/x"]);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("`--enclave` is not supported"), "{err}");
+}
+
+#[test]
+fn a_node_renamed_with_ros_args_logs_under_its_new_name_in_its_namespace() {
+    // Two monitors used to get the same node name; `-r __node:=` / `-r __ns:=` rename a node as
+    // in any ROS 2 node. Its /rosout lines carry the new name.
+    enter_private_network();
+    let dir = tempfile::tempdir().unwrap();
+    let rosout = Proc::start(
+        dir.path(),
+        "py_rosout",
+        Command::new(python()).arg(peer("dds_peer.py")).args([
+            "read-rosout",
+            "--domain",
+            "42",
+            "--until",
+            "following run 1",
+            "--timeout",
+            "40",
+        ]),
+    );
+    let est = Proc::start(
+        dir.path(),
+        "estimator",
+        estimator_cmd_idle("ros2", "ros2", "3").args([
+            "--domain-id",
+            "42",
+            "--ros-args",
+            "-r",
+            "__node:=est_a",
+            "-r",
+            "__ns:=/lab",
+        ]),
+    );
+    Proc::start(
+        dir.path(),
+        "source",
+        source_cmd_atoms("ros2", 1, 200).args(["--domain-id", "42"]),
+    )
+    .finish(Duration::from_secs(60));
+    let lines = rosout.finish(Duration::from_secs(60));
+    est.finish_any(Duration::from_secs(60));
+    let logs: Vec<serde_json::Value> = lines.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let line = logs
+        .iter()
+        .find(|l| l["msg"] == "following run 1")
+        .expect("the line on /rosout");
+    assert_eq!(line["name"], "est_a", "{line}");
+}
+
+#[test]
+fn a_source_and_an_estimator_given_the_same_params_file_analyse_the_run_together() {
+    // A params file for `/**` reaches every node: the source announces the run with the same
+    // configuration, so the estimator takes its events.
+    let dir = tempfile::tempdir().unwrap();
+    let params = dir.path().join("params.yaml");
+    std::fs::write(&params, "/**:\n  ros__parameters:\n    estimator.grid_points: 801\n").unwrap();
+    let p = prefix("p_run");
+    let ros = ["--ros-args", "--params-file", params.to_str().unwrap()];
+    let est = Proc::start(
+        dir.path(),
+        "estimator",
+        estimator_cmd_idle("iox2", "iox2", "2")
+            .args(["--iox2-prefix", &p])
+            .args(ros),
+    );
+    Proc::start(
+        dir.path(),
+        "source",
+        source_cmd_atoms("iox2", 1, 200).args(["--iox2-prefix", &p]).args(ros),
+    )
+    .finish(Duration::from_secs(60));
+    let v: serde_json::Value = serde_json::from_str(est.finish(Duration::from_secs(60)).trim()).unwrap();
+    assert_eq!(v["grid"]["points"], 801, "{v}");
+    assert_eq!(v["complete"], true, "{v}");
+    assert!(v["n_used"].as_u64().unwrap() > 0, "{v}");
+}
