@@ -105,19 +105,7 @@ fn a_node_renamed_with_ros_args_logs_under_its_new_name_in_its_namespace() {
     // in any ROS 2 node. Its /rosout lines carry the new name.
     enter_private_network();
     let dir = tempfile::tempdir().unwrap();
-    let rosout = Proc::start(
-        dir.path(),
-        "py_rosout",
-        Command::new(python()).arg(peer("dds_peer.py")).args([
-            "read-rosout",
-            "--domain",
-            "42",
-            "--until",
-            "following run 1",
-            "--timeout",
-            "40",
-        ]),
-    );
+    let rosout = rosout_reader(dir.path(), "42", "following run 1");
     let est = Proc::start(
         dir.path(),
         "estimator",
@@ -139,11 +127,7 @@ fn a_node_renamed_with_ros_args_logs_under_its_new_name_in_its_namespace() {
     .finish(Duration::from_secs(60));
     let lines = rosout.finish(Duration::from_secs(60));
     est.finish_any(Duration::from_secs(60));
-    let logs: Vec<serde_json::Value> = lines.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
-    let line = logs
-        .iter()
-        .find(|l| l["msg"] == "following run 1")
-        .expect("the line on /rosout");
+    let line = rosout_line(&lines, "following run 1");
     assert_eq!(line["name"], "est_a", "{line}");
 }
 

@@ -343,3 +343,30 @@ pub(crate) fn finish_open_run(est: Proc) -> String {
     assert_eq!(code, Some(4), "{err}");
     out
 }
+
+/// A Cyclone DDS reader of /rosout in `domain` (the Python peer), printing each Log line as JSON
+/// until one contains `until`. Inside a private network namespace only.
+pub(crate) fn rosout_reader(dir: &Path, domain: &str, until: &str) -> Proc {
+    Proc::start(
+        dir,
+        "py_rosout",
+        Command::new(python()).arg(peer("dds_peer.py")).args([
+            "read-rosout",
+            "--domain",
+            domain,
+            "--until",
+            until,
+            "--timeout",
+            "40",
+        ]),
+    )
+}
+
+/// The /rosout line whose message is `msg`, from the JSON lines of [`rosout_reader`].
+pub(crate) fn rosout_line(lines: &str, msg: &str) -> serde_json::Value {
+    let logs: Vec<serde_json::Value> = lines.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    logs.iter()
+        .find(|l| l["msg"] == msg)
+        .unwrap_or_else(|| panic!("no `{msg}` on /rosout: {logs:?}"))
+        .clone()
+}

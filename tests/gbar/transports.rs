@@ -592,19 +592,7 @@ fn the_nodes_log_on_rosout_as_well_as_stderr_for_a_cyclonedds_reader() {
     // subscribes) must see the estimator's lines, named gbar_estimator, while the run goes on.
     enter_private_network();
     let dir = tempfile::tempdir().unwrap();
-    let rosout = Proc::start(
-        dir.path(),
-        "py_rosout",
-        Command::new(python()).arg(peer("dds_peer.py")).args([
-            "read-rosout",
-            "--domain",
-            "39",
-            "--until",
-            "following run 1",
-            "--timeout",
-            "40",
-        ]),
-    );
+    let rosout = rosout_reader(dir.path(), "39", "following run 1");
     let est = Proc::start(
         dir.path(),
         "estimator",
@@ -618,11 +606,7 @@ fn the_nodes_log_on_rosout_as_well_as_stderr_for_a_cyclonedds_reader() {
     .finish(Duration::from_secs(60));
     let lines = rosout.finish(Duration::from_secs(60));
     est.finish_any(Duration::from_secs(60));
-    let logs: Vec<serde_json::Value> = lines.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
-    let line = logs
-        .iter()
-        .find(|l| l["msg"] == "following run 1")
-        .unwrap_or_else(|| panic!("no `following run 1` on /rosout: {logs:?}"));
+    let line = rosout_line(&lines, "following run 1");
     assert_eq!(line["name"], "gbar_estimator", "{line}");
     assert_eq!(line["level"], 20, "INFO is 20 in rcl_interfaces/msg/Log: {line}");
     assert!(
