@@ -23,8 +23,9 @@
 /* The default iceoryx2 prefix of gbar's services ([transport] iox2_prefix). */
 #define GBAR_IOX2_DEFAULT_PREFIX "gbar_"
 
-/* Service names (publish-subscribe; gbar/events and gbar/estimate also have an event service of
- * the same name, notified after each publication). */
+/* Service names (publish-subscribe; gbar/events, gbar/estimate and gbar/likelihood also have an
+ * event service of the same name, notified after each publication; gbar/run_info's readers are
+ * woken through that of gbar/events). */
 #define GBAR_EVENTS_SERVICE "gbar/events"
 #define GBAR_ESTIMATE_SERVICE "gbar/estimate"
 #define GBAR_LIKELIHOOD_SERVICE "gbar/likelihood"
@@ -52,6 +53,8 @@
 /* gbar/run_info: publishers and subscribers as gbar/events, safe overflow. */
 #define GBAR_RUN_INFO_HISTORY 1
 #define GBAR_RUN_INFO_SUBSCRIBER_BUFFER 4
+#define GBAR_RUN_INFO_MAX_SUBSCRIBERS GBAR_EVENTS_MAX_SUBSCRIBERS
+#define GBAR_RUN_INFO_MAX_PUBLISHERS GBAR_EVENTS_MAX_PUBLISHERS
 /* Nodes that may open one service. */
 #define GBAR_MAX_NODES 32
 /* The event services: notifiers and listeners. */
@@ -60,7 +63,9 @@
 /* The most points of the g grid: the longest gbar/likelihood payload (doubles). */
 #define GBAR_MAX_GRID_POINTS 100000
 
-#ifdef __cplusplus
+/* In C++17 and later (as iceoryx2's C++ binding requires) each struct carries IOX2_TYPE_NAME; an
+ * older C++ gets the layouts only (an out-of-line definition would be needed before C++17). */
+#if defined(__cplusplus) && __cplusplus >= 201703L
 #define GBAR_IOX2_TYPE_NAME(name) static constexpr const char* IOX2_TYPE_NAME = name;
 #else
 #define GBAR_IOX2_TYPE_NAME(name)

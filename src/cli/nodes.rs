@@ -376,7 +376,7 @@ impl Hooks for EstimatorLog {
         if due && !self.status_every.is_zero() && e.n_used > 0 {
             self.last_status = Some((std::time::Instant::now(), e.n_received));
             node_log!(
-                Warn,
+                Info,
                 "gbar estimator: run {} events {} used {} rejected {} missing {}: g = {:.5} ± {:.5} m/s² (95 % [{:.5}, {:.5}])",
                 e.run_id,
                 e.n_received,
@@ -393,6 +393,10 @@ impl Hooks for EstimatorLog {
 
     fn note(&mut self, message: &str) {
         node_log!(Info, "gbar estimator: {message}");
+    }
+
+    fn warning(&mut self, message: &str) {
+        node_log!(Warn, "gbar estimator: {message}");
     }
 }
 

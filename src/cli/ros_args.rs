@@ -62,8 +62,8 @@ pub fn split(args: Vec<OsString>) -> Result<Vec<OsString>, String> {
                         .split_once(":=")
                         .ok_or_else(|| format!("--ros-args -r {r}: a remap is FROM:=TO"))?;
                     match from {
-                        "__node" | "__name" => ros.node = Some(to.to_string()),
-                        "__ns" => ros.namespace = Some(to.to_string()),
+                        "__node" | "__name" => ros.node = Some(check_node_name(to)?),
+                        "__ns" => ros.namespace = Some(check_namespace(to)?),
                         _ => {
                             return Err(format!(
                                 "--ros-args -r {r}: topic remapping is not supported: gbar's topics are fixed \
@@ -92,6 +92,35 @@ pub fn split(args: Vec<OsString>) -> Result<Vec<OsString>, String> {
     }
     ROS_ARGS.set(ros).ok();
     Ok(rest)
+}
+
+/// A ROS 2 token: letters, digits and `_`, not starting with a digit.
+fn is_token(s: &str) -> bool {
+    !s.is_empty()
+        && !s.starts_with(|c: char| c.is_ascii_digit())
+        && s.chars().all(|c| c.is_ascii_alphanumeric() || c == '_')
+}
+
+fn check_node_name(name: &str) -> Result<String, String> {
+    if is_token(name) {
+        Ok(name.to_string())
+    } else {
+        Err(format!(
+            "--ros-args -r __node:={name}: a ROS 2 node name is letters, digits and `_`, not starting with a digit"
+        ))
+    }
+}
+
+fn check_namespace(ns: &str) -> Result<String, String> {
+    let ok = ns == "/" || (ns.starts_with('/') && ns[1..].split('/').all(is_token));
+    if ok {
+        Ok(ns.to_string())
+    } else {
+        Err(format!(
+            "--ros-args -r __ns:={ns}: a ROS 2 namespace starts with `/` and is made of names (letters, digits and `_`, \
+             not starting with a digit) separated by `/`, e.g. /lab or /lab/daq"
+        ))
+    }
 }
 
 /// The node's name: `-r __node:=` if given, else `default` (e.g. `gbar_estimator`).

@@ -269,3 +269,33 @@ print(json.dumps(out))
     // The last recorded estimate is the estimator's final one, to the bit.
     assert_eq!(v["last_g"], final_estimate["g_mean_m_s2"]);
 }
+
+#[test]
+fn record_never_overwrites_an_existing_recording_or_bag() {
+    // Found by the adversarial pass of issue 15: `gbar record --out run.mcap` replaced an
+    // existing recording by an empty one, without a word.
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("run.mcap");
+    std::fs::write(&file, b"a recording of last night").unwrap();
+    let bag = dir.path().join("bag");
+    std::fs::create_dir(&bag).unwrap();
+    for (out, what) in [(&file, "the file exists"), (&bag, "the directory exists")] {
+        let o = Command::new(gbar_bin())
+            .args([
+                "record",
+                "--exit-when-idle",
+                "0.2",
+                "--iox2-prefix",
+                &prefix("no_over"),
+                "--out",
+            ])
+            .arg(out)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{err}");
+        assert!(err.contains(what) && err.contains("never overwritten"), "{err}");
+    }
+    assert_eq!(std::fs::read(&file).unwrap(), b"a recording of last night");
+    assert_eq!(std::fs::read_dir(&bag).unwrap().count(), 0);
+}

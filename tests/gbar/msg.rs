@@ -366,6 +366,9 @@ fn shm_constants() -> Vec<(&'static str, String)> {
         ("STATE_MAX_PUBLISHERS", n(STATE_MAX_PUBLISHERS)),
         ("RUN_INFO_HISTORY", n(RUN_INFO_HISTORY)),
         ("RUN_INFO_SUBSCRIBER_BUFFER", n(RUN_INFO_SUBSCRIBER_BUFFER)),
+        // gbar/run_info takes the publishers and subscribers of gbar/events (iox2.rs).
+        ("RUN_INFO_MAX_SUBSCRIBERS", n(EVENTS_MAX_SUBSCRIBERS)),
+        ("RUN_INFO_MAX_PUBLISHERS", n(EVENTS_MAX_PUBLISHERS)),
         ("MAX_NODES", n(MAX_NODES)),
         ("EVENT_SERVICE_MAX_NOTIFIERS", n(EVENT_SERVICE_MAX_NOTIFIERS)),
         ("EVENT_SERVICE_MAX_LISTENERS", n(EVENT_SERVICE_MAX_LISTENERS)),

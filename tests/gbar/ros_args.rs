@@ -94,6 +94,12 @@ fn a_bad_ros_parameter_is_refused_as_the_same_key_in_the_toml_would_be() {
     let (code, err) = run(&["-r", "/gbar/estimate:=/lab/estimate"]);
     assert_eq!(code, Some(2), "{err}");
     assert!(err.contains("topic remapping is not supported"), "{err}");
+    let (code, err) = run(&["-r", "__node:=bad-name"]);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("a ROS 2 node name is letters, digits and `_`"), "{err}");
+    let (code, err) = run(&["-r", "__ns:=lab"]);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("a ROS 2 namespace starts with `/`"), "{err}");
     let (code, err) = run(&["--enclave", "/x"]);
     assert_eq!(code, Some(2), "{err}");
     assert!(err.contains("`--enclave` is not supported"), "{err}");
@@ -128,7 +134,10 @@ fn a_node_renamed_with_ros_args_logs_under_its_new_name_in_its_namespace() {
     let lines = rosout.finish(Duration::from_secs(60));
     est.finish_any(Duration::from_secs(60));
     let line = rosout_line(&lines, "following run 1");
-    assert_eq!(line["name"], "est_a", "{line}");
+    assert_eq!(
+        line["name"], "lab.est_a",
+        "the namespace and the node, as ROS 2 names loggers: {line}"
+    );
 }
 
 #[test]

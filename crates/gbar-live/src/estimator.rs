@@ -598,6 +598,10 @@ pub trait Hooks {
     fn published(&mut self, _e: &GravityEstimate) {}
     /// A message for the log (journal recovery).
     fn note(&mut self, _message: &str) {}
+    /// A warning for the log: something the crew should look at (by default, a note).
+    fn warning(&mut self, message: &str) {
+        self.note(message)
+    }
 }
 
 /// Hooks that report nothing.
@@ -688,7 +692,7 @@ pub fn run(
     hooks.published(&e);
     for s in sinks.iter_mut() {
         if let Err(e) = s.finish(FINISH_TIMEOUT) {
-            hooks.note(&format!("the final estimate may not have reached every reader: {e}"));
+            hooks.warning(&format!("the final estimate may not have reached every reader: {e}"));
         }
     }
     Ok(())

@@ -115,7 +115,12 @@ impl Recorder<BufWriter<std::fs::File>> {
             path: path.display().to_string(),
             message: e.to_string(),
         };
-        let f = std::fs::File::create(path).map_err(|e| err(&e))?;
+        let f = std::fs::File::create_new(path).map_err(|e| match e.kind() {
+            std::io::ErrorKind::AlreadyExists => {
+                err(&"the file exists: a recording is never overwritten (remove it, or choose another --out)")
+            }
+            _ => err(&e),
+        })?;
         Recorder::new(BufWriter::new(f)).map_err(|e| err(&e))
     }
 
@@ -126,7 +131,12 @@ impl Recorder<BufWriter<std::fs::File>> {
             path: dir.display().to_string(),
             message: e.to_string(),
         };
-        std::fs::create_dir(dir).map_err(|e| err(&format!("cannot create the bag directory: {e}")))?;
+        std::fs::create_dir(dir).map_err(|e| match e.kind() {
+            std::io::ErrorKind::AlreadyExists => {
+                err(&"the directory exists: a bag is never overwritten (remove it, or choose another --out)")
+            }
+            _ => err(&format!("cannot create the bag directory: {e}")),
+        })?;
         let stem = dir
             .file_name()
             .map_or("bag".into(), |n| n.to_string_lossy().into_owned());

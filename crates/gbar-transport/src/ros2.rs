@@ -208,6 +208,9 @@ fn local_ipv4_addresses() -> std::io::Result<Vec<(std::net::Ipv4Addr, String, bo
 #[derive(Clone)]
 pub struct RosLogger {
     handle: std::sync::Arc<ros2_client::rosout::NodeLoggingHandle>,
+    /// The logger's name as ROS 2 forms it: the namespace and the node joined with `.`
+    /// (`lab.est_a` for `/lab/est_a`; `gbar_estimator` in the root namespace).
+    name: String,
 }
 
 /// The severity of a log line (the ROS 2 levels gbar uses).
@@ -231,7 +234,7 @@ impl RosLogger {
         h.rosout_raw(
             ros2_client::builtin_interfaces::Time::now(),
             level,
-            h.base_name(),
+            &self.name,
             msg,
             "",
             "",
@@ -251,6 +254,11 @@ impl Ros2 {
     pub fn logger(&self) -> RosLogger {
         RosLogger {
             handle: std::sync::Arc::new(self.node.logging_handle()),
+            name: self
+                .node
+                .fully_qualified_name()
+                .trim_start_matches('/')
+                .replace('/', "."),
         }
     }
 
