@@ -599,7 +599,7 @@ pub fn record(a: RecordArgs) -> Result<(), Failure> {
         node_log!(Warn, "gbar record: undecodable sample not recorded: {what}")
     })
     .map_err(anyhow::Error::new)?;
-    let counts: Vec<String> = rec.counts.iter().map(|(t, n)| format!("{t} {n}")).collect();
+    let counts: Vec<String> = rec.counts().iter().map(|(t, n)| format!("{t} {n}")).collect();
     rec.finish().map_err(anyhow::Error::new)?;
     node_log!(Info, "gbar record: wrote {} ({})", a.out.display(), counts.join(", "));
     for r in &runs {

@@ -220,8 +220,6 @@ fn parse_layouts(json: &str) -> BTreeMap<String, BTreeMap<String, (usize, usize)
 
 #[test]
 fn c_header_layouts_equal_the_rust_layouts() {
-    let dir = tempfile::tempdir().unwrap();
-    let root = env!("CARGO_MANIFEST_DIR");
     let mut c = String::from("#include <stdio.h>\n#include <stddef.h>\n#include \"gbar_shm.h\"\n");
     c += "#define F(t, f) printf(\"\\\"%s\\\": [%zu, %zu],\", #f, offsetof(t, f), sizeof(((t*)0)->f))\n";
     c += "int main(void) { printf(\"{\");\n";
@@ -243,20 +241,8 @@ fn c_header_layouts_equal_the_rust_layouts() {
         );
     }
     c += "printf(\"}\\n\"); return 0; }\n";
-    let src = dir.path().join("layout.c");
-    std::fs::write(&src, c).unwrap();
-    let exe = dir.path().join("layout");
-    let out = Command::new("gcc")
-        .args(["-std=c11", "-Wall", "-Werror", "-I"])
-        .arg(format!("{root}/msg/include"))
-        .arg(&src)
-        .arg("-o")
-        .arg(&exe)
-        .output()
-        .expect("gcc runs");
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let out = Command::new(&exe).output().unwrap();
-    assert_eq!(parse_layouts(&String::from_utf8(out.stdout).unwrap()), rust);
+    let printed = compile_and_run("gcc", &["-std=c11"], "layout.c", &c);
+    assert_eq!(parse_layouts(&printed), rust);
 }
 
 #[test]

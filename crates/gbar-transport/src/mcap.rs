@@ -100,8 +100,6 @@ pub struct Recorder<W: Write + Seek> {
     span_ns: Option<(u64, u64)>,
     /// When a bag: its directory and the MCAP file's name in it.
     bag: Option<(std::path::PathBuf, String)>,
-    /// Messages written per topic.
-    pub counts: BTreeMap<&'static str, u64>,
 }
 
 const EVENTS: usize = 0;
@@ -189,7 +187,6 @@ impl<W: Write + Seek> Recorder<W> {
             sequence: 0,
             span_ns: None,
             bag: None,
-            counts: BTreeMap::new(),
         })
     }
 
@@ -210,7 +207,6 @@ impl<W: Write + Seek> Recorder<W> {
         };
         self.writer.write_to_known_channel(&header, &to_cdr(m))?;
         t.count += 1;
-        *self.counts.entry(t.name).or_default() += 1;
         self.span_ns = Some(match self.span_ns {
             None => (log_time_ns, log_time_ns),
             Some((a, b)) => (a.min(log_time_ns), b.max(log_time_ns)),
@@ -230,6 +226,15 @@ impl<W: Write + Seek> Recorder<W> {
     }
     pub fn run_info(&mut self, m: &RunInfo, log_time_ns: u64) -> Result<(), mcap::McapError> {
         self.write(RUN_INFO, m, log_time_ns, m.stamp.as_ns())
+    }
+
+    /// Messages written per topic, for the topics that have any.
+    pub fn counts(&self) -> BTreeMap<&'static str, u64> {
+        self.topics
+            .iter()
+            .filter(|t| t.count > 0)
+            .map(|t| (t.name, t.count))
+            .collect()
     }
 
     /// rosbag2's `metadata.yaml` of this recording as the single file `file` (version 9).
