@@ -11,6 +11,7 @@ pub mod names;
 pub mod recorder;
 pub mod replay;
 pub mod source;
+pub mod type_hash;
 
 use std::fmt;
 use std::str::FromStr;
