@@ -7,6 +7,11 @@ fields of msg/*.msg, as an rclpy node would see them.
         the first GravityEstimate with n_used >= N and the Likelihood of that n_used, as JSON
   dds_peer.py read-rosout --domain D --until TEXT [--timeout S]
         the /rosout lines (rcl_interfaces/msg/Log) as JSON, until one contains TEXT
+  dds_peer.py graph --domain D --node NAME [--namespace NS] [--min-writers N] [--min-readers N]
+        what `ros2 node info` and `ros2 topic info -v` are built from: the nodes of
+        ros_discovery_info (rmw_dds_common/msg/ParticipantEntitiesInfo) and the DDS endpoints
+        (DCPSPublication / DCPSSubscription with their USER_DATA, where the type hash is), as
+        JSON, once node NAME lists N writers and N readers that discovery knows (or at timeout)
   dds_peer.py publish --domain D --csv FILE --run-id R [--wait-readers N] [--garbage K]
         publish the events of an event CSV on /gbar/events (reliable, keep-last 4096); with
         --garbage K, first write K samples of random bytes of another type on the same topic
@@ -33,7 +38,7 @@ os.environ.setdefault("CYCLONEDDS_URI", LOOPBACK_CONFIG)
 from cyclonedds.core import Policy, Qos  # noqa: E402
 from cyclonedds.domain import DomainParticipant  # noqa: E402
 from cyclonedds.idl import IdlStruct  # noqa: E402
-from cyclonedds.idl.types import float64, int32, sequence, uint8, uint32, uint64  # noqa: E402
+from cyclonedds.idl.types import array, float64, int32, sequence, uint8, uint32, uint64  # noqa: E402
 from cyclonedds.pub import DataWriter  # noqa: E402
 from cyclonedds.sub import DataReader  # noqa: E402
 from cyclonedds.topic import Topic  # noqa: E402
@@ -90,6 +95,36 @@ class Likelihood_(IdlStruct, typename="gbar_msgs::msg::dds_::Likelihood_"):
     g_first_m_s2: float64
     g_step_m_s2: float64
     likelihood: sequence[float64]
+
+
+@dataclass
+class RunInfo_(IdlStruct, typename="gbar_msgs::msg::dds_::RunInfo_"):
+    stamp: Time_
+    run_id: uint32
+    config_toml: str
+    ended: bool
+    n_events: uint64
+    interrupted: bool
+
+
+@dataclass
+class Gid_(IdlStruct, typename="rmw_dds_common::msg::dds_::Gid_"):
+    # Iron and later: the 16 bytes of the DDS GUID.
+    data: array[uint8, 16]
+
+
+@dataclass
+class NodeEntitiesInfo_(IdlStruct, typename="rmw_dds_common::msg::dds_::NodeEntitiesInfo_"):
+    node_namespace: str
+    node_name: str
+    reader_gid_seq: sequence[Gid_]
+    writer_gid_seq: sequence[Gid_]
+
+
+@dataclass
+class ParticipantEntitiesInfo_(IdlStruct, typename="rmw_dds_common::msg::dds_::ParticipantEntitiesInfo_"):
+    gid: Gid_
+    node_entities_info_seq: sequence[NodeEntitiesInfo_]
 
 
 @dataclass
@@ -168,6 +203,81 @@ def read_estimate(a) -> int:
     return 1
 
 
+def graph(a) -> int:
+    """The ROS graph as rmw builds it: the nodes from ros_discovery_info, the endpoints from
+    discovery. (The endpoints are read as matched endpoints of readers and writers of gbar's
+    topics: cyclonedds 11's Python builtin-topic readers crash.)"""
+    dp = DomainParticipant(a.domain)
+    info_qos = Qos(Policy.Reliability.Reliable(duration(seconds=1)), Policy.History.KeepLast(1), Policy.Durability.TransientLocal, XCDR1)
+    info = DataReader(dp, Topic(dp, "ros_discovery_info", ParticipantEntitiesInfo_, qos=info_qos), qos=info_qos)
+    # A best-effort volatile reader matches every writer; a reliable transient-local writer
+    # every reader. Only the topics gbar's nodes read get a writer (nothing is written).
+    any_reader = Qos(Policy.Reliability.BestEffort, Policy.Durability.Volatile, XCDR1)
+    any_writer = Qos(Policy.Reliability.Reliable(duration(seconds=1)), Policy.Durability.TransientLocal, Policy.History.KeepLast(1), XCDR1)
+    readers, writers = [], []
+    for name, ty, read_by_gbar in (
+        ("rt/gbar/events", AnnihilationEvent_, True),
+        ("rt/gbar/run_info", RunInfo_, True),
+        ("rt/gbar/estimate", GravityEstimate_, False),
+        ("rt/gbar/likelihood", Likelihood_, False),
+        ("rt/rosout", Log_, False),
+    ):
+        t = Topic(dp, name, ty)
+        readers.append(DataReader(dp, t, qos=any_reader))
+        if read_by_gbar:
+            writers.append(DataWriter(dp, t, qos=any_writer))
+    participants = {}
+    endpoints = {"publications": {}, "subscriptions": {}}
+
+    def hexgid(g) -> str:
+        return bytes(g.data).hex()
+
+    def endpoint(e) -> dict:
+        ud = e.qos[Policy.Userdata].data if Policy.Userdata in e.qos else b""
+        return {"topic": e.topic_name, "type": e.type_name, "participant": e.participant_key.bytes.hex(), "user_data": ud.decode(errors="replace")}
+
+    def node():
+        for p in participants.values():
+            for n in p["nodes"]:
+                if n["name"] == a.node and n["namespace"] == a.namespace:
+                    return n
+        return None
+
+    def done() -> bool:
+        n = node()
+        if n is None:
+            return False
+        w = [g for g in n["writers"] if g in endpoints["publications"]]
+        r = [g for g in n["readers"] if g in endpoints["subscriptions"]]
+        return len(w) >= a.min_writers and len(r) >= a.min_readers
+
+    deadline = time.monotonic() + a.timeout
+    print("ready", file=sys.stderr, flush=True)
+    while True:
+        for m in info.take(N=64):
+            participants[hexgid(m.gid)] = {
+                "nodes": [
+                    {"namespace": n.node_namespace, "name": n.node_name, "readers": [hexgid(g) for g in n.reader_gid_seq], "writers": [hexgid(g) for g in n.writer_gid_seq]}
+                    for n in m.node_entities_info_seq
+                ]
+            }
+        for r in readers:
+            for h in r.get_matched_publications():
+                e = r.get_matched_publication_data(h)
+                if e is not None:
+                    endpoints["publications"][e.key.bytes.hex()] = endpoint(e)
+        for w in writers:
+            for h in w.get_matched_subscriptions():
+                e = w.get_matched_subscription_data(h)
+                if e is not None:
+                    endpoints["subscriptions"][e.key.bytes.hex()] = endpoint(e)
+        if done() or time.monotonic() > deadline:
+            break
+        time.sleep(0.05)
+    print(json.dumps({"node": node(), "participants": participants, **endpoints}), flush=True)
+    return 0 if done() else 1
+
+
 def publish(a) -> int:
     dp = DomainParticipant(a.domain)
     topic = Topic(dp, "rt/gbar/events", AnnihilationEvent_, qos=EVENTS_QOS)
@@ -206,7 +316,11 @@ def publish(a) -> int:
 
 def main() -> int:
     p = argparse.ArgumentParser()
-    p.add_argument("mode", choices=["read-estimate", "publish", "read-rosout"])
+    p.add_argument("mode", choices=["read-estimate", "publish", "read-rosout", "graph"])
+    p.add_argument("--node", default="")
+    p.add_argument("--namespace", default="/")
+    p.add_argument("--min-writers", type=int, default=1)
+    p.add_argument("--min-readers", type=int, default=0)
     p.add_argument("--until", default="")
     p.add_argument("--domain", type=int, required=True)
     p.add_argument("--until-used", type=int, default=1)
@@ -216,7 +330,7 @@ def main() -> int:
     p.add_argument("--garbage", type=int, default=0)
     p.add_argument("--timeout", type=float, default=30.0)
     a = p.parse_args()
-    return {"read-estimate": read_estimate, "publish": publish, "read-rosout": read_rosout}[a.mode](a)
+    return {"read-estimate": read_estimate, "publish": publish, "read-rosout": read_rosout, "graph": graph}[a.mode](a)
 
 
 if __name__ == "__main__":

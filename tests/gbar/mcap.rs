@@ -219,7 +219,7 @@ out = {'topics': {}, 'last_g': None, 'events': 0}
 with Reader(Path(sys.argv[1])) as r:
     for c in r.connections:
         q = c.ext.offered_qos_profiles
-        out['topics'][c.topic] = {'type': c.msgtype, 'count': c.msgcount,
+        out['topics'][c.topic] = {'type': c.msgtype, 'count': c.msgcount, 'hash': c.digest,
             'qos': [[p.history.name, p.depth, p.reliability.name, p.durability.name] for p in q]}
         store.register(get_types_from_msg(c.msgdef.data, c.msgtype))
     for c, t, raw in r.messages():
@@ -233,9 +233,11 @@ with Reader(Path(sys.argv[1])) as r:
 from mcap.reader import make_reader
 from rosbags.rosbag2.metadata import parse_qos
 (f,) = Path(sys.argv[1]).glob('*.mcap')
+channels = make_reader(open(f, 'rb')).get_summary().channels.values()
 out['channels'] = {c.topic: [[p.history.name, p.depth, p.reliability.name, p.durability.name]
                              for p in parse_qos(c.metadata['offered_qos_profiles'])]
-                   for c in make_reader(open(f, 'rb')).get_summary().channels.values()}
+                   for c in channels}
+out['channel_hashes'] = {c.topic: c.metadata.get('topic_type_hash') for c in channels}
 print(json.dumps(out))
 "#;
     let o = Command::new(python()).args(["-c", script]).arg(&bag).output().unwrap();
@@ -257,6 +259,20 @@ print(json.dumps(out))
         );
     }
     assert_eq!(v["topics"]["/gbar/estimate"]["type"], "gbar_msgs/msg/GravityEstimate");
+    // The REP-2011 type hash, in metadata.yaml (`type_description_hash`) and on each MCAP
+    // channel (`topic_type_hash`), as rosbag2 (Jazzy) writes them.
+    {
+        use gbar::msg::{AnnihilationEvent, GravityEstimate, Likelihood, RosMessage, RunInfo};
+        for (topic, hash) in [
+            ("/gbar/events", AnnihilationEvent::type_hash()),
+            ("/gbar/estimate", GravityEstimate::type_hash()),
+            ("/gbar/likelihood", Likelihood::type_hash()),
+            ("/gbar/run_info", RunInfo::type_hash()),
+        ] {
+            assert_eq!(v["topics"][topic]["hash"], hash.as_str(), "{topic}: {v}");
+            assert_eq!(v["channel_hashes"][topic], hash.as_str(), "{topic}: {v}");
+        }
+    }
     assert_eq!(v["events"], 400);
     assert_eq!(v["topics"]["/gbar/events"]["count"], 400);
     let total: u64 = v["topics"]

@@ -614,3 +614,120 @@ fn the_nodes_log_on_rosout_as_well_as_stderr_for_a_cyclonedds_reader() {
         "a wall-clock stamp: {line}"
     );
 }
+
+/// The ROS graph as a Cyclone DDS peer sees it (`dds_peer.py graph`): ros_discovery_info's
+/// entry of node `name` and the DDS endpoints, once the node lists `writers` writers and
+/// `readers` readers that discovery knows.
+fn ros_graph(dir: &Path, domain: &str, name: &str, writers: usize, readers: usize) -> serde_json::Value {
+    let peer = Proc::start(
+        dir,
+        &format!("py_graph_{name}"),
+        Command::new(python()).arg(peer("dds_peer.py")).args([
+            "graph",
+            "--domain",
+            domain,
+            "--node",
+            name,
+            "--min-writers",
+            &writers.to_string(),
+            "--min-readers",
+            &readers.to_string(),
+            "--timeout",
+            "30",
+        ]),
+    );
+    let (code, out, err) = peer.finish_any(Duration::from_secs(60));
+    let graph: serde_json::Value = serde_json::from_str(out.trim()).unwrap_or_else(|e| panic!("{e}: {out}\n{err}"));
+    assert_eq!(
+        code,
+        Some(0),
+        "node {name} with {writers} writers and {readers} readers not in the graph: {graph:#}\n{err}"
+    );
+    graph
+}
+
+/// The topics of node `name`'s writers (or readers) in `graph`, each with its USER_DATA.
+fn node_endpoints(graph: &serde_json::Value, writers: bool) -> Vec<(String, String)> {
+    let (gids, kind) = if writers {
+        ("writers", "publications")
+    } else {
+        ("readers", "subscriptions")
+    };
+    graph["node"][gids]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|g| graph[kind].get(g.as_str().unwrap()))
+        .map(|e| {
+            (
+                e["topic"].as_str().unwrap().to_string(),
+                e["user_data"].as_str().unwrap().to_string(),
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn the_nodes_endpoints_are_theirs_in_the_ros_graph_and_carry_their_type_hashes() {
+    // Issue 15, items 1 and 2: the writers of /gbar/estimate, /gbar/likelihood and /gbar/events
+    // were raw DDS writers in no node's ros_discovery_info entry (`ros2 node info` listed none),
+    // and no endpoint announced a REP-2011 type hash (empty USER_DATA). A Cyclone DDS peer reads
+    // what rmw builds the graph from: ros_discovery_info and the DCPS endpoints.
+    use gbar::msg::{AnnihilationEvent, GravityEstimate, Likelihood, RosMessage, RunInfo};
+    enter_private_network();
+    let dir = tempfile::tempdir().unwrap();
+    let typehash = |h: String| format!("typehash={h};");
+    // rcl_interfaces/msg/Log's published hash (Jazzy).
+    let log = typehash("RIHS01_e28ce254ca8abc06abf92773b74602cdbf116ed34fbaf294fb9f81da9f318eac".into());
+
+    // The source, waiting for a reader of its events.
+    let mut source = Proc::start(
+        dir.path(),
+        "source",
+        // Two readers awaited: the peer's own reader of the events does not start the run.
+        source_cmd_atoms("ros2", 2, 50).args(["--domain-id", "43"]),
+    );
+    let g = ros_graph(dir.path(), "43", "gbar_source", 3, 0);
+    let w = node_endpoints(&g, true);
+    for (topic, hash) in [
+        ("rt/gbar/events", typehash(AnnihilationEvent::type_hash())),
+        ("rt/gbar/run_info", typehash(RunInfo::type_hash())),
+        ("rt/rosout", log.clone()),
+    ] {
+        assert!(
+            w.contains(&(topic.to_string(), hash.clone())),
+            "gbar_source should write {topic} with {hash}: {w:?}"
+        );
+    }
+    source.kill();
+
+    // The estimator: its publishers and its subscriptions.
+    let est = Proc::start(
+        dir.path(),
+        "estimator",
+        estimator_cmd_idle("ros2", "ros2", "3").args(["--domain-id", "43"]),
+    );
+    let g = ros_graph(dir.path(), "43", "gbar_estimator", 3, 2);
+    let w = node_endpoints(&g, true);
+    for (topic, hash) in [
+        ("rt/gbar/estimate", typehash(GravityEstimate::type_hash())),
+        ("rt/gbar/likelihood", typehash(Likelihood::type_hash())),
+        ("rt/rosout", log.clone()),
+    ] {
+        assert!(
+            w.contains(&(topic.to_string(), hash.clone())),
+            "gbar_estimator should write {topic} with {hash}: {w:?}"
+        );
+    }
+    let r = node_endpoints(&g, false);
+    for (topic, hash) in [
+        ("rt/gbar/events", typehash(AnnihilationEvent::type_hash())),
+        ("rt/gbar/run_info", typehash(RunInfo::type_hash())),
+    ] {
+        assert!(
+            r.contains(&(topic.to_string(), hash.clone())),
+            "gbar_estimator should read {topic} with {hash}: {r:?}"
+        );
+    }
+    est.finish_any(Duration::from_secs(60));
+}

@@ -37,6 +37,13 @@ pub trait RosMessage {
     fn dds_type_name() -> String {
         format!("{PACKAGE}::msg::dds_::{}_", Self::NAME)
     }
+    /// The REP-2011 type hash (`RIHS01_…`) of the `.msg` file ([`crate::type_hash`]), which
+    /// the ROS 2 endpoints announce and recordings carry.
+    fn type_hash() -> String {
+        crate::type_hash::TypeLibrary::gbar()
+            .type_hash(&Self::ros_type_name())
+            .expect("the gbar_msgs types reference only known types")
+    }
 }
 
 /// `builtin_interfaces/Time`: seconds and nanoseconds since the Unix epoch.

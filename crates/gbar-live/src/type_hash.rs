@@ -234,7 +234,8 @@ impl TypeLibrary {
             (crate::msg::RunInfo::NAME, crate::msg::RUN_INFO_MSG),
         ];
         for (name, text) in builtin {
-            lib.add_msg(name, text).expect("the embedded standard definitions parse");
+            lib.add_msg(name, text)
+                .expect("the embedded standard definitions parse");
         }
         for (name, text) in ours {
             lib.add_msg(&format!("{}/msg/{name}", crate::msg::PACKAGE), text)
@@ -351,7 +352,6 @@ pub fn user_data_for_hash(hash: &str) -> Vec<u8> {
     format!("typehash={hash};").into_bytes()
 }
 
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -370,10 +370,16 @@ mod tests {
     /// and blank lines a `.msg` file has, which must not change the hash).
     fn standard() -> TypeLibrary {
         let mut lib = TypeLibrary::gbar();
-        lib.add_msg("std_msgs/msg/Header", "# Standard metadata\n\nbuiltin_interfaces/Time stamp\n\n# frame\nstring frame_id\n")
-            .unwrap();
-        lib.add_msg("geometry_msgs/msg/Point", "# a point\nfloat64 x\nfloat64 y\nfloat64 z\n")
-            .unwrap();
+        lib.add_msg(
+            "std_msgs/msg/Header",
+            "# Standard metadata\n\nbuiltin_interfaces/Time stamp\n\n# frame\nstring frame_id\n",
+        )
+        .unwrap();
+        lib.add_msg(
+            "geometry_msgs/msg/Point",
+            "# a point\nfloat64 x\nfloat64 y\nfloat64 z\n",
+        )
+        .unwrap();
         lib.add_msg(
             "std_msgs/msg/MultiArrayDimension",
             "string label   # label of given dimension\nuint32 size    # size\nuint32 stride  # stride\n",
@@ -446,7 +452,10 @@ mod tests {
                 (17, 0, 0, ""),
             ]
         );
-        assert_eq!(parse_msg("p/msg/E", "# nothing\nuint8 A=1\n").unwrap().fields[0].name, "structure_needs_at_least_one_member");
+        assert_eq!(
+            parse_msg("p/msg/E", "# nothing\nuint8 A=1\n").unwrap().fields[0].name,
+            "structure_needs_at_least_one_member"
+        );
         let e = parse_msg("p/msg/T", "float64\n").unwrap_err();
         assert_eq!(e.line, 1, "{e}");
         assert!(parse_msg("p/msg/T", "int32<=4 x\n").is_err());
@@ -464,7 +473,10 @@ mod tests {
         }
         let mut changed = TypeLibrary::gbar();
         changed
-            .add_msg("gbar_msgs/msg/Likelihood", &crate::msg::LIKELIHOOD_MSG.replace("float64[] likelihood", "float32[] likelihood"))
+            .add_msg(
+                "gbar_msgs/msg/Likelihood",
+                &crate::msg::LIKELIHOOD_MSG.replace("float64[] likelihood", "float32[] likelihood"),
+            )
             .unwrap();
         assert_ne!(
             changed.type_hash("gbar_msgs/msg/Likelihood").unwrap(),

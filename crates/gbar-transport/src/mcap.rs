@@ -87,6 +87,8 @@ pub fn offered_qos_profiles_yaml(q: WriterQos) -> String {
 struct Topic {
     name: &'static str,
     ros_type: String,
+    /// REP-2011 hash of the type (`RIHS01_…`).
+    type_hash: String,
     channel: u16,
     count: u64,
 }
@@ -151,35 +153,49 @@ impl<W: Write + Seek> Recorder<W> {
             .profile("ros2")
             .library(concat!("gbar ", env!("CARGO_PKG_VERSION")))
             .create(w)?;
-        let mut topic = |name: &'static str, ros_type: String, schema: String| -> Result<Topic, mcap::McapError> {
-            let id = writer.add_schema(&ros_type, "ros2msg", schema.as_bytes())?;
-            let qos = writer_qos(name).expect("one of gbar's topics");
-            let metadata = BTreeMap::from([("offered_qos_profiles".to_string(), offered_qos_profiles_yaml(qos))]);
-            let channel = writer.add_channel(id, name, "cdr", &metadata)?;
-            Ok(Topic {
-                name,
-                ros_type,
-                channel,
-                count: 0,
-            })
-        };
+        // Each channel as rosbag2 (Jazzy) writes it: the writer's QoS and the type hash.
+        let mut topic =
+            |name: &'static str, ros_type: String, schema: String, hash: String| -> Result<Topic, mcap::McapError> {
+                let id = writer.add_schema(&ros_type, "ros2msg", schema.as_bytes())?;
+                let qos = writer_qos(name).expect("one of gbar's topics");
+                let metadata = BTreeMap::from([
+                    ("offered_qos_profiles".to_string(), offered_qos_profiles_yaml(qos)),
+                    ("topic_type_hash".to_string(), hash.clone()),
+                ]);
+                let channel = writer.add_channel(id, name, "cdr", &metadata)?;
+                Ok(Topic {
+                    name,
+                    ros_type,
+                    type_hash: hash,
+                    channel,
+                    count: 0,
+                })
+            };
         let topics = [
             topic(
                 EVENTS_TOPIC,
                 AnnihilationEvent::ros_type_name(),
                 ros2msg_schema::<AnnihilationEvent>(),
+                AnnihilationEvent::type_hash(),
             )?,
             topic(
                 ESTIMATE_TOPIC,
                 GravityEstimate::ros_type_name(),
                 ros2msg_schema::<GravityEstimate>(),
+                GravityEstimate::type_hash(),
             )?,
             topic(
                 LIKELIHOOD_TOPIC,
                 Likelihood::ros_type_name(),
                 ros2msg_schema::<Likelihood>(),
+                Likelihood::type_hash(),
             )?,
-            topic(RUN_INFO_TOPIC, RunInfo::ros_type_name(), ros2msg_schema::<RunInfo>())?,
+            topic(
+                RUN_INFO_TOPIC,
+                RunInfo::ros_type_name(),
+                ros2msg_schema::<RunInfo>(),
+                RunInfo::type_hash(),
+            )?,
         ];
         Ok(Recorder {
             writer,
@@ -247,8 +263,8 @@ impl<W: Write + Seek> Recorder<W> {
             let qos: String = qos.lines().map(|l| format!("\n          {l}")).collect();
             topics += &format!(
                 "    - topic_metadata:\n        name: {}\n        type: {}\n        serialization_format: cdr\n        \
-                 offered_qos_profiles:{qos}\n        type_description_hash: \"\"\n      message_count: {}\n",
-                t.name, t.ros_type, t.count
+                 offered_qos_profiles:{qos}\n        type_description_hash: {}\n      message_count: {}\n",
+                t.name, t.ros_type, t.type_hash, t.count
             );
         }
         format!(
@@ -256,7 +272,7 @@ impl<W: Write + Seek> Recorder<W> {
              starting_time:\n    nanoseconds_since_epoch: {start}\n  message_count: {total}\n  topics_with_message_count:\n{topics}  \
              compression_format: \"\"\n  compression_mode: \"\"\n  relative_file_paths:\n    - {file}\n  files:\n    - path: {file}\n      \
              starting_time:\n        nanoseconds_since_epoch: {start}\n      duration:\n        nanoseconds: {d}\n      message_count: {total}\n  \
-             custom_data: ~\n  ros_distro: \"\"\n",
+             custom_data: ~\n  ros_distro: jazzy\n",
             d = end - start
         )
     }

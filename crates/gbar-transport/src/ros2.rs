@@ -19,7 +19,6 @@ use ros2_client::{
     Context, MessageTypeName, Name, Node, NodeName, NodeOptions, ParameterValue, QosProfile,
     qos::{Durability, History, WhenFull},
 };
-use rustdds::StatusEvented;
 use rustdds::mio1::{Events, Interest, Poll, Token};
 
 use gbar_core::config::Config;
@@ -200,6 +199,38 @@ fn local_ipv4_addresses() -> std::io::Result<Vec<(std::net::Ipv4Addr, String, bo
     Ok(out)
 }
 
+/// The DDS type name of `rcl_interfaces/msg/Log` (`/rosout`).
+const LOG_DDS_TYPE: &str = "rcl_interfaces::msg::dds_::Log_";
+
+/// Have every endpoint of gbar's types, and of `/rosout`, announce its REP-2011 type hash in
+/// its DDS USER_DATA (`typehash=RIHS01_…;`) as rmw implementations do since Iron (through our
+/// RustDDS patch, vendor/rustdds/GBAR-PATCH.md). Set once per process, before the first
+/// endpoint.
+fn announce_type_hashes() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        use gbar_live::type_hash::{TypeLibrary, user_data_for_hash};
+        let set = rustdds::discovery::endpoint_user_data::set_endpoint_user_data_for_type;
+        set(
+            &AnnihilationEvent::dds_type_name(),
+            user_data_for_hash(&AnnihilationEvent::type_hash()),
+        );
+        set(
+            &GravityEstimate::dds_type_name(),
+            user_data_for_hash(&GravityEstimate::type_hash()),
+        );
+        set(
+            &Likelihood::dds_type_name(),
+            user_data_for_hash(&Likelihood::type_hash()),
+        );
+        set(&RunInfo::dds_type_name(), user_data_for_hash(&RunInfo::type_hash()));
+        let log = TypeLibrary::gbar()
+            .type_hash("rcl_interfaces/msg/Log")
+            .expect("Log's definition is embedded");
+        set(LOG_DDS_TYPE, user_data_for_hash(&log));
+    });
+}
+
 /// A ROS 2 node on its own DDS participant, with its spinner running (the spinner answers
 /// discovery and parameter requests; it stops when the node is dropped).
 /// Writes a node's log lines on `/rosout` (`rcl_interfaces/msg/Log`, the logger named as the
@@ -264,6 +295,7 @@ impl Ros2 {
 
     /// Create node `name` (e.g. `gbar_estimator`) in `namespace` (`/` by default) for `config`.
     pub fn new(config: &Config, namespace: &str, name: &str) -> Result<Ros2, TransportError> {
+        announce_type_hashes();
         let domain = domain_id(config)?;
         let interfaces: Vec<IpAddr> = config.transport().dds_interfaces().to_vec();
         check_interfaces(&interfaces)?;
@@ -332,22 +364,22 @@ impl Ros2 {
 
     /// Publisher of `/gbar/run_info` and `/gbar/events`.
     pub fn event_publisher(&mut self) -> Result<EventPublisher, TransportError> {
-        // The writers are RustDDS writers on the same participant (with the ROS 2 names):
-        // unlike ros2-client's publisher they can wait for the readers' acknowledgements at
-        // exit, so that the end of the run reaches every reader before the source goes.
+        // ros2-client publishers, so that they are the node's in the ROS graph
+        // (ros_discovery_info); they wait for the readers' acknowledgements at exit (our patch of
+        // ros2-client), so that the end of the run reaches every reader before the source goes.
         let run_info_topic = self.topic::<RunInfo>(RUN_INFO_TOPIC, &state_qos())?;
         let events_topic = self.topic::<AnnihilationEvent>(EVENTS_TOPIC, &events_qos())?;
-        let (publisher, dds_qos) = dds_publisher(&self.context, &events_qos())?;
-        let run_info = publisher
-            .create_datawriter_no_key_cdr::<RunInfo>(&run_info_topic, Some((&state_qos()).into()))
+        let run_info = self
+            .node
+            .create_publisher::<RunInfo>(&run_info_topic, Some(state_qos()))
             .map_err(|e| err(format!("creating a writer on {RUN_INFO_TOPIC}"), e))?;
-        let events = publisher
-            .create_datawriter_no_key_cdr::<AnnihilationEvent>(&events_topic, Some(dds_qos))
+        let events = self
+            .node
+            .create_publisher::<AnnihilationEvent>(&events_topic, Some(events_qos()))
             .map_err(|e| err(format!("creating a writer on {EVENTS_TOPIC}"), e))?;
         Ok(EventPublisher {
             run_info,
             events,
-            _publisher: publisher,
             matched: 0,
             first_acknowledged: false,
         })
@@ -394,28 +426,24 @@ impl Ros2 {
         })
     }
 
-    /// Publishers of `/gbar/estimate` and `/gbar/likelihood`: RustDDS writers on the node's
-    /// participant with the ROS 2 names (like the events writer), so that the estimator can wait
-    /// for the readers' acknowledgements of the final estimate before it exits.
+    /// Publishers of `/gbar/estimate` and `/gbar/likelihood`: the node's publishers (in the ROS
+    /// graph), which wait for the readers' acknowledgements of the final estimate at exit.
     ///
     /// Refused when another estimator already publishes `/gbar/estimate` in the domain (see
     /// [`Ros2::refuse_a_second_estimator`]).
     pub fn estimate_publisher(&mut self) -> Result<EstimatePublisher, TransportError> {
         self.refuse_a_second_estimator()?;
-        let (publisher, dds_qos) = dds_publisher(&self.context, &state_qos())?;
         let t = self.topic::<GravityEstimate>(ESTIMATE_TOPIC, &state_qos())?;
-        let estimate = publisher
-            .create_datawriter_no_key_cdr::<GravityEstimate>(&t, Some(dds_qos.clone()))
+        let estimate = self
+            .node
+            .create_publisher::<GravityEstimate>(&t, Some(state_qos()))
             .map_err(|e| err(format!("creating a writer on {ESTIMATE_TOPIC}"), e))?;
         let t = self.topic::<Likelihood>(LIKELIHOOD_TOPIC, &state_qos())?;
-        let likelihood = publisher
-            .create_datawriter_no_key_cdr::<Likelihood>(&t, Some(dds_qos))
+        let likelihood = self
+            .node
+            .create_publisher::<Likelihood>(&t, Some(state_qos()))
             .map_err(|e| err(format!("creating a writer on {LIKELIHOOD_TOPIC}"), e))?;
-        Ok(EstimatePublisher {
-            estimate,
-            likelihood,
-            _publisher: publisher,
-        })
+        Ok(EstimatePublisher { estimate, likelihood })
     }
 
     /// Refuse to start a second estimator in the domain: two would alternate on
@@ -511,20 +539,6 @@ fn acknowledged<E: std::error::Error + Send + Sync + 'static>(
     }
 }
 
-/// A RustDDS publisher on the node's participant with `qos`, and `qos` in RustDDS's form, for
-/// writers that must wait for acknowledgements (ros2-client's publishers cannot).
-fn dds_publisher(
-    context: &Context,
-    qos: &QosProfile,
-) -> Result<(rustdds::Publisher, rustdds::QosPolicies), TransportError> {
-    let dds_qos: rustdds::QosPolicies = qos.into();
-    let publisher = context
-        .domain_participant()
-        .create_publisher(&dds_qos)
-        .map_err(|e| err("creating a DDS publisher", e))?;
-    Ok((publisher, dds_qos))
-}
-
 /// Wait for readiness, at most `timeout`; a signal (Ctrl-C, SIGTERM) interrupts the wait like a
 /// timeout, and the caller's loop then sees its stop flag.
 fn poll(poll: &mut Poll, events: &mut Events, timeout: Duration) -> std::io::Result<()> {
@@ -536,9 +550,8 @@ fn poll(poll: &mut Poll, events: &mut Events, timeout: Duration) -> std::io::Res
 
 /// Publishes `/gbar/run_info` and `/gbar/events`.
 pub struct EventPublisher {
-    run_info: rustdds::no_key::DataWriterCdr<RunInfo>,
-    events: rustdds::no_key::DataWriterCdr<AnnihilationEvent>,
-    _publisher: rustdds::Publisher,
+    run_info: ros2_client::Publisher<RunInfo>,
+    events: ros2_client::Publisher<AnnihilationEvent>,
     /// Readers the events writer itself has matched (its latest PublicationMatched status).
     matched: usize,
     /// Whether the first event was written and acknowledged (or waited for).
@@ -559,13 +572,13 @@ impl EventSink for EventPublisher {
             let _ = self.events.wait_for_acknowledgments(FIRST_EVENT_ACK_TIMEOUT);
         }
         self.run_info
-            .write(info.clone(), None)
+            .publish(info.clone())
             .map_err(|e| err(format!("publishing on {RUN_INFO_TOPIC}"), e))
     }
 
     fn event(&mut self, event: &AnnihilationEvent) -> Result<(), TransportError> {
         self.events
-            .write(*event, None)
+            .publish(*event)
             .map_err(|e| err(format!("publishing on {EVENTS_TOPIC}"), e))?;
         // The first event waits until the matched readers acknowledge it. A reader can be
         // matched by our writer before it has matched the writer itself (discovery of each side
@@ -756,19 +769,17 @@ impl EventInput for EventSubscriber {
 
 /// Publishes `/gbar/estimate` and `/gbar/likelihood`.
 pub struct EstimatePublisher {
-    estimate: rustdds::no_key::DataWriterCdr<GravityEstimate>,
-    likelihood: rustdds::no_key::DataWriterCdr<Likelihood>,
-    _publisher: rustdds::Publisher,
+    estimate: ros2_client::Publisher<GravityEstimate>,
+    likelihood: ros2_client::Publisher<Likelihood>,
 }
 
 impl EstimateSink for EstimatePublisher {
     fn publish(&mut self, e: &GravityEstimate, l: &Likelihood) -> Result<(), TransportError> {
-        let now = Some(rustdds::Timestamp::now());
         self.likelihood
-            .write(l.clone(), now)
+            .publish(l.clone())
             .map_err(|x| err(format!("publishing on {LIKELIHOOD_TOPIC}"), x))?;
         self.estimate
-            .write(*e, now)
+            .publish(*e)
             .map_err(|x| err(format!("publishing on {ESTIMATE_TOPIC}"), x))
     }
 
