@@ -14,6 +14,7 @@ mod current;
 mod fisher;
 mod geometry;
 mod intervals;
+mod lab;
 mod launch;
 mod likelihood;
 mod live;

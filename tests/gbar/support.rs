@@ -192,6 +192,19 @@ impl Proc {
     }
 
     /// SIGKILL, and wait for the end.
+    /// Wait until the process's stderr contains `text` (a peer's `ready`), at most `timeout`.
+    pub(crate) fn wait_for_stderr(&self, text: &str, timeout: Duration) {
+        let start = std::time::Instant::now();
+        while !std::fs::read_to_string(&self.err).unwrap_or_default().contains(text) {
+            assert!(
+                start.elapsed() < timeout,
+                "{} did not print `{text}` within {timeout:?}",
+                self.name
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
     pub(crate) fn kill(&mut self) {
         let _ = self.child.kill();
         let _ = self.child.wait();

@@ -141,6 +141,113 @@ fn parameter_value(v: &toml::Value) -> Option<ParameterValue> {
     })
 }
 
+/// Where a node's DDS discovers and talks: its interfaces and static peers.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Discovery {
+    /// The interfaces DDS uses (multicast discovery, advertised locators, bound sockets); `None`
+    /// for every interface of the host.
+    pub interfaces: Option<Vec<IpAddr>>,
+    /// Hosts announced to by unicast as well (`ROS_STATIC_PEERS`).
+    pub static_peers: Vec<IpAddr>,
+}
+
+impl Discovery {
+    /// `127.0.0.1`, `every interface`, plus the static peers if any.
+    pub fn describe(&self) -> String {
+        let mut s = match &self.interfaces {
+            None => "every interface".to_string(),
+            Some(a) => a.iter().map(|ip| ip.to_string()).collect::<Vec<_>>().join(", "),
+        };
+        if !self.static_peers.is_empty() {
+            let p: Vec<String> = self.static_peers.iter().map(|ip| ip.to_string()).collect();
+            s += &format!(" (static peers {})", p.join(", "));
+        }
+        s
+    }
+}
+
+/// A node's discovery from its configuration and the ROS 2 environment (`env` reads a
+/// variable), as msg/README.md documents it:
+///
+/// - `[transport] dds_interfaces` set to other addresses than loopback: those interfaces;
+/// - else `ROS_AUTOMATIC_DISCOVERY_RANGE`: unset, `SYSTEM_DEFAULT` or `LOCALHOST`: loopback
+///   (gbar's default, where ROS 2's is `SUBNET`); `SUBNET`: every interface of the host;
+///   `OFF` is refused (RustDDS cannot switch its multicast discovery off);
+/// - `ROS_STATIC_PEERS` (`;`-separated addresses or host names): announced to by unicast as
+///   well, for hosts that multicast does not reach. Refused with loopback only, which cannot
+///   reach another host.
+pub fn discovery(config: &Config, env: impl Fn(&str) -> Option<String>) -> Result<Discovery, TransportError> {
+    let configured = config.transport().dds_interfaces().to_vec();
+    let loopback_only = configured == [IpAddr::V4(std::net::Ipv4Addr::LOCALHOST)];
+    let refuse = |what: &str, why: String| Err(TransportError::new(NAME, what.to_string(), why));
+    let range = env("ROS_AUTOMATIC_DISCOVERY_RANGE").map(|r| r.trim().to_ascii_uppercase());
+    let interfaces = match range.as_deref() {
+        None | Some("") | Some("SYSTEM_DEFAULT") | Some("LOCALHOST") => Some(configured),
+        Some("SUBNET") if loopback_only => None,
+        Some("SUBNET") => Some(configured),
+        Some("OFF") => {
+            return refuse(
+                "reading ROS_AUTOMATIC_DISCOVERY_RANGE",
+                "`OFF` is not supported: gbar's DDS (RustDDS) always discovers by multicast on its \
+                 interfaces; use LOCALHOST (this host only), or [transport] dds_interfaces and \
+                 ROS_STATIC_PEERS for other hosts"
+                    .to_string(),
+            );
+        }
+        Some(other) => {
+            return refuse(
+                "reading ROS_AUTOMATIC_DISCOVERY_RANGE",
+                format!("`{other}` is not one of SUBNET, LOCALHOST, OFF, SYSTEM_DEFAULT"),
+            );
+        }
+    };
+    let mut static_peers = Vec::new();
+    for entry in env("ROS_STATIC_PEERS").unwrap_or_default().split(';') {
+        let entry = entry.trim();
+        if entry.is_empty() {
+            continue;
+        }
+        let ip = match entry.parse::<IpAddr>() {
+            Ok(ip) => ip,
+            Err(_) => {
+                use std::net::ToSocketAddrs;
+                match (entry, 0u16).to_socket_addrs().map(|mut a| a.find(|a| a.is_ipv4())) {
+                    Ok(Some(a)) => a.ip(),
+                    _ => {
+                        return refuse(
+                            "reading ROS_STATIC_PEERS",
+                            format!("`{entry}` is neither an IPv4 address nor a host name this host resolves"),
+                        );
+                    }
+                }
+            }
+        };
+        if ip.is_ipv6() || ip.is_unspecified() || ip.is_multicast() {
+            return refuse(
+                "reading ROS_STATIC_PEERS",
+                format!("`{entry}` is not the IPv4 address of a host"),
+            );
+        }
+        if interfaces.as_ref().is_some_and(|i| i.iter().all(|a| a.is_loopback())) && !ip.is_loopback() {
+            return refuse(
+                "reading ROS_STATIC_PEERS",
+                format!(
+                    "the peer {entry} is another host, which loopback (gbar's default) cannot reach: set \
+                     [transport] dds_interfaces to this host's address on that network (e.g. `--ros-args -p \
+                     'transport.dds_interfaces:=[\"10.0.0.5\"]'`), or ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET"
+                ),
+            );
+        }
+        if !static_peers.contains(&ip) {
+            static_peers.push(ip);
+        }
+    }
+    Ok(Discovery {
+        interfaces,
+        static_peers,
+    })
+}
+
 /// Refuse configured DDS addresses that no interface of this host has, or whose interface is
 /// down: RustDDS would otherwise start and find nobody, silently (or fail with "Could not find
 /// free ParticipantId", which does not name the address).
@@ -297,14 +404,28 @@ impl Ros2 {
     pub fn new(config: &Config, namespace: &str, name: &str) -> Result<Ros2, TransportError> {
         announce_type_hashes();
         let domain = domain_id(config)?;
-        let interfaces: Vec<IpAddr> = config.transport().dds_interfaces().to_vec();
-        check_interfaces(&interfaces)?;
+        let d = discovery(config, |k| std::env::var(k).ok())?;
+        let interfaces = match &d.interfaces {
+            Some(interfaces) => {
+                check_interfaces(interfaces)?;
+                interfaces.clone()
+            }
+            // Every interface: named one by one (RustDDS left unrestricted did not reach a
+            // Cyclone DDS peer on another host of a lab network; the lab test shows it does now).
+            None => local_ipv4_addresses()
+                .map_err(|e| err("listing the host's network interfaces", e))?
+                .into_iter()
+                .filter(|(_, _, up)| *up)
+                .map(|(ip, _, _)| IpAddr::V4(ip))
+                .collect(),
+        };
         let participant = rustdds::DomainParticipantBuilder::new(domain)
-            .with_only_networks(interfaces.clone())
+            .with_only_networks(interfaces)
+            .with_static_peers(d.static_peers.clone())
             .build()
             .map_err(|e| {
                 err(
-                    format!("creating a DDS participant in domain {domain} on {interfaces:?}"),
+                    format!("creating a DDS participant in domain {domain} on {}", d.describe()),
                     e,
                 )
             })?;
@@ -919,5 +1040,80 @@ impl EstimateInput for EstimateSubscriber {
             out = out.split_off(out.len() - 1);
         }
         Ok(out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn config(interfaces: &str) -> Config {
+        let base = Config::load(
+            &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../launch_configs/paper-walls.toml"),
+        )
+        .unwrap();
+        if interfaces.is_empty() {
+            return base;
+        }
+        let p = vec![("transport.dds_interfaces".to_string(), interfaces.to_string())];
+        base.with_parameters(&p, "test").unwrap()
+    }
+
+    fn with_env<'a>(vars: &'a [(&'a str, &'a str)]) -> impl Fn(&str) -> Option<String> + 'a {
+        move |k| vars.iter().find(|(n, _)| *n == k).map(|(_, v)| v.to_string())
+    }
+
+    #[test]
+    fn discovery_follows_the_ros_environment_unless_interfaces_are_configured() {
+        let lo = Some(vec![IpAddr::V4(std::net::Ipv4Addr::LOCALHOST)]);
+        let lab: IpAddr = "10.77.0.2".parse().unwrap();
+        let d = |c: &Config, v: &[(&str, &str)]| discovery(c, with_env(v));
+        let default = config("");
+        assert_eq!(d(&default, &[]).unwrap().interfaces, lo, "loopback by default");
+        for r in ["LOCALHOST", "SYSTEM_DEFAULT", "", "localhost"] {
+            assert_eq!(
+                d(&default, &[("ROS_AUTOMATIC_DISCOVERY_RANGE", r)]).unwrap().interfaces,
+                lo,
+                "{r}"
+            );
+        }
+        assert_eq!(
+            d(&default, &[("ROS_AUTOMATIC_DISCOVERY_RANGE", "SUBNET")])
+                .unwrap()
+                .interfaces,
+            None
+        );
+        let e = d(&default, &[("ROS_AUTOMATIC_DISCOVERY_RANGE", "OFF")])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("OFF") && e.contains("ROS_STATIC_PEERS"), "{e}");
+        let e = d(&default, &[("ROS_AUTOMATIC_DISCOVERY_RANGE", "LAN")])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("`LAN`") && e.contains("SUBNET"), "{e}");
+        // Configured interfaces win over the range.
+        let configured = config("[\"10.77.0.2\"]");
+        assert_eq!(
+            d(&configured, &[("ROS_AUTOMATIC_DISCOVERY_RANGE", "SUBNET")])
+                .unwrap()
+                .interfaces,
+            Some(vec![lab])
+        );
+        // Static peers: parsed, deduplicated, refused where loopback cannot reach them.
+        let peers = d(&configured, &[("ROS_STATIC_PEERS", " 10.77.0.3;localhost; 10.77.0.3;")]).unwrap();
+        assert_eq!(
+            peers.static_peers,
+            vec!["10.77.0.3".parse::<IpAddr>().unwrap(), "127.0.0.1".parse().unwrap()]
+        );
+        assert_eq!(peers.describe(), "10.77.0.2 (static peers 10.77.0.3, 127.0.0.1)");
+        let e = d(&default, &[("ROS_STATIC_PEERS", "10.77.0.3")])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("10.77.0.3") && e.contains("dds_interfaces"), "{e}");
+        assert!(d(&default, &[("ROS_STATIC_PEERS", "127.0.0.1")]).is_ok());
+        for bad in ["no.such.host.invalid", "224.0.0.1", "::1"] {
+            let e = d(&configured, &[("ROS_STATIC_PEERS", bad)]).unwrap_err().to_string();
+            assert!(e.contains(bad), "{e}");
+        }
     }
 }
