@@ -128,17 +128,43 @@ pub fn node_name(default: &str) -> String {
     get().node.clone().unwrap_or_else(|| default.to_string())
 }
 
-/// The parameters of `--params-file` files for node `node` (the entries under `/**`, `node`,
-/// `/node` and `/ns/node`), then those of `-p`, as (`section.key`, TOML value).
+/// Whether a parameter file's node selector matches the node `/ns/node` (`ns` without its
+/// trailing `/`, empty in the root namespace), as rcl matches them: `*` is one name, `**` any
+/// number of names (`/**`, `/*`, `/lab/*`, `/**/est_a`); a selector without a leading `/` is
+/// the node's bare name (`gbar_estimator`) or a relative path (`lab/est_a`).
+fn selector_matches(selector: &str, ns: &str, node: &str) -> bool {
+    if !selector.starts_with('/') && !selector.contains('/') {
+        return selector == node || selector == "**" || selector == "*" && ns.is_empty();
+    }
+    let pattern: Vec<&str> = selector.trim_start_matches('/').split('/').collect();
+    let name: Vec<&str> = ns
+        .trim_start_matches('/')
+        .split('/')
+        .filter(|t| !t.is_empty())
+        .chain(std::iter::once(node))
+        .collect();
+    fn glob(p: &[&str], n: &[&str]) -> bool {
+        match p.split_first() {
+            None => n.is_empty(),
+            Some((&"**", rest)) => (0..=n.len()).any(|k| glob(rest, &n[k..])),
+            Some((&t, rest)) => !n.is_empty() && (t == "*" || t == n[0]) && glob(rest, &n[1..]),
+        }
+    }
+    glob(&pattern, &name)
+}
+
+/// Parameters every ROS 2 node accepts that gbar has no use for: a lab-wide parameter file may
+/// set them for all nodes, and gbar ignores them (with a note on stderr) instead of refusing.
+fn is_standard_ros_parameter(name: &str) -> bool {
+    name == "use_sim_time" || name.starts_with("qos_overrides.") || name == "start_type_description_service"
+}
+
+/// The parameters of `--params-file` files for node `node` (the entries whose selector
+/// matches it, in file order, see [`selector_matches`]), then those of `-p`, as
+/// (`section.key`, TOML value). ROS 2's standard parameters (`use_sim_time`, …) are left out.
 pub fn parameters(node: &str) -> Result<Vec<(String, String)>, String> {
     let ros = get();
     let ns = ros.namespace.as_deref().unwrap_or("").trim_end_matches('/');
-    let selectors = [
-        "/**".to_string(),
-        node.to_string(),
-        format!("/{node}"),
-        format!("{ns}/{node}"),
-    ];
     let mut out = Vec::new();
     for file in &ros.params_files {
         let text = std::fs::read_to_string(file).map_err(|e| format!("--params-file {}: {e}", file.display()))?;
@@ -152,7 +178,7 @@ pub fn parameters(node: &str) -> Result<Vec<(String, String)>, String> {
         };
         for (selector, entry) in nodes {
             let Some(selector) = selector.as_str() else { continue };
-            if !selectors.iter().any(|s| s == selector) {
+            if !selector_matches(selector, ns, node) {
                 continue;
             }
             let Some(params) = entry.get("ros__parameters") else {
@@ -165,6 +191,13 @@ pub fn parameters(node: &str) -> Result<Vec<(String, String)>, String> {
         }
     }
     out.extend(ros.params.iter().cloned());
+    out.retain(|(k, _)| {
+        let standard = is_standard_ros_parameter(k);
+        if standard {
+            eprintln!("gbar: note: ROS 2 parameter `{k}` ignored (gbar's nodes have no use for it)");
+        }
+        !standard
+    });
     Ok(out)
 }
 
@@ -207,5 +240,34 @@ pub fn nodes<'c>(config: &'c gbar::config::Config, node: &str) -> gbar::transpor
     match &get().namespace {
         Some(ns) => nodes.in_namespace(ns),
         None => nodes,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::selector_matches as m;
+
+    #[test]
+    fn selectors_match_as_rcl_matches_them() {
+        for (sel, ns, node, want) in [
+            ("/**", "", "gbar_estimator", true),
+            ("/**", "/lab/daq", "est", true),
+            ("/*", "", "gbar_estimator", true),
+            ("/*", "/lab", "est", false),
+            ("/lab/*", "/lab", "est", true),
+            ("/lab/*", "/lab/daq", "est", false),
+            ("/lab/**", "/lab/daq", "est", true),
+            ("/**/est", "/lab/daq", "est", true),
+            ("/**/est", "", "est", true),
+            ("/**/est", "/lab", "other", false),
+            ("/lab/est", "/lab", "est", true),
+            ("/est", "/lab", "est", false),
+            ("est", "/lab", "est", true),
+            ("gbar_estimator", "", "gbar_estimator", true),
+            ("other", "", "gbar_estimator", false),
+            ("/*/*", "/lab", "est", true),
+        ] {
+            assert_eq!(m(sel, ns, node), want, "{sel} on {ns}/{node}");
+        }
     }
 }

@@ -56,6 +56,37 @@ fn ros_parameters_on_the_command_line_and_in_a_params_file_set_configuration_key
 }
 
 #[test]
+fn params_file_wildcards_select_nodes_as_ros_2_does_and_standard_ros_parameters_are_ignored() {
+    // From the adversarial pass: selectors other than `/**` (`/*`, `/lab/*`, `/**/est_a`) were
+    // ignored silently, and a lab-wide `/**` entry with `use_sim_time` (which every ROS 2 node
+    // accepts) stopped every gbar node.
+    let dir = tempfile::tempdir().unwrap();
+    let params = dir.path().join("lab.yaml");
+    std::fs::write(
+        &params,
+        "/**:\n  ros__parameters:\n    use_sim_time: false\n\
+         /*:\n  ros__parameters:\n    estimator.grid_points: 701\n\
+         /lab/*:\n  ros__parameters:\n    estimator.mode: fast\n\
+         /**/est_a:\n  ros__parameters:\n    estimator.grid_points: 801\n\
+         /other/*:\n  ros__parameters:\n    estimator.grid_points: 3\n",
+    )
+    .unwrap();
+    let p = params.to_str().unwrap();
+    // /gbar_estimator: `/*` (one name) matches, `/lab/*` and `/**/est_a` do not.
+    let v = estimator_with(dir.path(), "w_root", &["--params-file", p]);
+    assert_eq!(v["grid"]["points"], 701, "{v}");
+    assert_eq!(v["mode"], "exact", "{v}");
+    // /lab/est_a: `/lab/*` and `/**/est_a` match, `/*` does not.
+    let v = estimator_with(
+        dir.path(),
+        "w_lab",
+        &["--params-file", p, "-r", "__ns:=/lab", "-r", "__node:=est_a"],
+    );
+    assert_eq!(v["grid"]["points"], 801, "{v}");
+    assert_eq!(v["mode"], "fast", "{v}");
+}
+
+#[test]
 fn a_bad_ros_parameter_is_refused_as_the_same_key_in_the_toml_would_be() {
     let run = |args: &[&str]| {
         let o = Command::new(gbar_bin())
