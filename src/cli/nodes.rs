@@ -138,7 +138,7 @@ pub fn source(a: SourceArgs) -> Result<(), Failure> {
         },
         Some(path) => {
             let name = path.display().to_string();
-            let replay = if path.extension().is_some_and(|e| e == "mcap") || path.is_dir() {
+            let replay = if gbar::io::mcap::is_mcap_file_name(path) || path.is_dir() {
                 let rec = gbar::io::mcap::read(path).map_err(|e| bad_input(e.into()))?;
                 Replay::from_recording(&name, &rec.events, &rec.run_infos)
             } else {
@@ -162,7 +162,7 @@ pub fn source(a: SourceArgs) -> Result<(), Failure> {
     let is_recording = a
         .replay
         .as_ref()
-        .is_some_and(|p| p.extension().is_some_and(|e| e == "mcap") || p.is_dir());
+        .is_some_and(|p| gbar::io::mcap::is_mcap_file_name(p) || p.is_dir());
     let speed = if is_recording && !a.as_fast_as_possible && a.rate.is_none() {
         Some(a.speed.unwrap_or(1.0))
     } else {
@@ -585,7 +585,7 @@ pub fn record(a: RecordArgs) -> Result<(), Failure> {
     let config = a.transport_args.transport_config(a.config.as_deref(), &node)?;
     let idle = a.exit_when_idle.map(|x| seconds(x, "--exit-when-idle")).transpose()?;
     let stop = super::interrupt_flag();
-    let mut rec = if a.out.extension().is_some_and(|e| e == "mcap") {
+    let mut rec = if gbar::io::mcap::is_mcap_file_name(&a.out) {
         gbar::io::mcap::Recorder::create(&a.out)?
     } else {
         gbar::io::mcap::Recorder::create_bag(&a.out)?
@@ -601,7 +601,12 @@ pub fn record(a: RecordArgs) -> Result<(), Failure> {
     .map_err(anyhow::Error::new)?;
     let counts: Vec<String> = rec.counts().iter().map(|(t, n)| format!("{t} {n}")).collect();
     rec.finish().map_err(anyhow::Error::new)?;
-    node_log!(Info, "gbar record: wrote {} ({})", a.out.display(), counts.join(", "));
+    let counts = if counts.is_empty() {
+        "no message".to_string()
+    } else {
+        counts.join(", ")
+    };
+    node_log!(Info, "gbar record: wrote {} ({counts})", a.out.display());
     for r in &runs {
         let run = r.run_id;
         match r.n_run_events {

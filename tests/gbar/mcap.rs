@@ -315,3 +315,51 @@ fn record_never_overwrites_an_existing_recording_or_bag() {
     assert_eq!(std::fs::read(&file).unwrap(), b"a recording of last night");
     assert_eq!(std::fs::read_dir(&bag).unwrap().count(), 0);
 }
+
+#[test]
+fn record_takes_an_upper_case_mcap_name_names_a_missing_directory_and_says_when_it_recorded_nothing() {
+    // From the adversarial pass of issue 15: `--out RUN.MCAP` made a bag directory named
+    // RUN.MCAP; a missing parent directory was reported as "No such file or directory" without
+    // naming it; an empty recording was announced as "wrote DIR ()".
+    let dir = tempfile::tempdir().unwrap();
+    let record = |out: &std::path::Path| {
+        Command::new(gbar_bin())
+            .args([
+                "record",
+                "--exit-when-idle",
+                "0.2",
+                "--iox2-prefix",
+                &prefix("rec_names"),
+                "--out",
+            ])
+            .arg(out)
+            .output()
+            .unwrap()
+    };
+    let upper = dir.path().join("RUN.MCAP");
+    let o = record(&upper);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(upper.is_file(), "an MCAP file, not a bag directory: {err}");
+    assert!(err.contains("(no message)"), "{err}");
+    let missing = dir.path().join("no/such/dir/run.mcap");
+    let o = record(&missing);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(
+        err.contains(&format!(
+            "the directory {} does not exist",
+            dir.path().join("no/such/dir").display()
+        )),
+        "{err}"
+    );
+    let o = record(&dir.path().join("no/bag"));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains(&format!(
+            "the directory {} does not exist",
+            dir.path().join("no").display()
+        )),
+        "{err}"
+    );
+}

@@ -109,6 +109,19 @@ const ESTIMATE: usize = 1;
 const LIKELIHOOD: usize = 2;
 const RUN_INFO: usize = 3;
 
+/// Whether `path` names an MCAP file (`.mcap`, in any case) rather than a bag directory.
+pub fn is_mcap_file_name(path: &Path) -> bool {
+    path.extension().is_some_and(|e| e.eq_ignore_ascii_case("mcap"))
+}
+
+/// The message for a path whose parent directory is missing (`NotFound` on creation).
+fn missing_parent(path: &Path, e: std::io::Error) -> String {
+    match path.parent().filter(|p| !p.as_os_str().is_empty() && !p.exists()) {
+        Some(parent) => format!("the directory {} does not exist (create it first)", parent.display()),
+        None => e.to_string(),
+    }
+}
+
 impl Recorder<BufWriter<std::fs::File>> {
     pub fn create(path: &Path) -> Result<Self, McapError> {
         let err = |e: &dyn std::fmt::Display| McapError {
@@ -119,6 +132,7 @@ impl Recorder<BufWriter<std::fs::File>> {
             std::io::ErrorKind::AlreadyExists => {
                 err(&"the file exists: a recording is never overwritten (remove it, or choose another --out)")
             }
+            std::io::ErrorKind::NotFound => err(&missing_parent(path, e)),
             _ => err(&e),
         })?;
         Recorder::new(BufWriter::new(f)).map_err(|e| err(&e))
@@ -135,6 +149,7 @@ impl Recorder<BufWriter<std::fs::File>> {
             std::io::ErrorKind::AlreadyExists => {
                 err(&"the directory exists: a bag is never overwritten (remove it, or choose another --out)")
             }
+            std::io::ErrorKind::NotFound => err(&missing_parent(dir, e)),
             _ => err(&format!("cannot create the bag directory: {e}")),
         })?;
         let stem = dir
@@ -325,7 +340,7 @@ fn recording_file(path: &Path) -> Result<std::path::PathBuf, McapError> {
     let mut files: Vec<_> = std::fs::read_dir(path)
         .map_err(|e| err(e.to_string()))?
         .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|e| e == "mcap"))
+        .filter(|p| is_mcap_file_name(p))
         .collect();
     match files.len() {
         1 => Ok(files.remove(0)),
