@@ -9,10 +9,30 @@ pub use gbar::transport::ros2::{LogLevel, RosLogger};
 
 static ROSOUT: Mutex<Option<RosLogger>> = Mutex::new(None);
 
-/// From now on, also publish the log lines with `logger` (the process's ROS 2 node).
-pub fn to_rosout(logger: Option<RosLogger>) {
+/// How long a node waits at its end for its `/rosout` lines to reach the readers discovery
+/// knows (see [`RosLogger::flush`]; no wait when nobody reads `/rosout`).
+pub const ROSOUT_FLUSH: std::time::Duration = std::time::Duration::from_secs(2);
+
+/// From now on, also publish the log lines with `logger` (the process's ROS 2 node). Keep the
+/// guard until the node's end, declared after what owns the node (so that it is dropped
+/// first): its drop flushes the lines to the readers and stops publishing them.
+#[must_use = "the lines are flushed and the logger released when the guard is dropped"]
+pub fn to_rosout(logger: Option<RosLogger>) -> RosoutGuard {
     if let Some(l) = logger {
         *ROSOUT.lock().unwrap_or_else(|e| e.into_inner()) = Some(l);
+    }
+    RosoutGuard
+}
+
+/// See [`to_rosout`].
+pub struct RosoutGuard;
+
+impl Drop for RosoutGuard {
+    fn drop(&mut self) {
+        let logger = ROSOUT.lock().unwrap_or_else(|e| e.into_inner()).take();
+        if let Some(l) = logger {
+            l.flush(ROSOUT_FLUSH);
+        }
     }
 }
 

@@ -128,7 +128,7 @@ pub fn source(a: SourceArgs) -> Result<(), Failure> {
     for &t in &kinds {
         sinks.push(nodes.event_sink(t)?);
     }
-    super::log::to_rosout(nodes.ros_logger());
+    let _rosout = super::log::to_rosout(nodes.ros_logger());
     drop(nodes);
 
     let stream = match &a.replay {
@@ -247,7 +247,7 @@ pub fn estimator(a: EstimatorArgs) -> Result<(), Failure> {
         sinks.push(nodes.estimate_sink(t, grid_points)?);
     }
     let mut input = nodes.event_input(a.input)?;
-    super::log::to_rosout(nodes.ros_logger());
+    let _rosout = super::log::to_rosout(nodes.ros_logger());
     let mut state = LiveEstimator::new(&config, a.run_id);
     let journal_dir = a
         .journal_dir
@@ -593,7 +593,7 @@ pub fn record(a: RecordArgs) -> Result<(), Failure> {
     let mut nodes = super::ros_args::nodes(&config, &node);
     let mut events = nodes.event_input(a.input)?;
     let mut estimates = nodes.estimate_input(a.input)?;
-    super::log::to_rosout(nodes.ros_logger());
+    let _rosout = super::log::to_rosout(nodes.ros_logger());
     node_log!(Info, "gbar record: recording {} into {}", a.input, a.out.display());
     let runs = gbar::live::recorder::run(&mut *events, &mut *estimates, &mut rec, &stop, idle, &mut |what| {
         node_log!(Warn, "gbar record: undecodable sample not recorded: {what}")

@@ -592,7 +592,9 @@ fn the_nodes_log_on_rosout_as_well_as_stderr_for_a_cyclonedds_reader() {
     // subscribes) must see the estimator's lines, named gbar_estimator, while the run goes on.
     enter_private_network();
     let dir = tempfile::tempdir().unwrap();
-    let rosout = rosout_reader(dir.path(), "39", "following run 1");
+    // Until the estimator's last line, written just before it exits: it waits for the readers'
+    // acknowledgements of its /rosout lines (RosLogger::flush) before it goes.
+    let rosout = rosout_reader(dir.path(), "39", "final state of run 1");
     let est = Proc::start(
         dir.path(),
         "estimator",
@@ -606,6 +608,9 @@ fn the_nodes_log_on_rosout_as_well_as_stderr_for_a_cyclonedds_reader() {
     .finish(Duration::from_secs(60));
     let lines = rosout.finish(Duration::from_secs(60));
     est.finish_any(Duration::from_secs(60));
+    assert!(
+        rosout_line(&lines, "final state of run 1: COMPLETE: all 300 events of the run")["name"] == "gbar_estimator"
+    );
     let line = rosout_line(&lines, "following run 1");
     assert_eq!(line["name"], "gbar_estimator", "{line}");
     assert_eq!(line["level"], 20, "INFO is 20 in rcl_interfaces/msg/Log: {line}");

@@ -346,6 +346,8 @@ fn announce_type_hashes() {
 #[derive(Clone)]
 pub struct RosLogger {
     handle: std::sync::Arc<ros2_client::rosout::NodeLoggingHandle>,
+    /// The node's participant: which `/rosout` readers discovery knows ([`RosLogger::flush`]).
+    participant: rustdds::DomainParticipant,
     /// The logger's name as ROS 2 forms it: the namespace and the node joined with `.`
     /// (`lab.est_a` for `/lab/est_a`; `gbar_estimator` in the root namespace).
     name: String,
@@ -360,6 +362,36 @@ pub enum LogLevel {
 }
 
 impl RosLogger {
+    /// Before the node goes: wait (at most `timeout`) until the `/rosout` writer has matched
+    /// every `/rosout` reader that discovery knows, and they have acknowledged every line, so
+    /// that a short-lived node's lines are not lost (a source's run can end before a reader
+    /// that discovery already knows is matched). Returns at once when nobody reads `/rosout`.
+    pub fn flush(&self, timeout: Duration) {
+        use ros2_client::rosout::RosoutRaw;
+        let writer = self.handle.rosout_writer();
+        let Some(w) = writer.as_ref() else { return };
+        let deadline = Instant::now() + timeout;
+        let mut matched = 0usize;
+        loop {
+            while let Some(status) = w.try_recv_status() {
+                if let rustdds::DataWriterStatus::PublicationMatched { current, .. } = status {
+                    matched = usize::try_from(current.count()).unwrap_or(0);
+                }
+            }
+            let known = self
+                .participant
+                .discovered_readers()
+                .iter()
+                .filter(|r| r.subscription_topic_data.topic_name() == "rt/rosout")
+                .count();
+            if matched >= known || Instant::now() >= deadline {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let _ = w.wait_for_acknowledgments(deadline.saturating_duration_since(Instant::now()));
+    }
+
     /// Publish one line (`msg` without the node's name, which is the logger's name).
     pub fn log(&self, level: LogLevel, msg: &str) {
         use ros2_client::rosout::RosoutRaw;
@@ -392,6 +424,7 @@ impl Ros2 {
     pub fn logger(&self) -> RosLogger {
         RosLogger {
             handle: std::sync::Arc::new(self.node.logging_handle()),
+            participant: self.context.domain_participant(),
             name: self
                 .node
                 .fully_qualified_name()
