@@ -7,6 +7,9 @@ fields of msg/*.msg, as an rclpy node would see them.
         the first GravityEstimate with n_used >= N and the Likelihood of that n_used, as JSON
   dds_peer.py read-rosout --domain D --until TEXT [--timeout S]
         the /rosout lines (rcl_interfaces/msg/Log) as JSON, until one contains TEXT
+  dds_peer.py late-estimates --domain D [--timeout S]
+        every GravityEstimate a late transient-local keep-all reader is sent within S seconds, as
+        JSON {count, last}: a keep-last 1 writer sends one (the latest)
   dds_peer.py graph --domain D --node NAME [--namespace NS] [--min-writers N] [--min-readers N]
         what `ros2 node info` and `ros2 topic info -v` are built from: the nodes of
         ros_discovery_info (rmw_dds_common/msg/ParticipantEntitiesInfo) and the DDS endpoints
@@ -236,6 +239,14 @@ def graph(a) -> int:
         ud = e.qos[Policy.Userdata].data if Policy.Userdata in e.qos else b""
         return {"topic": e.topic_name, "type": e.type_name, "participant": e.participant_key.bytes.hex(), "user_data": ud.decode(errors="replace")}
 
+    def matched(get) -> list:
+        # cyclonedds 11 sizes its buffer from the matched count, then fills it: an endpoint
+        # matched in between raises IndexError. Try again on the next round.
+        try:
+            return get()
+        except IndexError:
+            return []
+
     def node():
         for p in participants.values():
             for n in p["nodes"]:
@@ -252,8 +263,15 @@ def graph(a) -> int:
         return len(w) >= a.min_writers and len(r) >= a.min_readers
 
     deadline = time.monotonic() + a.timeout
+    resubscribe_at = time.monotonic() + 5
     print("ready", file=sys.stderr, flush=True)
     while True:
+        if node() is None and time.monotonic() > resubscribe_at:
+            # Seen on a lab network: a reader that matched a participant's ros_discovery_info
+            # before its node was added kept only the first (empty) entry. A new reader is sent
+            # the current entry (transient local, keep-last 1).
+            info = DataReader(dp, Topic(dp, "ros_discovery_info", ParticipantEntitiesInfo_, qos=info_qos), qos=info_qos)
+            resubscribe_at = time.monotonic() + 5
         for m in info.take(N=64):
             participants[hexgid(m.gid)] = {
                 "nodes": [
@@ -262,12 +280,12 @@ def graph(a) -> int:
                 ]
             }
         for r in readers:
-            for h in r.get_matched_publications():
+            for h in matched(r.get_matched_publications):
                 e = r.get_matched_publication_data(h)
                 if e is not None:
                     endpoints["publications"][e.key.bytes.hex()] = endpoint(e)
         for w in writers:
-            for h in w.get_matched_subscriptions():
+            for h in matched(w.get_matched_subscriptions):
                 e = w.get_matched_subscription_data(h)
                 if e is not None:
                     endpoints["subscriptions"][e.key.bytes.hex()] = endpoint(e)
@@ -276,6 +294,19 @@ def graph(a) -> int:
         time.sleep(0.05)
     print(json.dumps({"node": node(), "participants": participants, **endpoints}), flush=True)
     return 0 if done() else 1
+
+
+def late_estimates(a) -> int:
+    qos = Qos(Policy.Reliability.Reliable(duration(seconds=1)), Policy.History.KeepAll, Policy.Durability.TransientLocal, XCDR1)
+    dp = DomainParticipant(a.domain)
+    r = DataReader(dp, Topic(dp, "rt/gbar/estimate", GravityEstimate_, qos=qos), qos=qos)
+    deadline = time.monotonic() + a.timeout
+    got = []
+    while time.monotonic() < deadline:
+        got.extend(r.take(N=4096))
+        time.sleep(0.05)
+    print(json.dumps({"count": len(got), "last": to_dict(got[-1]) if got else None}), flush=True)
+    return 0
 
 
 def publish(a) -> int:
@@ -316,7 +347,7 @@ def publish(a) -> int:
 
 def main() -> int:
     p = argparse.ArgumentParser()
-    p.add_argument("mode", choices=["read-estimate", "publish", "read-rosout", "graph"])
+    p.add_argument("mode", choices=["read-estimate", "publish", "read-rosout", "graph", "late-estimates"])
     p.add_argument("--node", default="")
     p.add_argument("--namespace", default="/")
     p.add_argument("--min-writers", type=int, default=1)
@@ -330,7 +361,8 @@ def main() -> int:
     p.add_argument("--garbage", type=int, default=0)
     p.add_argument("--timeout", type=float, default=30.0)
     a = p.parse_args()
-    return {"read-estimate": read_estimate, "publish": publish, "read-rosout": read_rosout, "graph": graph}[a.mode](a)
+    modes = {"read-estimate": read_estimate, "publish": publish, "read-rosout": read_rosout, "graph": graph, "late-estimates": late_estimates}
+    return modes[a.mode](a)
 
 
 if __name__ == "__main__":

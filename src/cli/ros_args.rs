@@ -190,7 +190,15 @@ pub fn parameters(node: &str) -> Result<Vec<(String, String)>, String> {
             flatten(params, "", &mut out).map_err(|e| format!("--params-file {}: {e}", file.display()))?;
         }
     }
-    out.extend(ros.params.iter().cloned());
+    // `-p NAME:=VALUE`: VALUE is YAML, as ROS 2 reads it (`[10.0.0.5]` is a list of strings).
+    for (k, v) in &ros.params {
+        let y: serde_yaml_ng::Value =
+            serde_yaml_ng::from_str(v).map_err(|e| format!("--ros-args -p {k}:={v}: not a YAML value: {e}"))?;
+        out.push((
+            k.clone(),
+            yaml_leaf_as_toml(&y, k).map_err(|e| format!("--ros-args -p {k}:={v}: {e}"))?,
+        ));
+    }
     out.retain(|(k, _)| {
         let standard = is_standard_ros_parameter(k);
         if standard {
@@ -220,12 +228,16 @@ fn flatten(v: &serde_yaml_ng::Value, prefix: &str, out: &mut Vec<(String, String
             Ok(())
         }
         leaf => {
-            let t: toml::Value =
-                serde_yaml_ng::from_value(leaf.clone()).map_err(|e| format!("parameter `{prefix}`: {e}"))?;
-            out.push((prefix.to_string(), t.to_string()));
+            out.push((prefix.to_string(), yaml_leaf_as_toml(leaf, prefix)?));
             Ok(())
         }
     }
+}
+
+/// A YAML parameter value as the TOML value of a configuration key.
+fn yaml_leaf_as_toml(leaf: &serde_yaml_ng::Value, name: &str) -> Result<String, String> {
+    let t: toml::Value = serde_yaml_ng::from_value(leaf.clone()).map_err(|e| format!("parameter `{name}`: {e}"))?;
+    Ok(t.to_string())
 }
 
 /// How the parameters are named in errors (the origin of the configuration they make).

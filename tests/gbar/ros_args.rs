@@ -34,6 +34,19 @@ fn ros_parameters_on_the_command_line_and_in_a_params_file_set_configuration_key
     );
     assert_eq!(v["grid"]["points"], 801, "{v}");
     assert_eq!(v["mode"], "fast", "{v}");
+    // A -p value is YAML, as ROS 2 reads it: `[127.0.0.1]` is a list of one string (it was read
+    // as TOML and refused with the text of the TOML it was rewritten into).
+    let v = estimator_with(
+        dir.path(),
+        "p_yaml",
+        &[
+            "-p",
+            "transport.dds_interfaces:=[127.0.0.1]",
+            "-p",
+            "estimator.grid_points:=401",
+        ],
+    );
+    assert_eq!(v["grid"]["points"], 401, "{v}");
     // The ROS 2 parameter file: the node's entry (or /**), nested keys; -p wins over the file.
     let params = dir.path().join("params.yaml");
     std::fs::write(

@@ -383,3 +383,24 @@ pub(crate) fn rosout_line(lines: &str, msg: &str) -> serde_json::Value {
         .unwrap_or_else(|| panic!("no `{msg}` on /rosout: {logs:?}"))
         .clone()
 }
+
+/// The topics of the node's writers (or readers) in `graph` (the JSON of `dds_peer.py graph`), each with its USER_DATA.
+pub(crate) fn node_endpoints(graph: &serde_json::Value, writers: bool) -> Vec<(String, String)> {
+    let (gids, kind) = if writers {
+        ("writers", "publications")
+    } else {
+        ("readers", "subscriptions")
+    };
+    graph["node"][gids]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|g| graph[kind].get(g.as_str().unwrap()))
+        .map(|e| {
+            (
+                e["topic"].as_str().unwrap().to_string(),
+                e["user_data"].as_str().unwrap().to_string(),
+            )
+        })
+        .collect()
+}

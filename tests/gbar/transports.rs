@@ -651,27 +651,6 @@ fn ros_graph(dir: &Path, domain: &str, name: &str, writers: usize, readers: usiz
     graph
 }
 
-/// The topics of node `name`'s writers (or readers) in `graph`, each with its USER_DATA.
-fn node_endpoints(graph: &serde_json::Value, writers: bool) -> Vec<(String, String)> {
-    let (gids, kind) = if writers {
-        ("writers", "publications")
-    } else {
-        ("readers", "subscriptions")
-    };
-    graph["node"][gids]
-        .as_array()
-        .unwrap()
-        .iter()
-        .filter_map(|g| graph[kind].get(g.as_str().unwrap()))
-        .map(|e| {
-            (
-                e["topic"].as_str().unwrap().to_string(),
-                e["user_data"].as_str().unwrap().to_string(),
-            )
-        })
-        .collect()
-}
-
 #[test]
 fn the_nodes_endpoints_are_theirs_in_the_ros_graph_and_carry_their_type_hashes() {
     // Issue 15, items 1 and 2: the writers of /gbar/estimate, /gbar/likelihood and /gbar/events
@@ -735,4 +714,42 @@ fn the_nodes_endpoints_are_theirs_in_the_ros_graph_and_carry_their_type_hashes()
         );
     }
     est.finish_any(Duration::from_secs(60));
+}
+
+#[test]
+fn a_late_keep_all_reader_of_the_estimate_is_sent_the_latest_estimate_only() {
+    // From the adversarial pass of issue 15: /gbar/estimate is keep-last 1 (latched), yet a
+    // transient-local reader with keep-all history that joined after a run was sent every
+    // estimate of the run, oldest first (RustDDS kept every acknowledged sample; the writer's
+    // history grew without bound). `ros2 topic echo --once` then showed a stale estimate.
+    enter_private_network();
+    let dir = tempfile::tempdir().unwrap();
+    let config = preset("paper-walls.toml");
+    let (_, reference) = reference(&config, SEED, 500);
+    let est = Proc::start(
+        dir.path(),
+        "estimator",
+        estimator_cmd_idle("ros2", "ros2", "8").args(["--domain-id", "47"]),
+    );
+    Proc::start(
+        dir.path(),
+        "source",
+        source_cmd_atoms("ros2", 1, 500).args(["--domain-id", "47"]),
+    )
+    .finish(Duration::from_secs(60));
+    let late = Proc::start(
+        dir.path(),
+        "py_late",
+        Command::new(python())
+            .arg(peer("dds_peer.py"))
+            .args(["late-estimates", "--domain", "47", "--timeout", "3"]),
+    );
+    let got: serde_json::Value = serde_json::from_str(late.finish(Duration::from_secs(60)).trim()).unwrap();
+    est.finish_any(Duration::from_secs(60));
+    assert_eq!(got["count"], 1, "keep-last 1: {got}");
+    assert_eq!(
+        got["last"]["run_ended"], true,
+        "the latest estimate, of the whole run: {got}"
+    );
+    assert_eq!(got["last"]["n_used"], reference.counts().used, "{got}");
 }

@@ -178,7 +178,16 @@ impl Discovery {
 ///   reach another host.
 pub fn discovery(config: &Config, env: impl Fn(&str) -> Option<String>) -> Result<Discovery, TransportError> {
     let configured = config.transport().dds_interfaces().to_vec();
-    let loopback_only = configured == [IpAddr::V4(std::net::Ipv4Addr::LOCALHOST)];
+    let loopback = IpAddr::V4(std::net::Ipv4Addr::LOCALHOST);
+    // ROS_LOCALHOST_ONLY=1 (deprecated since Jazzy, still honoured by rcl): this host only,
+    // over everything else.
+    if env("ROS_LOCALHOST_ONLY").is_some_and(|v| v.trim() == "1") {
+        return Ok(Discovery {
+            interfaces: Some(vec![loopback]),
+            static_peers: Vec::new(),
+        });
+    }
+    let loopback_only = configured == [loopback];
     let refuse = |what: &str, why: String| Err(TransportError::new(NAME, what.to_string(), why));
     let range = env("ROS_AUTOMATIC_DISCOVERY_RANGE").map(|r| r.trim().to_ascii_uppercase());
     let interfaces = match range.as_deref() {
@@ -1126,6 +1135,21 @@ mod tests {
         assert!(e.contains("`LAN`") && e.contains("SUBNET"), "{e}");
         // Configured interfaces win over the range.
         let configured = config("[\"10.77.0.2\"]");
+        // ROS_LOCALHOST_ONLY=1 wins over the range, the configuration and the static peers.
+        let only = [
+            ("ROS_LOCALHOST_ONLY", "1"),
+            ("ROS_AUTOMATIC_DISCOVERY_RANGE", "SUBNET"),
+            ("ROS_STATIC_PEERS", "10.77.0.3"),
+        ];
+        for c in [&default, &configured] {
+            let want = Discovery {
+                interfaces: lo.clone(),
+                static_peers: vec![],
+            };
+            assert_eq!(d(c, &only).unwrap(), want);
+        }
+        let not_only = [("ROS_LOCALHOST_ONLY", "0"), ("ROS_AUTOMATIC_DISCOVERY_RANGE", "SUBNET")];
+        assert_eq!(d(&default, &not_only).unwrap().interfaces, None);
         assert_eq!(
             d(&configured, &[("ROS_AUTOMATIC_DISCOVERY_RANGE", "SUBNET")])
                 .unwrap()
