@@ -131,6 +131,11 @@ pub fn source(a: SourceArgs) -> Result<(), Failure> {
     let _rosout = super::log::to_rosout(nodes.ros_logger());
     drop(nodes);
 
+    // A replayed MCAP file or bag (rather than a CSV file): replayed with its own spacing.
+    let is_recording = a
+        .replay
+        .as_ref()
+        .is_some_and(|p| gbar::io::mcap::is_mcap_file_name(p) || p.is_dir());
     let stream = match &a.replay {
         None => EventStream::Simulate {
             seed: a.seed,
@@ -138,7 +143,7 @@ pub fn source(a: SourceArgs) -> Result<(), Failure> {
         },
         Some(path) => {
             let name = path.display().to_string();
-            let replay = if gbar::io::mcap::is_mcap_file_name(path) || path.is_dir() {
+            let replay = if is_recording {
                 let rec = gbar::io::mcap::read(path).map_err(|e| bad_input(e.into()))?;
                 Replay::from_recording(&name, &rec.events, &rec.run_infos)
             } else {
@@ -159,10 +164,6 @@ pub fn source(a: SourceArgs) -> Result<(), Failure> {
             None => format!("simulating {} atoms, seed {}", a.atoms, a.seed),
         }
     );
-    let is_recording = a
-        .replay
-        .as_ref()
-        .is_some_and(|p| gbar::io::mcap::is_mcap_file_name(p) || p.is_dir());
     let speed = if is_recording && !a.as_fast_as_possible && a.rate.is_none() {
         Some(a.speed.unwrap_or(1.0))
     } else {

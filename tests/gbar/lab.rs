@@ -110,15 +110,6 @@ fn cyclone_peer(cyclone: &str, args: &[&str]) -> Command {
     c
 }
 
-/// The graph a `dds_peer.py graph` peer printed; panics with it if the peer did not find the
-/// node with its endpoints.
-fn graph_node(peer: Proc) -> serde_json::Value {
-    let (code, out, err) = peer.finish_any(Duration::from_secs(60));
-    let g: serde_json::Value = serde_json::from_str(out.trim()).unwrap_or_else(|e| panic!("{e}: {out}\n{err}"));
-    assert_eq!(code, Some(0), "the node and its endpoints not found: {g:#}\n{err}");
-    g
-}
-
 /// The topics of the writers that `graph`'s node lists and discovery knows.
 fn written_topics(graph: &serde_json::Value) -> Vec<String> {
     node_endpoints(graph, true)
@@ -143,7 +134,7 @@ fn events_estimates_and_the_graph_cross_a_lab_network_to_a_default_cyclonedds_pe
                 .env("ROS_AUTOMATIC_DISCOVERY_RANGE", "SUBNET"),
         ),
     );
-    let monitor = Proc::start(
+    let mut monitor = Proc::start(
         dir.path(),
         "monitor",
         &mut lab.on(
@@ -174,31 +165,18 @@ fn events_estimates_and_the_graph_cross_a_lab_network_to_a_default_cyclonedds_pe
             ),
         ),
     );
-    let graph = |node: &str, writers: &str| {
+    let graph = |node: &str| {
         Proc::start(
             dir.path(),
             &format!("py_graph_{node}"),
             &mut lab.on(
                 "peer",
-                &cyclone_peer(
-                    CYCLONE_DEFAULT,
-                    &[
-                        "graph",
-                        "--domain",
-                        "44",
-                        "--node",
-                        node,
-                        "--min-writers",
-                        writers,
-                        "--timeout",
-                        "30",
-                    ],
-                ),
+                graph_peer("44", node, 3, 0).env("CYCLONEDDS_URI", CYCLONE_DEFAULT),
             ),
         )
     };
-    let graph_source = graph("gbar_source", "3");
-    let graph_estimator = graph("gbar_estimator", "3");
+    let graph_source = graph("gbar_source");
+    let graph_estimator = graph("gbar_estimator");
     // The source on the DAQ host: 300 atoms over about 10 s, so that the graph peers see it
     // running even when discovery across the lab is slow on a loaded machine.
     let source = Proc::start(
@@ -211,14 +189,14 @@ fn events_estimates_and_the_graph_cross_a_lab_network_to_a_default_cyclonedds_pe
                 .args(on_interface("10.77.0.1")),
         ),
     );
-    let g = graph_node(graph_source);
+    let g = graph_of(graph_source);
     for topic in ["rt/gbar/events", "rt/gbar/run_info", "rt/rosout"] {
         assert!(
             written_topics(&g).contains(&topic.to_string()),
             "gbar_source on the DAQ host writes {topic}: {g:#}"
         );
     }
-    let g = graph_node(graph_estimator);
+    let g = graph_of(graph_estimator);
     for topic in ["rt/gbar/estimate", "rt/gbar/likelihood", "rt/rosout"] {
         assert!(
             written_topics(&g).contains(&topic.to_string()),
@@ -236,7 +214,6 @@ fn events_estimates_and_the_graph_cross_a_lab_network_to_a_default_cyclonedds_pe
     // The monitor beside the estimator followed the run to its end. (Whether it then notices
     // the estimator's exit at once depends on the estimator's goodbye reaching it, else on the
     // lease; not what this test is about.)
-    let mut monitor = monitor;
     monitor.kill();
     let (_, lines, _) = monitor.finish_any(Duration::from_secs(10));
     assert!(lines.contains(&format!("used {used}")), "{lines}");

@@ -404,3 +404,32 @@ pub(crate) fn node_endpoints(graph: &serde_json::Value, writers: bool) -> Vec<(S
         })
         .collect()
 }
+
+/// A Cyclone DDS peer (`dds_peer.py graph`) that waits (30 s at most) until node `name` lists
+/// `writers` writers and `readers` readers that discovery knows, then prints the graph.
+pub(crate) fn graph_peer(domain: &str, name: &str, writers: usize, readers: usize) -> Command {
+    let mut c = Command::new(python());
+    c.arg(peer("dds_peer.py")).args([
+        "graph",
+        "--domain",
+        domain,
+        "--node",
+        name,
+        "--min-writers",
+        &writers.to_string(),
+        "--min-readers",
+        &readers.to_string(),
+        "--timeout",
+        "30",
+    ]);
+    c
+}
+
+/// The graph a [`graph_peer`] printed; panics with it if the peer did not find the node with
+/// its endpoints.
+pub(crate) fn graph_of(peer: Proc) -> serde_json::Value {
+    let (code, out, err) = peer.finish_any(Duration::from_secs(60));
+    let g: serde_json::Value = serde_json::from_str(out.trim()).unwrap_or_else(|e| panic!("{e}: {out}\n{err}"));
+    assert_eq!(code, Some(0), "the node and its endpoints not found: {g:#}\n{err}");
+    g
+}

@@ -620,35 +620,15 @@ fn the_nodes_log_on_rosout_as_well_as_stderr_for_a_cyclonedds_reader() {
     );
 }
 
-/// The ROS graph as a Cyclone DDS peer sees it (`dds_peer.py graph`): ros_discovery_info's
-/// entry of node `name` and the DDS endpoints, once the node lists `writers` writers and
-/// `readers` readers that discovery knows.
+/// The ROS graph as a Cyclone DDS peer on loopback sees it: node `name`'s entry and the DDS
+/// endpoints, once the node lists `writers` writers and `readers` readers that discovery knows.
 fn ros_graph(dir: &Path, domain: &str, name: &str, writers: usize, readers: usize) -> serde_json::Value {
     let peer = Proc::start(
         dir,
         &format!("py_graph_{name}"),
-        Command::new(python()).arg(peer("dds_peer.py")).args([
-            "graph",
-            "--domain",
-            domain,
-            "--node",
-            name,
-            "--min-writers",
-            &writers.to_string(),
-            "--min-readers",
-            &readers.to_string(),
-            "--timeout",
-            "30",
-        ]),
+        &mut graph_peer(domain, name, writers, readers),
     );
-    let (code, out, err) = peer.finish_any(Duration::from_secs(60));
-    let graph: serde_json::Value = serde_json::from_str(out.trim()).unwrap_or_else(|e| panic!("{e}: {out}\n{err}"));
-    assert_eq!(
-        code,
-        Some(0),
-        "node {name} with {writers} writers and {readers} readers not in the graph: {graph:#}\n{err}"
-    );
-    graph
+    graph_of(peer)
 }
 
 #[test]

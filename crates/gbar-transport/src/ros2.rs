@@ -382,11 +382,7 @@ impl RosLogger {
         let deadline = Instant::now() + timeout;
         let mut matched = 0usize;
         loop {
-            while let Some(status) = w.try_recv_status() {
-                if let rustdds::DataWriterStatus::PublicationMatched { current, .. } = status {
-                    matched = usize::try_from(current.count()).unwrap_or(0);
-                }
-            }
+            matched_readers(w, &mut matched);
             let known = self
                 .participant
                 .discovered_readers()
@@ -702,6 +698,17 @@ fn acknowledged<E: std::error::Error + Send + Sync + 'static>(
     }
 }
 
+/// The readers `writer` itself has matched: `matched`, the count of its latest
+/// PublicationMatched status, updated from the status events queued since.
+fn matched_readers<M: serde::Serialize>(writer: &ros2_client::Publisher<M>, matched: &mut usize) -> usize {
+    while let Some(status) = writer.try_recv_status() {
+        if let rustdds::DataWriterStatus::PublicationMatched { current, .. } = status {
+            *matched = usize::try_from(current.count()).unwrap_or(0);
+        }
+    }
+    *matched
+}
+
 /// Wait for readiness, at most `timeout`; a signal (Ctrl-C, SIGTERM) interrupts the wait like a
 /// timeout, and the caller's loop then sees its stop flag.
 fn poll(poll: &mut Poll, events: &mut Events, timeout: Duration) -> std::io::Result<()> {
@@ -770,12 +777,7 @@ impl EventSink for EventPublisher {
         // open and `wait_for_acknowledgments` returns at once). Waiting on discovery let a
         // source write a whole run before its writer matched the estimator, which then got
         // only the tail of it (seen in CI; reproduced with datagrams dropped on loopback).
-        while let Some(status) = self.events.try_recv_status() {
-            if let rustdds::dds::statusevents::DataWriterStatus::PublicationMatched { current, .. } = status {
-                self.matched = usize::try_from(current.count()).unwrap_or(0);
-            }
-        }
-        self.matched
+        matched_readers(&self.events, &mut self.matched)
     }
 
     fn finish(&mut self, timeout: Duration) -> Result<(), TransportError> {
