@@ -106,6 +106,11 @@ pub struct SourceArgs {
     /// How long --wait-for-readers waits at most, s.
     #[arg(long, default_value_t = 30.0)]
     wait_timeout: f64,
+    /// How long the run is held at most, s, for a reader of the events that was killed (until a
+    /// restarted one replaces it) or for an estimator that stops journaling (iceoryx2); then the
+    /// source goes on and says so. 0: never held.
+    #[arg(long, default_value_t = 60.0)]
+    hold_timeout: f64,
     #[command(flatten)]
     transport_args: TransportArgs,
 }
@@ -117,6 +122,7 @@ pub fn source(a: SourceArgs) -> Result<(), Failure> {
         rate_hz(r, "--rate")?;
     }
     let wait_timeout = seconds(a.wait_timeout, "--wait-timeout")?;
+    let hold_timeout = seconds(a.hold_timeout, "--hold-timeout")?;
     if let Some(x) = a.speed {
         speed_factor(x, "--speed")?;
     }
@@ -175,6 +181,7 @@ pub fn source(a: SourceArgs) -> Result<(), Failure> {
         speed,
         wait_for_readers: a.wait_for_readers.map(|n| (n, wait_timeout)),
         finish_timeout: Duration::from_secs(10),
+        hold_timeout,
     };
     let summary = gbar::live::source::run(&config, stream, &mut sinks, options, &stop, &mut |m| {
         node_log!(Info, "gbar source: {m}")
@@ -243,12 +250,9 @@ pub fn estimator(a: EstimatorArgs) -> Result<(), Failure> {
     let mut used = publish.clone();
     used.push(a.input);
     nodes.create(&used)?;
-    let mut sinks: Vec<Box<dyn EstimateSink>> = Vec::new();
-    for &t in &publish {
-        sinks.push(nodes.estimate_sink(t, grid_points)?);
-    }
-    let mut input = nodes.event_input(a.input)?;
-    let _rosout = super::log::to_rosout(nodes.ros_logger());
+    // The state and its journal first, then the input, as close as can be to the loop that
+    // takes from it: on iceoryx2 a subscriber must take soon after it subscribes (it keeps the
+    // samples of a source that has gone only if it received while the source was there).
     let mut state = LiveEstimator::new(&config, a.run_id);
     let journal_dir = a
         .journal_dir
@@ -259,6 +263,18 @@ pub fn estimator(a: EstimatorArgs) -> Result<(), Failure> {
         state = state.with_journal(dir, fsync).map_err(anyhow::Error::new)?;
         node_log!(Info, "gbar estimator: journal in {} (fsync: {fsync})", dir.display());
     }
+    // ROS 2 publishers take long to create; the iceoryx2 one needs the publisher slot that a
+    // killed estimator holds until this one has subscribed in its place (see
+    // `gbar_transport::iox2::dead_event_readers_to_keep`).
+    let mut sinks: Vec<Box<dyn EstimateSink>> = Vec::new();
+    for &t in publish.iter().filter(|t| **t != Transport::Iox2) {
+        sinks.push(nodes.estimate_sink(t, grid_points)?);
+    }
+    let mut input = nodes.event_input(a.input)?;
+    for &t in publish.iter().filter(|t| **t == Transport::Iox2) {
+        sinks.push(nodes.estimate_sink(t, grid_points)?);
+    }
+    let _rosout = super::log::to_rosout(nodes.ros_logger());
     let names: Vec<&str> = publish.iter().map(|t| t.as_str()).collect();
     node_log!(
         Info,

@@ -118,6 +118,72 @@ fn estimator_killed_20_times_mid_stream_loses_and_double_counts_nothing() {
     let config = preset("paper-walls.toml");
     let (events, reference) = reference(&config, SEED, EVENTS);
     assert_eq!(events.len() as u64, EVENTS, "paper-walls: every atom meets a surface");
+    // The last restart names the run (as a shift crew would once the source has stopped): on a
+    // slow machine the run may be over by then, and an estimator that does not know the run
+    // learns it only from a live source.
+    let estimator = |n: usize| {
+        let mut c = estimator_cmd("iox2", "iox2");
+        c.args(["--iox2-prefix", &p, "--fsync", "never", "--journal-dir"])
+            .arg(&journal);
+        if n == 20 {
+            c.args(["--run-id", "1"]);
+        }
+        Proc::start(dir.path(), &format!("estimator{n}"), &mut c)
+    };
+    let mut est = estimator(0);
+    let mut src = Proc::start(
+        dir.path(),
+        "source",
+        source_cmd_atoms("iox2", 1, EVENTS).args(["--iox2-prefix", &p, "--rate", "1000"]),
+    );
+    // 20 kills at random times, each followed by a restart: every other estimator is killed
+    // 60 to 200 ms after it started (on a loaded machine often while it starts, before it
+    // subscribed: CI lost 12984 events that way when a starting estimator cleaned its dead
+    // predecessor's queue away), the others 60 to 200 ms after they connected to the source.
+    let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(2026);
+    let mut mid_stream = 0;
+    for n in 1..=20 {
+        if n % 2 == 0 {
+            while src.running() && !est.stderr_contains(&["following run", "ended by its source"]) {
+                std::thread::sleep(Duration::from_millis(20));
+            }
+        }
+        std::thread::sleep(Duration::from_millis(rng.random_range(60..200)));
+        mid_stream += usize::from(src.running());
+        est.kill();
+        est = estimator(n);
+    }
+    // The stream lasts 20 s (at least: the source holds for dead readers); the 20 rounds take
+    // some 6 s here.
+    assert!(
+        mid_stream >= 15,
+        "only {mid_stream} of the 20 kills were made while the source ran"
+    );
+    src.finish(Duration::from_secs(120));
+    let json = est.finish(Duration::from_secs(120));
+    // Every restart must have started: a restarted estimator once found the killed one's
+    // publisher slot still taken (its node not yet seen dead), refused to start, and the
+    // events sent meanwhile reached nobody (14005 of 20000 missing under load).
+    for n in 0..=20 {
+        let err = std::fs::read_to_string(dir.path().join(format!("estimator{n}.err"))).unwrap();
+        assert!(!err.contains("gbar: error"), "estimator{n} failed:\n{err}");
+    }
+    assert_same_estimate_after_restarts(&json, &reference);
+}
+
+/// The estimator dies mid-run and, while it is down, another gbar node of the prefix starts
+/// (a shift crew opens a monitor to see what happened), then the estimator is restarted. The
+/// source must wait for the estimator, as it does for a slow one: the new node must not clean
+/// the dead estimator's queue away and let the source run on to nobody (before: every event
+/// sent while the estimator was down beyond the 4096 of the history was missing).
+#[test]
+fn a_node_started_while_the_estimator_is_down_does_not_let_the_source_lose_events() {
+    const EVENTS: u64 = 20_000;
+    let dir = tempfile::tempdir().unwrap();
+    let journal = dir.path().join("journal");
+    let p = prefix("down");
+    let config = preset("paper-walls.toml");
+    let (_, reference) = reference(&config, SEED, EVENTS);
     let estimator = |n: usize| {
         Proc::start(
             dir.path(),
@@ -133,23 +199,26 @@ fn estimator_killed_20_times_mid_stream_loses_and_double_counts_nothing() {
         "source",
         source_cmd_atoms("iox2", 1, EVENTS).args(["--iox2-prefix", &p, "--rate", "5000"]),
     );
-    // 20 kills at random times over the 4 s stream, each followed by a restart.
-    let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(2026);
-    for n in 1..=20 {
-        std::thread::sleep(Duration::from_millis(rng.random_range(60..200)));
-        est.kill();
-        est = estimator(n);
-    }
+    est.wait_for_stderr("following run 1", Duration::from_secs(30));
+    std::thread::sleep(Duration::from_millis(300));
+    est.kill();
+    // A monitor joins while no estimator runs; 3 s at 5000 events/s is far beyond the history.
+    let mut monitor = Proc::start(
+        dir.path(),
+        "monitor",
+        gbar().args(["monitor", "--plain", "--input", "iox2", "--iox2-prefix", &p]),
+    );
+    std::thread::sleep(Duration::from_secs(3));
+    let est = estimator(1);
+    let source_err = dir.path().join("source.err");
     src.finish(Duration::from_secs(120));
+    let source_log = std::fs::read_to_string(source_err).unwrap();
     let json = est.finish(Duration::from_secs(120));
-    // Every restart must have started: a restarted estimator once found the killed one's
-    // publisher slot still taken (its node not yet seen dead), refused to start, and the
-    // events sent meanwhile reached nobody (14005 of 20000 missing under load).
-    for n in 0..=20 {
-        let err = std::fs::read_to_string(dir.path().join(format!("estimator{n}.err"))).unwrap();
-        assert!(!err.contains("gbar: error"), "estimator{n} failed:\n{err}");
-    }
+    monitor.kill();
     assert_same_estimate_after_restarts(&json, &reference);
+    // The source said that it held the run, and when it went on.
+    assert!(source_log.contains("died before event"), "{source_log}");
+    assert!(source_log.contains("readers are back after"), "{source_log}");
 }
 
 #[test]

@@ -195,7 +195,7 @@ impl Proc {
     /// Wait until the process's stderr contains `text` (a peer's `ready`), at most `timeout`.
     pub(crate) fn wait_for_stderr(&self, text: &str, timeout: Duration) {
         let start = std::time::Instant::now();
-        while !std::fs::read_to_string(&self.err).unwrap_or_default().contains(text) {
+        while !self.stderr_contains(&[text]) {
             assert!(
                 start.elapsed() < timeout,
                 "{} did not print `{text}` within {timeout:?}",
@@ -203,6 +203,17 @@ impl Proc {
             );
             std::thread::sleep(Duration::from_millis(20));
         }
+    }
+
+    /// Whether the process has printed one of `texts` on stderr.
+    pub(crate) fn stderr_contains(&self, texts: &[&str]) -> bool {
+        let err = std::fs::read_to_string(&self.err).unwrap_or_default();
+        texts.iter().any(|t| err.contains(t))
+    }
+
+    /// Whether the process is still running.
+    pub(crate) fn running(&mut self) -> bool {
+        matches!(self.child.try_wait(), Ok(None))
     }
 
     pub(crate) fn kill(&mut self) {

@@ -257,10 +257,21 @@ fn an_estimator_restarted_after_the_run_says_it_has_not_seen_the_end() {
             .args(["--run-id", "1", "--journal-dir"])
             .arg(&journal),
     );
-    let src = Proc::start(dir.path(), "source", source(&p, 3000).args(["--rate", "2000"]));
+    // The source holds the run for the killed estimator 1 s (--hold-timeout), then goes on
+    // and ends the run before the estimator is restarted.
+    let src = Proc::start(
+        dir.path(),
+        "source",
+        source(&p, 3000).args(["--rate", "2000", "--hold-timeout", "1"]),
+    );
     std::thread::sleep(Duration::from_millis(600));
     drop(est); // SIGKILL mid-run
     src.finish(Duration::from_secs(60));
+    let src_err = std::fs::read_to_string(dir.path().join("source.err")).unwrap();
+    assert!(
+        src_err.contains("reader(s) of the events died") && src_err.contains("for 1.0 s (1 dead reader(s)"),
+        "the source says it held the run for the dead estimator, then went on: {src_err}"
+    );
     let (code, out, err) = Proc::start(
         dir.path(),
         "est2",

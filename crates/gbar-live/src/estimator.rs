@@ -293,6 +293,13 @@ impl LiveEstimator {
         Ok(())
     }
 
+    /// With a journal: the followed run, the id below which the journal holds (or the
+    /// estimator has seen) every event of it, and whether it holds the run's end.
+    pub fn journaled_below(&self) -> Option<(u32, u64, bool)> {
+        self.journal.as_ref()?;
+        Some((self.run_id?, self.ids.below(), self.run_end.is_some()))
+    }
+
     /// Messages for the log (journal recovery), taken once.
     pub fn take_notes(&mut self) -> Vec<String> {
         std::mem::take(&mut self.notes)
@@ -629,6 +636,7 @@ pub fn run(
     let mut last_publish: Option<Instant> = None;
     let mut pending = true; // publish the initial state once
     let mut arrived = Vec::new();
+    let mut journaled = None;
     for n in state.take_notes() {
         hooks.note(&n);
     }
@@ -661,6 +669,13 @@ pub fn run(
             for n in state.take_notes() {
                 hooks.note(&n);
             }
+            let now = state.journaled_below();
+            if now != journaled
+                && let Some((run, below, end)) = now
+            {
+                input.journaled(run, below, end)?;
+                journaled = now;
+            }
         }
         let queued = state.pending();
         for (m, r) in state.fold(FOLD_CHUNK) {
@@ -668,6 +683,9 @@ pub fn run(
         }
         if state.pending() < queued {
             pending = true;
+            // Folding (a re-grid can take seconds) is not idleness: the events that arrived
+            // meanwhile are still to be taken.
+            last_event = Instant::now();
         }
         // With a rate limit, an update that arrives too soon waits for the end of the interval
         // (the loop's timeout), so the last event of a burst is published at most 1/rate late.

@@ -106,6 +106,19 @@ pub trait EventSink {
     fn flush(&mut self) -> Result<(), TransportError>;
     /// Number of readers of the events currently connected.
     fn readers(&mut self) -> usize;
+    /// Readers of the events that died without closing and that no live reader has replaced
+    /// yet. Where what a dead reader had not taken survives only in the transport's history
+    /// (iceoryx2: the last `EVENTS_HISTORY` events, handed to the reader that replaces it),
+    /// the source holds the run until they are replaced, so that nothing is lost meanwhile.
+    fn dead_readers(&mut self) -> usize {
+        0
+    }
+    /// Whether `event` may be sent now (flow control). Where a restarted estimator recovers
+    /// what it had not journaled from the transport's history (iceoryx2), the source stays
+    /// within that history of what the estimator has journaled; the source retries later.
+    fn may_send(&mut self, _event: &AnnihilationEvent) -> bool {
+        true
+    }
     /// Before exiting: wait (at most `timeout`) until the readers hold everything published.
     fn finish(&mut self, timeout: Duration) -> Result<(), TransportError>;
 }
@@ -130,6 +143,12 @@ pub trait EventInput {
     /// history, which would overflow).
     fn max_queued(&self) -> usize {
         estimator::QUEUE_CAP
+    }
+    /// The estimator's journal holds every event of run `run_id` below `below`, and the end of
+    /// the run if `end`: tell the source, where it uses that for flow control (see
+    /// [`EventSink::may_send`]) and to stay until the run is journaled whole.
+    fn journaled(&mut self, _run_id: u32, _below: u64, _end: bool) -> Result<(), TransportError> {
+        Ok(())
     }
 }
 

@@ -13,6 +13,11 @@ pub const LIKELIHOOD_SERVICE: &str = "gbar/likelihood";
 /// through the event service of `gbar/events`.
 pub const RUN_INFO_SERVICE: &str = "gbar/run_info";
 
+/// iceoryx2 service by which an estimator with a journal tells the source how far its journal
+/// holds the run (`gbar::JournalAck`, internal to gbar's nodes): the source stays within the
+/// history of it, so that a restarted estimator gets back everything it had not journaled.
+pub const JOURNALED_SERVICE: &str = "gbar/journaled";
+
 /// ROS 2 topic of the annihilation events.
 pub const EVENTS_TOPIC: &str = "/gbar/events";
 /// ROS 2 topic of the current estimate (latched: transient-local).

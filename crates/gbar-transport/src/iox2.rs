@@ -11,6 +11,7 @@
 
 use std::time::{Duration, Instant};
 
+use iceoryx2::identifiers::UniqueNodeId;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 
@@ -20,17 +21,36 @@ use gbar_live::{EstimateInput, EstimateSink, EventInput, EventSink, Incoming, Tr
 const NAME: &str = "iceoryx2";
 
 /// Service names (one source of truth: `gbar_live::names`).
-pub use gbar_live::names::{ESTIMATE_SERVICE, EVENTS_SERVICE, LIKELIHOOD_SERVICE, RUN_INFO_SERVICE};
+pub use gbar_live::names::{ESTIMATE_SERVICE, EVENTS_SERVICE, JOURNALED_SERVICE, LIKELIHOOD_SERVICE, RUN_INFO_SERVICE};
 
 /// `gbar/events`: the last this many events are kept for subscribers that join late.
 ///
-/// It equals the subscriber queue, so that an estimator killed with a full queue loses
-/// nothing: the publisher then blocks (backpressure), the queue holds exactly the last events
-/// sent, and the restarted estimator receives them again from the history (what it had taken
-/// before dying is in its journal).
+/// What a killed estimator had not journaled must be in the history when the restarted
+/// estimator subscribes. Flow control ([`EVENTS_CREDIT`]) keeps the source within this many ids
+/// of the estimator's journal, so those events are always among the last ones sent. The
+/// source must also not block on a dead estimator's full queue: iceoryx2 enters the sample it
+/// is blocked on into the history before it delivers it, which pushes the oldest event not
+/// journaled out (one event lost per such kill, measured). The credit keeps a journaling
+/// estimator's queue from filling; before an estimator's first report of a run, the source
+/// holds the run once it sees the reader dead (`EventSink::dead_readers`). The dead
+/// estimator's subscriber is kept until the restarted one replaces it (see
+/// `dead_event_readers_to_keep`).
 pub const EVENTS_HISTORY: usize = 4096;
 /// `gbar/events`: each subscriber's queue; a full queue blocks the publisher (backpressure).
 pub const EVENTS_SUBSCRIBER_BUFFER: usize = EVENTS_HISTORY;
+/// The source sends event `k` of a run only when an estimator with a journal has journaled
+/// every event below `k - EVENTS_CREDIT + 1` (or has said nothing yet of the run): what it has
+/// not journaled is then always within the history (see [`EVENTS_HISTORY`]), however many
+/// restarted estimators are killed in a row. Without this, 5 of 20000 events were lost in
+/// `crash::estimator_killed_20_times…` (the credit was read only once exceeded, so never).
+pub const EVENTS_CREDIT: u64 = EVENTS_HISTORY as u64;
+/// At the end of a run, a source waits for a live estimator's journal only while it advances
+/// at least this often.
+pub const STALLED_ESTIMATOR: Duration = Duration::from_secs(2);
+/// A reader takes at most this many events from its queue at a time, so that it journals and
+/// reports what it took soon (the source's credit advances in steps of this size) and the ends
+/// of runs wait behind the events still queued.
+pub const EVENTS_TAKE_MAX: usize = 256;
 pub const EVENTS_MAX_SUBSCRIBERS: usize = 8;
 pub const EVENTS_MAX_PUBLISHERS: usize = 4;
 /// `gbar/estimate`, `gbar/likelihood`: the latest value only (history 1, queue 4, safe overflow).
@@ -216,6 +236,18 @@ pub struct RunInfoHeader {
     pub n_events: u64,
 }
 
+/// `gbar::JournalAck`, the payload of `gbar/journaled` (16 bytes): the estimator's journal
+/// holds every event of `run_id` below `journaled_below`, and its end if `end_journaled` is 1.
+/// Internal to gbar's nodes.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("gbar::JournalAck")]
+pub struct JournalAck {
+    pub run_id: u32,
+    pub end_journaled: u32,
+    pub journaled_below: u64,
+}
+
 /// `gbar::LikelihoodHeader`, the user header of the `[f64]` payload of `gbar/likelihood`
 /// (40 bytes); the slice holds the normalised ℓ(g_first + k g_step).
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
@@ -256,6 +288,13 @@ impl Iox2 {
         let mut config = iceoryx2::config::Config::default();
         config.global.prefix =
             FileName::new(prefix.as_bytes()).map_err(|e| err(format!("iceoryx2 prefix `{prefix}`"), e))?;
+        // gbar removes dead nodes itself, by the rule of `remove_dead_nodes`: iceoryx2's own
+        // clean-up (of every dead node, at a node's creation and end and when a service is
+        // opened) would also remove a dead estimator's queue while the source waits on it for
+        // the restarted estimator.
+        config.global.service.cleanup_dead_nodes_on_open = false;
+        config.global.node.cleanup_dead_nodes_on_creation = false;
+        config.global.node.cleanup_dead_nodes_on_destruction = false;
         let node = NodeBuilder::new()
             .name(&NodeName::new(name).map_err(|e| err(format!("node name {name}"), e))?)
             .config(&config)
@@ -266,7 +305,7 @@ impl Iox2 {
                 None => err("creating the node", e),
             })?;
         restrict_shm_files(prefix);
-        remove_dead_nodes(node.config())?;
+        remove_dead_nodes(node.config(), &dead_event_readers_to_keep(&node)?)?;
         Ok(Iox2 { node })
     }
 
@@ -366,6 +405,25 @@ impl Iox2 {
         })
     }
 
+    fn journaled_service(
+        &self,
+    ) -> Result<
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, JournalAck, ()>,
+        TransportError,
+    > {
+        self.open_service(JOURNALED_SERVICE, JOURNALED_SERVICE, |name| {
+            self.node
+                .service_builder(name)
+                .publish_subscribe::<JournalAck>()
+                .history_size(STATE_HISTORY)
+                .subscriber_max_buffer_size(STATE_SUBSCRIBER_BUFFER)
+                .max_subscribers(EVENTS_MAX_SUBSCRIBERS)
+                .max_publishers(STATE_MAX_PUBLISHERS)
+                .max_nodes(MAX_NODES)
+                .open_or_create()
+        })
+    }
+
     /// Open or create the service `name` with `open` (`what` names it in errors); when its creator died half-way (iceoryx2
     /// reports `HangsInCreation` after its creation timeout), remove the unfinished description
     /// and try once more.
@@ -409,6 +467,11 @@ impl Iox2 {
     /// The publisher of `gbar/events` (and its notifier).
     pub fn event_publisher(&self) -> Result<EventPublisher, TransportError> {
         let service = self.events_service()?;
+        // A first source: the queues of dead readers hold nothing that it will send, and must
+        // not count as its readers (`--wait-for-readers`).
+        if live_publishers(service.dynamic_config(), &dead_nodes(self.node.config())?) == 0 {
+            remove_dead_nodes(self.node.config(), &[])?;
+        }
         let publisher = service
             .publisher_builder()
             .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
@@ -426,11 +489,20 @@ impl Iox2 {
             .allocation_strategy(AllocationStrategy::PowerOfTwo)
             .create()
             .map_err(|e| err(format!("creating a publisher on {RUN_INFO_SERVICE}"), e))?;
+        let journaled = self
+            .journaled_service()?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| err(format!("creating a subscriber on {JOURNALED_SERVICE}"), e))?;
         Ok(EventPublisher {
             service,
             publisher,
             notifier,
             run_info,
+            journaled,
+            acked: None,
+            sent: None,
+            config: self.node.config().clone(),
         })
     }
 
@@ -455,6 +527,10 @@ impl Iox2 {
             publishers: 0,
             listener,
             run_info,
+            ends: Vec::new(),
+            journaled: None,
+            journaled_service: self.journaled_service()?,
+            config: self.node.config().clone(),
         };
         reader.connect()?;
         Ok(reader)
@@ -509,7 +585,7 @@ impl Iox2 {
             match create() {
                 Ok(p) => return Ok(p),
                 Err(ExceedsMaxSupportedPublishers) if Instant::now() < deadline => {
-                    remove_dead_nodes(self.node.config())?;
+                    remove_dead_nodes(self.node.config(), &dead_event_readers_to_keep(&self.node)?)?;
                     std::thread::sleep(Duration::from_millis(50));
                 }
                 Err(ExceedsMaxSupportedPublishers) => {
@@ -637,16 +713,82 @@ fn remove_unfinished_services(config: &iceoryx2::config::Config) -> usize {
     removed
 }
 
-/// Remove what nodes of this configuration's prefix that died without closing (a `kill -9`)
-/// left behind: their ports then stop counting as publishers or subscribers.
-fn remove_dead_nodes(config: &iceoryx2::config::Config) -> Result<(), TransportError> {
+/// Remove what nodes of this prefix that died without closing (a `kill -9`) left behind: their
+/// ports then stop counting as publishers or subscribers. The dead nodes in `keep` stay.
+///
+/// Dead readers of `gbar/events` must be kept while a source publishes (see
+/// [`dead_event_readers_to_keep`]); only a live reader that replaces them, once its own
+/// subscriber is in place, or a first source removes them.
+fn remove_dead_nodes(config: &iceoryx2::config::Config, keep: &[UniqueNodeId]) -> Result<(), TransportError> {
     Node::<ipc::Service>::list(config, |state| {
-        if let NodeState::Dead(view) = state {
+        if let NodeState::Dead(view) = state
+            && !keep.contains(iceoryx2::node::NodeView::id(&view))
+        {
             let _ = view.try_remove_stale_resources();
         }
         CallbackProgression::Continue
     })
     .map_err(|e| err("listing nodes", e))
+}
+
+/// The nodes of this prefix that died without closing.
+fn dead_nodes(config: &iceoryx2::config::Config) -> Result<Vec<UniqueNodeId>, TransportError> {
+    let mut dead = Vec::new();
+    Node::<ipc::Service>::list(config, |state| {
+        if let NodeState::Dead(view) = state {
+            dead.push(*iceoryx2::node::NodeView::id(&view));
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| err("listing nodes", e))?;
+    Ok(dead)
+}
+
+/// The nodes with a subscriber on `gbar/events`, while a source publishes there: the dead
+/// ones among them must stay. A killed estimator's subscriber stays in the service until it
+/// is removed, and the source blocks once its queue is full (backpressure), so that what it had
+/// not taken is still in the history (the last [`EVENTS_HISTORY`] events) when the restarted
+/// estimator subscribes. Removed by any node that started meanwhile (a monitor, a recorder, a
+/// restarted estimator killed again before it subscribed), the source ran on to nobody and
+/// the events beyond the history were lost (11121 of 20000 in
+/// `crash::a_node_started_while_the_estimator_is_down…`).
+fn dead_event_readers_to_keep(node: &Node<ipc::Service>) -> Result<Vec<UniqueNodeId>, TransportError> {
+    let service = match node
+        .service_builder(&service_name(EVENTS_SERVICE)?)
+        .publish_subscribe::<AnnihilationEvent>()
+        .open()
+    {
+        Ok(s) => s,
+        // Absent (no reader to keep), or not openable with gbar's type: the port that needs
+        // the service reports that.
+        Err(_) => return Ok(Vec::new()),
+    };
+    let dead = dead_nodes(node.config())?;
+    let mut readers = Vec::new();
+    if live_publishers(service.dynamic_config(), &dead) > 0 {
+        service.dynamic_config().list_subscribers(|d| {
+            if dead.contains(&d.node_id) {
+                readers.push(d.node_id);
+            }
+            CallbackProgression::Continue
+        });
+    }
+    Ok(readers)
+}
+
+/// The publishers of a service whose nodes are not among the `dead`.
+fn live_publishers(
+    service: &iceoryx2::service::dynamic_config::publish_subscribe::DynamicConfig<
+        <ipc::Service as iceoryx2::service::Service>::Bag,
+    >,
+    dead: &[UniqueNodeId],
+) -> usize {
+    let mut alive = 0;
+    service.list_publishers(|d| {
+        alive += usize::from(!dead.contains(&d.node_id));
+        CallbackProgression::Continue
+    });
+    alive
 }
 
 /// Publishes `gbar/events` and `gbar/run_info`.
@@ -655,6 +797,21 @@ pub struct EventPublisher {
     publisher: iceoryx2::port::publisher::Publisher<ipc::Service, AnnihilationEvent, ()>,
     notifier: iceoryx2::port::notifier::Notifier<ipc::Service>,
     run_info: iceoryx2::port::publisher::Publisher<ipc::Service, [u8], RunInfoHeader>,
+    /// The estimators' reports of what their journal holds, and the latest of them.
+    journaled: iceoryx2::port::subscriber::Subscriber<ipc::Service, JournalAck, ()>,
+    acked: Option<JournalAck>,
+    /// The run and the id after the last event sent.
+    sent: Option<(u32, u64)>,
+    config: iceoryx2::config::Config,
+}
+
+impl EventPublisher {
+    /// Take the estimators' latest report of their journal.
+    fn read_acks(&mut self) {
+        while let Ok(Some(s)) = self.journaled.receive() {
+            self.acked = Some(*s);
+        }
+    }
 }
 
 impl EventSink for EventPublisher {
@@ -683,10 +840,15 @@ impl EventSink for EventPublisher {
         self.publisher
             .send_copy(AnnihilationEvent::from(event))
             .map_err(|e| err(format!("publishing on {EVENTS_SERVICE}"), e))?;
+        self.sent = Some((event.run_id, event.event_id + 1));
         Ok(())
     }
 
     fn flush(&mut self) -> Result<(), TransportError> {
+        // A reader that joined mid-run gets the run's announcement (the history of
+        // `gbar/run_info`) only once this publisher updates its connections: without this, at
+        // the end of the run (a restarted estimator said "following run" only then).
+        let _ = self.run_info.update_connections();
         self.notifier
             .notify()
             .map_err(|e| err(format!("notifying {EVENTS_SERVICE}"), e))?;
@@ -699,6 +861,40 @@ impl EventSink for EventPublisher {
         self.service.dynamic_config().number_of_subscribers()
     }
 
+    fn may_send(&mut self, event: &msg::AnnihilationEvent) -> bool {
+        let within = |a: &Option<JournalAck>| match a {
+            Some(a) if a.run_id == event.run_id => event.event_id < a.journaled_below + EVENTS_CREDIT,
+            _ => true,
+        };
+        // Read at every event: the first report of a run must be seen as soon as it is sent
+        // (until then the source is not held back), and a receive is one atomic load when
+        // nothing came.
+        self.read_acks();
+        if within(&self.acked) {
+            return true;
+        }
+        // While the source waits, a restarted estimator must get the history, which iceoryx2
+        // hands a new subscriber only when the publisher updates its connections (else it
+        // waited for the credit that only its journal could give, held until the hold timed
+        // out).
+        let _ = self.publisher.update_connections();
+        let _ = self.run_info.update_connections();
+        false
+    }
+
+    fn dead_readers(&mut self) -> usize {
+        // Kept until a live reader replaces them (see `dead_event_readers_to_keep`).
+        let Ok(dead) = dead_nodes(&self.config) else {
+            return 0;
+        };
+        let mut n = 0;
+        self.service.dynamic_config().list_subscribers(|d| {
+            n += usize::from(dead.contains(&d.node_id));
+            CallbackProgression::Continue
+        });
+        n
+    }
+
     fn finish(&mut self, timeout: Duration) -> Result<(), TransportError> {
         // A subscriber keeps the samples of a publisher that is gone only if it has connected
         // to that publisher's data segment, which it does when it next receives; so stay
@@ -707,7 +903,44 @@ impl EventSink for EventPublisher {
         std::thread::sleep(timeout.min(PUBLISHER_LINGER));
         let _ = self.publisher.update_connections();
         let _ = self.run_info.update_connections();
-        self.flush()
+        self.flush()?;
+        // An estimator with a journal that has not journaled the whole run and its end yet
+        // (slow, or killed and restarting) gets the rest only from this publisher's history:
+        // stay until it has, at most `timeout`; a live estimator that stops advancing (an id
+        // the source skipped, an end it does not keep) has all it will get.
+        let deadline = Instant::now() + timeout;
+        let progress = |a: &JournalAck| (a.journaled_below, a.end_journaled);
+        let mut advanced = (Instant::now(), self.acked.as_ref().map(progress));
+        loop {
+            self.read_acks();
+            let (Some((run, sent)), Some(acked)) = (self.sent, self.acked) else {
+                return Ok(());
+            };
+            if acked.run_id != run || (acked.journaled_below >= sent && acked.end_journaled != 0) {
+                return Ok(());
+            }
+            if advanced.1 != Some(progress(&acked)) {
+                advanced = (Instant::now(), Some(progress(&acked)));
+            } else if advanced.0.elapsed() > STALLED_ESTIMATOR && self.dead_readers() == 0 {
+                return Ok(());
+            }
+            if Instant::now() >= deadline {
+                return Err(TransportError::new(
+                    NAME,
+                    "finishing the run",
+                    format!(
+                        "the estimator had journaled {} of the {sent} events of run {run}{} after {:.0} s",
+                        acked.journaled_below,
+                        if acked.end_journaled != 0 { "" } else { ", not its end," },
+                        timeout.as_secs_f64()
+                    ),
+                ));
+            }
+            std::thread::sleep(Duration::from_millis(10));
+            let _ = self.publisher.update_connections();
+            let _ = self.run_info.update_connections();
+            self.flush()?;
+        }
     }
 }
 
@@ -749,6 +982,12 @@ pub struct EventSubscriber {
     publishers: usize,
     listener: iceoryx2::port::listener::Listener<ipc::Service>,
     run_info: iceoryx2::port::subscriber::Subscriber<ipc::Service, [u8], RunInfoHeader>,
+    /// Ends of runs received but not yet handed out: events taken after them come first.
+    ends: Vec<Incoming>,
+    /// `gbar/journaled`, created when this reader first reports its journal (estimators only).
+    journaled: Option<iceoryx2::port::publisher::Publisher<ipc::Service, JournalAck, ()>>,
+    journaled_service: iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, JournalAck, ()>,
+    config: iceoryx2::config::Config,
 }
 
 impl EventSubscriber {
@@ -761,13 +1000,27 @@ impl EventSubscriber {
         }
         match &self.subscriber {
             None => {
-                self.subscriber = Some(
+                let create = || {
                     self.service
                         .subscriber_builder()
                         .buffer_size(EVENTS_SUBSCRIBER_BUFFER)
                         .create()
-                        .map_err(|e| err(format!("creating a subscriber on {EVENTS_SERVICE}"), e))?,
-                );
+                };
+                let subscriber = match create() {
+                    // Every slot held, by dead readers too: they must go before this one can
+                    // take their place (what they had not taken is then in the history only if
+                    // the source had blocked on them).
+                    Err(iceoryx2::port::subscriber::SubscriberCreateError::ExceedsMaxSupportedSubscribers) => {
+                        remove_dead_nodes(&self.config, &[])?;
+                        create()
+                    }
+                    r => r,
+                }
+                .map_err(|e| err(format!("creating a subscriber on {EVENTS_SERVICE}"), e))?;
+                self.subscriber = Some(subscriber);
+                // This reader is in place: the dead ones it replaces may go now (see
+                // `dead_event_readers_to_keep`), and the source's backpressure holds on it.
+                remove_dead_nodes(&self.config, &[])?;
             }
             Some(s) if now > self.publishers => {
                 s.update_connections()
@@ -783,7 +1036,7 @@ impl EventSubscriber {
     /// after the events: the source sends an end once its last event is in every reader's
     /// queue, so every event of the run comes before its end.
     fn drain(&mut self, out: &mut Vec<Incoming>) -> Result<usize, TransportError> {
-        let mut ends = Vec::new();
+        let mut ends = std::mem::take(&mut self.ends);
         let mut n = 0;
         while let Some(s) = self
             .run_info
@@ -811,21 +1064,49 @@ impl EventSubscriber {
             }
         }
         self.connect()?;
-        while let Some(sample) = match &self.subscriber {
-            Some(s) => s
-                .receive()
-                .map_err(|e| err(format!("receiving from {EVENTS_SERVICE}"), e))?,
-            None => None,
-        } {
+        let mut taken = 0;
+        while taken < EVENTS_TAKE_MAX
+            && let Some(sample) = match &self.subscriber {
+                Some(s) => s
+                    .receive()
+                    .map_err(|e| err(format!("receiving from {EVENTS_SERVICE}"), e))?,
+                None => None,
+            }
+        {
             out.push(Incoming::Event(msg::AnnihilationEvent::from(&*sample)));
             n += 1;
+            taken += 1;
         }
-        out.append(&mut ends);
+        if taken == EVENTS_TAKE_MAX {
+            // More events may wait in the queue: the ends come after them.
+            self.ends = ends;
+        } else {
+            out.append(&mut ends);
+        }
         Ok(n)
     }
 }
 
 impl EventInput for EventSubscriber {
+    fn journaled(&mut self, run_id: u32, below: u64, end: bool) -> Result<(), TransportError> {
+        if self.journaled.is_none() {
+            // One estimator per prefix: a killed one's port goes with its node, which this
+            // reader, subscribed and journaling, replaces (see `connect`); until the slot is
+            // free the report waits for the next one.
+            remove_dead_nodes(&self.config, &[])?;
+            self.journaled = self.journaled_service.publisher_builder().create().ok();
+        }
+        if let Some(p) = &self.journaled {
+            p.send_copy(JournalAck {
+                run_id,
+                end_journaled: u32::from(end),
+                journaled_below: below,
+            })
+            .map_err(|e| err(format!("publishing on {JOURNALED_SERVICE}"), e))?;
+        }
+        Ok(())
+    }
+
     fn wait(&mut self, timeout: Duration, out: &mut Vec<Incoming>) -> Result<(), TransportError> {
         if self.drain(out)? > 0 {
             return Ok(());
@@ -923,8 +1204,10 @@ pub struct EstimateSubscriber {
 
 impl EstimateInput for EstimateSubscriber {
     fn publishers(&mut self) -> Option<usize> {
-        remove_dead_nodes(&self.config).ok()?;
-        Some(self.estimate_service.dynamic_config().number_of_publishers())
+        // Publishers of live nodes only: a killed estimator's node may stay until a reader of
+        // the events replaces it (see `dead_event_readers_to_keep`).
+        let dead = dead_nodes(&self.config).ok()?;
+        Some(live_publishers(self.estimate_service.dynamic_config(), &dead))
     }
 
     fn estimates(&mut self, timeout: Duration) -> Result<Vec<msg::GravityEstimate>, TransportError> {

@@ -153,6 +153,12 @@ impl<P: EventSink, N> EventSink for Owned<P, N> {
     fn readers(&mut self) -> usize {
         self.inner.readers()
     }
+    fn dead_readers(&mut self) -> usize {
+        self.inner.dead_readers()
+    }
+    fn may_send(&mut self, event: &AnnihilationEvent) -> bool {
+        self.inner.may_send(event)
+    }
     fn finish(&mut self, timeout: Duration) -> Result<(), TransportError> {
         self.inner.finish(timeout)
     }
@@ -164,6 +170,9 @@ impl<P: EventInput, N> EventInput for Owned<P, N> {
     }
     fn max_queued(&self) -> usize {
         self.inner.max_queued()
+    }
+    fn journaled(&mut self, run_id: u32, below: u64, end: bool) -> Result<(), TransportError> {
+        self.inner.journaled(run_id, below, end)
     }
 }
 
