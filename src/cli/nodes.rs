@@ -107,8 +107,8 @@ pub struct SourceArgs {
     #[arg(long, default_value_t = 30.0)]
     wait_timeout: f64,
     /// How long the run is held at most, s, for a reader of the events that was killed (until a
-    /// restarted one replaces it) or for an estimator that stops journaling (iceoryx2); then the
-    /// source goes on and says so. 0: never held.
+    /// restarted one replaces it), an estimator that stops journaling, or a reader's full queue
+    /// (iceoryx2); then the source goes on without that reader and says so. 0: never held.
     #[arg(long, default_value_t = 60.0)]
     hold_timeout: f64,
     #[command(flatten)]
@@ -318,6 +318,33 @@ pub fn estimator(a: EstimatorArgs) -> Result<(), Failure> {
         final_msg.run_id,
         run_state.label()
     );
+    // No run was followed (no source came, and none was named): the journal may hold one that
+    // a restart with --run-id replays.
+    if a.run_id.is_none()
+        && state.journaled_below().is_none()
+        && let Some(dir) = &journal_dir
+    {
+        let mut runs: Vec<u32> = std::fs::read_dir(dir)
+            .into_iter()
+            .flatten()
+            .flatten()
+            .filter_map(|e| {
+                let name = e.file_name().into_string().ok()?;
+                name.strip_prefix("run-")?.strip_suffix(".gbarj")?.parse().ok()
+            })
+            .collect();
+        runs.sort();
+        if !runs.is_empty() {
+            node_log!(
+                Warn,
+                "gbar estimator: no source announced a run, so no journal was replayed; {} holds the journal of \
+                 run(s) {}: name the run to replay it (--run-id {})",
+                dir.display(),
+                runs.iter().map(u32::to_string).collect::<Vec<_>>().join(", "),
+                runs[runs.len() - 1]
+            );
+        }
+    }
     // Stopped by a signal, the run may well be going on: the state is printed, not an error.
     // Stopped on its own (idle), a run that is not complete is reported by the exit code.
     let by_signal = stop.load(std::sync::atomic::Ordering::Relaxed);

@@ -250,3 +250,75 @@ fn source_killed_and_restarted_mid_run_changes_nothing() {
     let v: serde_json::Value = serde_json::from_str(json.trim()).unwrap();
     assert!(v["n_duplicate"].as_u64().unwrap() > 0, "{v}");
 }
+
+/// A reader of the events (`gbar echo events`) is killed and never comes back, while the
+/// estimator runs on. The source may hold the run for it at most `--hold-timeout`, then must
+/// go on: the estimator gets the whole run. Before: once the dead reader's queue was full the
+/// source blocked in iceoryx2 for ever (found by an adversarial pass), and with
+/// `--hold-timeout 0` at once, saying nothing.
+#[test]
+fn a_killed_reader_that_never_returns_holds_the_source_no_longer_than_the_hold_timeout() {
+    const EVENTS: u64 = 12_000;
+    let config = preset("paper-walls.toml");
+    let (_, reference) = reference(&config, SEED, EVENTS);
+    for hold in ["0", "2"] {
+        let dir = tempfile::tempdir().unwrap();
+        let p = prefix(&format!("gone{hold}"));
+        let est = Proc::start(
+            dir.path(),
+            "estimator",
+            estimator_cmd_idle("iox2", "iox2", "10").args(["--iox2-prefix", &p]),
+        );
+        let mut echo = Proc::start(dir.path(), "echo", &mut echo_cmd("events", "100000", "60", &p));
+        let src = Proc::start(
+            dir.path(),
+            "source",
+            source_cmd_atoms("iox2", 2, EVENTS).args(["--iox2-prefix", &p, "--rate", "4000", "--hold-timeout", hold]),
+        );
+        est.wait_for_stderr("following run 1", Duration::from_secs(30));
+        std::thread::sleep(Duration::from_millis(500));
+        echo.kill();
+        // 3 s of stream left, the hold, and the 4096 events a full dead queue takes.
+        src.finish(Duration::from_secs(40));
+        let json = est.finish(Duration::from_secs(60));
+        assert_same_estimate(&json, &reference);
+    }
+}
+
+/// The estimator is killed just before the end of the run and restarted after it: the source,
+/// at the end of its run, must wait for it and hand it the rest and the end. Before (an adversarial pass, 6 runs of 6): the source took the killed estimator's last
+/// report, older than 2 s, for a stalled estimator, left as the restart appeared, and the
+/// restarted estimator ended RUN OPEN.
+#[test]
+fn an_estimator_killed_at_the_end_of_the_run_and_restarted_gets_the_end() {
+    const EVENTS: u64 = 5000;
+    let dir = tempfile::tempdir().unwrap();
+    let journal = dir.path().join("journal");
+    let p = prefix("end");
+    let config = preset("paper-walls.toml");
+    let (_, reference) = reference(&config, SEED, EVENTS);
+    let estimator = |n: usize| {
+        Proc::start(
+            dir.path(),
+            &format!("estimator{n}"),
+            estimator_cmd_idle("iox2", "iox2", "5")
+                .args(["--iox2-prefix", &p, "--fsync", "never", "--journal-dir"])
+                .arg(&journal),
+        )
+    };
+    let mut est = estimator(0);
+    let src = Proc::start(
+        dir.path(),
+        "source",
+        source_cmd_atoms("iox2", 1, EVENTS).args(["--iox2-prefix", &p, "--rate", "1500"]),
+    );
+    // The run lasts 3.3 s: killed 0.5 s before its last event, restarted 1.5 s after it.
+    est.wait_for_stderr("following run 1", Duration::from_secs(30));
+    std::thread::sleep(Duration::from_millis(2800));
+    est.kill();
+    std::thread::sleep(Duration::from_secs(2));
+    let est = estimator(1);
+    src.finish(Duration::from_secs(90));
+    let json = est.finish(Duration::from_secs(90));
+    assert_same_estimate_after_restarts(&json, &reference);
+}

@@ -113,6 +113,10 @@ pub trait EventSink {
     fn dead_readers(&mut self) -> usize {
         0
     }
+    /// Give up on the [`Self::dead_readers`]: the source goes on without them.
+    fn release_dead_readers(&mut self) {}
+    /// The source's hold timeout: no send blocks longer on one reader's full queue.
+    fn set_hold_timeout(&mut self, _hold: Duration) {}
     /// Whether `event` may be sent now (flow control). Where a restarted estimator recovers
     /// what it had not journaled from the transport's history (iceoryx2), the source stays
     /// within that history of what the estimator has journaled; the source retries later.

@@ -111,11 +111,29 @@ impl Publisher<'_, '_> {
         }
     }
 
+    /// Give up on the dead readers of every sink.
+    fn release_dead_readers(&mut self) {
+        for s in self.sinks.iter_mut() {
+            s.release_dead_readers();
+        }
+        self.readers_checked = None;
+    }
+
     /// Hold `m` while a reader of the events is dead and not yet replaced, or while an
     /// estimator has not journaled enough to take it (flow control), at most
     /// `hold_timeout` in a row; false if stopped meanwhile.
     fn hold(&mut self, m: &AnnihilationEvent, stop: &AtomicBool) -> bool {
         if self.options.hold_timeout.is_zero() {
+            // Never held: a dead reader is given up at once (its full queue would block).
+            let dead = self.dead_readers();
+            if dead > 0 {
+                (self.log)(format!(
+                    "{dead} reader(s) of the events died before event {}; not held (--hold-timeout 0): \
+                     they are given up",
+                    m.event_id
+                ));
+                self.release_dead_readers();
+            }
             return true;
         }
         loop {
@@ -151,8 +169,9 @@ impl Publisher<'_, '_> {
             if dead > 0 && !h.said_dead {
                 h.said_dead = true;
                 say = Some(format!(
-                    "{dead} reader(s) of the events died before event {}; holding the run up to {:.0} s for a \
-                     reader to replace them (start the estimator again): what they had not taken waits in the history",
+                    "{dead} reader(s) of the events died before event {}; holding the run up to {:.1} s for a \
+                     reader to replace them (start the estimator, or the reader, again): what they had not taken \
+                     waits in the history",
                     m.event_id,
                     timeout.as_secs_f64()
                 ));
@@ -160,7 +179,7 @@ impl Publisher<'_, '_> {
                 h.said_slow = true;
                 say = Some(format!(
                     "event {}: waiting for the estimator to journal what it has received (it is slow or \
-                     starting), up to {:.0} s",
+                     starting), up to {:.1} s",
                     m.event_id,
                     timeout.as_secs_f64()
                 ));
@@ -169,6 +188,9 @@ impl Publisher<'_, '_> {
                 (self.log)(line);
             }
             if held >= timeout {
+                if dead > 0 {
+                    self.release_dead_readers();
+                }
                 let why = if dead > 0 {
                     format!("{dead} dead reader(s) of the events not replaced")
                 } else {
@@ -235,7 +257,17 @@ impl Publisher<'_, '_> {
         }
         m.stamp = Time::now(); // after any hold
         for s in self.sinks.iter_mut() {
-            s.event(&m)?;
+            match s.event(&m) {
+                Ok(()) => {}
+                // A signal that stops the source can break a send blocked on a full queue
+                // (iceoryx2 then reports an internal error): the event may have reached some
+                // readers, so it counts, and the run ends as interrupted.
+                Err(_) if stop.load(Ordering::Relaxed) => {
+                    self.next_id += 1;
+                    return Ok(false);
+                }
+                Err(e) => return Err(e),
+            }
         }
         self.next_id += 1;
         self.since_flush += 1;
@@ -285,6 +317,9 @@ pub fn run(
             "fewer than {n} readers connected after {:.1} s; publishing anyway",
             timeout.as_secs_f64()
         ));
+    }
+    for s in sinks.iter_mut() {
+        s.set_hold_timeout(options.hold_timeout);
     }
     let info = RunInfo::start(Time::now(), options.run_id, config.to_toml_string());
     for s in sinks.iter_mut() {

@@ -9,6 +9,8 @@
 //! The event path never drops: the service is created without safe overflow and the publisher
 //! retries until delivered, so a slow estimator slows the source down instead of losing events.
 
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use iceoryx2::identifiers::UniqueNodeId;
@@ -46,7 +48,7 @@ pub const EVENTS_SUBSCRIBER_BUFFER: usize = EVENTS_HISTORY;
 pub const EVENTS_CREDIT: u64 = EVENTS_HISTORY as u64;
 /// At the end of a run, a source waits for a live estimator's journal only while it advances
 /// at least this often.
-pub const STALLED_ESTIMATOR: Duration = Duration::from_secs(2);
+pub const STALLED_ESTIMATOR: Duration = Duration::from_secs(5);
 /// A reader takes at most this many events from its queue at a time, so that it journals and
 /// reports what it took soon (the source's credit advances in steps of this size) and the ends
 /// of runs wait behind the events still queued.
@@ -472,9 +474,24 @@ impl Iox2 {
         if live_publishers(service.dynamic_config(), &dead_nodes(self.node.config())?) == 0 {
             remove_dead_nodes(self.node.config(), &[])?;
         }
+        // A full queue blocks the send (backpressure), but at most the source's hold timeout:
+        // a reader that died with a full queue, or takes nothing for that long, must not stop
+        // the run for every other reader (it blocked the source for ever). Its events beyond
+        // are then dropped for it alone, counted, and reported at the end.
+        let block_limit_ns = Arc::new(AtomicU64::new(u64::MAX));
+        let undelivered = Arc::new(AtomicU64::new(0));
+        let (limit, dropped) = (block_limit_ns.clone(), undelivered.clone());
         let publisher = service
             .publisher_builder()
             .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+            .set_backpressure_handler(move |info: &iceoryx2::port::BackpressureInfo| {
+                if info.elapsed_time.as_nanos() < u128::from(limit.load(Ordering::Relaxed)) {
+                    iceoryx2::port::BackpressureAction::Retry
+                } else {
+                    dropped.fetch_add(1, Ordering::Relaxed);
+                    iceoryx2::port::BackpressureAction::DiscardData
+                }
+            })
             .create()
             .map_err(|e| err(format!("creating a publisher on {EVENTS_SERVICE}"), e))?;
         let notifier = self
@@ -495,6 +512,8 @@ impl Iox2 {
             .create()
             .map_err(|e| err(format!("creating a subscriber on {JOURNALED_SERVICE}"), e))?;
         Ok(EventPublisher {
+            block_limit_ns,
+            undelivered,
             service,
             publisher,
             notifier,
@@ -802,6 +821,10 @@ pub struct EventPublisher {
     acked: Option<JournalAck>,
     /// The run and the id after the last event sent.
     sent: Option<(u32, u64)>,
+    /// How long a send may block on a full queue, ns (the source's hold timeout), and the
+    /// deliveries given up meanwhile.
+    block_limit_ns: Arc<AtomicU64>,
+    undelivered: Arc<AtomicU64>,
     config: iceoryx2::config::Config,
 }
 
@@ -882,6 +905,15 @@ impl EventSink for EventPublisher {
         false
     }
 
+    fn set_hold_timeout(&mut self, hold: Duration) {
+        self.block_limit_ns
+            .store(u64::try_from(hold.as_nanos()).unwrap_or(u64::MAX), Ordering::Relaxed);
+    }
+
+    fn release_dead_readers(&mut self) {
+        let _ = remove_dead_nodes(&self.config, &[]);
+    }
+
     fn dead_readers(&mut self) -> usize {
         // Kept until a live reader replaces them (see `dead_event_readers_to_keep`).
         let Ok(dead) = dead_nodes(&self.config) else {
@@ -906,25 +938,52 @@ impl EventSink for EventPublisher {
         self.flush()?;
         // An estimator with a journal that has not journaled the whole run and its end yet
         // (slow, or killed and restarting) gets the rest only from this publisher's history:
-        // stay until it has, at most `timeout`; a live estimator that stops advancing (an id
-        // the source skipped, an end it does not keep) has all it will get.
-        let deadline = Instant::now() + timeout;
+        // stay until it has, at most `timeout` of a live estimator's time plus, while a reader
+        // is dead, the hold timeout (the restarted estimator's start counts as a dead
+        // reader's); a live estimator that stops advancing for `STALLED_ESTIMATOR` (an id the
+        // source skipped, an end it does not keep) has all it will get.
+        let hold = Duration::from_nanos(self.block_limit_ns.load(Ordering::Relaxed));
+        let undelivered = |p: &Self| match p.undelivered.load(Ordering::Relaxed) {
+            0 => Ok(()),
+            n => Err(TransportError::new(
+                NAME,
+                "finishing the run",
+                format!(
+                    "{n} deliveries to readers whose queue stayed full for {:.1} s were given up",
+                    hold.as_secs_f64()
+                ),
+            )),
+        };
         let progress = |a: &JournalAck| (a.journaled_below, a.end_journaled);
+        let mut live_waited = Duration::ZERO;
+        let mut dead_waited = Duration::ZERO;
         let mut advanced = (Instant::now(), self.acked.as_ref().map(progress));
+        let mut last = Instant::now();
         loop {
             self.read_acks();
             let (Some((run, sent)), Some(acked)) = (self.sent, self.acked) else {
-                return Ok(());
+                return undelivered(self);
             };
             if acked.run_id != run || (acked.journaled_below >= sent && acked.end_journaled != 0) {
-                return Ok(());
+                return undelivered(self);
             }
-            if advanced.1 != Some(progress(&acked)) {
-                advanced = (Instant::now(), Some(progress(&acked)));
-            } else if advanced.0.elapsed() > STALLED_ESTIMATOR && self.dead_readers() == 0 {
-                return Ok(());
+            let step = last.elapsed();
+            last = Instant::now();
+            if self.dead_readers() > 0 {
+                dead_waited += step;
+                advanced.0 = Instant::now();
+                if dead_waited >= hold {
+                    self.release_dead_readers();
+                }
+            } else {
+                live_waited += step;
+                if advanced.1 != Some(progress(&acked)) {
+                    advanced = (Instant::now(), Some(progress(&acked)));
+                } else if advanced.0.elapsed() > STALLED_ESTIMATOR {
+                    return undelivered(self);
+                }
             }
-            if Instant::now() >= deadline {
+            if live_waited >= timeout {
                 return Err(TransportError::new(
                     NAME,
                     "finishing the run",

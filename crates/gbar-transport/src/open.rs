@@ -156,6 +156,12 @@ impl<P: EventSink, N> EventSink for Owned<P, N> {
     fn dead_readers(&mut self) -> usize {
         self.inner.dead_readers()
     }
+    fn release_dead_readers(&mut self) {
+        self.inner.release_dead_readers()
+    }
+    fn set_hold_timeout(&mut self, hold: Duration) {
+        self.inner.set_hold_timeout(hold)
+    }
     fn may_send(&mut self, event: &AnnihilationEvent) -> bool {
         self.inner.may_send(event)
     }
