@@ -262,11 +262,16 @@ impl Publisher<'_, '_> {
                 // A signal that stops the source can break a send blocked on a full queue
                 // (iceoryx2 then reports an internal error): the event may have reached some
                 // readers, so it counts, and the run ends as interrupted.
-                Err(_) if stop.load(Ordering::Relaxed) => {
-                    self.next_id += 1;
-                    return Ok(false);
+                Err(e) => {
+                    // The signal's handler sets the flag from its own thread, possibly just
+                    // after the send has failed.
+                    std::thread::sleep(Duration::from_millis(200));
+                    if stop.load(Ordering::Relaxed) {
+                        self.next_id += 1;
+                        return Ok(false);
+                    }
+                    return Err(e);
                 }
-                Err(e) => return Err(e),
             }
         }
         self.next_id += 1;

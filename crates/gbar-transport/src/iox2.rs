@@ -912,6 +912,9 @@ impl EventSink for EventPublisher {
 
     fn release_dead_readers(&mut self) {
         let _ = remove_dead_nodes(&self.config, &[]);
+        // A dead estimator's last report must not hold the run a second time (flow control);
+        // a restarted estimator reports afresh.
+        self.acked = None;
     }
 
     fn dead_readers(&mut self) -> usize {
