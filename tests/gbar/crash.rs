@@ -122,9 +122,7 @@ fn estimator_killed_20_times_mid_stream_loses_and_double_counts_nothing() {
     // slow machine the run may be over by then, and an estimator that does not know the run
     // learns it only from a live source.
     let estimator = |n: usize| {
-        let mut c = estimator_cmd("iox2", "iox2");
-        c.args(["--iox2-prefix", &p, "--fsync", "never", "--journal-dir"])
-            .arg(&journal);
+        let mut c = journaled_estimator_cmd("2", &p, &journal);
         if n == 20 {
             c.args(["--run-id", "1"]);
         }
@@ -188,9 +186,7 @@ fn a_node_started_while_the_estimator_is_down_does_not_let_the_source_lose_event
         Proc::start(
             dir.path(),
             &format!("estimator{n}"),
-            estimator_cmd("iox2", "iox2")
-                .args(["--iox2-prefix", &p, "--fsync", "never", "--journal-dir"])
-                .arg(&journal),
+            &mut journaled_estimator_cmd("2", &p, &journal),
         )
     };
     let mut est = estimator(0);
@@ -301,9 +297,7 @@ fn an_estimator_killed_at_the_end_of_the_run_and_restarted_gets_the_end() {
         Proc::start(
             dir.path(),
             &format!("estimator{n}"),
-            estimator_cmd_idle("iox2", "iox2", "5")
-                .args(["--iox2-prefix", &p, "--fsync", "never", "--journal-dir"])
-                .arg(&journal),
+            &mut journaled_estimator_cmd("5", &p, &journal),
         )
     };
     let mut est = estimator(0);
@@ -321,4 +315,13 @@ fn an_estimator_killed_at_the_end_of_the_run_and_restarted_gets_the_end() {
     src.finish(Duration::from_secs(90));
     let json = est.finish(Duration::from_secs(90));
     assert_same_estimate_after_restarts(&json, &reference);
+}
+
+/// An estimator over iceoryx2 on prefix `p` with its journal in `journal` (no fsync: a killed
+/// process loses nothing written), leaving after `idle_s` seconds without events.
+fn journaled_estimator_cmd(idle_s: &str, p: &str, journal: &std::path::Path) -> std::process::Command {
+    let mut c = estimator_cmd_idle("iox2", "iox2", idle_s);
+    c.args(["--iox2-prefix", p, "--fsync", "never", "--journal-dir"])
+        .arg(journal);
+    c
 }
