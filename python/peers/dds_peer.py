@@ -211,7 +211,11 @@ def graph(a) -> int:
     discovery. (The endpoints are read as matched endpoints of readers and writers of gbar's
     topics: cyclonedds 11's Python builtin-topic readers crash.)"""
     dp = DomainParticipant(a.domain)
-    info_qos = Qos(Policy.Reliability.Reliable(duration(seconds=1)), Policy.History.KeepLast(1), Policy.Durability.TransientLocal, XCDR1)
+    # ros_discovery_info is a keyless topic: every participant's writer updates the same single
+    # instance. With a keep-last-1 reader, one participant's entry replaces another's before it
+    # is taken (seen in a Cyclone trace: the source's entry delivered, then the monitor's 2 ms
+    # later, the source never read), so the reader keeps all; each writer keeps its last.
+    info_qos = Qos(Policy.Reliability.Reliable(duration(seconds=1)), Policy.History.KeepAll, Policy.Durability.TransientLocal, XCDR1)
     info = DataReader(dp, Topic(dp, "ros_discovery_info", ParticipantEntitiesInfo_, qos=info_qos), qos=info_qos)
     # A best-effort volatile reader matches every writer; a reliable transient-local writer
     # every reader. Only the topics gbar's nodes read get a writer (nothing is written).
@@ -263,15 +267,8 @@ def graph(a) -> int:
         return len(w) >= a.min_writers and len(r) >= a.min_readers
 
     deadline = time.monotonic() + a.timeout
-    resubscribe_at = time.monotonic() + 5
     print("ready", file=sys.stderr, flush=True)
     while True:
-        if node() is None and time.monotonic() > resubscribe_at:
-            # Seen on a lab network: a reader that matched a participant's ros_discovery_info
-            # before its node was added kept only the first (empty) entry. A new reader is sent
-            # the current entry (transient local, keep-last 1).
-            info = DataReader(dp, Topic(dp, "ros_discovery_info", ParticipantEntitiesInfo_, qos=info_qos), qos=info_qos)
-            resubscribe_at = time.monotonic() + 5
         for m in info.take(N=64):
             participants[hexgid(m.gid)] = {
                 "nodes": [
