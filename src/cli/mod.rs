@@ -79,6 +79,9 @@ pub const EXIT_BAD_INPUT: i32 = 2;
 /// Exit code of an estimator that stopped on its own with a run that is not whole: events
 /// missing, conflicting copies, or no end of run received.
 pub const EXIT_RUN_INCOMPLETE: i32 = 4;
+/// Exit code of a source that published its run, but to fewer readers of the events than
+/// `--wait-for-readers` asked for (they had not connected within `--wait-timeout`).
+pub const EXIT_FEWER_READERS: i32 = 5;
 
 /// Exit code of `gbar estimate` when the events give no estimate: none was used (an empty file,
 /// or every row refused), or their likelihood vanishes on the whole grid. The counts are still

@@ -193,7 +193,18 @@ pub fn source(a: SourceArgs) -> Result<(), Failure> {
         summary.events,
         if summary.interrupted { " (interrupted)" } else { "" }
     );
-    Ok(())
+    match summary.short_of_readers {
+        Some((asked, connected)) if !summary.interrupted => Err(Failure {
+            code: super::EXIT_FEWER_READERS,
+            error: anyhow::anyhow!(
+                "published run {} to {connected} of the {asked} readers asked for (--wait-for-readers {asked}, \
+                 --wait-timeout {}): a reader started later gets only what the transport still holds",
+                a.run_id,
+                a.wait_timeout
+            ),
+        }),
+        _ => Ok(()),
+    }
 }
 
 #[derive(Debug, clap::Args)]

@@ -321,6 +321,49 @@ fn a_whole_run_over_iceoryx2_ends_complete_and_a_late_reader_gets_the_idle_state
 }
 
 #[test]
+fn a_source_that_publishes_to_fewer_readers_than_it_waited_for_says_so_and_exits_5() {
+    // Before: the source said "fewer than 2 readers connected ...; publishing anyway" and exited
+    // 0, so a shift script that starts it with --wait-for-readers could not tell.
+    let dir = tempfile::tempdir().unwrap();
+    let echo = |p: &str, name: &str| {
+        let mut c = Command::new(gbar_bin());
+        c.args(["echo", "events", "--timeout", "30", "--count", "50", "--iox2-prefix", p]);
+        Proc::start(dir.path(), name, &mut c)
+    };
+    let source = |p: &str, name: &str, readers: &str, wait_s: &str| {
+        let mut c = Command::new(gbar_bin());
+        c.args(["source", "--config"])
+            .arg(preset_path("paper-walls.toml"))
+            .args([
+                "--atoms",
+                "50",
+                "--seed",
+                "11",
+                "--transport",
+                "iox2",
+                "--iox2-prefix",
+                p,
+            ])
+            .args(["--wait-for-readers", readers, "--wait-timeout", wait_s]);
+        Proc::start(dir.path(), name, &mut c)
+    };
+    let p = prefix("fewer_readers");
+    let reader = echo(&p, "echo");
+    let (code, _, err) = source(&p, "source", "2", "2").finish_any(Duration::from_secs(60));
+    assert_eq!(code, Some(5), "{err}");
+    assert!(err.contains("published run 1 to 1 of the 2 readers asked for"), "{err}");
+    // The one reader there got the whole run all the same.
+    let (code, out, err) = reader.finish_any(Duration::from_secs(60));
+    assert_eq!(code, Some(0), "{err}");
+    assert_eq!(out.lines().count(), 50, "{out}");
+    // With the readers asked for, the same run exits 0.
+    let p = prefix("enough_readers");
+    let reader = echo(&p, "echo2");
+    source(&p, "source2", "1", "20").finish(Duration::from_secs(60));
+    reader.finish(Duration::from_secs(60));
+}
+
+#[test]
 fn echo_that_times_out_before_its_count_fails() {
     let dir = tempfile::tempdir().unwrap();
     let p = prefix("echo_to");

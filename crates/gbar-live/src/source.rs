@@ -41,6 +41,9 @@ pub struct SourceSummary {
     pub events: u64,
     /// True when stopped (signal) before the end of the run.
     pub interrupted: bool,
+    /// `(asked, connected)` when `wait_for_readers` timed out and the run was published to
+    /// fewer readers of the events than asked for.
+    pub short_of_readers: Option<(usize, usize)>,
 }
 
 /// Why the source stopped early.
@@ -315,13 +318,17 @@ pub fn run(
     stop: &AtomicBool,
     log: &mut dyn FnMut(String),
 ) -> Result<SourceSummary, SourceError> {
+    let mut short_of_readers = None;
     if let Some((n, timeout)) = options.wait_for_readers
         && !wait_for_readers(sinks, n, timeout, stop)
+        && !stop.load(Ordering::Relaxed)
     {
+        let connected = sinks.iter_mut().map(|s| s.readers()).sum::<usize>();
         log(format!(
-            "fewer than {n} readers connected after {:.1} s; publishing anyway",
+            "{connected} of the {n} readers asked for connected after {:.1} s; publishing anyway",
             timeout.as_secs_f64()
         ));
+        short_of_readers = Some((n, connected));
     }
     for s in sinks.iter_mut() {
         s.set_hold_timeout(options.hold_timeout);
@@ -400,7 +407,11 @@ pub fn run(
             ));
         }
     }
-    Ok(SourceSummary { events, interrupted })
+    Ok(SourceSummary {
+        events,
+        interrupted,
+        short_of_readers,
+    })
 }
 
 #[cfg(test)]
