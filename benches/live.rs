@@ -102,7 +102,7 @@ fn client(kind: Kind, tag: &str) -> Client {
             }
         }
         Kind::Ros2 => {
-            let mut n = Ros2::new(&config(domain(tag)), "/", "bench_client").unwrap();
+            let mut n = Ros2::new(&config(domain(tag)), "/", "bench_client", Default::default()).unwrap();
             let sink = Box::new(n.event_publisher().unwrap());
             let estimates = Box::new(n.estimate_subscriber().unwrap());
             Client {
@@ -252,7 +252,7 @@ fn pong(kind: &str, config_path: &Path, prefix: &str) {
         let s = Box::new(n.estimate_publisher(GRID_POINTS as usize).unwrap());
         (Some(n), None, i, s)
     } else {
-        let mut n = Ros2::new(&cfg, "/", "bench_pong").unwrap();
+        let mut n = Ros2::new(&cfg, "/", "bench_pong", Default::default()).unwrap();
         let i = Box::new(n.event_subscriber().unwrap());
         let s = Box::new(n.estimate_publisher().unwrap());
         (None, Some(n), i, s)

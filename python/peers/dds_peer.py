@@ -184,8 +184,10 @@ def read_rosout(a) -> int:
 
 def read_estimate(a) -> int:
     dp = DomainParticipant(a.domain)
-    est = DataReader(dp, Topic(dp, "rt/gbar/estimate", GravityEstimate_, qos=STATE_QOS), qos=STATE_QOS)
-    lik = DataReader(dp, Topic(dp, "rt/gbar/likelihood", Likelihood_, qos=STATE_QOS), qos=STATE_QOS)
+    # gbar's topics, or where `--ros-args -r` remapped them (`--topic-ns /lab_a`: rt/lab_a/estimate).
+    ns = a.topic_ns.rstrip("/")
+    est = DataReader(dp, Topic(dp, f"rt{ns}/estimate", GravityEstimate_, qos=STATE_QOS), qos=STATE_QOS)
+    lik = DataReader(dp, Topic(dp, f"rt{ns}/likelihood", Likelihood_, qos=STATE_QOS), qos=STATE_QOS)
     deadline = time.monotonic() + a.timeout
     likelihoods = {}
     found = None
@@ -346,6 +348,7 @@ def main() -> int:
     p = argparse.ArgumentParser()
     p.add_argument("mode", choices=["read-estimate", "publish", "read-rosout", "graph", "late-estimates"])
     p.add_argument("--node", default="")
+    p.add_argument("--topic-ns", default="/gbar", help="read-estimate: the namespace of the estimate and likelihood topics")
     p.add_argument("--namespace", default="/")
     p.add_argument("--min-writers", type=int, default=1)
     p.add_argument("--min-readers", type=int, default=0)

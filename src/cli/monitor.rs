@@ -48,8 +48,8 @@ const REDRAW: Duration = Duration::from_millis(250);
 const PRESENCE_EVERY: Duration = Duration::from_secs(1);
 
 pub fn run(a: Args) -> Result<(), Failure> {
-    let node = super::ros_args::node_name("gbar_monitor");
-    let config = a.transport_args.transport_config(a.config.as_deref(), &node)?;
+    let node = "gbar_monitor"; // the name in the code; `-r __node:=` renames it
+    let config = a.transport_args.transport_config(a.config.as_deref(), node)?;
     let source = match a.input {
         Transport::Iox2 => format!("iceoryx2, prefix {}", config.transport().iox2_prefix()),
         Transport::Ros2 => format!(
@@ -62,7 +62,7 @@ pub fn run(a: Args) -> Result<(), Failure> {
         let config = config.clone();
         std::thread::spawn(move || Expectation::of(&config))
     });
-    let mut reader = estimate_reader(&config, a.input, &node)?;
+    let mut reader = estimate_reader(&config, a.input, node)?;
     let stop = super::interrupt_flag();
     let plain = a.plain || !std::io::stdout().is_terminal();
     let mut state = MonitorState::new();

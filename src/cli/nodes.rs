@@ -116,8 +116,8 @@ pub struct SourceArgs {
 }
 
 pub fn source(a: SourceArgs) -> Result<(), Failure> {
-    let node = super::ros_args::node_name("gbar_source");
-    let config = a.transport_args.apply(load_config(&a.config)?, &node)?;
+    let node = "gbar_source"; // the name in the code; `-r __node:=` renames it
+    let config = a.transport_args.apply(load_config(&a.config)?, node)?;
     if let Some(r) = a.rate {
         rate_hz(r, "--rate")?;
     }
@@ -129,7 +129,7 @@ pub fn source(a: SourceArgs) -> Result<(), Failure> {
     let kinds = transports(&a.transport, "--transport")?;
     let stop = super::interrupt_flag();
 
-    let mut nodes = super::ros_args::nodes(&config, &node);
+    let mut nodes = super::ros_args::nodes(&config, node);
     let mut sinks: Vec<Box<dyn EventSink>> = Vec::new();
     for &t in &kinds {
         sinks.push(nodes.event_sink(t)?);
@@ -150,7 +150,8 @@ pub fn source(a: SourceArgs) -> Result<(), Failure> {
         Some(path) => {
             let name = path.display().to_string();
             let replay = if is_recording {
-                let rec = gbar::io::mcap::read(path).map_err(|e| bad_input(e.into()))?;
+                let rec =
+                    gbar::io::mcap::read(path, &super::ros_args::topics(node)).map_err(|e| bad_input(e.into()))?;
                 Replay::from_recording(&name, &rec.events, &rec.run_infos)
             } else {
                 let file = std::fs::File::open(path).with_context(|| format!("cannot open {name}"))?;
@@ -245,8 +246,8 @@ pub struct EstimatorArgs {
 }
 
 pub fn estimator(a: EstimatorArgs) -> Result<(), Failure> {
-    let node = super::ros_args::node_name("gbar_estimator");
-    let config = a.transport_args.apply(load_config(&a.config)?, &node)?;
+    let node = "gbar_estimator"; // the name in the code; `-r __node:=` renames it
+    let config = a.transport_args.apply(load_config(&a.config)?, node)?;
     if let Some(r) = a.max_rate {
         rate_hz(r, "--max-rate")?;
     }
@@ -257,7 +258,7 @@ pub fn estimator(a: EstimatorArgs) -> Result<(), Failure> {
     let grid_points = config.estimator().grid_points() as usize;
 
     // One node per transport, shared by the input and the publishers.
-    let mut nodes = super::ros_args::nodes(&config, &node);
+    let mut nodes = super::ros_args::nodes(&config, node);
     let mut used = publish.clone();
     used.push(a.input);
     nodes.create(&used)?;
@@ -490,8 +491,8 @@ pub struct EchoArgs {
 const TRANSPORT_ONLY_CONFIG: &str = include_str!("../../launch_configs/paper-walls.toml");
 
 pub fn echo(a: EchoArgs) -> Result<(), Failure> {
-    let node = super::ros_args::node_name("gbar_echo");
-    let config = a.transport_args.transport_config(a.config.as_deref(), &node)?;
+    let node = "gbar_echo"; // the name in the code; `-r __node:=` renames it
+    let config = a.transport_args.transport_config(a.config.as_deref(), node)?;
     let deadline = a
         .timeout
         .map(|t| seconds(t, "--timeout"))
@@ -511,7 +512,7 @@ pub fn echo(a: EchoArgs) -> Result<(), Failure> {
     let slice = Duration::from_millis(100);
     match a.what {
         EchoWhat::Events => {
-            let mut input = super::ros_args::nodes(&config, &node).event_input(a.input)?;
+            let mut input = super::ros_args::nodes(&config, node).event_input(a.input)?;
             let mut batch = Vec::new();
             // Ids seen per run, so that the end of a run says whether it arrived whole.
             let mut seen: std::collections::BTreeMap<u32, gbar::live::estimator::IdTracker> = Default::default();
@@ -557,7 +558,7 @@ pub fn echo(a: EchoArgs) -> Result<(), Failure> {
             }
         }
         EchoWhat::Estimate | EchoWhat::Likelihood => {
-            let mut input = estimate_reader(&config, a.input, &node)?;
+            let mut input = estimate_reader(&config, a.input, node)?;
             let mut last_used = None;
             'outer2: while running() {
                 let estimates = input.estimates(slice)?;
@@ -636,16 +637,17 @@ pub struct RecordArgs {
 
 /// `gbar record`: the events, estimates, likelihoods and run info of a live run, into MCAP.
 pub fn record(a: RecordArgs) -> Result<(), Failure> {
-    let node = super::ros_args::node_name("gbar_record");
-    let config = a.transport_args.transport_config(a.config.as_deref(), &node)?;
+    let node = "gbar_record"; // the name in the code; `-r __node:=` renames it
+    let config = a.transport_args.transport_config(a.config.as_deref(), node)?;
     let idle = a.exit_when_idle.map(|x| seconds(x, "--exit-when-idle")).transpose()?;
     let stop = super::interrupt_flag();
+    let names = super::ros_args::topics(node);
     let mut rec = if gbar::io::mcap::is_mcap_file_name(&a.out) {
-        gbar::io::mcap::Recorder::create(&a.out)?
+        gbar::io::mcap::Recorder::create(&a.out, &names)?
     } else {
-        gbar::io::mcap::Recorder::create_bag(&a.out)?
+        gbar::io::mcap::Recorder::create_bag(&a.out, &names)?
     };
-    let mut nodes = super::ros_args::nodes(&config, &node);
+    let mut nodes = super::ros_args::nodes(&config, node);
     let mut events = nodes.event_input(a.input)?;
     let mut estimates = nodes.estimate_input(a.input)?;
     let _rosout = super::log::to_rosout(nodes.ros_logger());

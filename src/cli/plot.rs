@@ -20,11 +20,13 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> Result<(), Failure> {
-    let rec = gbar::io::mcap::read(&a.recording).map_err(|e| bad_input(e.into()))?;
+    let names = super::ros_args::topics("gbar_plot");
+    let rec = gbar::io::mcap::read(&a.recording, &names).map_err(|e| bad_input(e.into()))?;
     let Some(last) = rec.likelihoods.last() else {
         return Err(bad_input(anyhow::anyhow!(
-            "{}: no /gbar/likelihood message (record while an estimator runs)",
-            a.recording.display()
+            "{}: no {} message (record while an estimator runs)",
+            a.recording.display(),
+            names.likelihood
         )));
     };
     std::fs::create_dir_all(&a.out)?;

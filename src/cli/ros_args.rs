@@ -9,7 +9,10 @@
 //! `--params-file FILE` (the ROS 2 parameter file: `NODE:` or `/**:` → `ros__parameters:` →
 //! keys, nested maps joined with `.`) set configuration keys `section.key` over the `--config`
 //! file, validated as the file is (the file's parameters first, then `-p`, as in ROS 2).
-//! Topic remapping is refused: gbar's topics are fixed (msg/README.md).
+//! `-r [NODE:]FROM:=TO` remaps gbar's ROS 2 topics as rcl does (`-r /gbar/events:=/lab_a/events`;
+//! names relative to the node's namespace, `~` for the node's private names); a rule prefixed
+//! with a node name applies to that node only (`-r gbar_estimator:__node:=est_a`). iceoryx2's
+//! service names are not remapped (they follow `transport.iox2_prefix`).
 
 use std::ffi::OsString;
 use std::path::PathBuf;
@@ -18,14 +21,27 @@ use std::sync::OnceLock;
 /// The ROS 2 arguments of this process.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct RosArgs {
-    /// `-r __node:=NAME`.
-    pub node: Option<String>,
-    /// `-r __ns:=/NS`.
-    pub namespace: Option<String>,
+    /// `-r [NODE:]FROM:=TO`, in order (`__node`, `__ns` and topic rules).
+    pub remaps: Vec<Remap>,
     /// `-p KEY:=VALUE`, in order.
     pub params: Vec<(String, String)>,
     /// `--params-file FILE`, in order.
     pub params_files: Vec<PathBuf>,
+}
+
+/// One `-r [NODE:]FROM:=TO` rule, as given (names checked, not yet expanded).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Remap {
+    /// The node the rule is for (`NODE:`); every node when absent.
+    pub node: Option<String>,
+    pub from: String,
+    pub to: String,
+}
+
+impl Remap {
+    fn applies_to(&self, node: &str) -> bool {
+        self.node.as_deref().is_none_or(|n| n == node)
+    }
 }
 
 static ROS_ARGS: OnceLock<RosArgs> = OnceLock::new();
@@ -56,23 +72,7 @@ pub fn split(args: Vec<OsString>) -> Result<Vec<OsString>, String> {
             match a.as_str() {
                 "--" => break,
                 "--ros-args" => {}
-                "-r" | "--remap" => {
-                    let r = value(&a)?;
-                    let (from, to) = r
-                        .split_once(":=")
-                        .ok_or_else(|| format!("--ros-args -r {r}: a remap is FROM:=TO"))?;
-                    match from {
-                        "__node" | "__name" => ros.node = Some(check_node_name(to)?),
-                        "__ns" => ros.namespace = Some(check_namespace(to)?),
-                        _ => {
-                            return Err(format!(
-                                "--ros-args -r {r}: topic remapping is not supported: gbar's topics are fixed \
-                                 (/gbar/events, /gbar/estimate, /gbar/likelihood, /gbar/run_info; msg/README.md); \
-                                 use __node:= and __ns:= to rename the node"
-                            ));
-                        }
-                    }
-                }
+                "-r" | "--remap" => ros.remaps.push(parse_remap(&value(&a)?)?),
                 "-p" | "--param" => {
                     let p = value(&a)?;
                     let (k, v) = p
@@ -83,7 +83,7 @@ pub fn split(args: Vec<OsString>) -> Result<Vec<OsString>, String> {
                 "--params-file" => ros.params_files.push(PathBuf::from(value(&a)?)),
                 other => {
                     return Err(format!(
-                        "--ros-args: `{other}` is not supported (gbar takes -r __node:=, -r __ns:=, -p NAME:=VALUE, \
+                        "--ros-args: `{other}` is not supported (gbar takes -r [NODE:]FROM:=TO, -p NAME:=VALUE, \
                          --params-file FILE)"
                     ));
                 }
@@ -123,9 +123,115 @@ fn check_namespace(ns: &str) -> Result<String, String> {
     }
 }
 
-/// The node's name: `-r __node:=` if given, else `default` (e.g. `gbar_estimator`).
+/// One `-r` argument: `[NODE:]FROM:=TO`, its names checked as ROS 2 names.
+fn parse_remap(r: &str) -> Result<Remap, String> {
+    let (lhs, to) = r
+        .split_once(":=")
+        .ok_or_else(|| format!("--ros-args -r {r}: a remap is [NODE:]FROM:=TO"))?;
+    // Names have no `:`; a `:` before `:=` ends the node's name.
+    let (node, from) = match lhs.split_once(':') {
+        Some((node, from)) => {
+            if !is_token(node) {
+                return Err(format!(
+                    "--ros-args -r {r}: `{node}` before `:` is not a node name (letters, digits and `_`, not \
+                     starting with a digit)"
+                ));
+            }
+            (Some(node.to_string()), from)
+        }
+        None => (None, lhs),
+    };
+    let to = match from {
+        "__node" | "__name" => check_node_name(to)?,
+        "__ns" => check_namespace(to)?,
+        _ => {
+            check_topic_name(r, from)?;
+            check_topic_name(r, to)?;
+            to.to_string()
+        }
+    };
+    Ok(Remap {
+        node,
+        from: from.to_string(),
+        to,
+    })
+}
+
+/// A topic name as ROS 2 writes it: `/absolute/name`, `relative/name` or `~/private/name`, made
+/// of tokens (letters, digits and `_`, not starting with a digit) separated by `/`.
+fn check_topic_name(rule: &str, name: &str) -> Result<(), String> {
+    let body = name
+        .strip_prefix("~/")
+        .or_else(|| name.strip_prefix('/'))
+        .unwrap_or(name);
+    if name == "~" || (!body.is_empty() && body.split('/').all(is_token)) {
+        Ok(())
+    } else {
+        Err(format!(
+            "--ros-args -r {rule}: `{name}` is not a ROS 2 topic name (tokens of letters, digits and `_`, not \
+             starting with a digit, separated by `/`; absolute `/a/b`, relative `a/b` or private `~/a`)"
+        ))
+    }
+}
+
+/// The last `-r [NODE:]KEY:=VALUE` with `KEY` one of `keys` for the node first named `node`.
+fn special(node: &str, keys: &[&str]) -> Option<String> {
+    get()
+        .remaps
+        .iter()
+        .rev()
+        .find(|r| keys.contains(&r.from.as_str()) && r.applies_to(node))
+        .map(|r| r.to.clone())
+}
+
+/// The node's name: `-r [default:]__node:=` if given, else `default` (e.g. `gbar_estimator`).
 pub fn node_name(default: &str) -> String {
-    get().node.clone().unwrap_or_else(|| default.to_string())
+    special(default, &["__node", "__name"]).unwrap_or_else(|| default.to_string())
+}
+
+/// The node's namespace (`/` by default), from `-r [NODE:]__ns:=`, `default` being the node's
+/// name in the code.
+pub fn namespace(default: &str) -> String {
+    special(default, &["__ns"]).unwrap_or_else(|| "/".to_string())
+}
+
+/// A topic name expanded to a fully qualified name for node `node` in namespace `ns`, as rcl
+/// expands names: absolute stays, relative goes under the namespace, `~` is the node's own.
+fn expand(name: &str, ns: &str, node: &str) -> String {
+    let ns = ns.trim_end_matches('/');
+    if name.starts_with('/') {
+        name.to_string()
+    } else if let Some(rest) = name.strip_prefix('~') {
+        format!("{ns}/{node}{rest}")
+    } else {
+        format!("{ns}/{name}")
+    }
+}
+
+/// gbar's topic names for the node first named `default`, after the topic rules that apply to
+/// it (rcl matches a rule's `NODE:` against the node's final name, and expands both sides in
+/// its namespace); and the rules that named none of gbar's topics, to be warned about.
+pub fn topic_names(default: &str) -> (gbar::live::names::TopicNames, Vec<String>) {
+    let (node, ns) = (node_name(default), namespace(default));
+    let mut rules = Vec::new();
+    let mut unused = Vec::new();
+    for r in &get().remaps {
+        if matches!(r.from.as_str(), "__node" | "__name" | "__ns") || !r.applies_to(&node) {
+            continue;
+        }
+        let (from, to) = (expand(&r.from, &ns, &node), expand(&r.to, &ns, &node));
+        let known = gbar::live::names::TopicNames::default();
+        if known.pairs().iter().any(|(canonical, _)| *canonical == from) {
+            rules.push((from, to));
+        } else {
+            let shown = match &r.node {
+                Some(n) => format!("{n}:{}:={}", r.from, r.to),
+                None => format!("{}:={}", r.from, r.to),
+            };
+            unused.push(format!("{shown} (`{}` is {from} here)", r.from));
+        }
+    }
+    (gbar::live::names::TopicNames::remapped(&rules), unused)
 }
 
 /// Whether a parameter file's node selector matches the node `/ns/node` (`ns` without its
@@ -159,12 +265,15 @@ fn is_standard_ros_parameter(name: &str) -> bool {
     name == "use_sim_time" || name.starts_with("qos_overrides.") || name == "start_type_description_service"
 }
 
-/// The parameters of `--params-file` files for node `node` (the entries whose selector
-/// matches it, in file order, see [`selector_matches`]), then those of `-p`, as
-/// (`section.key`, TOML value). ROS 2's standard parameters (`use_sim_time`, …) are left out.
-pub fn parameters(node: &str) -> Result<Vec<(String, String)>, String> {
+/// The parameters of `--params-file` files for the node first named `default` (the entries
+/// whose selector matches its final name and namespace, in file order, see
+/// [`selector_matches`]), then those of `-p`, as (`section.key`, TOML value). ROS 2's standard
+/// parameters (`use_sim_time`, …) are left out.
+pub fn parameters(default: &str) -> Result<Vec<(String, String)>, String> {
     let ros = get();
-    let ns = ros.namespace.as_deref().unwrap_or("").trim_end_matches('/');
+    let node = &node_name(default);
+    let namespace = namespace(default);
+    let ns = namespace.trim_end_matches('/');
     let mut out = Vec::new();
     for file in &ros.params_files {
         let text = std::fs::read_to_string(file).map_err(|e| format!("--params-file {}: {e}", file.display()))?;
@@ -246,18 +355,63 @@ pub fn describe(params: &[(String, String)]) -> String {
     format!("ROS 2 parameters {}", list.join(", "))
 }
 
-/// The nodes of process `node` in the namespace of `-r __ns:=` (`/` by default).
-pub fn nodes<'c>(config: &'c gbar::config::Config, node: &str) -> gbar::transport::open::Nodes<'c> {
-    let nodes = gbar::transport::open::Nodes::new(config, node);
-    match &get().namespace {
-        Some(ns) => nodes.in_namespace(ns),
-        None => nodes,
+/// gbar's topic names for the node first named `default` (see [`topic_names`]), warning on
+/// stderr about each rule that names none of them (rcl ignores such rules silently; a typo in
+/// a remap would leave the node on gbar's names, unnoticed).
+pub fn topics(default: &str) -> gbar::live::names::TopicNames {
+    let (names, unused) = topic_names(default);
+    for rule in unused {
+        eprintln!(
+            "gbar: warning: --ros-args -r {rule} names none of this node's topics (/gbar/events, /gbar/estimate, \
+             /gbar/likelihood, /gbar/run_info): ignored"
+        );
     }
+    names
+}
+
+/// The nodes of process `default` (the node's name in the code: renamed by `-r __node:=`), in
+/// the namespace of `-r __ns:=` (`/` by default), with gbar's topics as remapped.
+pub fn nodes<'c>(config: &'c gbar::config::Config, default: &str) -> gbar::transport::open::Nodes<'c> {
+    gbar::transport::open::Nodes::new(config, &node_name(default))
+        .in_namespace(&namespace(default))
+        .with_topics(topics(default))
 }
 
 #[cfg(test)]
 mod tests {
     use super::selector_matches as m;
+
+    #[test]
+    fn names_expand_and_remaps_parse_as_rcl_reads_them() {
+        use super::{expand, parse_remap};
+        for (name, ns, node, want) in [
+            ("/gbar/events", "/lab", "est", "/gbar/events"),
+            ("events", "/lab", "est", "/lab/events"),
+            ("events", "/", "est", "/events"),
+            ("gbar/events", "/", "est", "/gbar/events"),
+            ("~/events", "/lab", "est", "/lab/est/events"),
+            ("~", "/", "est", "/est"),
+        ] {
+            assert_eq!(expand(name, ns, node), want, "{name} in {ns} for {node}");
+        }
+        let r = parse_remap("gbar_estimator:/gbar/estimate:=~/estimate").unwrap();
+        assert_eq!(
+            (r.node.as_deref(), r.from.as_str(), r.to.as_str()),
+            (Some("gbar_estimator"), "/gbar/estimate", "~/estimate")
+        );
+        let r = parse_remap("__ns:=/lab").unwrap();
+        assert_eq!((r.node, r.from.as_str(), r.to.as_str()), (None, "__ns", "/lab"));
+        for bad in [
+            "/gbar/events",
+            "/gbar/events:=",
+            "/gbar/events:=a//b",
+            "x-y:__node:=a",
+            "/a/:=b",
+            ":=b",
+        ] {
+            assert!(parse_remap(bad).is_err(), "{bad}");
+        }
+    }
 
     #[test]
     fn selectors_match_as_rcl_matches_them() {

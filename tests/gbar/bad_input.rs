@@ -255,7 +255,7 @@ fn live_node_times_and_rates_out_of_range_are_refused_before_anything_is_publish
 
 /// A recording of two events one millisecond apart, to replay with `--speed`.
 fn two_event_recording(path: &Path) {
-    let mut rec = gbar::io::mcap::Recorder::create(path).unwrap();
+    let mut rec = gbar::io::mcap::Recorder::create(path, &Default::default()).unwrap();
     let e = gbar::event::Event {
         event_id: 0,
         position_m: gbar::physics::geometry::Vec3::new(0.25, 0.0, -0.05),

@@ -363,3 +363,95 @@ fn record_takes_an_upper_case_mcap_name_names_a_missing_directory_and_says_when_
         "{err}"
     );
 }
+
+#[test]
+fn a_recording_of_remapped_topics_keeps_their_names_and_replays_and_several_channels_of_a_type_need_naming() {
+    // With `--ros-args -r` the recorder writes the names it read (as rosbag2 does); gbar reads
+    // a recording by the types of its channels, so that it replays whatever the names, and a
+    // recording holding one type twice (two labs) is read only once told which channel.
+    use gbar::live::names::TopicNames;
+    use gbar::msg::RosMessage;
+    let dir = tempfile::tempdir().unwrap();
+    let event = |id: u64| {
+        let e = gbar::event::Event {
+            event_id: id,
+            position_m: gbar::physics::geometry::Vec3::new(0.25, 0.0, -0.05),
+            t_s: 0.17,
+            surface: gbar::event::Surface::Wall,
+        };
+        gbar::msg::AnnihilationEvent::from_event(1, id, gbar::msg::Time::now(), &e)
+    };
+    let lab_a = TopicNames {
+        events: "/lab_a/events".into(),
+        ..Default::default()
+    };
+    let path = dir.path().join("lab_a.mcap");
+    let mut rec = gbar::io::mcap::Recorder::create(&path, &lab_a).unwrap();
+    rec.event(&event(0), 1).unwrap();
+    rec.event(&event(1), 2).unwrap();
+    assert_eq!(rec.counts().keys().copied().collect::<Vec<_>>(), ["/lab_a/events"]);
+    rec.finish().unwrap();
+    let channels: Vec<String> = mcap::MessageStream::new(&std::fs::read(&path).unwrap())
+        .unwrap()
+        .map(|m| m.unwrap().channel.topic.clone())
+        .collect();
+    assert_eq!(channels, ["/lab_a/events", "/lab_a/events"]);
+    let r = gbar::io::mcap::read(&path, &TopicNames::default()).unwrap();
+    assert_eq!(r.events.iter().map(|(_, e)| e.event_id).collect::<Vec<_>>(), [0, 1]);
+
+    // Two channels of the events' type, as `ros2 bag record` of two labs writes them.
+    let path = dir.path().join("two_labs.mcap");
+    let mut w = mcap::Writer::new(std::io::BufWriter::new(std::fs::File::create(&path).unwrap())).unwrap();
+    let schema = w
+        .add_schema(
+            &gbar::msg::AnnihilationEvent::ros_type_name(),
+            "ros2msg",
+            gbar::io::mcap::ros2msg_schema::<gbar::msg::AnnihilationEvent>().as_bytes(),
+        )
+        .unwrap();
+    for (id, topic) in [(0u64, "/lab_a/events"), (7, "/lab_b/events")] {
+        let channel = w.add_channel(schema, topic, "cdr", &Default::default()).unwrap();
+        let header = mcap::records::MessageHeader {
+            channel_id: channel,
+            sequence: id as u32,
+            log_time: id,
+            publish_time: id,
+        };
+        w.write_to_known_channel(&header, &gbar::io::mcap::to_cdr(&event(id)))
+            .unwrap();
+    }
+    w.finish().unwrap();
+    drop(w);
+    let e = gbar::io::mcap::read(&path, &TopicNames::default())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains(
+            "2 channels carry gbar_msgs/msg/AnnihilationEvent (/lab_a/events, /lab_b/events) and none is /gbar/events: \
+             name the one to read with --ros-args -r /gbar/events:=TOPIC"
+        ),
+        "{e}"
+    );
+    let lab_b = TopicNames {
+        events: "/lab_b/events".into(),
+        ..Default::default()
+    };
+    let r = gbar::io::mcap::read(&path, &lab_b).unwrap();
+    assert_eq!(r.events.iter().map(|(_, e)| e.event_id).collect::<Vec<_>>(), [7]);
+    // And `gbar source --replay` takes the rule on its command line.
+    let (code, err) = {
+        let o = Command::new(gbar_bin())
+            .args(["source", "--config"])
+            .arg(preset_path("paper-walls.toml"))
+            .args(["--transport", "iox2", "--iox2-prefix", &prefix("two_labs"), "--replay"])
+            .arg(&path)
+            .output()
+            .unwrap();
+        (o.status.code(), String::from_utf8_lossy(&o.stderr).into_owned())
+    };
+    assert_eq!(code, Some(2), "{err}");
+    assert!(
+        err.contains("name the one to read with --ros-args -r /gbar/events:=TOPIC"),
+        "{err}"
+    );
+}

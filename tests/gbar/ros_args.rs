@@ -1,6 +1,7 @@
 //! ROS 2's command-line conventions on the nodes (issue 15): `--ros-args` with `-p NAME:=VALUE`,
 //! `--params-file FILE.yaml` (the ROS 2 parameter file format) mapped onto the configuration's
-//! keys with the same validation as the TOML, `-r __node:=` and `-r __ns:=` renaming the node.
+//! keys with the same validation as the TOML, `-r __node:=` and `-r __ns:=` renaming the node,
+//! `-r FROM:=TO` remapping the topics, `NODE:` limiting a rule to one node.
 
 use std::process::Command;
 use std::time::Duration;
@@ -135,9 +136,12 @@ fn a_bad_ros_parameter_is_refused_as_the_same_key_in_the_toml_would_be() {
         err.contains("unknown field `colour`, expected one of `radius_m`"),
         "{err}"
     );
-    let (code, err) = run(&["-r", "/gbar/estimate:=/lab/estimate"]);
+    let (code, err) = run(&["-r", "/gbar/estimate:=/lab/estimate-a"]);
     assert_eq!(code, Some(2), "{err}");
-    assert!(err.contains("topic remapping is not supported"), "{err}");
+    assert!(err.contains("`/lab/estimate-a` is not a ROS 2 topic name"), "{err}");
+    let (code, err) = run(&["-r", "2nd:__node:=est_b"]);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("`2nd` before `:` is not a node name"), "{err}");
     let (code, err) = run(&["-r", "__node:=bad-name"]);
     assert_eq!(code, Some(2), "{err}");
     assert!(err.contains("a ROS 2 node name is letters, digits and `_`"), "{err}");
@@ -210,4 +214,127 @@ fn a_source_and_an_estimator_given_the_same_params_file_analyse_the_run_together
     assert_eq!(v["grid"]["points"], 801, "{v}");
     assert_eq!(v["complete"], true, "{v}");
     assert!(v["n_used"].as_u64().unwrap() > 0, "{v}");
+}
+
+#[test]
+fn a_rule_for_one_node_renames_that_node_only_and_a_rule_naming_no_topic_is_warned_about() {
+    // Before: `-r gbar_estimator:__node:=est_a` was refused as a topic remap. As in rcl, a rule
+    // prefixed with a node's name applies to that node only; the params file's entry for the
+    // new name then applies (the renamed node's parameters).
+    let dir = tempfile::tempdir().unwrap();
+    let params = dir.path().join("params.yaml");
+    std::fs::write(&params, "est_a:\n  ros__parameters:\n    estimator.grid_points: 801\n").unwrap();
+    let p = params.to_str().unwrap();
+    let v = estimator_with(
+        dir.path(),
+        "node_rule",
+        &["-r", "gbar_estimator:__node:=est_a", "--params-file", p],
+    );
+    assert_eq!(v["grid"]["points"], 801, "renamed est_a: {v}");
+    let v = estimator_with(
+        dir.path(),
+        "other_node_rule",
+        &["-r", "gbar_source:__node:=est_a", "--params-file", p],
+    );
+    assert_eq!(
+        v["grid"]["points"], 601,
+        "a rule for gbar_source leaves the estimator alone: {v}"
+    );
+    // A rule that names none of the node's topics (a typo, or a name relative to another
+    // namespace) is ignored, as rcl ignores it, but said.
+    let est = Proc::start(
+        dir.path(),
+        "estimator_typo",
+        estimator_cmd_idle("iox2", "iox2", "1").args([
+            "--iox2-prefix",
+            &prefix("typo"),
+            "--ros-args",
+            "-r",
+            "__ns:=/lab",
+            "-r",
+            "/gbar/estimates:=/lab/estimate",
+            "-r",
+            "gbar/events:=events",
+        ]),
+    );
+    let (_, _, err) = est.finish_any(Duration::from_secs(60));
+    assert!(
+        err.contains("-r /gbar/estimates:=/lab/estimate (`/gbar/estimates` is /gbar/estimates here) names none"),
+        "{err}"
+    );
+    assert!(
+        err.contains("-r gbar/events:=events (`gbar/events` is /lab/gbar/events here) names none"),
+        "{err}"
+    );
+}
+
+#[test]
+fn two_runs_in_one_dds_domain_are_kept_apart_by_remapping_their_topics() {
+    // Before: every `-r` other than __node and __ns was refused ("topic remapping is not
+    // supported"), so two runs in one domain could only be kept apart by domain ids.
+    enter_private_network();
+    let dir = tempfile::tempdir().unwrap();
+    let config = preset("paper-walls.toml");
+    let (_, reference_a) = reference(&config, SEED, 300);
+    let (_, reference_b) = reference(&config, SEED, 200);
+    // Lab A: its nodes in namespace /lab_a, gbar's topics remapped to names relative to it.
+    let lab_a = [
+        "--ros-args",
+        "-r",
+        "__ns:=/lab_a",
+        "-r",
+        "/gbar/events:=events",
+        "-r",
+        "/gbar/run_info:=run_info",
+        "-r",
+        "/gbar/estimate:=estimate",
+        "-r",
+        "/gbar/likelihood:=likelihood",
+    ];
+    let domain = ["--domain-id", "48"];
+    let est_a = Proc::start(
+        dir.path(),
+        "estimator_a",
+        estimator_cmd_idle("ros2", "ros2", "4").args(domain).args(lab_a),
+    );
+    // Lab B on gbar's own names: a second estimator in the domain, on other topics, starts.
+    let est_b = Proc::start(
+        dir.path(),
+        "estimator_b",
+        estimator_cmd_idle("ros2", "ros2", "4").args(domain),
+    );
+    // An independent reader (Cyclone DDS) of lab A's estimate on rt/lab_a/estimate.
+    let used_a = reference_a.counts().used.to_string();
+    let peer_a = Proc::start(
+        dir.path(),
+        "py_estimate_a",
+        Command::new(python()).arg(peer("dds_peer.py")).args([
+            "read-estimate",
+            "--domain",
+            "48",
+            "--topic-ns",
+            "/lab_a",
+            "--until-used",
+            &used_a,
+            "--timeout",
+            "45",
+        ]),
+    );
+    let source_a = Proc::start(
+        dir.path(),
+        "source_a",
+        source_cmd_atoms("ros2", 1, 300).args(domain).args(lab_a),
+    );
+    let source_b = Proc::start(dir.path(), "source_b", source_cmd_atoms("ros2", 1, 200).args(domain));
+    source_a.finish(Duration::from_secs(60));
+    source_b.finish(Duration::from_secs(60));
+    // Each estimator analysed its own lab's run, whole (two runs with id 1 on one topic would
+    // have conflicted).
+    let a = assert_estimate_matches(&est_a.finish(Duration::from_secs(60)), &reference_a);
+    assert_eq!(a["complete"], true, "{a}");
+    let b = assert_estimate_matches(&est_b.finish(Duration::from_secs(60)), &reference_b);
+    assert_eq!(b["complete"], true, "{b}");
+    let got: serde_json::Value = serde_json::from_str(peer_a.finish(Duration::from_secs(60)).trim()).unwrap();
+    assert_eq!(got["estimate"]["g_mean_m_s2"], a["g_mean_m_s2"], "{got}");
+    assert_eq!(got["estimate"]["n_used"], a["n_used"], "{got}");
 }

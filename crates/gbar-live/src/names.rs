@@ -59,3 +59,54 @@ pub fn writer_qos(topic: &str) -> Option<WriterQos> {
         _ => None,
     }
 }
+
+/// The ROS 2 topic names a node uses for gbar's four topics: the names above unless remapped
+/// (`--ros-args -r /gbar/events:=/lab_a/events`, as ROS 2 remaps). The QoS of a topic is that of
+/// its canonical name (a remapped `/gbar/events` is still the events).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct TopicNames {
+    pub events: String,
+    pub estimate: String,
+    pub likelihood: String,
+    pub run_info: String,
+}
+
+impl Default for TopicNames {
+    fn default() -> Self {
+        TopicNames {
+            events: EVENTS_TOPIC.to_string(),
+            estimate: ESTIMATE_TOPIC.to_string(),
+            likelihood: LIKELIHOOD_TOPIC.to_string(),
+            run_info: RUN_INFO_TOPIC.to_string(),
+        }
+    }
+}
+
+impl TopicNames {
+    /// The names after the first rule `(from, to)` (fully qualified names) that matches each
+    /// canonical name, as rcl applies remap rules.
+    pub fn remapped(rules: &[(String, String)]) -> TopicNames {
+        let map = |canonical: &str| {
+            rules
+                .iter()
+                .find(|(from, _)| from == canonical)
+                .map_or(canonical.to_string(), |(_, to)| to.clone())
+        };
+        TopicNames {
+            events: map(EVENTS_TOPIC),
+            estimate: map(ESTIMATE_TOPIC),
+            likelihood: map(LIKELIHOOD_TOPIC),
+            run_info: map(RUN_INFO_TOPIC),
+        }
+    }
+
+    /// (canonical name, name used), for the four topics.
+    pub fn pairs(&self) -> [(&'static str, &str); 4] {
+        [
+            (EVENTS_TOPIC, &self.events),
+            (ESTIMATE_TOPIC, &self.estimate),
+            (LIKELIHOOD_TOPIC, &self.likelihood),
+            (RUN_INFO_TOPIC, &self.run_info),
+        ]
+    }
+}

@@ -17,7 +17,7 @@ use serde::Serialize;
 use serde::de::DeserializeOwned;
 
 use gbar_live::msg::{AnnihilationEvent, GravityEstimate, Likelihood, RosMessage, RunInfo};
-use gbar_live::names::{ESTIMATE_TOPIC, EVENTS_TOPIC, LIKELIHOOD_TOPIC, RUN_INFO_TOPIC, WriterQos, writer_qos};
+use gbar_live::names::{TopicNames, WriterQos, writer_qos};
 
 /// CDR little-endian encapsulation header (XCDR1), as in ROS 2 bags.
 const CDR_LE_HEADER: [u8; 4] = [0, 1, 0, 0];
@@ -85,7 +85,10 @@ pub fn offered_qos_profiles_yaml(q: WriterQos) -> String {
 /// One topic of a recording: its name, type and QoS, the messages written.
 #[derive(Debug, Clone)]
 struct Topic {
-    name: &'static str,
+    /// The topic's name in the recording (gbar's, or as remapped).
+    name: String,
+    /// What its writers offer (that of the canonical name).
+    qos: WriterQos,
     ros_type: String,
     /// REP-2011 hash of the type (`RIHS01_…`).
     type_hash: String,
@@ -123,7 +126,8 @@ fn missing_parent(path: &Path, e: std::io::Error) -> String {
 }
 
 impl Recorder<BufWriter<std::fs::File>> {
-    pub fn create(path: &Path) -> Result<Self, McapError> {
+    /// A recording of the topics named `names` (the recording node's, remapped or not).
+    pub fn create(path: &Path, names: &TopicNames) -> Result<Self, McapError> {
         let err = |e: &dyn std::fmt::Display| McapError {
             path: path.display().to_string(),
             message: e.to_string(),
@@ -135,12 +139,12 @@ impl Recorder<BufWriter<std::fs::File>> {
             std::io::ErrorKind::NotFound => err(&missing_parent(path, e)),
             _ => err(&e),
         })?;
-        Recorder::new(BufWriter::new(f)).map_err(|e| err(&e))
+        Recorder::new(BufWriter::new(f), names).map_err(|e| err(&e))
     }
 
     /// A rosbag2 bag: the directory `dir` (created; it must not exist, as for `ros2 bag record
     /// -o`) holding `<name>_0.mcap` and, once finished, `metadata.yaml`.
-    pub fn create_bag(dir: &Path) -> Result<Self, McapError> {
+    pub fn create_bag(dir: &Path, names: &TopicNames) -> Result<Self, McapError> {
         let err = |e: &dyn std::fmt::Display| McapError {
             path: dir.display().to_string(),
             message: e.to_string(),
@@ -156,57 +160,62 @@ impl Recorder<BufWriter<std::fs::File>> {
             .file_name()
             .map_or("bag".into(), |n| n.to_string_lossy().into_owned());
         let file = format!("{stem}_0.mcap");
-        let mut r = Recorder::create(&dir.join(&file))?;
+        let mut r = Recorder::create(&dir.join(&file), names)?;
         r.bag = Some((dir.to_path_buf(), file));
         Ok(r)
     }
 }
 
 impl<W: Write + Seek> Recorder<W> {
-    pub fn new(w: W) -> Result<Self, mcap::McapError> {
+    pub fn new(w: W, names: &TopicNames) -> Result<Self, mcap::McapError> {
         let mut writer = mcap::WriteOptions::new()
             .profile("ros2")
             .library(concat!("gbar ", env!("CARGO_PKG_VERSION")))
             .create(w)?;
         // Each channel as rosbag2 (Jazzy) writes it: the writer's QoS and the type hash.
-        let mut topic =
-            |name: &'static str, ros_type: String, schema: String, hash: String| -> Result<Topic, mcap::McapError> {
-                let id = writer.add_schema(&ros_type, "ros2msg", schema.as_bytes())?;
-                let qos = writer_qos(name).expect("one of gbar's topics");
-                let metadata = BTreeMap::from([
-                    ("offered_qos_profiles".to_string(), offered_qos_profiles_yaml(qos)),
-                    ("topic_type_hash".to_string(), hash.clone()),
-                ]);
-                let channel = writer.add_channel(id, name, "cdr", &metadata)?;
-                Ok(Topic {
-                    name,
-                    ros_type,
-                    type_hash: hash,
-                    channel,
-                    count: 0,
-                })
-            };
+        let [events, estimate, likelihood, run_info] = names.pairs();
+        let mut topic = |(canonical, name): (&'static str, &str),
+                         ros_type: String,
+                         schema: String,
+                         hash: String|
+         -> Result<Topic, mcap::McapError> {
+            let id = writer.add_schema(&ros_type, "ros2msg", schema.as_bytes())?;
+            let qos = writer_qos(canonical).expect("one of gbar's topics");
+            let metadata = BTreeMap::from([
+                ("offered_qos_profiles".to_string(), offered_qos_profiles_yaml(qos)),
+                ("topic_type_hash".to_string(), hash.clone()),
+            ]);
+            let channel = writer.add_channel(id, name, "cdr", &metadata)?;
+            Ok(Topic {
+                name: name.to_string(),
+                qos,
+                ros_type,
+                type_hash: hash,
+                channel,
+                count: 0,
+            })
+        };
         let topics = [
             topic(
-                EVENTS_TOPIC,
+                events,
                 AnnihilationEvent::ros_type_name(),
                 ros2msg_schema::<AnnihilationEvent>(),
                 AnnihilationEvent::type_hash(),
             )?,
             topic(
-                ESTIMATE_TOPIC,
+                estimate,
                 GravityEstimate::ros_type_name(),
                 ros2msg_schema::<GravityEstimate>(),
                 GravityEstimate::type_hash(),
             )?,
             topic(
-                LIKELIHOOD_TOPIC,
+                likelihood,
                 Likelihood::ros_type_name(),
                 ros2msg_schema::<Likelihood>(),
                 Likelihood::type_hash(),
             )?,
             topic(
-                RUN_INFO_TOPIC,
+                run_info,
                 RunInfo::ros_type_name(),
                 ros2msg_schema::<RunInfo>(),
                 RunInfo::type_hash(),
@@ -260,11 +269,11 @@ impl<W: Write + Seek> Recorder<W> {
     }
 
     /// Messages written per topic, for the topics that have any.
-    pub fn counts(&self) -> BTreeMap<&'static str, u64> {
+    pub fn counts(&self) -> BTreeMap<&str, u64> {
         self.topics
             .iter()
             .filter(|t| t.count > 0)
-            .map(|t| (t.name, t.count))
+            .map(|t| (t.name.as_str(), t.count))
             .collect()
     }
 
@@ -274,7 +283,7 @@ impl<W: Write + Seek> Recorder<W> {
         let total: u64 = self.topics.iter().map(|t| t.count).sum();
         let mut topics = String::new();
         for t in &self.topics {
-            let qos = offered_qos_profiles_yaml(writer_qos(t.name).expect("one of gbar's topics"));
+            let qos = offered_qos_profiles_yaml(t.qos);
             let qos: String = qos.lines().map(|l| format!("\n          {l}")).collect();
             topics += &format!(
                 "    - topic_metadata:\n        name: {}\n        type: {}\n        serialization_format: cdr\n        \
@@ -351,28 +360,84 @@ fn recording_file(path: &Path) -> Result<std::path::PathBuf, McapError> {
     }
 }
 
-/// Read a recording made by [`Recorder`] (or any ROS 2 MCAP with these topics and types): a
-/// `.mcap` file or a bag directory holding one.
-pub fn read(path: &Path) -> Result<Recording, McapError> {
+/// Read a recording made by [`Recorder`] (or any ROS 2 MCAP with these types): a `.mcap` file
+/// or a bag directory holding one.
+///
+/// Each of gbar's four types is read from the channel of that type; a recording made with
+/// remapped names (`/lab_a/events`) reads as one made with gbar's. When several channels carry
+/// one type (two labs in one bag), the one named as `names` names it is read, and without one
+/// so named the recording is refused, naming the channels.
+pub fn read(path: &Path, names: &TopicNames) -> Result<Recording, McapError> {
     let path = &recording_file(path)?;
     let err = |message: String| McapError {
         path: path.display().to_string(),
         message,
     };
     let bytes = std::fs::read(path).map_err(|e| err(e.to_string()))?;
+    #[derive(Clone, Copy, PartialEq)]
+    enum Kind {
+        Events,
+        Estimate,
+        Likelihood,
+        RunInfo,
+    }
+    let [events, estimate, likelihood, run_info] = names.pairs();
+    let kinds = [
+        (Kind::Events, AnnihilationEvent::ros_type_name(), events),
+        (Kind::Estimate, GravityEstimate::ros_type_name(), estimate),
+        (Kind::Likelihood, Likelihood::ros_type_name(), likelihood),
+        (Kind::RunInfo, RunInfo::ros_type_name(), run_info),
+    ];
+    // The CDR channels of each type (by schema; a channel without a schema by its name).
+    let mut channels: BTreeMap<u16, (String, Option<String>)> = BTreeMap::new();
+    for m in mcap::MessageStream::new(&bytes).map_err(|e| err(e.to_string()))? {
+        let m = m.map_err(|e| err(e.to_string()))?;
+        if m.channel.message_encoding == "cdr" {
+            let schema = m.channel.schema.as_ref().map(|s| s.name.clone());
+            channels
+                .entry(m.channel.id)
+                .or_insert((m.channel.topic.clone(), schema));
+        }
+    }
+    let mut chosen: BTreeMap<u16, Kind> = BTreeMap::new();
+    for (kind, ros_type, (canonical, name)) in &kinds {
+        let of_type: Vec<(u16, &str)> = channels
+            .iter()
+            .filter(|(_, (topic, schema))| match schema {
+                Some(schema) => schema == ros_type,
+                None => topic == name,
+            })
+            .map(|(id, (topic, _))| (*id, topic.as_str()))
+            .collect();
+        let pick = match of_type.iter().find(|(_, topic)| topic == name) {
+            Some(c) => Some(c.0),
+            None if of_type.len() <= 1 => of_type.first().map(|c| c.0),
+            None => {
+                let list: Vec<&str> = of_type.iter().map(|c| c.1).collect();
+                return Err(err(format!(
+                    "{} channels carry {ros_type} ({}) and none is {name}: name the one to read with \
+                     --ros-args -r {canonical}:=TOPIC",
+                    of_type.len(),
+                    list.join(", ")
+                )));
+            }
+        };
+        if let Some(id) = pick {
+            chosen.insert(id, *kind);
+        }
+    }
     let mut out = Recording::default();
     for m in mcap::MessageStream::new(&bytes).map_err(|e| err(e.to_string()))? {
         let m = m.map_err(|e| err(e.to_string()))?;
-        if m.channel.message_encoding != "cdr" {
+        let Some(kind) = chosen.get(&m.channel.id) else {
             continue;
-        }
+        };
         let what = |e: String| err(format!("message {} on {}: {e}", m.sequence, m.channel.topic));
-        match m.channel.topic.as_str() {
-            EVENTS_TOPIC => out.events.push((m.log_time, from_cdr(&m.data).map_err(what)?)),
-            ESTIMATE_TOPIC => out.estimates.push(from_cdr(&m.data).map_err(what)?),
-            LIKELIHOOD_TOPIC => out.likelihoods.push(from_cdr(&m.data).map_err(what)?),
-            RUN_INFO_TOPIC => out.run_infos.push(from_cdr(&m.data).map_err(what)?),
-            _ => {}
+        match kind {
+            Kind::Events => out.events.push((m.log_time, from_cdr(&m.data).map_err(what)?)),
+            Kind::Estimate => out.estimates.push(from_cdr(&m.data).map_err(what)?),
+            Kind::Likelihood => out.likelihoods.push(from_cdr(&m.data).map_err(what)?),
+            Kind::RunInfo => out.run_infos.push(from_cdr(&m.data).map_err(what)?),
         }
     }
     Ok(out)

@@ -8,6 +8,7 @@ use std::time::Duration;
 
 use gbar_core::config::Config;
 use gbar_live::msg::{AnnihilationEvent, GravityEstimate, Likelihood, RunInfo};
+use gbar_live::names::TopicNames;
 use gbar_live::{EstimateInput, EstimateSink, EventInput, EventSink, Incoming, Transport, TransportError};
 
 use crate::iox2::Iox2;
@@ -19,6 +20,8 @@ pub struct Nodes<'c> {
     name: String,
     /// The ROS 2 namespace (`/` by default).
     namespace: String,
+    /// The ROS 2 topic names (remapped or not).
+    topics: TopicNames,
     iox: Option<Rc<Iox2>>,
     ros: Option<Rc<std::cell::RefCell<Ros2>>>,
 }
@@ -38,6 +41,7 @@ impl<'c> Nodes<'c> {
             config,
             name: name.to_string(),
             namespace: "/".to_string(),
+            topics: TopicNames::default(),
             iox: None,
             ros: None,
         }
@@ -46,6 +50,12 @@ impl<'c> Nodes<'c> {
     /// The same nodes in the ROS 2 namespace `namespace` (e.g. `/lab`; before any is created).
     pub fn in_namespace(mut self, namespace: &str) -> Nodes<'c> {
         self.namespace = namespace.to_string();
+        self
+    }
+
+    /// The same nodes with ROS 2 topic names `topics` (remapped; before any is created).
+    pub fn with_topics(mut self, topics: TopicNames) -> Nodes<'c> {
+        self.topics = topics;
         self
     }
 
@@ -73,6 +83,7 @@ impl<'c> Nodes<'c> {
                 self.config,
                 &self.namespace,
                 &self.name,
+                self.topics.clone(),
             )?)));
         }
         Ok(self.ros.clone().expect("created above"))

@@ -28,7 +28,7 @@ use gbar_live::{EstimateInput, EstimateSink, EventInput, EventSink, Incoming, Tr
 const NAME: &str = "ROS 2";
 
 /// Topic names (one source of truth: `gbar_live::names`).
-pub use gbar_live::names::{ESTIMATE_TOPIC, EVENTS_TOPIC, LIKELIHOOD_TOPIC, RUN_INFO_TOPIC};
+pub use gbar_live::names::{ESTIMATE_TOPIC, EVENTS_TOPIC, LIKELIHOOD_TOPIC, RUN_INFO_TOPIC, TopicNames};
 
 /// Keep-last depth of the `/gbar/events` writer: also its reliable send window (RustDDS blocks
 /// the publisher while this many events are unacknowledged, so the writer itself never drops).
@@ -422,6 +422,8 @@ pub struct Ros2 {
     node: Node,
     context: Context,
     domain: u16,
+    /// gbar's topic names on this node (remapped or not).
+    topics: TopicNames,
 }
 
 impl Ros2 {
@@ -438,8 +440,9 @@ impl Ros2 {
         }
     }
 
-    /// Create node `name` (e.g. `gbar_estimator`) in `namespace` (`/` by default) for `config`.
-    pub fn new(config: &Config, namespace: &str, name: &str) -> Result<Ros2, TransportError> {
+    /// Create node `name` (e.g. `gbar_estimator`) in `namespace` (`/` by default) for `config`,
+    /// with gbar's topics named `topics`.
+    pub fn new(config: &Config, namespace: &str, name: &str, topics: TopicNames) -> Result<Ros2, TransportError> {
         announce_type_hashes();
         let domain = domain_id(config)?;
         let d = discovery(config, |k| std::env::var(k).ok())?;
@@ -502,7 +505,12 @@ impl Ros2 {
                 let _ = futures::executor::block_on(spinner.spin());
             })
             .map_err(|e| err("starting the spinner thread", e))?;
-        Ok(Ros2 { node, context, domain })
+        Ok(Ros2 {
+            node,
+            context,
+            domain,
+            topics,
+        })
     }
 
     pub fn node(&self) -> &Node {
@@ -523,20 +531,22 @@ impl Ros2 {
 
     /// Publisher of `/gbar/run_info` and `/gbar/events`.
     pub fn event_publisher(&mut self) -> Result<EventPublisher, TransportError> {
+        let names = self.topics.clone();
         // ros2-client publishers, so that they are the node's in the ROS graph
         // (ros_discovery_info); they wait for the readers' acknowledgements at exit (our patch of
         // ros2-client), so that the end of the run reaches every reader before the source goes.
-        let run_info_topic = self.topic::<RunInfo>(RUN_INFO_TOPIC, &state_qos())?;
-        let events_topic = self.topic::<AnnihilationEvent>(EVENTS_TOPIC, &events_qos())?;
+        let run_info_topic = self.topic::<RunInfo>(&names.run_info, &state_qos())?;
+        let events_topic = self.topic::<AnnihilationEvent>(&names.events, &events_qos())?;
         let run_info = self
             .node
             .create_publisher::<RunInfo>(&run_info_topic, Some(state_qos()))
-            .map_err(|e| err(format!("creating a writer on {RUN_INFO_TOPIC}"), e))?;
+            .map_err(|e| err(format!("creating a writer on {}", names.run_info), e))?;
         let events = self
             .node
             .create_publisher::<AnnihilationEvent>(&events_topic, Some(events_qos()))
-            .map_err(|e| err(format!("creating a writer on {EVENTS_TOPIC}"), e))?;
+            .map_err(|e| err(format!("creating a writer on {}", names.events), e))?;
         Ok(EventPublisher {
+            names,
             run_info,
             events,
             matched: 0,
@@ -546,16 +556,17 @@ impl Ros2 {
 
     /// Subscriptions of `/gbar/events` and `/gbar/run_info`.
     pub fn event_subscriber(&mut self) -> Result<EventSubscriber, TransportError> {
-        let events_topic = self.topic::<AnnihilationEvent>(EVENTS_TOPIC, &events_qos())?;
+        let names = self.topics.clone();
+        let events_topic = self.topic::<AnnihilationEvent>(&names.events, &events_qos())?;
         let mut events = self
             .node
             .create_subscription::<AnnihilationEvent>(&events_topic, Some(events_reader_qos()))
-            .map_err(|e| err(format!("subscribing to {EVENTS_TOPIC}"), e))?;
-        let run_info_topic = self.topic::<RunInfo>(RUN_INFO_TOPIC, &state_qos())?;
+            .map_err(|e| err(format!("subscribing to {}", names.events), e))?;
+        let run_info_topic = self.topic::<RunInfo>(&names.run_info, &state_qos())?;
         let mut run_info = self
             .node
             .create_subscription::<RunInfo>(&run_info_topic, Some(state_qos()))
-            .map_err(|e| err(format!("subscribing to {RUN_INFO_TOPIC}"), e))?;
+            .map_err(|e| err(format!("subscribing to {}", names.run_info), e))?;
         let poll = Poll::new().map_err(|e| err("creating a poll", e))?;
         poll.registry()
             .register(&mut events, Token(0), Interest::READABLE)
@@ -564,6 +575,7 @@ impl Ros2 {
             .register(&mut run_info, Token(1), Interest::READABLE)
             .map_err(|e| err("registering the run-info subscription", e))?;
         let taker = EventTaker {
+            names: names.clone(),
             events,
             run_info,
             poll,
@@ -578,6 +590,7 @@ impl Ros2 {
             .spawn(move || taker.run(to, &q, &s))
             .map_err(|e| err("starting the thread that takes the events", e))?;
         Ok(EventSubscriber {
+            names,
             received,
             queued,
             stop,
@@ -591,18 +604,23 @@ impl Ros2 {
     /// Refused when another estimator already publishes `/gbar/estimate` in the domain (see
     /// [`Ros2::refuse_a_second_estimator`]).
     pub fn estimate_publisher(&mut self) -> Result<EstimatePublisher, TransportError> {
+        let names = self.topics.clone();
         self.refuse_a_second_estimator()?;
-        let t = self.topic::<GravityEstimate>(ESTIMATE_TOPIC, &state_qos())?;
+        let t = self.topic::<GravityEstimate>(&names.estimate, &state_qos())?;
         let estimate = self
             .node
             .create_publisher::<GravityEstimate>(&t, Some(state_qos()))
-            .map_err(|e| err(format!("creating a writer on {ESTIMATE_TOPIC}"), e))?;
-        let t = self.topic::<Likelihood>(LIKELIHOOD_TOPIC, &state_qos())?;
+            .map_err(|e| err(format!("creating a writer on {}", names.estimate), e))?;
+        let t = self.topic::<Likelihood>(&names.likelihood, &state_qos())?;
         let likelihood = self
             .node
             .create_publisher::<Likelihood>(&t, Some(state_qos()))
-            .map_err(|e| err(format!("creating a writer on {LIKELIHOOD_TOPIC}"), e))?;
-        Ok(EstimatePublisher { estimate, likelihood })
+            .map_err(|e| err(format!("creating a writer on {}", names.likelihood), e))?;
+        Ok(EstimatePublisher {
+            names,
+            estimate,
+            likelihood,
+        })
     }
 
     /// Refuse to start a second estimator in the domain: two would alternate on
@@ -618,6 +636,7 @@ impl Ros2 {
     /// Two estimators started within the same second can both pass (DDS offers nothing
     /// atomic to decide between them).
     fn refuse_a_second_estimator(&mut self) -> Result<(), TransportError> {
+        let names = self.topics.clone();
         let start = Instant::now();
         let mut reader = self.estimate_subscriber()?;
         loop {
@@ -629,12 +648,12 @@ impl Ros2 {
                 std::thread::sleep(Duration::from_millis(200));
                 return Err(TransportError::new(
                     NAME,
-                    format!("creating a writer on {ESTIMATE_TOPIC}"),
+                    format!("creating a writer on {}", names.estimate),
                     format!(
-                        "another estimator already publishes on {ESTIMATE_TOPIC} in DDS domain {} \
+                        "another estimator already publishes on {} in DDS domain {} \
                          (its latest estimate: run {}, {} events used): stop it, or give this one \
                          another --domain-id (one estimator per domain)",
-                        self.domain, e.run_id, e.n_used
+                        names.estimate, self.domain, e.run_id, e.n_used
                     ),
                 ));
             }
@@ -648,21 +667,23 @@ impl Ros2 {
 
     /// Subscriptions of `/gbar/estimate` and `/gbar/likelihood`.
     pub fn estimate_subscriber(&mut self) -> Result<EstimateSubscriber, TransportError> {
-        let t = self.topic::<GravityEstimate>(ESTIMATE_TOPIC, &state_qos())?;
+        let names = self.topics.clone();
+        let t = self.topic::<GravityEstimate>(&names.estimate, &state_qos())?;
         let mut estimate = self
             .node
             .create_subscription::<GravityEstimate>(&t, Some(state_qos()))
-            .map_err(|e| err(format!("subscribing to {ESTIMATE_TOPIC}"), e))?;
-        let t = self.topic::<Likelihood>(LIKELIHOOD_TOPIC, &state_qos())?;
+            .map_err(|e| err(format!("subscribing to {}", names.estimate), e))?;
+        let t = self.topic::<Likelihood>(&names.likelihood, &state_qos())?;
         let likelihood = self
             .node
             .create_subscription::<Likelihood>(&t, Some(state_qos()))
-            .map_err(|e| err(format!("subscribing to {LIKELIHOOD_TOPIC}"), e))?;
+            .map_err(|e| err(format!("subscribing to {}", names.likelihood), e))?;
         let poll = Poll::new().map_err(|e| err("creating a poll", e))?;
         poll.registry()
             .register(&mut estimate, Token(0), Interest::READABLE)
             .map_err(|e| err("registering the estimate subscription", e))?;
         Ok(EstimateSubscriber {
+            names,
             estimate,
             likelihood,
             poll,
@@ -720,6 +741,7 @@ fn poll(poll: &mut Poll, events: &mut Events, timeout: Duration) -> std::io::Res
 
 /// Publishes `/gbar/run_info` and `/gbar/events`.
 pub struct EventPublisher {
+    names: TopicNames,
     run_info: ros2_client::Publisher<RunInfo>,
     events: ros2_client::Publisher<AnnihilationEvent>,
     /// Readers the events writer itself has matched (its latest PublicationMatched status).
@@ -743,13 +765,13 @@ impl EventSink for EventPublisher {
         }
         self.run_info
             .publish(info.clone())
-            .map_err(|e| err(format!("publishing on {RUN_INFO_TOPIC}"), e))
+            .map_err(|e| err(format!("publishing on {}", self.names.run_info), e))
     }
 
     fn event(&mut self, event: &AnnihilationEvent) -> Result<(), TransportError> {
         self.events
             .publish(*event)
-            .map_err(|e| err(format!("publishing on {EVENTS_TOPIC}"), e))?;
+            .map_err(|e| err(format!("publishing on {}", self.names.events), e))?;
         // The first event waits until the matched readers acknowledge it. A reader can be
         // matched by our writer before it has matched the writer itself (discovery of each side
         // by the other is separate); what the writer sends meanwhile the reader drops, and it
@@ -783,14 +805,14 @@ impl EventSink for EventPublisher {
     fn finish(&mut self, timeout: Duration) -> Result<(), TransportError> {
         let deadline = Instant::now() + timeout;
         acknowledged(
-            EVENTS_TOPIC,
+            &self.names.events,
             "every event",
             self.events.wait_for_acknowledgments(timeout),
             timeout,
         )?;
         let left = deadline.saturating_duration_since(Instant::now());
         acknowledged(
-            RUN_INFO_TOPIC,
+            &self.names.run_info,
             "the end of the run",
             self.run_info.wait_for_acknowledgments(left),
             timeout,
@@ -804,6 +826,7 @@ impl EventSink for EventPublisher {
 /// slow exact analysis) must not be the one emptying it, or a flood overflows it (seen: 9362
 /// of 10⁶ events lost while the adaptive grid re-gridded).
 pub struct EventSubscriber {
+    names: TopicNames,
     received: std::sync::mpsc::Receiver<Result<Incoming, TransportError>>,
     /// Items taken from DDS and not yet handed to the estimator.
     queued: std::sync::Arc<std::sync::atomic::AtomicUsize>,
@@ -813,6 +836,7 @@ pub struct EventSubscriber {
 
 /// What the taking thread owns.
 struct EventTaker {
+    names: TopicNames,
     events: ros2_client::Subscription<AnnihilationEvent>,
     run_info: ros2_client::Subscription<RunInfo>,
     poll: Poll,
@@ -830,7 +854,7 @@ impl EventTaker {
                 Ok(Some((m, _))) => out.push(Incoming::RunInfo(m)),
                 Ok(None) => break,
                 Err(e) => out.push(Incoming::Malformed {
-                    what: format!("{RUN_INFO_TOPIC}: {e:?}"),
+                    what: format!("{}: {e:?}", self.names.run_info),
                 }),
             }
         }
@@ -839,7 +863,7 @@ impl EventTaker {
                 Ok(Some((m, _))) => out.push(Incoming::Event(m)),
                 Ok(None) => break,
                 Err(e) => out.push(Incoming::Malformed {
-                    what: format!("{EVENTS_TOPIC}: {e:?}"),
+                    what: format!("{}: {e:?}", self.names.events),
                 }),
             }
         }
@@ -866,7 +890,7 @@ impl EventTaker {
                 // Edge-triggered readiness: a wake-up means "drain again". The short slice
                 // also covers samples that arrived between the drain and the poll.
                 if let Err(e) = poll(&mut self.poll, &mut self.poll_events, Duration::from_millis(20)) {
-                    let _ = to.send(Err(err(format!("waiting on {EVENTS_TOPIC}"), e)));
+                    let _ = to.send(Err(err(format!("waiting on {}", self.names.events), e)));
                     return;
                 }
                 continue;
@@ -911,7 +935,7 @@ impl EventInput for EventSubscriber {
             Err(RecvTimeoutError::Disconnected) => {
                 return Err(TransportError::new(
                     NAME,
-                    format!("reading {EVENTS_TOPIC}"),
+                    format!("reading {}", self.names.events),
                     "the thread taking the samples from DDS stopped".to_string(),
                 ));
             }
@@ -934,6 +958,7 @@ impl EventInput for EventSubscriber {
 
 /// Publishes `/gbar/estimate` and `/gbar/likelihood`.
 pub struct EstimatePublisher {
+    names: TopicNames,
     estimate: ros2_client::Publisher<GravityEstimate>,
     likelihood: ros2_client::Publisher<Likelihood>,
 }
@@ -942,23 +967,23 @@ impl EstimateSink for EstimatePublisher {
     fn publish(&mut self, e: &GravityEstimate, l: &Likelihood) -> Result<(), TransportError> {
         self.likelihood
             .publish(l.clone())
-            .map_err(|x| err(format!("publishing on {LIKELIHOOD_TOPIC}"), x))?;
+            .map_err(|x| err(format!("publishing on {}", self.names.likelihood), x))?;
         self.estimate
             .publish(*e)
-            .map_err(|x| err(format!("publishing on {ESTIMATE_TOPIC}"), x))
+            .map_err(|x| err(format!("publishing on {}", self.names.estimate), x))
     }
 
     fn finish(&mut self, timeout: Duration) -> Result<(), TransportError> {
         let deadline = Instant::now() + timeout;
         acknowledged(
-            ESTIMATE_TOPIC,
+            &self.names.estimate,
             "the final estimate",
             self.estimate.wait_for_acknowledgments(timeout),
             timeout,
         )?;
         let left = deadline.saturating_duration_since(Instant::now());
         acknowledged(
-            LIKELIHOOD_TOPIC,
+            &self.names.likelihood,
             "the final likelihood",
             self.likelihood.wait_for_acknowledgments(left),
             timeout,
@@ -968,6 +993,7 @@ impl EstimateSink for EstimatePublisher {
 
 /// Receives `/gbar/estimate` and `/gbar/likelihood`.
 pub struct EstimateSubscriber {
+    names: TopicNames,
     estimate: ros2_client::Subscription<GravityEstimate>,
     likelihood: ros2_client::Subscription<Likelihood>,
     poll: Poll,
@@ -1013,7 +1039,7 @@ impl EstimateSubscriber {
 impl EstimateInput for EstimateSubscriber {
     fn publishers(&mut self) -> Option<usize> {
         // Writers of rt/gbar/estimate found by discovery (any DDS implementation's).
-        let dds_name = format!("rt{ESTIMATE_TOPIC}");
+        let dds_name = format!("rt{}", self.names.estimate);
         Some(
             self.participant
                 .discovered_writers()
@@ -1042,7 +1068,7 @@ impl EstimateInput for EstimateSubscriber {
                 let mut last_new = start;
                 loop {
                     poll(&mut self.poll, &mut self.poll_events, Duration::from_millis(20))
-                        .map_err(|e| err(format!("waiting on {ESTIMATE_TOPIC}"), e))?;
+                        .map_err(|e| err(format!("waiting on {}", self.names.estimate), e))?;
                     let before = out.len();
                     self.take_estimates(&mut out);
                     if out.len() > before {
@@ -1066,7 +1092,7 @@ impl EstimateInput for EstimateSubscriber {
                 &mut self.poll_events,
                 left.min(Duration::from_millis(20)),
             )
-            .map_err(|e| err(format!("waiting on {ESTIMATE_TOPIC}"), e))?;
+            .map_err(|e| err(format!("waiting on {}", self.names.estimate), e))?;
         }
     }
 
