@@ -130,6 +130,24 @@ class ParticipantEntitiesInfo_(IdlStruct, typename="rmw_dds_common::msg::dds_::P
     node_entities_info_seq: sequence[NodeEntitiesInfo_]
 
 
+def placeholder_type(dds_name: str):
+    """A type that only carries `dds_name`: enough to match (by name) an endpoint of a ROS 2
+    type this peer never reads or writes (services, /clock, /parameter_events)."""
+    return type(dds_name, (IdlStruct,), {"__annotations__": {"placeholder": uint8}}, typename=dds_name)
+
+
+# The parameter services every node has (ros2-client's, as rclcpp's), and ros2-client's other
+# topics: for `graph --standard`.
+PARAMETER_SERVICES = [
+    ("describe_parameters", "DescribeParameters"),
+    ("get_parameter_types", "GetParameterTypes"),
+    ("get_parameters", "GetParameters"),
+    ("list_parameters", "ListParameters"),
+    ("set_parameters", "SetParameters"),
+    ("set_parameters_atomically", "SetParametersAtomically"),
+]
+
+
 @dataclass
 class Garbage_(IdlStruct, typename="gbar_msgs::msg::dds_::AnnihilationEvent_"):
     """Same type name, wrong content: what a confused or hostile writer might send."""
@@ -223,14 +241,24 @@ def graph(a) -> int:
     # every reader. Only the topics gbar's nodes read get a writer (nothing is written).
     any_reader = Qos(Policy.Reliability.BestEffort, Policy.Durability.Volatile, XCDR1)
     any_writer = Qos(Policy.Reliability.Reliable(duration(seconds=1)), Policy.Durability.TransientLocal, Policy.History.KeepLast(1), XCDR1)
-    readers, writers = [], []
-    for name, ty, read_by_gbar in (
+    readers, writers = [info], []
+    topics = [
         ("rt/gbar/events", AnnihilationEvent_, True),
         ("rt/gbar/run_info", RunInfo_, True),
         ("rt/gbar/estimate", GravityEstimate_, False),
         ("rt/gbar/likelihood", Likelihood_, False),
         ("rt/rosout", Log_, False),
-    ):
+    ]
+    if a.standard:
+        # The endpoints ros2-client gives every node: the parameter services (gbar's node reads
+        # the requests, writes the replies), /parameter_events (written) and /clock (read).
+        fqn = f"{a.namespace.rstrip('/')}/{a.node}"
+        topics.append(("rt/parameter_events", placeholder_type("rcl_interfaces::msg::dds_::ParameterEvent_"), False))
+        topics.append(("rt/clock", placeholder_type("rosgraph_msgs::msg::dds_::Clock_"), True))
+        for service, srv in PARAMETER_SERVICES:
+            topics.append((f"rq{fqn}/{service}Request", placeholder_type(f"rcl_interfaces::srv::dds_::{srv}_Request_"), True))
+            topics.append((f"rr{fqn}/{service}Reply", placeholder_type(f"rcl_interfaces::srv::dds_::{srv}_Response_"), False))
+    for name, ty, read_by_gbar in topics:
         t = Topic(dp, name, ty)
         readers.append(DataReader(dp, t, qos=any_reader))
         if read_by_gbar:
@@ -348,6 +376,7 @@ def main() -> int:
     p = argparse.ArgumentParser()
     p.add_argument("mode", choices=["read-estimate", "publish", "read-rosout", "graph", "late-estimates"])
     p.add_argument("--node", default="")
+    p.add_argument("--standard", action="store_true", help="graph: also the parameter services, /parameter_events and /clock")
     p.add_argument("--topic-ns", default="/gbar", help="read-estimate: the namespace of the estimate and likelihood topics")
     p.add_argument("--namespace", default="/")
     p.add_argument("--min-writers", type=int, default=1)

@@ -697,6 +697,83 @@ fn the_nodes_endpoints_are_theirs_in_the_ros_graph_and_carry_their_type_hashes()
 }
 
 #[test]
+fn the_endpoints_every_node_has_carry_the_published_type_hashes_of_their_interfaces() {
+    // Issue 15, item 2, the rest: ros2-client's own endpoints (the parameter services,
+    // /parameter_events, /clock, ros_discovery_info) announced no type hash, and /clock was
+    // typed builtin_interfaces/Time, which no ROS 2 /clock writer matches, nor in the node's entry.
+    // The hashes below are
+    // Jazzy's published ones (a service's request and reply both carry the service's).
+    enter_private_network();
+    let dir = tempfile::tempdir().unwrap();
+    let hashes = gbar::live::type_hash::TypeLibrary::with_standard_interfaces();
+    let typehash = |t: &str| format!("typehash={};", hashes.type_hash(t).unwrap());
+    let est = Proc::start(
+        dir.path(),
+        "estimator",
+        estimator_cmd_idle("ros2", "ros2", "3").args(["--domain-id", "43"]),
+    );
+    let services = [
+        ("describe_parameters", "DescribeParameters"),
+        ("get_parameter_types", "GetParameterTypes"),
+        ("get_parameters", "GetParameters"),
+        ("list_parameters", "ListParameters"),
+        ("set_parameters", "SetParameters"),
+        ("set_parameters_atomically", "SetParametersAtomically"),
+    ];
+    // Writers: /gbar/estimate, /gbar/likelihood, /rosout, /parameter_events, ros_discovery_info
+    // and the six replies; readers: /gbar/events, /gbar/run_info, /clock and the six requests.
+    let peer = Proc::start(
+        dir.path(),
+        "py_graph_standard",
+        graph_peer("43", "gbar_estimator", 11, 9).arg("--standard"),
+    );
+    let g = graph_of(peer);
+    let (w, r) = (node_endpoints(&g, true), node_endpoints(&g, false));
+    let mut want_w = vec![
+        (
+            "rt/parameter_events".to_string(),
+            typehash("rcl_interfaces/msg/ParameterEvent"),
+        ),
+        (
+            "ros_discovery_info".to_string(),
+            typehash("rmw_dds_common/msg/ParticipantEntitiesInfo"),
+        ),
+    ];
+    let mut want_r = vec![("rt/clock".to_string(), typehash("rosgraph_msgs/msg/Clock"))];
+    for (service, srv) in services {
+        let h = typehash(&format!("rcl_interfaces/srv/{srv}"));
+        want_w.push((format!("rr/gbar_estimator/{service}Reply"), h.clone()));
+        want_r.push((format!("rq/gbar_estimator/{service}Request"), h));
+    }
+    for e in &want_w {
+        assert!(w.contains(e), "gbar_estimator should write {e:?}: {w:?}");
+    }
+    for e in &want_r {
+        assert!(r.contains(e), "gbar_estimator should read {e:?}: {r:?}");
+    }
+    // Every endpoint the node's entry lists exists: the readers of the one-estimator check,
+    // dropped after it, were left in the entry.
+    for (kind, gids) in [("subscriptions", "readers"), ("publications", "writers")] {
+        for gid in g["node"][gids].as_array().unwrap() {
+            assert!(
+                g[kind].get(gid.as_str().unwrap()).is_some(),
+                "{gids} {gid} of the node's entry is no endpoint discovery knows: {g:#}"
+            );
+        }
+    }
+    // Spot checks against the published hashes, spelled out.
+    assert!(w.contains(&(
+        "rr/gbar_estimator/get_parametersReply".to_string(),
+        "typehash=RIHS01_bf9803d5c74cf989a5de3e0c2e99444599a627c7ff75f97b8c05b01003675cbc;".to_string()
+    )));
+    assert!(r.contains(&(
+        "rt/clock".to_string(),
+        "typehash=RIHS01_692f7a66e93a3c83e71765d033b60349ba68023a8c689a79e48078bcb5c58564;".to_string()
+    )));
+    est.finish_any(Duration::from_secs(60));
+}
+
+#[test]
 fn a_late_keep_all_reader_of_the_estimate_is_sent_the_latest_estimate_only() {
     // From the adversarial pass of issue 15: /gbar/estimate is keep-last 1 (latched), yet a
     // transient-local reader with keep-all history that joined after a run was sent every

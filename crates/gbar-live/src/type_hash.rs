@@ -37,6 +37,93 @@ pub const BUILTIN_INTERFACES_TIME_MSG: &str = "int32 sec\nuint32 nanosec\n";
 pub const RCL_INTERFACES_LOG_MSG: &str = "builtin_interfaces/Time stamp\nuint8 level\nstring name\n\
                                           string msg\nstring file\nstring function\nuint32 line\n";
 
+/// The other interfaces of the endpoints every ros2-client node has (Jazzy's `.msg` and `.srv`
+/// field lines, constants and defaults left out as the hash leaves them out): `/parameter_events`,
+/// `/clock`, `ros_discovery_info` and the six parameter services.
+pub const STANDARD_MSGS: &[(&str, &str)] = &[
+    (
+        "rcl_interfaces/msg/ParameterEvent",
+        "builtin_interfaces/Time stamp\nstring node\nParameter[] new_parameters\nParameter[] changed_parameters\n\
+         Parameter[] deleted_parameters\n",
+    ),
+    ("rcl_interfaces/msg/Parameter", "string name\nParameterValue value\n"),
+    (
+        "rcl_interfaces/msg/ParameterValue",
+        "uint8 type\nbool bool_value\nint64 integer_value\nfloat64 double_value\nstring string_value\n\
+         byte[] byte_array_value\nbool[] bool_array_value\nint64[] integer_array_value\n\
+         float64[] double_array_value\nstring[] string_array_value\n",
+    ),
+    (
+        "rcl_interfaces/msg/ParameterDescriptor",
+        "string name\nuint8 type\nstring description\nstring additional_constraints\nbool read_only false\n\
+         bool dynamic_typing false\nFloatingPointRange[<=1] floating_point_range\nIntegerRange[<=1] integer_range\n",
+    ),
+    (
+        "rcl_interfaces/msg/FloatingPointRange",
+        "float64 from_value\nfloat64 to_value\nfloat64 step\n",
+    ),
+    (
+        "rcl_interfaces/msg/IntegerRange",
+        "int64 from_value\nint64 to_value\nuint64 step\n",
+    ),
+    (
+        "rcl_interfaces/msg/ListParametersResult",
+        "string[] names\nstring[] prefixes\n",
+    ),
+    (
+        "rcl_interfaces/msg/SetParametersResult",
+        "bool successful\nstring reason\n",
+    ),
+    ("rosgraph_msgs/msg/Clock", "builtin_interfaces/Time clock\n"),
+    (
+        "service_msgs/msg/ServiceEventInfo",
+        "uint8 event_type\nbuiltin_interfaces/Time stamp\nchar[16] client_gid\nint64 sequence_number\n",
+    ),
+    ("rmw_dds_common/msg/Gid", "char[16] data\n"),
+    (
+        "rmw_dds_common/msg/NodeEntitiesInfo",
+        "string<=256 node_namespace\nstring<=256 node_name\nGid[] reader_gid_seq\nGid[] writer_gid_seq\n",
+    ),
+    (
+        "rmw_dds_common/msg/ParticipantEntitiesInfo",
+        "Gid gid\nNodeEntitiesInfo[] node_entities_info_seq\n",
+    ),
+];
+
+/// The parameter services of every node: (`pkg/srv/Name`, request fields, response fields).
+pub const STANDARD_SRVS: &[(&str, &str, &str)] = &[
+    (
+        "rcl_interfaces/srv/DescribeParameters",
+        "string[] names\n",
+        "ParameterDescriptor[] descriptors\n",
+    ),
+    (
+        "rcl_interfaces/srv/GetParameterTypes",
+        "string[] names\n",
+        "uint8[] types\n",
+    ),
+    (
+        "rcl_interfaces/srv/GetParameters",
+        "string[] names\n",
+        "ParameterValue[] values\n",
+    ),
+    (
+        "rcl_interfaces/srv/ListParameters",
+        "uint64 DEPTH_RECURSIVE=0\nstring[] prefixes\nuint64 depth\n",
+        "ListParametersResult result\n",
+    ),
+    (
+        "rcl_interfaces/srv/SetParameters",
+        "Parameter[] parameters\n",
+        "SetParametersResult[] results\n",
+    ),
+    (
+        "rcl_interfaces/srv/SetParametersAtomically",
+        "Parameter[] parameters\n",
+        "SetParametersResult result\n",
+    ),
+];
+
 /// The type of one field (`type_description_interfaces/msg/FieldType`, without default value).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct FieldType {
@@ -244,6 +331,70 @@ impl TypeLibrary {
         lib
     }
 
+    /// [`TypeLibrary::gbar`] with [`STANDARD_MSGS`] and [`STANDARD_SRVS`].
+    pub fn with_standard_interfaces() -> TypeLibrary {
+        let mut lib = TypeLibrary::gbar();
+        for (name, text) in STANDARD_MSGS {
+            lib.add_msg(name, text)
+                .expect("the embedded standard definitions parse");
+        }
+        for (name, request, response) in STANDARD_SRVS {
+            lib.add_srv(name, request, response)
+                .expect("the embedded standard definitions parse");
+        }
+        lib
+    }
+
+    /// Add the service `srv` (`pkg/srv/Name`) of the `.srv` file's two halves, as rosidl
+    /// describes a service: `Name_Request`, `Name_Response`, `Name_Event` (its
+    /// `service_msgs/msg/ServiceEventInfo` and at most one request and one response) and `Name`
+    /// itself (`request_message`, `response_message`, `event_message`). The hash of `Name` is
+    /// the one its request and reply endpoints announce.
+    pub fn add_srv(&mut self, srv: &str, request: &str, response: &str) -> Result<(), MsgError> {
+        let nested = |name: String, type_id: u8, capacity: u64| FieldType {
+            type_id,
+            capacity,
+            string_capacity: 0,
+            nested_type_name: name,
+        };
+        let field = |name: &str, field_type: FieldType| Field {
+            name: name.to_string(),
+            field_type,
+        };
+        let (req, resp, event) = (
+            format!("{srv}_Request"),
+            format!("{srv}_Response"),
+            format!("{srv}_Event"),
+        );
+        self.add_msg(&req, request)?;
+        self.add_msg(&resp, response)?;
+        let at_most_one = NESTED_TYPE + BOUNDED_SEQUENCE;
+        for d in [
+            IndividualTypeDescription {
+                type_name: event.clone(),
+                fields: vec![
+                    field(
+                        "info",
+                        nested("service_msgs/msg/ServiceEventInfo".into(), NESTED_TYPE, 0),
+                    ),
+                    field("request", nested(req.clone(), at_most_one, 1)),
+                    field("response", nested(resp.clone(), at_most_one, 1)),
+                ],
+            },
+            IndividualTypeDescription {
+                type_name: srv.to_string(),
+                fields: vec![
+                    field("request_message", nested(req, NESTED_TYPE, 0)),
+                    field("response_message", nested(resp, NESTED_TYPE, 0)),
+                    field("event_message", nested(event, NESTED_TYPE, 0)),
+                ],
+            },
+        ] {
+            self.types.insert(d.type_name.clone(), d);
+        }
+        Ok(())
+    }
+
     /// Add the type `type_name` (`pkg/msg/Type`) defined by the `.msg` text.
     pub fn add_msg(&mut self, type_name: &str, text: &str) -> Result<(), MsgError> {
         let d = parse_msg(type_name, text)?;
@@ -346,6 +497,36 @@ fn write_individual(out: &mut String, d: &IndividualTypeDescription) {
     out.push_str("]}");
 }
 
+/// The DDS type names of the endpoints of [`STANDARD_MSGS`]' topic types and of
+/// [`STANDARD_SRVS`]' requests and replies, each with the hash it announces (a service's
+/// request and reply both announce the service's).
+pub fn standard_endpoint_hashes() -> Vec<(String, String)> {
+    let lib = TypeLibrary::with_standard_interfaces();
+    let dds = |name: &str, suffix: &str| {
+        format!(
+            "{}{suffix}_",
+            name.replace('/', "::")
+                .replacen("::msg::", "::msg::dds_::", 1)
+                .replacen("::srv::", "::srv::dds_::", 1)
+        )
+    };
+    let hash = |name: &str| lib.type_hash(name).expect("every referenced type is embedded");
+    let mut out: Vec<(String, String)> = [
+        "rcl_interfaces/msg/ParameterEvent",
+        "rosgraph_msgs/msg/Clock",
+        "rmw_dds_common/msg/ParticipantEntitiesInfo",
+    ]
+    .iter()
+    .map(|t| (dds(t, ""), hash(t)))
+    .collect();
+    for (srv, _, _) in STANDARD_SRVS {
+        for suffix in ["_Request", "_Response"] {
+            out.push((dds(srv, suffix), hash(srv)));
+        }
+    }
+    out
+}
+
 /// The DDS USER_DATA a ROS 2 endpoint of a type with hash `hash` announces (`rmw_dds_common`'s
 /// encoding): `typehash=RIHS01_…;`.
 pub fn user_data_for_hash(hash: &str) -> Vec<u8> {
@@ -420,6 +601,65 @@ mod tests {
         }
         // The embedded Log (without its constants) is the published one too.
         assert_eq!(TypeLibrary::gbar().type_hash("rcl_interfaces/msg/Log").unwrap(), LOG);
+    }
+
+    #[test]
+    fn the_hashes_of_the_standard_endpoints_every_node_has_are_the_published_ones() {
+        // Jazzy's share/<pkg>/<msg|srv>/<Name>.json; the services' are those their request
+        // and reply endpoints announce (rmw_zenoh's liveliness tokens carry the same).
+        let lib = TypeLibrary::with_standard_interfaces();
+        for (name, published) in [
+            (
+                "rcl_interfaces/msg/ParameterEvent",
+                "RIHS01_043e627780fcad87a22d225bc2a037361dba713fca6a6b9f4b869a5aa0393204",
+            ),
+            (
+                "rosgraph_msgs/msg/Clock",
+                "RIHS01_692f7a66e93a3c83e71765d033b60349ba68023a8c689a79e48078bcb5c58564",
+            ),
+            (
+                "rcl_interfaces/srv/DescribeParameters",
+                "RIHS01_845b484d71eb0673dae682f2e3ba3c4851a65a3dcfb97bddd82c5b57e91e4cff",
+            ),
+            (
+                "rcl_interfaces/srv/GetParameterTypes",
+                "RIHS01_da199c878688b3e530bdfe3ca8f74cb9fa0c303101e980a9e8f260e25e1c80ca",
+            ),
+            (
+                "rcl_interfaces/srv/GetParameters",
+                "RIHS01_bf9803d5c74cf989a5de3e0c2e99444599a627c7ff75f97b8c05b01003675cbc",
+            ),
+            (
+                "rcl_interfaces/srv/ListParameters",
+                "RIHS01_3e6062bfbb27bfb8730d4cef2558221f51a11646d78e7bb30a1e83afac3aad9d",
+            ),
+            (
+                "rcl_interfaces/srv/SetParameters",
+                "RIHS01_56eed9a67e169f9cb6c1f987bc88f868c14a8fc9f743a263bc734c154015d7e0",
+            ),
+            (
+                "rcl_interfaces/srv/SetParametersAtomically",
+                "RIHS01_0e192ef259c07fc3c07a13191d27002222e65e00ccec653ca05e856f79285fcd",
+            ),
+        ] {
+            assert_eq!(lib.type_hash(name).unwrap(), published, "{name}");
+        }
+        let announced = standard_endpoint_hashes();
+        let of = |t: &str| announced.iter().find(|(n, _)| n == t).map(|(_, h)| h.as_str());
+        assert_eq!(
+            of("rcl_interfaces::srv::dds_::GetParameters_Request_"),
+            of("rcl_interfaces::srv::dds_::GetParameters_Response_")
+        );
+        assert_eq!(
+            of("rcl_interfaces::srv::dds_::GetParameters_Request_"),
+            Some("RIHS01_bf9803d5c74cf989a5de3e0c2e99444599a627c7ff75f97b8c05b01003675cbc")
+        );
+        assert_eq!(
+            of("rcl_interfaces::msg::dds_::ParameterEvent_"),
+            Some("RIHS01_043e627780fcad87a22d225bc2a037361dba713fca6a6b9f4b869a5aa0393204")
+        );
+        assert!(of("rmw_dds_common::msg::dds_::ParticipantEntitiesInfo_").is_some());
+        assert_eq!(announced.len(), 3 + 2 * STANDARD_SRVS.len());
     }
 
     #[test]

@@ -344,6 +344,11 @@ fn announce_type_hashes() {
             .type_hash("rcl_interfaces/msg/Log")
             .expect("Log's definition is embedded");
         set(LOG_DDS_TYPE, user_data_for_hash(&log));
+        // ros2-client's own endpoints: /parameter_events, /clock, ros_discovery_info and the
+        // parameter services' requests and replies.
+        for (dds_type, hash) in gbar_live::type_hash::standard_endpoint_hashes() {
+            set(&dds_type, user_data_for_hash(&hash));
+        }
     });
 }
 
@@ -639,12 +644,20 @@ impl Ros2 {
         let names = self.topics.clone();
         let start = Instant::now();
         let mut reader = self.estimate_subscriber()?;
+        let gids = [reader.estimate.gid(), reader.likelihood.gid()];
+        // The check's reader is dropped when it ends: out of the node's graph entry too.
+        let withdraw = |node: &mut Node| {
+            for g in gids {
+                node.remove_reader(g);
+            }
+        };
         loop {
             let heard = reader.estimates(Duration::from_millis(50))?;
             if let Some(e) = heard.last() {
                 // Withdraw the reader before the process exits, so that the running
                 // estimator's writer does not wait for its acknowledgements.
                 drop(reader);
+                withdraw(&mut self.node);
                 std::thread::sleep(Duration::from_millis(200));
                 return Err(TransportError::new(
                     NAME,
@@ -660,6 +673,8 @@ impl Ros2 {
             let waited = start.elapsed();
             let silent_writer = reader.publishers().unwrap_or(0) > 0;
             if waited >= ESTIMATOR_CHECK_MAX || (!silent_writer && waited >= ESTIMATOR_CHECK) {
+                drop(reader);
+                withdraw(&mut self.node);
                 return Ok(());
             }
         }
