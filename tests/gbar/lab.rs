@@ -66,6 +66,38 @@ impl Lab {
         lab
     }
 
+    /// A routed lab: `<tag>_daq` on 10.78.1.0/24 and `<tag>_ana` on 10.78.2.0/24, joined by the
+    /// router `<tag>_rtr` (IPv4 forwarding on, no multicast routing: as between two lab
+    /// subnets, multicast does not cross).
+    fn routed(name: &str) -> Lab {
+        let lab = Lab {
+            tag: format!("gb{}{name}", std::process::id()),
+        };
+        let rtr = lab.ns("rtr");
+        ip(&["netns", "add", &rtr]);
+        ip(&["-n", &rtr, "link", "set", "lo", "up"]);
+        for (host, net, port) in [("daq", "10.78.1", "r1"), ("ana", "10.78.2", "r2")] {
+            let ns = lab.ns(host);
+            ip(&["netns", "add", &ns]);
+            ip(&[
+                "link", "add", "tmp0", "netns", &ns, "type", "veth", "peer", "name", port, "netns", &rtr,
+            ]);
+            ip(&["-n", &ns, "link", "set", "tmp0", "name", "eth0"]);
+            ip(&["-n", &ns, "addr", "add", &format!("{net}.2/24"), "dev", "eth0"]);
+            ip(&["-n", &ns, "link", "set", "eth0", "up"]);
+            ip(&["-n", &ns, "link", "set", "lo", "up"]);
+            ip(&["-n", &ns, "route", "add", "default", "via", &format!("{net}.1")]);
+            ip(&["-n", &rtr, "addr", "add", &format!("{net}.1/24"), "dev", port]);
+            ip(&["-n", &rtr, "link", "set", port, "up"]);
+        }
+        let o = Command::new("ip")
+            .args(["netns", "exec", &rtr, "sysctl", "-qw", "net.ipv4.ip_forward=1"])
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        lab
+    }
+
     fn ns(&self, host: &str) -> String {
         format!("{}_{host}", self.tag)
     }
@@ -88,7 +120,7 @@ impl Lab {
 
 impl Drop for Lab {
     fn drop(&mut self) {
-        for host in ["daq", "ana", "peer", "sw"] {
+        for host in ["daq", "ana", "peer", "sw", "rtr"] {
             let _ = Command::new("ip").args(["netns", "del", &self.ns(host)]).output();
         }
     }
@@ -274,4 +306,44 @@ fn where_multicast_does_not_reach_ros_static_peers_finds_the_peer() {
     assert_eq!(code, Some(0), "with ROS_STATIC_PEERS the peer gets the estimate: {out}");
     let (code, out) = run("control", None, "6");
     assert_eq!(code, Some(1), "without it the peer finds nothing: {out}");
+}
+
+#[test]
+fn gbar_nodes_on_two_routed_subnets_find_each_other_through_ros_static_peers() {
+    // Before: the DAQ host's source and the analysis host's estimator, on two subnets joined by
+    // a router, found each other through ROS_STATIC_PEERS (SPDP by unicast) but exchanged no
+    // endpoint: RustDDS sent the discovery heartbeats and samples to the peers' multicast
+    // locators, which are not routed. The source then published to nobody.
+    let dir = tempfile::tempdir().unwrap();
+    let lab = Lab::routed("r");
+    let config = preset("paper-walls.toml");
+    let (_, reference) = reference(&config, SEED, 200);
+    let run = |name: &str, static_peers: bool, wait_s: &str| {
+        let mut est = estimator_cmd_idle("ros2", "ros2", "4");
+        est.args(["--domain-id", "46"]).args(on_interface("10.78.2.2"));
+        let mut src = Command::new(gbar_bin());
+        src.args(["source", "--config"])
+            .arg(preset_path("paper-walls.toml"))
+            .args(["--atoms", "200", "--seed", &SEED.to_string(), "--transport", "ros2"])
+            .args(["--wait-for-readers", "1", "--wait-timeout", wait_s, "--domain-id", "46"])
+            .args(on_interface("10.78.1.2"));
+        if static_peers {
+            est.env("ROS_STATIC_PEERS", "10.78.1.2");
+            src.env("ROS_STATIC_PEERS", "10.78.2.2");
+        }
+        let est = Proc::start(dir.path(), &format!("estimator_{name}"), &mut lab.on("ana", &est));
+        let src = Proc::start(dir.path(), &format!("source_{name}"), &mut lab.on("daq", &src));
+        (
+            src.finish_any(Duration::from_secs(60)),
+            est.finish_any(Duration::from_secs(60)),
+        )
+    };
+    // The control: without ROS_STATIC_PEERS no reader is found (multicast does not cross).
+    let ((code, _, err), _) = run("control", false, "3");
+    assert_eq!(code, Some(5), "the source found a reader across the router: {err}");
+    // With it, the run crosses whole.
+    let ((code, _, src_err), (_, out, err)) = run("static", true, "20");
+    assert_eq!(code, Some(0), "{src_err}");
+    let v = assert_estimate_matches(&out, &reference);
+    assert_eq!(v["complete"], true, "{v}\n{err}");
 }
