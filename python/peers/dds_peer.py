@@ -146,6 +146,8 @@ PARAMETER_SERVICES = [
     ("set_parameters", "SetParameters"),
     ("set_parameters_atomically", "SetParametersAtomically"),
 ]
+# ~/get_type_description (type_description_interfaces/srv/GetTypeDescription).
+TYPE_DESCRIPTION_SERVICE = ("get_type_description", "type_description_interfaces", "GetTypeDescription")
 
 
 @dataclass
@@ -255,9 +257,10 @@ def graph(a) -> int:
         fqn = f"{a.namespace.rstrip('/')}/{a.node}"
         topics.append(("rt/parameter_events", placeholder_type("rcl_interfaces::msg::dds_::ParameterEvent_"), False))
         topics.append(("rt/clock", placeholder_type("rosgraph_msgs::msg::dds_::Clock_"), True))
-        for service, srv in PARAMETER_SERVICES:
-            topics.append((f"rq{fqn}/{service}Request", placeholder_type(f"rcl_interfaces::srv::dds_::{srv}_Request_"), True))
-            topics.append((f"rr{fqn}/{service}Reply", placeholder_type(f"rcl_interfaces::srv::dds_::{srv}_Response_"), False))
+        services = [(service, "rcl_interfaces", srv) for service, srv in PARAMETER_SERVICES] + [TYPE_DESCRIPTION_SERVICE]
+        for service, pkg, srv in services:
+            topics.append((f"rq{fqn}/{service}Request", placeholder_type(f"{pkg}::srv::dds_::{srv}_Request_"), True))
+            topics.append((f"rr{fqn}/{service}Reply", placeholder_type(f"{pkg}::srv::dds_::{srv}_Response_"), False))
     for name, ty, read_by_gbar in topics:
         t = Topic(dp, name, ty)
         readers.append(DataReader(dp, t, qos=any_reader))
@@ -323,6 +326,116 @@ def graph(a) -> int:
     return 0 if done() else 1
 
 
+@dataclass
+class TdFieldType_(IdlStruct, typename="type_description_interfaces::msg::dds_::FieldType_"):
+    type_id: uint8
+    capacity: uint64
+    string_capacity: uint64
+    nested_type_name: str
+
+
+@dataclass
+class TdField_(IdlStruct, typename="type_description_interfaces::msg::dds_::Field_"):
+    name: str
+    type: TdFieldType_
+    default_value: str
+
+
+@dataclass
+class TdIndividual_(IdlStruct, typename="type_description_interfaces::msg::dds_::IndividualTypeDescription_"):
+    type_name: str
+    fields: sequence[TdField_]
+
+
+@dataclass
+class TdDescription_(IdlStruct, typename="type_description_interfaces::msg::dds_::TypeDescription_"):
+    type_description: TdIndividual_
+    referenced_type_descriptions: sequence[TdIndividual_]
+
+
+@dataclass
+class TdSource_(IdlStruct, typename="type_description_interfaces::msg::dds_::TypeSource_"):
+    type_name: str
+    encoding: str
+    raw_file_contents: str
+
+
+@dataclass
+class TdKeyValue_(IdlStruct, typename="type_description_interfaces::msg::dds_::KeyValue_"):
+    key: str
+    value: str
+
+
+@dataclass
+class GetTypeDescriptionRequest_(IdlStruct, typename="type_description_interfaces::srv::dds_::GetTypeDescription_Request_"):
+    type_name: str
+    type_hash: str
+    include_type_sources: bool
+
+
+@dataclass
+class GetTypeDescriptionResponse_(IdlStruct, typename="type_description_interfaces::srv::dds_::GetTypeDescription_Response_"):
+    successful: bool
+    failure_reason: str
+    type_description: TdDescription_
+    type_sources: sequence[TdSource_]
+    extra_information: sequence[TdKeyValue_]
+
+
+def rihs01(description: TdDescription_) -> str:
+    """The REP-2011 hash of a served description, computed here as rosidl computes it (the
+    default values left out), independently of gbar's code."""
+    import hashlib
+
+    def individual(d):
+        return {"type_name": d.type_name, "fields": [
+            {"name": f.name, "type": {"type_id": f.type.type_id, "capacity": f.type.capacity,
+                                      "string_capacity": f.type.string_capacity, "nested_type_name": f.type.nested_type_name}}
+            for f in d.fields]}
+    full = {"type_description": individual(description.type_description),
+            "referenced_type_descriptions": [individual(d) for d in description.referenced_type_descriptions]}
+    text = json.dumps(full, ensure_ascii=True, separators=(", ", ": "))
+    return "RIHS01_" + hashlib.sha256(text.encode()).hexdigest()
+
+
+def type_description(a) -> int:
+    """Ask node `--node` for the description of each `--types` entry (TYPE or TYPE@HASH) over
+    ~/get_type_description, as a tool would; print one JSON line per answer."""
+    dp = DomainParticipant(a.domain)
+    fqn = f"{a.namespace.rstrip('/')}/{a.node}"
+    qos = Qos(Policy.Reliability.Reliable(duration(seconds=1)), Policy.Durability.Volatile, Policy.History.KeepLast(10), XCDR1)
+    w = DataWriter(dp, Topic(dp, f"rq{fqn}/get_type_descriptionRequest", GetTypeDescriptionRequest_, qos=qos), qos=qos)
+    r = DataReader(dp, Topic(dp, f"rr{fqn}/get_type_descriptionReply", GetTypeDescriptionResponse_, qos=qos), qos=qos)
+    deadline = time.monotonic() + a.timeout
+    while not (w.get_matched_subscriptions() and r.get_matched_publications()):
+        if time.monotonic() > deadline:
+            print("timeout: the service was not found", file=sys.stderr)
+            return 1
+        time.sleep(0.05)
+    time.sleep(0.5)  # the server's writer matched us too (discovery of each side is separate)
+    for spec in a.types.split(","):
+        name, _, hash_ = spec.partition("@")
+        w.write(GetTypeDescriptionRequest_(type_name=name, type_hash=hash_, include_type_sources=True))
+        answer = None
+        while answer is None and time.monotonic() < deadline:
+            for m in r.take(N=1):
+                answer = m
+            time.sleep(0.02)
+        if answer is None:
+            print(f"timeout: no answer for {name}", file=sys.stderr)
+            return 1
+        print(json.dumps({
+            "type_name": name,
+            "successful": answer.successful,
+            "failure_reason": answer.failure_reason,
+            "described": answer.type_description.type_description.type_name,
+            "hash": rihs01(answer.type_description) if answer.successful else "",
+            "referenced": [d.type_name for d in answer.type_description.referenced_type_descriptions],
+            "sources": {s.type_name: s.raw_file_contents for s in answer.type_sources},
+        }), flush=True)
+    return 0
+
+
 def late_estimates(a) -> int:
     qos = Qos(Policy.Reliability.Reliable(duration(seconds=1)), Policy.History.KeepAll, Policy.Durability.TransientLocal, XCDR1)
     dp = DomainParticipant(a.domain)
@@ -374,7 +487,8 @@ def publish(a) -> int:
 
 def main() -> int:
     p = argparse.ArgumentParser()
-    p.add_argument("mode", choices=["read-estimate", "publish", "read-rosout", "graph", "late-estimates"])
+    p.add_argument("mode", choices=["read-estimate", "publish", "read-rosout", "graph", "late-estimates", "type-description"])
+    p.add_argument("--types", default="", help="type-description: TYPE[@HASH],...")
     p.add_argument("--node", default="")
     p.add_argument("--standard", action="store_true", help="graph: also the parameter services, /parameter_events and /clock")
     p.add_argument("--topic-ns", default="/gbar", help="read-estimate: the namespace of the estimate and likelihood topics")
@@ -390,7 +504,8 @@ def main() -> int:
     p.add_argument("--garbage", type=int, default=0)
     p.add_argument("--timeout", type=float, default=30.0)
     a = p.parse_args()
-    modes = {"read-estimate": read_estimate, "publish": publish, "read-rosout": read_rosout, "graph": graph, "late-estimates": late_estimates}
+    modes = {"read-estimate": read_estimate, "publish": publish, "read-rosout": read_rosout, "graph": graph, "late-estimates": late_estimates,
+             "type-description": type_description}
     return modes[a.mode](a)
 
 

@@ -721,11 +721,12 @@ fn the_endpoints_every_node_has_carry_the_published_type_hashes_of_their_interfa
         ("set_parameters_atomically", "SetParametersAtomically"),
     ];
     // Writers: /gbar/estimate, /gbar/likelihood, /rosout, /parameter_events, ros_discovery_info
-    // and the six replies; readers: /gbar/events, /gbar/run_info, /clock and the six requests.
+    // and the seven replies; readers: /gbar/events, /gbar/run_info, /clock and the seven requests
+    // (the six parameter services and ~/get_type_description).
     let peer = Proc::start(
         dir.path(),
         "py_graph_standard",
-        graph_peer("43", "gbar_estimator", 11, 9).arg("--standard"),
+        graph_peer("43", "gbar_estimator", 12, 10).arg("--standard"),
     );
     let g = graph_of(peer);
     let (w, r) = (node_endpoints(&g, true), node_endpoints(&g, false));
@@ -740,8 +741,15 @@ fn the_endpoints_every_node_has_carry_the_published_type_hashes_of_their_interfa
         ),
     ];
     let mut want_r = vec![("rt/clock".to_string(), typehash("rosgraph_msgs/msg/Clock"))];
-    for (service, srv) in services {
-        let h = typehash(&format!("rcl_interfaces/srv/{srv}"));
+    for (service, srv) in services
+        .map(|(service, srv)| (service, format!("rcl_interfaces/srv/{srv}")))
+        .into_iter()
+        .chain([(
+            "get_type_description",
+            "type_description_interfaces/srv/GetTypeDescription".to_string(),
+        )])
+    {
+        let h = typehash(&srv);
         want_w.push((format!("rr/gbar_estimator/{service}Reply"), h.clone()));
         want_r.push((format!("rq/gbar_estimator/{service}Request"), h));
     }
@@ -770,6 +778,77 @@ fn the_endpoints_every_node_has_carry_the_published_type_hashes_of_their_interfa
         "rt/clock".to_string(),
         "typehash=RIHS01_692f7a66e93a3c83e71765d033b60349ba68023a8c689a79e48078bcb5c58564;".to_string()
     )));
+    est.finish_any(Duration::from_secs(60));
+}
+
+#[test]
+fn a_tool_gets_the_description_and_sources_of_gbars_types_from_get_type_description() {
+    // Issue 15, item 2: no ~/get_type_description, so a tool without gbar_msgs could not learn
+    // how to decode /gbar/estimate. A Cyclone DDS client asks, as a tool would; it recomputes
+    // the hash of each description it is sent itself and compares it with the one the topic's
+    // endpoints announce.
+    use gbar::msg::{AnnihilationEvent, GravityEstimate, RosMessage};
+    enter_private_network();
+    let dir = tempfile::tempdir().unwrap();
+    let est = Proc::start(
+        dir.path(),
+        "estimator",
+        estimator_cmd_idle("ros2", "ros2", "4").args(["--domain-id", "43", "--ros-args", "-r", "__ns:=/lab"]),
+    );
+    let types = format!(
+        "{},{}@{},{}@RIHS01_00,std_msgs/msg/String",
+        GravityEstimate::ros_type_name(),
+        AnnihilationEvent::ros_type_name(),
+        AnnihilationEvent::type_hash(),
+        AnnihilationEvent::ros_type_name(),
+    );
+    let out = Proc::start(
+        dir.path(),
+        "py_type_description",
+        Command::new(python()).arg(peer("dds_peer.py")).args([
+            "type-description",
+            "--domain",
+            "43",
+            "--namespace",
+            "/lab",
+            "--node",
+            "gbar_estimator",
+            "--types",
+            &types,
+            "--timeout",
+            "30",
+        ]),
+    )
+    .finish(Duration::from_secs(60));
+    let answers: Vec<serde_json::Value> = out.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert_eq!(answers.len(), 4, "{out}");
+    let (estimate, event, wrong_hash, unknown) = (&answers[0], &answers[1], &answers[2], &answers[3]);
+    assert_eq!(estimate["successful"], true, "{estimate}");
+    assert_eq!(estimate["hash"], GravityEstimate::type_hash(), "{estimate}");
+    assert_eq!(
+        estimate["referenced"],
+        serde_json::json!(["builtin_interfaces/msg/Time"])
+    );
+    assert_eq!(
+        estimate["sources"][GravityEstimate::ros_type_name()],
+        gbar::msg::GRAVITY_ESTIMATE_MSG,
+        "the .msg file as it is, comments and all"
+    );
+    assert_eq!(event["successful"], true, "{event}");
+    assert_eq!(event["hash"], AnnihilationEvent::type_hash(), "{event}");
+    assert_eq!(wrong_hash["successful"], false);
+    assert!(
+        wrong_hash["failure_reason"].as_str().unwrap().contains("not RIHS01_00"),
+        "{wrong_hash}"
+    );
+    assert_eq!(unknown["successful"], false);
+    assert!(
+        unknown["failure_reason"]
+            .as_str()
+            .unwrap()
+            .contains("not used by this node"),
+        "{unknown}"
+    );
     est.finish_any(Duration::from_secs(60));
 }
 

@@ -88,6 +88,27 @@ pub const STANDARD_MSGS: &[(&str, &str)] = &[
         "rmw_dds_common/msg/ParticipantEntitiesInfo",
         "Gid gid\nNodeEntitiesInfo[] node_entities_info_seq\n",
     ),
+    (
+        "type_description_interfaces/msg/FieldType",
+        "uint8 type_id 0\nuint64 capacity\nuint64 string_capacity\nstring<=255 nested_type_name\n",
+    ),
+    (
+        "type_description_interfaces/msg/Field",
+        "string name\nFieldType type\nstring default_value\n",
+    ),
+    (
+        "type_description_interfaces/msg/IndividualTypeDescription",
+        "string<=255 type_name\nField[] fields\n",
+    ),
+    (
+        "type_description_interfaces/msg/TypeDescription",
+        "IndividualTypeDescription type_description\nIndividualTypeDescription[] referenced_type_descriptions\n",
+    ),
+    (
+        "type_description_interfaces/msg/TypeSource",
+        "string type_name\nstring encoding\nstring raw_file_contents\n",
+    ),
+    ("type_description_interfaces/msg/KeyValue", "string key\nstring value\n"),
 ];
 
 /// The parameter services of every node: (`pkg/srv/Name`, request fields, response fields).
@@ -122,6 +143,12 @@ pub const STANDARD_SRVS: &[(&str, &str, &str)] = &[
         "Parameter[] parameters\n",
         "SetParametersResult result\n",
     ),
+    (
+        "type_description_interfaces/srv/GetTypeDescription",
+        "string type_name\nstring type_hash\nbool include_type_sources true\n",
+        "bool successful\nstring failure_reason\nTypeDescription type_description\nTypeSource[] type_sources\n\
+         KeyValue[] extra_information\n",
+    ),
 ];
 
 /// The type of one field (`type_description_interfaces/msg/FieldType`, without default value).
@@ -141,6 +168,9 @@ pub struct FieldType {
 pub struct Field {
     pub name: String,
     pub field_type: FieldType,
+    /// The default value as the `.msg` writes it (empty if none): in the description a node
+    /// serves (`~/get_type_description`), not in the hash.
+    pub default_value: String,
 }
 
 /// The description of one type, without the types it references
@@ -225,11 +255,17 @@ pub fn parse_msg(type_name: &str, text: &str) -> Result<IndividualTypeDescriptio
             return Err(bad(i + 1, format!("`{rest}` is not a field name")));
         }
         let field_type = parse_field_type(package, ty).map_err(|reason| bad(i + 1, reason))?;
-        fields.push(Field { name, field_type });
+        let default_value = rest[name_end..].trim().to_string();
+        fields.push(Field {
+            name,
+            field_type,
+            default_value,
+        });
     }
     if fields.is_empty() {
         // rosidl gives an empty message one placeholder member.
         fields.push(Field {
+            default_value: String::new(),
             name: "structure_needs_at_least_one_member".to_string(),
             field_type: FieldType {
                 type_id: 3,
@@ -303,6 +339,8 @@ fn parse_field_type(package: &str, spelled: &str) -> Result<FieldType, String> {
 #[derive(Debug, Clone, Default)]
 pub struct TypeLibrary {
     types: BTreeMap<String, IndividualTypeDescription>,
+    /// The `.msg` text each message type was added from (its source, as a node serves it).
+    sources: BTreeMap<String, String>,
 }
 
 impl TypeLibrary {
@@ -360,6 +398,7 @@ impl TypeLibrary {
         let field = |name: &str, field_type: FieldType| Field {
             name: name.to_string(),
             field_type,
+            default_value: String::new(),
         };
         let (req, resp, event) = (
             format!("{srv}_Request"),
@@ -399,17 +438,39 @@ impl TypeLibrary {
     pub fn add_msg(&mut self, type_name: &str, text: &str) -> Result<(), MsgError> {
         let d = parse_msg(type_name, text)?;
         self.types.insert(d.type_name.clone(), d);
+        self.sources.insert(type_name.to_string(), text.to_string());
         Ok(())
     }
 
     /// The canonical JSON that the hash of `type_name` is taken of. `Err` names a referenced
     /// type the library does not have.
     pub fn hashable_json(&self, type_name: &str) -> Result<String, String> {
+        let (top, referenced) = self.description(type_name)?;
+        let mut json = String::from("{\"type_description\": ");
+        write_individual(&mut json, top);
+        json.push_str(", \"referenced_type_descriptions\": [");
+        for (i, d) in referenced.iter().enumerate() {
+            if i > 0 {
+                json.push_str(", ");
+            }
+            write_individual(&mut json, d);
+        }
+        json.push_str("]}");
+        Ok(json)
+    }
+
+    /// The full description of `type_name` (`type_description_interfaces/msg/TypeDescription`):
+    /// the type, and every type it references, transitively, sorted by name as rosidl sorts
+    /// them. `Err` names a type the library does not have.
+    pub fn description(
+        &self,
+        type_name: &str,
+    ) -> Result<(&IndividualTypeDescription, Vec<&IndividualTypeDescription>), String> {
         let top = self
             .types
             .get(type_name)
             .ok_or_else(|| format!("type {type_name} is not known"))?;
-        // Every type referenced, transitively; a BTreeSet is the sorted order rosidl uses.
+        // A BTreeSet is the sorted order rosidl uses.
         let mut referenced = BTreeSet::new();
         let mut queue: Vec<&str> = nested_names(top).collect();
         while let Some(name) = queue.pop() {
@@ -421,17 +482,12 @@ impl TypeLibrary {
                 queue.extend(nested_names(d));
             }
         }
-        let mut json = String::from("{\"type_description\": ");
-        write_individual(&mut json, top);
-        json.push_str(", \"referenced_type_descriptions\": [");
-        for (i, name) in referenced.iter().enumerate() {
-            if i > 0 {
-                json.push_str(", ");
-            }
-            write_individual(&mut json, &self.types[name]);
-        }
-        json.push_str("]}");
-        Ok(json)
+        Ok((top, referenced.iter().map(|n| &self.types[n]).collect()))
+    }
+
+    /// The `.msg` text a message type was added from.
+    pub fn source(&self, type_name: &str) -> Option<&str> {
+        self.sources.get(type_name).map(String::as_str)
     }
 
     /// The REP-2011 hash of `type_name`: `RIHS01_` and 64 lower-case hex digits.
@@ -641,6 +697,23 @@ mod tests {
                 "rcl_interfaces/srv/SetParametersAtomically",
                 "RIHS01_0e192ef259c07fc3c07a13191d27002222e65e00ccec653ca05e856f79285fcd",
             ),
+            // type_description_interfaces' generated get_type_description__struct.h.
+            (
+                "type_description_interfaces/srv/GetTypeDescription",
+                "RIHS01_69b9c19c1021405984cc60dbbb1edceb147a6538b411d812ba6afabeed962cd5",
+            ),
+            (
+                "type_description_interfaces/srv/GetTypeDescription_Request",
+                "RIHS01_470f56ccbcf13d55c78c8b735fb12da03e639e5acded994426c89d94778d9e28",
+            ),
+            (
+                "type_description_interfaces/srv/GetTypeDescription_Response",
+                "RIHS01_648c49d976240861a482f961c5621ddd0d2135d8cce6f297a76d4f6376d93b75",
+            ),
+            (
+                "type_description_interfaces/srv/GetTypeDescription_Event",
+                "RIHS01_491e3350e7a0b11918fb16a523cf01a22d76fdaa53c43b52164fea14aabb5612",
+            ),
         ] {
             assert_eq!(lib.type_hash(name).unwrap(), published, "{name}");
         }
@@ -660,6 +733,12 @@ mod tests {
         );
         assert!(of("rmw_dds_common::msg::dds_::ParticipantEntitiesInfo_").is_some());
         assert_eq!(announced.len(), 3 + 2 * STANDARD_SRVS.len());
+        // The served description keeps what the hash leaves out.
+        let (req, _) = lib
+            .description("type_description_interfaces/srv/GetTypeDescription_Request")
+            .unwrap();
+        assert_eq!(req.fields[2].name, "include_type_sources");
+        assert_eq!(req.fields[2].default_value, "true");
     }
 
     #[test]

@@ -7,6 +7,7 @@ pub mod iox2;
 pub mod mcap;
 pub mod open;
 pub mod ros2;
+pub mod type_description;
 
 pub use gbar_live::Transport;
 pub use gbar_live::transport_list as parse_list;

@@ -429,6 +429,15 @@ pub struct Ros2 {
     domain: u16,
     /// gbar's topic names on this node (remapped or not).
     topics: TopicNames,
+    /// Stops the `~/get_type_description` server's thread.
+    type_description_stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+}
+
+impl Drop for Ros2 {
+    fn drop(&mut self) {
+        self.type_description_stop
+            .store(true, std::sync::atomic::Ordering::Relaxed);
+    }
 }
 
 impl Ros2 {
@@ -504,6 +513,10 @@ impl Ros2 {
             .map_err(|e| err(format!("creating node {name}"), e))?;
         frozen.store(true, std::sync::atomic::Ordering::SeqCst);
         let spinner = node.spinner().map_err(|e| err("creating the spinner", e))?;
+        let type_description_stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let fqn = node.fully_qualified_name();
+        crate::type_description::serve(&mut node, &fqn, type_description_stop.clone())
+            .map_err(|e| TransportError::new(NAME, "creating the ~/get_type_description service", e))?;
         std::thread::Builder::new()
             .name(format!("{name}-spinner"))
             .spawn(move || {
@@ -515,6 +528,7 @@ impl Ros2 {
             context,
             domain,
             topics,
+            type_description_stop,
         })
     }
 
