@@ -270,11 +270,24 @@ pub fn main() -> i32 {
     };
     match result {
         Ok(()) => 0,
+        // A node's stdout closed by its reader (`gbar monitor --plain | head -3`): the reader
+        // has what it wanted; end quietly, as a filter does.
+        Err(f) if is_broken_pipe(&f.error) => 0,
         Err(f) => {
-            eprintln!("gbar: error: {:#}", f.error);
+            // Not eprintln!: with stderr closed too (`2>&1 | head`) it would panic (exit 101).
+            use std::io::Write as _;
+            let _ = writeln!(std::io::stderr(), "gbar: error: {:#}", f.error);
             f.code
         }
     }
+}
+
+/// Whether `e` is a write to a pipe whose reader has gone.
+fn is_broken_pipe(e: &anyhow::Error) -> bool {
+    e.chain().any(|c| {
+        c.downcast_ref::<std::io::Error>()
+            .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
+    })
 }
 
 /// `-` means standard output.

@@ -43,6 +43,7 @@ impl TransportArgs {
     /// The configuration with the ROS 2 parameters of node `node` (`--ros-args -p`,
     /// `--params-file`) and these overrides, validated again.
     pub(super) fn apply(&self, config: Config, node: &str) -> Result<Config, Failure> {
+        super::ros_args::topics(node).map_err(|e| bad_input(anyhow::anyhow!(e)))?;
         let params = super::ros_args::parameters(node).map_err(|e| bad_input(anyhow::anyhow!(e)))?;
         let config = if params.is_empty() {
             config
@@ -150,8 +151,8 @@ pub fn source(a: SourceArgs) -> Result<(), Failure> {
         Some(path) => {
             let name = path.display().to_string();
             let replay = if is_recording {
-                let rec =
-                    gbar::io::mcap::read(path, &super::ros_args::topics(node)).map_err(|e| bad_input(e.into()))?;
+                let rec = gbar::io::mcap::read_run(path, &super::ros_args::topic_names(node).0)
+                    .map_err(|e| bad_input(e.into()))?;
                 Replay::from_recording(&name, &rec.events, &rec.run_infos)
             } else {
                 let file = std::fs::File::open(path).with_context(|| format!("cannot open {name}"))?;
@@ -641,7 +642,7 @@ pub fn record(a: RecordArgs) -> Result<(), Failure> {
     let config = a.transport_args.transport_config(a.config.as_deref(), node)?;
     let idle = a.exit_when_idle.map(|x| seconds(x, "--exit-when-idle")).transpose()?;
     let stop = super::interrupt_flag();
-    let names = super::ros_args::topics(node);
+    let names = super::ros_args::topic_names(node).0;
     let mut rec = if gbar::io::mcap::is_mcap_file_name(&a.out) {
         gbar::io::mcap::Recorder::create(&a.out, &names)?
     } else {

@@ -20,7 +20,7 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> Result<(), Failure> {
-    let names = super::ros_args::topics("gbar_plot");
+    let names = super::ros_args::topics("gbar_plot").map_err(|e| bad_input(anyhow::anyhow!(e)))?;
     let rec = gbar::io::mcap::read(&a.recording, &names).map_err(|e| bad_input(e.into()))?;
     let Some(last) = rec.likelihoods.last() else {
         return Err(bad_input(anyhow::anyhow!(

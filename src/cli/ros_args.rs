@@ -234,6 +234,29 @@ pub fn topic_names(default: &str) -> (gbar::live::names::TopicNames, Vec<String>
     (gbar::live::names::TopicNames::remapped(&rules), unused)
 }
 
+/// The topics every ROS 2 node has (ros2-client's): gbar's topics may not be remapped onto them.
+const STANDARD_TOPICS: [&str; 3] = ["/rosout", "/parameter_events", "/clock"];
+
+/// Refuse names that would put two types on one topic: two of gbar's topics remapped onto one
+/// name (a reader of one would decode the other's samples), or one onto a standard topic.
+fn check_distinct(names: &gbar::live::names::TopicNames) -> Result<(), String> {
+    let pairs = names.pairs();
+    for (i, (a, to_a)) in pairs.iter().enumerate() {
+        if let Some(t) = STANDARD_TOPICS.iter().find(|t| *t == to_a) {
+            return Err(format!(
+                "--ros-args -r: {a} is remapped to {t}, a topic every ROS 2 node has (another type): choose another name"
+            ));
+        }
+        if let Some((b, _)) = pairs[i + 1..].iter().find(|(_, to_b)| to_b == to_a) {
+            return Err(format!(
+                "--ros-args -r: {a} and {b} are both remapped to {to_a}: each of gbar's topics needs a name of its own \
+                 (they carry different types)"
+            ));
+        }
+    }
+    Ok(())
+}
+
 /// Whether a parameter file's node selector matches the node `/ns/node` (`ns` without its
 /// trailing `/`, empty in the root namespace), as rcl matches them: `*` is one name, `**` any
 /// number of names (`/**`, `/*`, `/lab/*`, `/**/est_a`); a selector without a leading `/` is
@@ -355,18 +378,20 @@ pub fn describe(params: &[(String, String)]) -> String {
     format!("ROS 2 parameters {}", list.join(", "))
 }
 
-/// gbar's topic names for the node first named `default` (see [`topic_names`]), warning on
-/// stderr about each rule that names none of them (rcl ignores such rules silently; a typo in
-/// a remap would leave the node on gbar's names, unnoticed).
-pub fn topics(default: &str) -> gbar::live::names::TopicNames {
+/// gbar's topic names for the node first named `default` (see [`topic_names`]), checked (two
+/// topics on one name are refused), warning on stderr about each rule that names none of them
+/// (rcl ignores such rules silently; a typo in a remap would leave the node on gbar's names,
+/// unnoticed). Every node calls it once when it reads its configuration.
+pub fn topics(default: &str) -> Result<gbar::live::names::TopicNames, String> {
     let (names, unused) = topic_names(default);
+    check_distinct(&names)?;
     for rule in unused {
         eprintln!(
             "gbar: warning: --ros-args -r {rule} names none of this node's topics (/gbar/events, /gbar/estimate, \
              /gbar/likelihood, /gbar/run_info): ignored"
         );
     }
-    names
+    Ok(names)
 }
 
 /// The nodes of process `default` (the node's name in the code: renamed by `-r __node:=`), in
@@ -374,7 +399,7 @@ pub fn topics(default: &str) -> gbar::live::names::TopicNames {
 pub fn nodes<'c>(config: &'c gbar::config::Config, default: &str) -> gbar::transport::open::Nodes<'c> {
     gbar::transport::open::Nodes::new(config, &node_name(default))
         .in_namespace(&namespace(default))
-        .with_topics(topics(default))
+        .with_topics(topic_names(default).0)
 }
 
 #[cfg(test)]

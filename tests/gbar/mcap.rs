@@ -455,3 +455,50 @@ fn a_recording_of_remapped_topics_keeps_their_names_and_replays_and_several_chan
         "{err}"
     );
 }
+
+#[test]
+fn a_recording_with_compressed_chunks_as_foxglove_and_the_python_writer_write_them_is_read() {
+    // From the adversarial pass: `gbar source --replay` refused an MCAP whose chunks are zstd
+    // or lz4 compressed ("Unsupported compression format 'zstd'"), the Python writer's default.
+    let dir = tempfile::tempdir().unwrap();
+    let plain = dir.path().join("plain.mcap");
+    let mut rec = gbar::io::mcap::Recorder::create(&plain, &Default::default()).unwrap();
+    for id in 0..50u64 {
+        let e = gbar::event::Event {
+            event_id: id,
+            position_m: gbar::physics::geometry::Vec3::new(0.25, 0.0, -0.05 + id as f64 * 1e-3),
+            t_s: 0.17,
+            surface: gbar::event::Surface::Wall,
+        };
+        rec.event(
+            &gbar::msg::AnnihilationEvent::from_event(1, id, gbar::msg::Time::now(), &e),
+            1000 + id,
+        )
+        .unwrap();
+    }
+    rec.finish().unwrap();
+    let original = gbar::io::mcap::read(&plain, &Default::default()).unwrap();
+    let script = "import sys\nfrom mcap.reader import make_reader\nfrom mcap.writer import Writer, CompressionType\n\
+        src, dst, comp = sys.argv[1:]\nw = Writer(open(dst, 'wb'), compression=getattr(CompressionType, comp))\n\
+        w.start(profile='ros2')\nschemas, channels = {}, {}\n\
+        for schema, channel, m in make_reader(open(src, 'rb')).iter_messages():\n\
+        \x20   if schema.id not in schemas:\n\
+        \x20       schemas[schema.id] = w.register_schema(schema.name, schema.encoding, schema.data)\n\
+        \x20   if channel.id not in channels:\n\
+        \x20       channels[channel.id] = w.register_channel(channel.topic, channel.message_encoding, schemas[schema.id], channel.metadata)\n\
+        \x20   w.add_message(channels[channel.id], m.log_time, m.data, m.publish_time, m.sequence)\n\
+        w.finish()\n";
+    for comp in ["ZSTD", "LZ4"] {
+        let out = dir.path().join(format!("{comp}.mcap"));
+        let o = Command::new(python())
+            .args(["-c", script])
+            .arg(&plain)
+            .arg(&out)
+            .arg(comp)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let r = gbar::io::mcap::read(&out, &Default::default()).unwrap_or_else(|e| panic!("{comp}: {e}"));
+        assert_eq!(r.events, original.events, "{comp}");
+    }
+}

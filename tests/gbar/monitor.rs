@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 use gbar::constants::G0_M_S2;
 use gbar::live::monitor::Expectation;
 
-use crate::support::{Proc, enter_private_network, gbar_bin, prefix, reference};
+use crate::support::{Proc, enter_private_network, estimator_cmd_idle, gbar_bin, prefix, reference, source_cmd_atoms};
 use crate::{preset, preset_path};
 
 /// A tmux server of its own (socket `-L name`) with one session running `command`.
@@ -443,4 +443,51 @@ fn monitor_exits_when_its_terminal_hangs_up() {
         unsafe { libc::kill(pid, libc::SIGKILL) };
     }
     assert!(!alive, "the monitor kept running after its terminal hung up");
+}
+
+#[test]
+fn a_plain_monitor_whose_reader_closes_the_pipe_ends_quietly() {
+    // From the adversarial pass: `gbar monitor --plain … 2>&1 | head -3` exited 101 (a panic
+    // writing the error about the closed stdout to the closed stderr).
+    use std::io::BufRead;
+    let p = prefix("mon_pipe");
+    let mut child = Command::new(gbar_bin())
+        .args(["monitor", "--plain", "--input", "iox2", "--iox2-prefix", &p])
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut first = String::new();
+    std::io::BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut first)
+        .unwrap();
+    assert!(!first.is_empty());
+    // Both pipes closed, as `2>&1 | head -1` leaves them; then a run, so that it writes again.
+    drop(child.stderr.take());
+    let dir = tempfile::tempdir().unwrap();
+    let est = Proc::start(
+        dir.path(),
+        "estimator",
+        estimator_cmd_idle("iox2", "iox2", "3").args(["--iox2-prefix", &p]),
+    );
+    Proc::start(
+        dir.path(),
+        "source",
+        source_cmd_atoms("iox2", 1, 300).args(["--iox2-prefix", &p, "--rate", "100"]),
+    )
+    .finish(Duration::from_secs(60));
+    est.finish_any(Duration::from_secs(60));
+    let deadline = std::time::Instant::now() + Duration::from_secs(20);
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "the monitor went on writing to nobody"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    assert_eq!(status.code(), Some(0), "{status}");
 }

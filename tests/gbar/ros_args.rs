@@ -139,6 +139,24 @@ fn a_bad_ros_parameter_is_refused_as_the_same_key_in_the_toml_would_be() {
     let (code, err) = run(&["-r", "/gbar/estimate:=/lab/estimate-a"]);
     assert_eq!(code, Some(2), "{err}");
     assert!(err.contains("`/lab/estimate-a` is not a ROS 2 topic name"), "{err}");
+    // From the adversarial pass: two of gbar's topics remapped onto one name, or onto a topic
+    // every node has, were accepted; readers then decoded one type as the other and the
+    // monitor showed garbage as LIVE.
+    let (code, err) = run(&["-r", "/gbar/estimate:=/x", "-r", "/gbar/likelihood:=/x"]);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(
+        err.contains("/gbar/estimate and /gbar/likelihood are both remapped to /x"),
+        "{err}"
+    );
+    let (code, err) = run(&["-r", "/gbar/events:=/gbar/run_info"]);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("/gbar/events and /gbar/run_info are both"), "{err}");
+    let (code, err) = run(&["-r", "/gbar/events:=rosout"]);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(
+        err.contains("/gbar/events is remapped to /rosout, a topic every ROS 2 node has"),
+        "{err}"
+    );
     let (code, err) = run(&["-r", "2nd:__node:=est_b"]);
     assert_eq!(code, Some(2), "{err}");
     assert!(err.contains("`2nd` before `:` is not a node name"), "{err}");

@@ -368,19 +368,34 @@ fn recording_file(path: &Path) -> Result<std::path::PathBuf, McapError> {
 /// one type (two labs in one bag), the one named as `names` names it is read, and without one
 /// so named the recording is refused, naming the channels.
 pub fn read(path: &Path, names: &TopicNames) -> Result<Recording, McapError> {
+    read_kinds(
+        path,
+        names,
+        &[Kind::Events, Kind::Estimate, Kind::Likelihood, Kind::RunInfo],
+    )
+}
+
+/// [`read`], the run only: the events and the run's announcements (what a replay publishes).
+/// Channels of the estimate and likelihood are not read, so their names do not matter.
+pub fn read_run(path: &Path, names: &TopicNames) -> Result<Recording, McapError> {
+    read_kinds(path, names, &[Kind::Events, Kind::RunInfo])
+}
+
+#[derive(Clone, Copy, PartialEq)]
+enum Kind {
+    Events,
+    Estimate,
+    Likelihood,
+    RunInfo,
+}
+
+fn read_kinds(path: &Path, names: &TopicNames, wanted: &[Kind]) -> Result<Recording, McapError> {
     let path = &recording_file(path)?;
     let err = |message: String| McapError {
         path: path.display().to_string(),
         message,
     };
     let bytes = std::fs::read(path).map_err(|e| err(e.to_string()))?;
-    #[derive(Clone, Copy, PartialEq)]
-    enum Kind {
-        Events,
-        Estimate,
-        Likelihood,
-        RunInfo,
-    }
     let [events, estimate, likelihood, run_info] = names.pairs();
     let kinds = [
         (Kind::Events, AnnihilationEvent::ros_type_name(), events),
@@ -388,6 +403,7 @@ pub fn read(path: &Path, names: &TopicNames) -> Result<Recording, McapError> {
         (Kind::Likelihood, Likelihood::ros_type_name(), likelihood),
         (Kind::RunInfo, RunInfo::ros_type_name(), run_info),
     ];
+    let kinds = kinds.iter().filter(|(k, _, _)| wanted.contains(k));
     // The CDR channels of each type (by schema; a channel without a schema by its name).
     let mut channels: BTreeMap<u16, (String, Option<String>)> = BTreeMap::new();
     for m in mcap::MessageStream::new(&bytes).map_err(|e| err(e.to_string()))? {
@@ -400,7 +416,7 @@ pub fn read(path: &Path, names: &TopicNames) -> Result<Recording, McapError> {
         }
     }
     let mut chosen: BTreeMap<u16, Kind> = BTreeMap::new();
-    for (kind, ros_type, (canonical, name)) in &kinds {
+    for (kind, ros_type, (canonical, name)) in kinds {
         let of_type: Vec<(u16, &str)> = channels
             .iter()
             .filter(|(_, (topic, schema))| match schema {
