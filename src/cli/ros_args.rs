@@ -174,12 +174,12 @@ fn check_topic_name(rule: &str, name: &str) -> Result<(), String> {
     }
 }
 
-/// The last `-r [NODE:]KEY:=VALUE` with `KEY` one of `keys` for the node first named `node`.
+/// The first `-r [NODE:]KEY:=VALUE` with `KEY` one of `keys` for the node first named `node`
+/// (rcl applies the first rule that matches, for names as for topics).
 fn special(node: &str, keys: &[&str]) -> Option<String> {
     get()
         .remaps
         .iter()
-        .rev()
         .find(|r| keys.contains(&r.from.as_str()) && r.applies_to(node))
         .map(|r| r.to.clone())
 }
@@ -220,8 +220,11 @@ pub fn topic_names(default: &str) -> (gbar::live::names::TopicNames, Vec<String>
             continue;
         }
         let (from, to) = (expand(&r.from, &ns, &node), expand(&r.to, &ns, &node));
-        let known = gbar::live::names::TopicNames::default();
-        if known.pairs().iter().any(|(canonical, _)| *canonical == from) {
+        if gbar::live::names::TopicNames::default()
+            .pairs()
+            .iter()
+            .any(|(canonical, _)| *canonical == from)
+        {
             rules.push((from, to));
         } else {
             let shown = match &r.node {

@@ -258,6 +258,12 @@ fn a_rule_for_one_node_renames_that_node_only_and_a_rule_naming_no_topic_is_warn
         v["grid"]["points"], 601,
         "a rule for gbar_source leaves the estimator alone: {v}"
     );
+    let v = estimator_with(
+        dir.path(),
+        "first_rule",
+        &["-r", "__node:=est_a", "-r", "__node:=est_b", "--params-file", p],
+    );
+    assert_eq!(v["grid"]["points"], 801, "the first rule wins, as in rcl: {v}");
     // A rule that names none of the node's topics (a typo, or a name relative to another
     // namespace) is ignored, as rcl ignores it, but said.
     let est = Proc::start(
