@@ -176,42 +176,23 @@ fn estimator_killed_20_times_mid_stream_loses_and_double_counts_nothing() {
 /// sent while the estimator was down beyond the 4096 of the history was missing).
 #[test]
 fn a_node_started_while_the_estimator_is_down_does_not_let_the_source_lose_events() {
-    const EVENTS: u64 = 20_000;
-    let dir = tempfile::tempdir().unwrap();
-    let journal = dir.path().join("journal");
-    let p = prefix("down");
-    let config = preset("paper-walls.toml");
-    let (_, reference) = reference(&config, SEED, EVENTS);
-    let estimator = |n: usize| {
-        Proc::start(
-            dir.path(),
-            &format!("estimator{n}"),
-            &mut journaled_estimator_cmd("2", &p, &journal),
-        )
-    };
-    let mut est = estimator(0);
-    let src = Proc::start(
-        dir.path(),
-        "source",
-        source_cmd_atoms("iox2", 1, EVENTS).args(["--iox2-prefix", &p, "--rate", "5000"]),
-    );
-    est.wait_for_stderr("following run 1", Duration::from_secs(30));
+    let (run, mut est, src) = JournaledRun::start("down", 20_000, "5000", "2");
     std::thread::sleep(Duration::from_millis(300));
     est.kill();
     // A monitor joins while no estimator runs; 3 s at 5000 events/s is far beyond the history.
     let mut monitor = Proc::start(
-        dir.path(),
+        run.dir.path(),
         "monitor",
-        gbar().args(["monitor", "--plain", "--input", "iox2", "--iox2-prefix", &p]),
+        gbar().args(["monitor", "--plain", "--input", "iox2", "--iox2-prefix", &run.p]),
     );
     std::thread::sleep(Duration::from_secs(3));
-    let est = estimator(1);
-    let source_err = dir.path().join("source.err");
+    let est = run.estimator(1);
+    let source_err = run.dir.path().join("source.err");
     src.finish(Duration::from_secs(120));
     let source_log = std::fs::read_to_string(source_err).unwrap();
     let json = est.finish(Duration::from_secs(120));
     monitor.kill();
-    assert_same_estimate_after_restarts(&json, &reference);
+    assert_same_estimate_after_restarts(&json, &run.reference);
     // The source said that it held the run, and when it went on.
     assert!(source_log.contains("died before event"), "{source_log}");
     assert!(source_log.contains("readers are back after"), "{source_log}");
@@ -287,34 +268,60 @@ fn a_killed_reader_that_never_returns_holds_the_source_no_longer_than_the_hold_t
 /// restarted estimator ended RUN OPEN.
 #[test]
 fn an_estimator_killed_at_the_end_of_the_run_and_restarted_gets_the_end() {
-    const EVENTS: u64 = 5000;
-    let dir = tempfile::tempdir().unwrap();
-    let journal = dir.path().join("journal");
-    let p = prefix("end");
-    let config = preset("paper-walls.toml");
-    let (_, reference) = reference(&config, SEED, EVENTS);
-    let estimator = |n: usize| {
-        Proc::start(
-            dir.path(),
-            &format!("estimator{n}"),
-            &mut journaled_estimator_cmd("5", &p, &journal),
-        )
-    };
-    let mut est = estimator(0);
-    let src = Proc::start(
-        dir.path(),
-        "source",
-        source_cmd_atoms("iox2", 1, EVENTS).args(["--iox2-prefix", &p, "--rate", "1500"]),
-    );
     // The run lasts 3.3 s: killed 0.5 s before its last event, restarted 1.5 s after it.
-    est.wait_for_stderr("following run 1", Duration::from_secs(30));
+    let (run, mut est, src) = JournaledRun::start("end", 5000, "1500", "5");
     std::thread::sleep(Duration::from_millis(2800));
     est.kill();
     std::thread::sleep(Duration::from_secs(2));
-    let est = estimator(1);
+    let est = run.estimator(1);
     src.finish(Duration::from_secs(90));
     let json = est.finish(Duration::from_secs(90));
-    assert_same_estimate_after_restarts(&json, &reference);
+    assert_same_estimate_after_restarts(&json, &run.reference);
+}
+
+/// A run of `events` atoms over iceoryx2 prefix `tag` at `rate` events/s to a journaled
+/// estimator (leaving after `idle_s` idle seconds), which the test kills and restarts with
+/// [`JournaledRun::estimator`].
+struct JournaledRun {
+    dir: tempfile::TempDir,
+    journal: std::path::PathBuf,
+    p: String,
+    idle_s: &'static str,
+    reference: Accumulator,
+}
+
+impl JournaledRun {
+    /// The run started: (the run, its first estimator once it follows run 1, the source).
+    fn start(tag: &str, events: u64, rate: &str, idle_s: &'static str) -> (JournaledRun, Proc, Proc) {
+        let dir = tempfile::tempdir().unwrap();
+        let journal = dir.path().join("journal");
+        let p = prefix(tag);
+        let (_, reference) = reference(&preset("paper-walls.toml"), SEED, events);
+        let run = JournaledRun {
+            dir,
+            journal,
+            p,
+            idle_s,
+            reference,
+        };
+        let est0 = run.estimator(0);
+        let src = Proc::start(
+            run.dir.path(),
+            "source",
+            source_cmd_atoms("iox2", 1, events).args(["--iox2-prefix", &run.p, "--rate", rate]),
+        );
+        est0.wait_for_stderr("following run 1", Duration::from_secs(30));
+        (run, est0, src)
+    }
+
+    /// The `n`th start of the journaled estimator (`estimator{n}.err`).
+    fn estimator(&self, n: usize) -> Proc {
+        Proc::start(
+            self.dir.path(),
+            &format!("estimator{n}"),
+            &mut journaled_estimator_cmd(self.idle_s, &self.p, &self.journal),
+        )
+    }
 }
 
 /// An estimator over iceoryx2 on prefix `p` with its journal in `journal` (no fsync: a killed
