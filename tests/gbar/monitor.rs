@@ -71,6 +71,24 @@ impl Tmux {
         }
     }
 
+    /// Poll until `ok` holds and the pane shows every one of `lines`, and return that screen.
+    /// tmux can be captured in the middle of a redraw (the top of a new frame over the bottom of
+    /// none yet), so a screen that meets `ok` but lacks a line is read again until `timeout`.
+    fn wait_for_lines(&self, what: &str, timeout: Duration, ok: impl Fn(&str) -> bool, lines: &[String]) -> String {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let s = self.screen();
+            if ok(&s) && lines.iter().all(|l| s.contains(l.as_str())) {
+                return s;
+            }
+            if Instant::now() >= deadline {
+                assert!(ok(&s), "the monitor did not show {what} within {timeout:?}:\n{s}");
+                assert_shows(&s, lines);
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+
     fn resize(&self, width: u16, height: u16) {
         self.run(&[
             "resize-window",
@@ -218,42 +236,44 @@ fn monitor_under_tmux_shows_the_estimators_numbers_silent_and_gone_follows_resiz
     let json = est.finish(Duration::from_secs(60));
     let v: serde_json::Value = serde_json::from_str(json.trim()).unwrap();
     let expected = expected_lines(&v);
-    let screen = tmux.wait_for("GONE after the estimator exited", Duration::from_secs(20), |s| {
-        s.contains("GONE")
-    });
-    assert_shows(&screen, &expected);
     // The Cramér–Rao expectation for the configuration, and both plots.
     let n_used = v["n_used"].as_u64().unwrap();
     let crb = Expectation::of(&config).sigma_m_s2(n_used);
-    assert_shows(
-        &screen,
-        &[
-            format!("Cramér–Rao σ ≥ {crb:.4} m/s² at N = {n_used}"),
-            format!("after {n_used} events used"),
-            "normalised likelihood ℓ(g)".into(),
-            "N (log)".into(),
-            "events/s · last event".into(),
-        ],
+    let full: Vec<String> = [
+        format!("Cramér–Rao σ ≥ {crb:.4} m/s² at N = {n_used}"),
+        format!("after {n_used} events used"),
+        "normalised likelihood ℓ(g)".into(),
+        "N (log)".into(),
+        "events/s · last event".into(),
+    ]
+    .into_iter()
+    .chain(expected.iter().cloned())
+    .collect();
+    let screen = tmux.wait_for_lines(
+        "GONE after the estimator exited",
+        Duration::from_secs(20),
+        |s| s.contains("GONE"),
+        &full,
     );
     assert_eq!(drawn_width(&screen), 120, "{screen}");
 
     // Smaller: the layout follows, the numbers stay, nothing is drawn beyond the edge.
     tmux.resize(80, 24);
-    let small = tmux.wait_for("a redraw at 80 columns", Duration::from_secs(10), |s| {
-        drawn_width(s) == 80
-    });
+    let small = tmux.wait_for_lines(
+        "a redraw at 80 columns",
+        Duration::from_secs(10),
+        |s| drawn_width(s) == 80,
+        &expected[..2],
+    );
     assert!(small.lines().all(|l| l.chars().count() <= 80), "{small}");
     assert_eq!(small.lines().count(), 24, "{small}");
-    assert_shows(&small, &expected[..2]);
     // Larger: the plots come back.
     tmux.resize(160, 50);
-    let large = tmux.wait_for("a redraw at 160 columns", Duration::from_secs(10), |s| {
-        drawn_width(s) == 160
-    });
-    assert_shows(&large, &expected);
-    assert!(
-        large.contains("normalised likelihood ℓ(g)") && large.contains("N (log)"),
-        "{large}"
+    let large = tmux.wait_for_lines(
+        "a redraw at 160 columns",
+        Duration::from_secs(10),
+        |s| drawn_width(s) == 160,
+        &[&expected[..], &["normalised likelihood ℓ(g)".into(), "N (log)".into()]].concat(),
     );
 
     tmux.keys("q");
@@ -322,10 +342,12 @@ fn monitor_over_ros2_starts_after_the_run_from_the_latched_state_and_quits_on_ct
     let v: serde_json::Value = serde_json::from_str(json.trim()).unwrap();
     assert_eq!(v["n_used"], reference.counts().used);
     let expected = expected_lines(&v);
-    let screen = tmux.wait_for("GONE after the estimator exited", Duration::from_secs(40), |s| {
-        s.contains("GONE")
-    });
-    assert_shows(&screen, &expected);
+    tmux.wait_for_lines(
+        "GONE after the estimator exited",
+        Duration::from_secs(40),
+        |s| s.contains("GONE"),
+        &expected,
+    );
     // Without a terminal the monitor prints lines and ends by itself once the estimator is gone.
     let lines = plain.finish(Duration::from_secs(40));
     let last = lines.lines().last().unwrap_or_default();
@@ -369,9 +391,12 @@ fn the_live_demo_launch_gives_the_monitor_the_terminal_logs_the_others_and_ends_
         ),
     );
     // The estimator exits 5 s after the last event; the monitor then shows its last state.
-    let screen = tmux.wait_for("the end of the demo run", Duration::from_secs(60), |s| {
-        s.contains("GONE")
-    });
+    let screen = tmux.wait_for_lines(
+        "the end of the demo run",
+        Duration::from_secs(60),
+        |s| s.contains("GONE"),
+        &["received 150 ·".into(), "· used".into(), "ǧ =".into()],
+    );
     // Nothing of the other processes is drawn over the dashboard: their lines are in the logs.
     assert!(
         !screen.contains("[estimator]") && !screen.contains("[launch]"),
@@ -390,7 +415,6 @@ fn the_live_demo_launch_gives_the_monitor_the_terminal_logs_the_others_and_ends_
         .rev()
         .find(|l| l.starts_with("gbar estimator: run"))
         .unwrap_or_else(|| panic!("no final estimate in the estimator's log:\n{estimator_log}"));
-    assert!(screen.contains("received 150 ·"), "{screen}");
     assert_eq!(
         number_after(&screen, "· used"),
         number_after(summary, "used"),
