@@ -64,7 +64,7 @@ pub fn run(a: Args) -> Result<(), Failure> {
     });
     let mut reader = estimate_reader(&config, a.input, node)?;
     let stop = super::interrupt_flag();
-    let plain = a.plain || !std::io::stdout().is_terminal();
+    let plain = a.plain || !owns_a_terminal();
     let mut state = MonitorState::new();
     let mut terminal = if plain { None } else { Some(TerminalGuard::new()?) };
     let mut last_presence: Option<Instant> = None;
@@ -189,6 +189,24 @@ impl Drop for TerminalGuard {
             ratatui::restore();
         }
     }
+}
+
+/// Whether this process has a terminal of its own for the dashboard: standard input and output
+/// are the same terminal (the keys that quit it and the screen it draws on) and this process is
+/// in that terminal's foreground. Under ROS 2's launch with `emulate_tty: true`, standard output
+/// is a pty of the launch's while standard input is the user's terminal, or nothing; started in
+/// the background (`&`), the terminal belongs to the shell. The monitor then prints lines.
+fn owns_a_terminal() -> bool {
+    use std::os::fd::AsRawFd;
+    if !std::io::stdin().is_terminal() || !std::io::stdout().is_terminal() {
+        return false;
+    }
+    let device = |fd: i32| {
+        let mut st: libc::stat = unsafe { std::mem::zeroed() };
+        (unsafe { libc::fstat(fd, &mut st) } == 0).then_some(st.st_rdev)
+    };
+    let (input, output) = (std::io::stdin().as_raw_fd(), std::io::stdout().as_raw_fd());
+    device(input).is_some() && device(input) == device(output) && unsafe { libc::tcgetpgrp(input) == libc::getpgrp() }
 }
 
 fn wall_s() -> f64 {

@@ -515,3 +515,122 @@ fn a_plain_monitor_whose_reader_closes_the_pipe_ends_quietly() {
     };
     assert_eq!(status.code(), Some(0), "{status}");
 }
+
+/// A pseudo-terminal: (master, slave). The slave is a terminal a process can be given.
+fn openpty() -> (std::os::fd::OwnedFd, std::os::fd::OwnedFd) {
+    use std::os::fd::FromRawFd;
+    let (mut master, mut slave) = (-1, -1);
+    let r = unsafe {
+        libc::openpty(
+            &mut master,
+            &mut slave,
+            std::ptr::null_mut(),
+            std::ptr::null(),
+            std::ptr::null(),
+        )
+    };
+    assert_eq!(r, 0, "openpty: {}", std::io::Error::last_os_error());
+    unsafe {
+        (
+            std::os::fd::OwnedFd::from_raw_fd(master),
+            std::os::fd::OwnedFd::from_raw_fd(slave),
+        )
+    }
+}
+
+/// Everything written to the pty's slave, read from its master until the last writer is gone
+/// (the master then reads EIO).
+fn pty_reader(master: std::os::fd::OwnedFd) -> std::thread::JoinHandle<String> {
+    std::thread::spawn(move || {
+        use std::io::Read;
+        let mut f = std::fs::File::from(master);
+        let mut all = Vec::new();
+        let mut buf = [0u8; 4096];
+        while let Ok(n) = f.read(&mut buf) {
+            if n == 0 {
+                break;
+            }
+            all.extend_from_slice(&buf[..n]);
+        }
+        String::from_utf8_lossy(&all).into_owned()
+    })
+}
+
+#[test]
+fn a_monitor_whose_output_is_a_pty_but_not_its_keyboard_prints_lines_and_ends_as_under_ros2_launch() {
+    // ROS 2's launch runs an `emulate_tty: true` process with its standard output and error on
+    // a pty of the launch's own, standard input inherited (osrf_pycommon's pty mode). In a
+    // terminal the monitor then drew its dashboard into the pty and never ended; without one
+    // (no controlling terminal) it died with "No such device or address (os error 6)".
+    use std::os::unix::process::CommandExt;
+    for in_a_terminal in [true, false] {
+        let dir = tempfile::tempdir().unwrap();
+        let p = prefix(if in_a_terminal { "mon_pty_tty" } else { "mon_pty_none" });
+        let (out_master, out_slave) = openpty();
+        let mut monitor = Command::new(gbar_bin());
+        monitor
+            .args(["monitor", "--input", "iox2", "--iox2-prefix", &p])
+            .stdout(out_slave.try_clone().unwrap())
+            .stderr(out_slave);
+        // The launch's terminal as standard input, a terminal other than the output's.
+        let keyboard = in_a_terminal.then(openpty);
+        match &keyboard {
+            Some((_, slave)) => monitor.stdin(slave.try_clone().unwrap()),
+            None => monitor.stdin(std::process::Stdio::null()),
+        };
+        // A session of its own: no controlling terminal, as under CI or a service manager.
+        unsafe {
+            monitor.pre_exec(|| {
+                libc::setsid();
+                Ok(())
+            })
+        };
+        let mut child = monitor.spawn().unwrap();
+        drop(monitor);
+        let screen = pty_reader(out_master);
+        let est = Proc::start(
+            dir.path(),
+            "estimator",
+            estimator_cmd_idle("iox2", "iox2", "2").args(["--iox2-prefix", &p]),
+        );
+        Proc::start(
+            dir.path(),
+            "source",
+            source_cmd_atoms("iox2", 1, 200).args(["--iox2-prefix", &p, "--rate", "400"]),
+        )
+        .finish(Duration::from_secs(60));
+        let v: serde_json::Value = serde_json::from_str(est.finish(Duration::from_secs(60)).trim()).unwrap();
+        let deadline = Instant::now() + Duration::from_secs(20);
+        let status = loop {
+            if let Some(s) = child.try_wait().unwrap() {
+                break Some(s);
+            }
+            if Instant::now() > deadline {
+                let _ = child.kill();
+                let _ = child.wait();
+                break None;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        };
+        drop(keyboard);
+        let shown = screen.join().unwrap();
+        let case = if in_a_terminal {
+            "in a terminal"
+        } else {
+            "without a terminal"
+        };
+        assert!(
+            status.is_some_and(|s| s.success()),
+            "{case}: the monitor did not end by itself with code 0 once the estimator was gone ({status:?}):\n{shown}"
+        );
+        assert!(
+            !shown.contains("\x1b[?1049h"),
+            "{case}: a dashboard was drawn into the pty:\n{shown}"
+        );
+        let last = shown
+            .lines()
+            .rfind(|l| l.contains("GONE"))
+            .unwrap_or_else(|| panic!("{case}:\n{shown}"));
+        assert_shows(last, &expected_lines(&v)[..2]);
+    }
+}
