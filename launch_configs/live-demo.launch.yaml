@@ -1,11 +1,13 @@
 # The live demo: a source simulating a few events per second, the estimator, and the shift
 # crew's monitor, on both transports (iceoryx2 shared memory and ROS 2 topics on loopback).
-#   gbar launch launch_configs/live-demo.launch.yaml [config:=FILE] [rate:=HZ] [atoms:=N]
-# In a terminal the monitor has the screen (the others log to ~/.ros/log/gbar-launch-*/);
-# press q to end the demo. Without a terminal the monitor prints a line per second and the
-# demo ends when the estimator has stopped. Also from another terminal: `gbar monitor`,
-# `gbar echo estimate` (iceoryx2) or, with ROS 2 sourced,
-# `ros2 topic echo /gbar/estimate gbar_msgs/msg/GravityEstimate`.
+#   gbar launch launch_configs/live-demo.launch.yaml --terminal monitor [config:=FILE] [rate:=HZ] [atoms:=N]
+# `--terminal monitor` gives the monitor the terminal: its dashboard has the screen, the others
+# log to ~/.ros/log/gbar-launch-*/launch.log, and q ends the demo. Without it, or without a
+# terminal, and under ROS 2's own launch (`ros2 launch live-demo.launch.yaml`), the monitor
+# prints a line a second and the demo ends when the estimator has stopped; the estimator's and
+# the source's log lines (standard error) are on the screen too, as ROS 2's `output: log` has
+# them. Also from another terminal: `gbar monitor`, `gbar echo estimate` (iceoryx2) or, with
+# ROS 2 sourced, `ros2 topic echo /gbar/estimate gbar_msgs/msg/GravityEstimate`.
 launch:
 - arg: {name: config, default: "$(dirname)/paper-walls.toml"}
 - arg: {name: rate, default: "10"}
@@ -25,5 +27,5 @@ launch:
 - executable:
     name: monitor
     cmd: gbar monitor --config $(var config) --iox2-prefix $(var prefix) --input iox2
-    emulate_tty: true
+    output: screen
     on_exit: shutdown

@@ -15,6 +15,11 @@ pub struct Args {
     file: PathBuf,
     /// Launch arguments, `NAME:=VALUE` (as with `ros2 launch`).
     arguments: Vec<String>,
+    /// Give the launch's terminal (keyboard and screen) to the process of this name, e.g. the
+    /// monitor of the live demo; the others' screen output then goes to the launch's log. Not
+    /// in the launch file, which stays the one ROS 2's launch runs (`emulate_tty` is its pty).
+    #[arg(long, value_name = "NAME")]
+    terminal: Option<String>,
 }
 
 pub fn run(a: Args) -> Result<(), Failure> {
@@ -34,8 +39,19 @@ pub fn run(a: Args) -> Result<(), Failure> {
         .unwrap_or_else(|| PathBuf::from("."));
     let processes =
         parse(&text, &dirname, &given).map_err(|e| bad_input(e.context(format!("{}", a.file.display()))))?;
+    let terminal = match &a.terminal {
+        None => None,
+        Some(name) => Some(processes.iter().position(|p| &p.name == name).ok_or_else(|| {
+            let names: Vec<&str> = processes.iter().map(|p| p.name.as_str()).collect();
+            bad_input(anyhow!(
+                "--terminal {name}: {} starts no process of that name (it starts {})",
+                a.file.display(),
+                names.join(", ")
+            ))
+        })?),
+    };
     let me = std::env::current_exe().context("cannot find the gbar executable")?;
-    let code = supervise(&processes, &me, super::interrupt_flag())?;
+    let code = supervise(&processes, &me, super::interrupt_flag(), terminal)?;
     if code == 0 {
         Ok(())
     } else {

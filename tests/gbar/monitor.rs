@@ -10,7 +10,9 @@ use std::time::{Duration, Instant};
 use gbar::constants::G0_M_S2;
 use gbar::live::monitor::Expectation;
 
-use crate::support::{Proc, enter_private_network, estimator_cmd_idle, gbar_bin, prefix, reference, source_cmd_atoms};
+use crate::support::{
+    Proc, enter_private_network, estimator_cmd_idle, gbar_bin, prefix, python, reference, source_cmd_atoms,
+};
 use crate::{preset, preset_path};
 
 /// A tmux server of its own (socket `-L name`) with one session running `command`.
@@ -269,7 +271,7 @@ fn monitor_under_tmux_shows_the_estimators_numbers_silent_and_gone_follows_resiz
     assert_eq!(small.lines().count(), 24, "{small}");
     // Larger: the plots come back.
     tmux.resize(160, 50);
-    let large = tmux.wait_for_lines(
+    tmux.wait_for_lines(
         "a redraw at 160 columns",
         Duration::from_secs(10),
         |s| drawn_width(s) == 160,
@@ -372,7 +374,7 @@ fn number_after(text: &str, key: &str) -> f64 {
 }
 
 #[test]
-fn the_live_demo_launch_gives_the_monitor_the_terminal_logs_the_others_and_ends_on_q() {
+fn the_live_demo_launched_with_terminal_monitor_gives_the_monitor_the_terminal_logs_the_others_and_ends_on_q() {
     enter_private_network();
     let dir = tempfile::tempdir().unwrap();
     let p = prefix("demo");
@@ -382,7 +384,7 @@ fn the_live_demo_launch_gives_the_monitor_the_terminal_logs_the_others_and_ends_
         120,
         40,
         &format!(
-            "ROS_LOG_DIR={logs} {bin} launch {demo} atoms:=150 rate:=75 prefix:={p}; \
+            "ROS_LOG_DIR={logs} {bin} launch {demo} --terminal monitor atoms:=150 rate:=75 prefix:={p}; \
              echo \"launch exited with $?\"; stty -a > {stty}; sleep 600",
             logs = dir.path().join("logs").display(),
             bin = gbar_bin(),
@@ -407,14 +409,20 @@ fn the_live_demo_launch_gives_the_monitor_the_terminal_logs_the_others_and_ends_
         .map(|e| e.unwrap().path())
         .collect();
     assert_eq!(logs.len(), 1, "one directory per launch: {logs:?}");
-    let estimator_log = std::fs::read_to_string(logs[0].join("estimator.log")).unwrap();
-    let source_log = std::fs::read_to_string(logs[0].join("source.log")).unwrap();
-    assert!(source_log.contains("published 150 events"), "{source_log}");
-    let summary = estimator_log
+    let launch_log = std::fs::read_to_string(logs[0].join("launch.log")).unwrap();
+    assert!(
+        launch_log.contains("[source] gbar source: published 150 events"),
+        "{launch_log}"
+    );
+    let summary = launch_log
         .lines()
         .rev()
-        .find(|l| l.starts_with("gbar estimator: run"))
-        .unwrap_or_else(|| panic!("no final estimate in the estimator's log:\n{estimator_log}"));
+        .find_map(|l| {
+            l.split_once(" [estimator] gbar estimator: run")
+                .map(|(_, s)| s)
+                .filter(|s| s.contains(" used "))
+        })
+        .unwrap_or_else(|| panic!("no final estimate in the launch's log:\n{launch_log}"));
     assert_eq!(
         number_after(&screen, "· used"),
         number_after(summary, "used"),
@@ -530,6 +538,9 @@ fn openpty() -> (std::os::fd::OwnedFd, std::os::fd::OwnedFd) {
         )
     };
     assert_eq!(r, 0, "openpty: {}", std::io::Error::last_os_error());
+    for fd in [master, slave] {
+        unsafe { libc::fcntl(fd, libc::F_SETFD, libc::FD_CLOEXEC) };
+    }
     unsafe {
         (
             std::os::fd::OwnedFd::from_raw_fd(master),
@@ -538,56 +549,47 @@ fn openpty() -> (std::os::fd::OwnedFd, std::os::fd::OwnedFd) {
     }
 }
 
-/// Everything written to the pty's slave, read from its master until the last writer is gone
-/// (the master then reads EIO).
-fn pty_reader(master: std::os::fd::OwnedFd) -> std::thread::JoinHandle<String> {
-    std::thread::spawn(move || {
-        use std::io::Read;
-        let mut f = std::fs::File::from(master);
-        let mut all = Vec::new();
-        let mut buf = [0u8; 4096];
-        while let Ok(n) = f.read(&mut buf) {
-            if n == 0 {
-                break;
-            }
-            all.extend_from_slice(&buf[..n]);
-        }
-        String::from_utf8_lossy(&all).into_owned()
-    })
-}
-
 #[test]
-fn a_monitor_whose_output_is_a_pty_but_not_its_keyboard_prints_lines_and_ends_as_under_ros2_launch() {
-    // ROS 2's launch runs an `emulate_tty: true` process with its standard output and error on
-    // a pty of the launch's own, standard input inherited (osrf_pycommon's pty mode). In a
-    // terminal the monitor then drew its dashboard into the pty and never ended; without one
-    // (no controlling terminal) it died with "No such device or address (os error 6)".
+fn a_monitor_run_as_ros2_launch_runs_an_emulate_tty_process_prints_lines_and_ends_by_itself() {
+    // ROS 2's launch runs an `emulate_tty: true` process through osrf_pycommon: standard output
+    // and error on a pty each, standard input the launch's own (python/peers/launch_peer.py does
+    // exactly that). In a terminal the monitor then drew its dashboard into the pty and never
+    // ended; without one (no controlling terminal) it died with "No such device or address
+    // (os error 6)".
     use std::os::unix::process::CommandExt;
     for in_a_terminal in [true, false] {
+        let case = if in_a_terminal {
+            "in a terminal"
+        } else {
+            "without a terminal"
+        };
         let dir = tempfile::tempdir().unwrap();
         let p = prefix(if in_a_terminal { "mon_pty_tty" } else { "mon_pty_none" });
-        let (out_master, out_slave) = openpty();
-        let mut monitor = Command::new(gbar_bin());
-        monitor
+        let mut launch = Command::new(python());
+        launch
+            .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("python/peers/launch_peer.py"))
+            .args(["--timeout", "40", "--", gbar_bin()])
             .args(["monitor", "--input", "iox2", "--iox2-prefix", &p])
-            .stdout(out_slave.try_clone().unwrap())
-            .stderr(out_slave);
-        // The launch's terminal as standard input, a terminal other than the output's.
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped());
+        // The launch's terminal: standard input, which the monitor inherits.
         let keyboard = in_a_terminal.then(openpty);
         match &keyboard {
-            Some((_, slave)) => monitor.stdin(slave.try_clone().unwrap()),
-            None => monitor.stdin(std::process::Stdio::null()),
+            Some((_, slave)) => launch.stdin(slave.try_clone().unwrap()),
+            None => launch.stdin(std::process::Stdio::null()),
         };
-        // A session of its own: no controlling terminal, as under CI or a service manager.
+        // A session of its own, whose controlling terminal is the keyboard's (a shell's launch)
+        // or none (CI, a service manager).
         unsafe {
-            monitor.pre_exec(|| {
+            launch.pre_exec(move || {
                 libc::setsid();
+                if in_a_terminal && libc::ioctl(0, libc::TIOCSCTTY, 0) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
                 Ok(())
             })
         };
-        let mut child = monitor.spawn().unwrap();
-        drop(monitor);
-        let screen = pty_reader(out_master);
+        let launch = launch.spawn().unwrap();
         let est = Proc::start(
             dir.path(),
             "estimator",
@@ -600,28 +602,13 @@ fn a_monitor_whose_output_is_a_pty_but_not_its_keyboard_prints_lines_and_ends_as
         )
         .finish(Duration::from_secs(60));
         let v: serde_json::Value = serde_json::from_str(est.finish(Duration::from_secs(60)).trim()).unwrap();
-        let deadline = Instant::now() + Duration::from_secs(20);
-        let status = loop {
-            if let Some(s) = child.try_wait().unwrap() {
-                break Some(s);
-            }
-            if Instant::now() > deadline {
-                let _ = child.kill();
-                let _ = child.wait();
-                break None;
-            }
-            std::thread::sleep(Duration::from_millis(50));
-        };
+        let o = launch.wait_with_output().unwrap();
         drop(keyboard);
-        let shown = screen.join().unwrap();
-        let case = if in_a_terminal {
-            "in a terminal"
-        } else {
-            "without a terminal"
-        };
+        let shown = String::from_utf8_lossy(&o.stdout);
+        let err = String::from_utf8_lossy(&o.stderr);
         assert!(
-            status.is_some_and(|s| s.success()),
-            "{case}: the monitor did not end by itself with code 0 once the estimator was gone ({status:?}):\n{shown}"
+            o.status.success() && shown.lines().last() == Some("exit 0"),
+            "{case}: the monitor did not end by itself with code 0 once the estimator was gone:\n{shown}{err}"
         );
         assert!(
             !shown.contains("\x1b[?1049h"),
@@ -629,7 +616,7 @@ fn a_monitor_whose_output_is_a_pty_but_not_its_keyboard_prints_lines_and_ends_as
         );
         let last = shown
             .lines()
-            .rfind(|l| l.contains("GONE"))
+            .rfind(|l| l.starts_with("[stdout] ") && l.contains("GONE"))
             .unwrap_or_else(|| panic!("{case}:\n{shown}"));
         assert_shows(last, &expected_lines(&v)[..2]);
     }

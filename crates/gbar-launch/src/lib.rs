@@ -1,6 +1,7 @@
 //! The launch files of `gbar launch FILE [NAME:=VALUE …]`: a ROS 2 YAML launch file parsed
 //! ([`parse`], [`substitute`]) and its processes supervised ([`supervise`]) without a ROS 2
-//! installation. Supported (the part of the format gbar's launch files use):
+//! installation, the way ROS 2's own `launch` runs the same file. Supported (the part of the
+//! format gbar's launch files use):
 //!
 //! ```yaml
 //! launch:
@@ -11,30 +12,41 @@
 //!     args: "--json"           # appended to cmd
 //!     cwd: /some/dir
 //!     env: [{name: RUST_LOG, value: info}]
-//!     output: screen           # screen (default) | log | both, as in ROS 2
-//!     emulate_tty: true        # see below
+//!     output: screen           # log (default) | screen | both | own_log | full, or a map
+//!     emulate_tty: true        # its standard output and error on a pty
 //!     on_exit: shutdown        # when it exits, stop the others and end the launch
 //! ```
 //!
 //! Substitutions: `$(var NAME)`, `$(env NAME)`, `$(env NAME DEFAULT)`, `$(dirname)` (the launch
-//! file's directory). A command starting with `gbar` runs this very binary. Each output line is
-//! prefixed with `[name]` on the screen; with `output: log` (or `both`) it goes to
-//! `LOG_DIR/gbar-launch-<time>-<pid>/<name>.log`, LOG_DIR being `$ROS_LOG_DIR`, else
-//! `$ROS_HOME/log`, else `~/.ros/log` (ROS 2's rule). Ctrl-C or SIGTERM stops every process
-//! (SIGTERM, then SIGKILL after 10 s); when one exits with a failure the others are stopped and
-//! the launch fails.
+//! file's directory). A command starting with `gbar` runs this very binary.
 //!
-//! `emulate_tty: true` is read as: this process needs the terminal. When the launch runs in a
-//! terminal, the process gets it as it is (standard input, output and error, unprefixed: the
-//! way `gbar monitor` runs inside the live demo); at most one process may ask for it. Without a
-//! terminal it runs like the others.
+//! `output` is ROS 2's (launch/logging `get_output_loggers`): `log`, the default, writes standard
+//! output and error to the launch's log file and standard error to the screen as well; `screen`
+//! both to the screen; `both` both to the screen and the log file; `own_log` each to a file of
+//! the process's own (`NAME-stdout.log`, `NAME-stderr.log`, and both in `NAME.log`); `full` all
+//! of these; or a map `{stdout: …, stderr: …, both: …}` of `screen`, `log`, `own_log` (one or a
+//! list). On the screen each line is prefixed with `[name]`, in the files too, and the launch's
+//! log file `launch.log` has the time of each line in front. The log directory is
+//! `LOG_DIR/gbar-launch-<time>-<pid>/`, LOG_DIR being `$ROS_LOG_DIR`, else `$ROS_HOME/log`, else
+//! `~/.ros/log` (ROS 2's rule).
+//!
+//! `emulate_tty: true` is ROS 2's too: the process's standard output and error are a pty of the
+//! launch's (so that it line-buffers and colours as on a terminal), read and relayed like a
+//! pipe. No process gets the keyboard from the file: standard input is empty, and each process
+//! runs in a process group of its own. The launch's terminal itself is given to one process by
+//! the command line only ([`supervise`]'s `terminal`, `gbar launch FILE --terminal NAME`), so that
+//! the file means the same under both launchers; the others' screen output then goes to the
+//! launch's log file until it lets the terminal go.
+//!
+//! Ctrl-C or SIGTERM stops every process (SIGTERM, then SIGKILL after 10 s); when one exits with
+//! a failure the others are stopped and the launch fails.
 
 use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader, IsTerminal, Write};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, anyhow, bail};
@@ -48,18 +60,160 @@ pub struct Process {
     pub cwd: Option<PathBuf>,
     pub env: Vec<(String, String)>,
     pub output: Output,
-    /// `emulate_tty: true`: the process gets the launch's terminal.
-    pub terminal: bool,
+    /// `emulate_tty: true`: standard output and error on a pty.
+    pub emulate_tty: bool,
     /// `on_exit: shutdown`: its exit ends the launch.
     pub shutdown_on_exit: bool,
 }
 
-/// Where a process's output goes (ROS 2's `output`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Output {
-    Screen,
-    Log,
-    Both,
+/// Where a process's output goes (ROS 2's `output`), normalised as ROS 2's launch does: the
+/// destinations of standard output, of standard error, and of both.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Output {
+    pub both: Destinations,
+    pub stdout: Destinations,
+    pub stderr: Destinations,
+}
+
+/// A set of ROS 2 output destinations.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Destinations {
+    /// `screen`: the launch's standard output or error, prefixed.
+    pub screen: bool,
+    /// `log`: the launch's log file, `launch.log`.
+    pub log: bool,
+    /// `own_log`: a log file of the process's own.
+    pub own_log: bool,
+}
+
+impl Destinations {
+    const SCREEN: Self = Destinations {
+        screen: true,
+        log: false,
+        own_log: false,
+    };
+    const LOG: Self = Destinations {
+        screen: false,
+        log: true,
+        own_log: false,
+    };
+    const OWN_LOG: Self = Destinations {
+        screen: false,
+        log: false,
+        own_log: true,
+    };
+    const NONE: Self = Destinations {
+        screen: false,
+        log: false,
+        own_log: false,
+    };
+
+    fn or(self, o: Self) -> Self {
+        Destinations {
+            screen: self.screen || o.screen,
+            log: self.log || o.log,
+            own_log: self.own_log || o.own_log,
+        }
+    }
+}
+
+impl Output {
+    /// ROS 2's default, `log`.
+    pub const LOG: Self = Output {
+        both: Destinations::LOG,
+        stdout: Destinations::NONE,
+        stderr: Destinations::SCREEN,
+    };
+    pub const SCREEN: Self = Output {
+        both: Destinations::SCREEN,
+        stdout: Destinations::NONE,
+        stderr: Destinations::NONE,
+    };
+
+    /// One of ROS 2's aliases.
+    fn alias(name: &str) -> Option<Self> {
+        let d = |screen, log, own_log| Destinations { screen, log, own_log };
+        Some(match name {
+            "screen" => Self::SCREEN,
+            "log" => Self::LOG,
+            "both" => Output {
+                both: d(true, true, false),
+                ..Self::default()
+            },
+            "own_log" => Output {
+                both: Destinations::OWN_LOG,
+                stdout: Destinations::OWN_LOG,
+                stderr: Destinations::OWN_LOG,
+            },
+            "full" => Output {
+                both: d(true, true, true),
+                stdout: Destinations::OWN_LOG,
+                stderr: Destinations::OWN_LOG,
+            },
+            _ => return None,
+        })
+    }
+
+    /// Where standard output (`stderr` false) or standard error go: ROS 2 sends a source to the
+    /// screen and to the launch log when its own set or `both` says so, and to its own file
+    /// (`NAME-stdout.log`) when its own set says `own_log`.
+    pub fn of(&self, stderr: bool) -> Destinations {
+        let own = if stderr { self.stderr } else { self.stdout };
+        Destinations {
+            own_log: own.own_log,
+            ..own.or(self.both)
+        }
+    }
+
+    /// Whether both sources also go to `NAME.log` (`own_log` for `both`).
+    pub fn combined_log(&self) -> bool {
+        self.both.own_log
+    }
+
+    fn any_file(&self) -> bool {
+        let (o, e) = (self.of(false), self.of(true));
+        o.log || o.own_log || e.log || e.own_log || self.combined_log()
+    }
+}
+
+/// `output:` as written: an alias, or a map of sources to destinations.
+fn parse_output(v: Option<&Value>, at: &dyn Fn(&str) -> String) -> anyhow::Result<Output> {
+    const ALIASES: &str = "screen, log, both, own_log or full";
+    let Some(v) = v else { return Ok(Output::LOG) };
+    if let Some(m) = v.as_mapping() {
+        let mut out = Output::default();
+        for (k, d) in m {
+            let source = k.as_str().unwrap_or("");
+            let names: Vec<String> = match d {
+                Value::Sequence(list) => list.iter().map(scalar).collect::<anyhow::Result<_>>()?,
+                d => vec![scalar(d)?],
+            };
+            let mut set = Destinations::NONE;
+            for n in &names {
+                set = set.or(match n.as_str() {
+                    "screen" => Destinations::SCREEN,
+                    "log" => Destinations::LOG,
+                    "own_log" => Destinations::OWN_LOG,
+                    o => bail!(
+                        "{}: `output: {{{source}: {o}}}`: expected screen, log or own_log",
+                        at("executable")
+                    ),
+                });
+            }
+            match source {
+                "stdout" => out.stdout = set,
+                "stderr" => out.stderr = set,
+                "both" => out.both = set,
+                o => bail!(
+                    "{}: `output` source `{o}`: expected stdout, stderr or both",
+                    at("executable")
+                ),
+            }
+        }
+        return Ok(out);
+    }
+    let name = scalar(v)?;
+    Output::alias(&name).ok_or_else(|| anyhow!("{}: `output: {name}`: expected {ALIASES}", at("executable")))
 }
 
 /// Parse a launch file's text into the processes it starts. `dirname` is the file's directory,
@@ -121,8 +275,8 @@ pub fn parse(text: &str, dirname: &Path, given: &BTreeMap<String, String>) -> an
 }
 
 /// One `executable:` action: its command (with `args`) split as a shell would, name, cwd, env,
-/// output, terminal and exit policy. `at` names the action in errors; `earlier` are the
-/// processes before it (names are unique, one process at most has the terminal).
+/// output, pty and exit policy. `at` names the action in errors; `earlier` are the processes
+/// before it (names are unique).
 fn parse_executable(
     body: &Value,
     at: &dyn Fn(&str) -> String,
@@ -170,12 +324,7 @@ fn parse_executable(
     if earlier.iter().any(|p: &Process| p.name == name) {
         bail!("{}: two processes are named `{name}`", at("executable"));
     }
-    let output = match body.get("output").map(scalar).transpose()?.as_deref() {
-        None | Some("screen") => Output::Screen,
-        Some("log") => Output::Log,
-        Some("both") => Output::Both,
-        Some(o) => bail!("{}: `output: {o}`: expected screen, log or both", at("executable")),
-    };
+    let output = parse_output(body.get("output"), at)?;
     let flag = |key: &str| -> anyhow::Result<bool> {
         match body.get(key).map(scalar).transpose()?.as_deref() {
             None | Some("false") | Some("False") => Ok(false),
@@ -183,7 +332,7 @@ fn parse_executable(
             Some(o) => bail!("{}: `{key}: {o}`: expected true or false", at("executable")),
         }
     };
-    let terminal = flag("emulate_tty")?;
+    let emulate_tty = flag("emulate_tty")?;
     let shutdown_on_exit = match body.get("on_exit").map(scalar).transpose()?.as_deref() {
         None => false,
         Some("shutdown") => true,
@@ -192,19 +341,13 @@ fn parse_executable(
             at("executable")
         ),
     };
-    if terminal && earlier.iter().any(|p: &Process| p.terminal) {
-        bail!(
-            "{}: only one process can have the terminal (emulate_tty)",
-            at("executable")
-        );
-    }
     Ok(Process {
         name,
         argv,
         cwd,
         env,
         output,
-        terminal,
+        emulate_tty,
         shutdown_on_exit,
     })
 }
@@ -254,14 +397,41 @@ pub fn substitute(s: &str, vars: &BTreeMap<String, String>, dirname: &Path) -> a
     Ok(out)
 }
 
-/// The launcher's own messages: on stderr, except while a process has the terminal, when they
-/// wait until it has let it go.
+/// A file several relay threads append lines to.
+type SharedFile = Arc<Mutex<std::fs::File>>;
+
+fn create_log(dir: &Path, name: &str) -> anyhow::Result<SharedFile> {
+    let path = dir.join(name);
+    let f = std::fs::File::create(&path).with_context(|| format!("cannot create {}", path.display()))?;
+    Ok(Arc::new(Mutex::new(f)))
+}
+
+fn append(f: &SharedFile, line: &str) {
+    if let Ok(mut f) = f.lock() {
+        let _ = writeln!(f, "{line}");
+    }
+}
+
+/// The time in front of each line of `launch.log`, as ROS 2's launch writes it (`{created:.7f}`).
+fn stamp() -> String {
+    let t = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64());
+    format!("{t:.7}")
+}
+
+/// The launcher's own messages: on stderr (and in `launch.log`), except while a process has the
+/// terminal, when the screen's copy waits until it has let it go.
 struct Say {
     deferred: Option<Vec<String>>,
+    log: Option<SharedFile>,
 }
 
 impl Say {
     fn line(&mut self, m: String) {
+        if let Some(f) = &self.log {
+            append(f, &format!("{} {m}", stamp()));
+        }
         match &mut self.deferred {
             Some(d) => d.push(m),
             None => eprintln!("{m}"),
@@ -276,25 +446,49 @@ impl Say {
     }
 }
 
-/// Start every process, relay their output with prefixes, and stop them all when `stop` is set
-/// (the caller's Ctrl-C / SIGTERM flag) or when one fails. A command starting with `gbar` runs
-/// the executable `gbar`. Returns the exit code of the launch.
-pub fn supervise(processes: &[Process], gbar: &Path, stop: Arc<AtomicBool>) -> anyhow::Result<i32> {
+/// Start every process, relay their output as their `output` says, and stop them all when
+/// `stop` is set (the caller's Ctrl-C / SIGTERM flag) or when one fails. A command starting with
+/// `gbar` runs the executable `gbar`. `terminal` is the index of the process given the launch's
+/// terminal (standard input, output and error as they are, in the launch's process group) when
+/// the launch runs in one; the others' screen output then goes to `launch.log` only. Returns
+/// the exit code of the launch.
+pub fn supervise(
+    processes: &[Process],
+    gbar: &Path,
+    stop: Arc<AtomicBool>,
+    terminal: Option<usize>,
+) -> anyhow::Result<i32> {
     let me = gbar.to_path_buf();
     let width = processes.iter().map(|p| p.name.len()).max().unwrap_or(0);
     let on_terminal = std::io::stdin().is_terminal() && std::io::stdout().is_terminal();
-    // The process that gets the terminal, if any: the others' output then goes to their logs.
-    let owner = processes.iter().position(|p| p.terminal).filter(|_| on_terminal);
-    let mut say = Say { deferred: None };
-    let log_dir = if owner.is_some() || processes.iter().any(|p| p.output != Output::Screen) {
+    let mut say = Say {
+        deferred: None,
+        log: None,
+    };
+    let owner = match terminal {
+        Some(i) if !on_terminal => {
+            say.line(format!(
+                "[launch] not in a terminal: {} runs as the launch file says",
+                processes[i].name
+            ));
+            None
+        }
+        t => t,
+    };
+    let log_dir = if owner.is_some() || processes.iter().any(|p| p.output.any_file()) {
         let dir = log_dir()?;
         std::fs::create_dir_all(&dir).with_context(|| format!("cannot create the log directory {}", dir.display()))?;
+        say.log = Some(create_log(&dir, "launch.log")?);
         say.line(format!("[launch] logs in {}", dir.display()));
         Some(dir)
     } else {
         None
     };
-    if owner.is_some() {
+    if let Some(i) = owner {
+        say.line(format!(
+            "[launch] {} has the terminal; the others' output is in launch.log",
+            processes[i].name
+        ));
         say.deferred = Some(Vec::new());
     }
     let mut children: Vec<Launched> = Vec::new();
@@ -309,6 +503,7 @@ pub fn supervise(processes: &[Process], gbar: &Path, stop: Arc<AtomicBool>) -> a
             has_terminal: owner == Some(i),
             terminal_taken: owner.is_some(),
             log_dir: log_dir.as_deref(),
+            launch_log: say.log.clone(),
             tag: format!("[{:width$}]", p.name),
         };
         match start(p, &program, &placement)? {
@@ -319,8 +514,8 @@ pub fn supervise(processes: &[Process], gbar: &Path, stop: Arc<AtomicBool>) -> a
             }
             Err(e) => {
                 say.release();
-                eprintln!("[launch] cannot start {} ({}): {e}", p.name, program.display());
-                stop_all(&mut children);
+                say.line(format!("[launch] cannot start {} ({}): {e}", p.name, program.display()));
+                stop_all(&mut children, &mut say);
                 return Ok(1);
             }
         }
@@ -340,16 +535,45 @@ pub fn supervise(processes: &[Process], gbar: &Path, stop: Arc<AtomicBool>) -> a
 struct Placement<'a> {
     /// It gets the launch's terminal (standard input, output and error as they are).
     has_terminal: bool,
-    /// Some process has the terminal: the others' output goes to their logs only.
+    /// Some process has the terminal: the others' screen output goes to `launch.log` instead.
     terminal_taken: bool,
     log_dir: Option<&'a Path>,
+    launch_log: Option<SharedFile>,
     /// The prefix of its lines on the screen, `[name]` padded.
     tag: String,
 }
 
+/// A pseudo-terminal (master, slave), both closed on exec: a child gets the slave only as the
+/// standard output or error it is given.
+fn openpty() -> std::io::Result<(std::os::fd::OwnedFd, std::os::fd::OwnedFd)> {
+    use std::os::fd::FromRawFd;
+    let (mut master, mut slave) = (-1, -1);
+    let r = unsafe {
+        libc::openpty(
+            &mut master,
+            &mut slave,
+            std::ptr::null_mut(),
+            std::ptr::null(),
+            std::ptr::null(),
+        )
+    };
+    if r != 0 {
+        return Err(std::io::Error::last_os_error());
+    }
+    for fd in [master, slave] {
+        unsafe { libc::fcntl(fd, libc::F_SETFD, libc::FD_CLOEXEC) };
+    }
+    Ok(unsafe {
+        (
+            std::os::fd::OwnedFd::from_raw_fd(master),
+            std::os::fd::OwnedFd::from_raw_fd(slave),
+        )
+    })
+}
+
 /// Start one process (`program` with the arguments of `p`) and the threads that relay its
-/// output. The outer error is the launch's own (a log file it cannot create); the inner one
-/// says the process could not be started.
+/// output. The outer error is the launch's own (a log file or pty it cannot create); the inner
+/// one says the process could not be started.
 fn start(
     p: &Process,
     program: &Path,
@@ -357,6 +581,7 @@ fn start(
 ) -> anyhow::Result<std::io::Result<(Launched, Vec<std::thread::JoinHandle<()>>)>> {
     let mut cmd = Command::new(program);
     cmd.args(&p.argv[1..]);
+    let mut ptys = None;
     if at.has_terminal {
         // In the launch's process group, the terminal's foreground: it may read the keys.
         cmd.stdin(Stdio::inherit())
@@ -365,7 +590,16 @@ fn start(
     } else {
         // A process group of its own, so that stopping it stops what it started too.
         std::os::unix::process::CommandExt::process_group(&mut cmd, 0);
-        cmd.stdin(Stdio::null()).stdout(Stdio::piped()).stderr(Stdio::piped());
+        cmd.stdin(Stdio::null());
+        if p.emulate_tty {
+            // As ROS 2's launch (osrf_pycommon's pty mode): a pty each for output and error.
+            let (out_master, out_slave) = openpty().context("cannot open a pty for emulate_tty")?;
+            let (err_master, err_slave) = openpty().context("cannot open a pty for emulate_tty")?;
+            cmd.stdout(out_slave).stderr(err_slave);
+            ptys = Some((out_master, err_master));
+        } else {
+            cmd.stdout(Stdio::piped()).stderr(Stdio::piped());
+        }
     }
     if let Some(c) = &p.cwd {
         cmd.current_dir(c);
@@ -373,26 +607,54 @@ fn start(
     for (k, v) in &p.env {
         cmd.env(k, v);
     }
-    let mut child = match cmd.spawn() {
+    let spawned = cmd.spawn();
+    // The ptys' slaves are the child's now: closed here, so that its exit ends the relays.
+    drop(cmd);
+    let mut child = match spawned {
         Ok(c) => c,
         Err(e) => return Ok(Err(e)),
     };
     let mut relays = Vec::new();
     if !at.has_terminal {
-        let to_log = p.output != Output::Screen || at.terminal_taken;
-        let log = match at.log_dir {
-            Some(d) if to_log => {
-                let path = d.join(format!("{}.log", p.name));
-                let f = std::fs::File::create(&path).with_context(|| format!("cannot create {}", path.display()))?;
-                Some(std::sync::Arc::new(std::sync::Mutex::new(f)))
-            }
-            _ => None,
+        let (out, err): (Box<dyn std::io::Read + Send>, Box<dyn std::io::Read + Send>) = match ptys {
+            Some((o, e)) => (Box::new(std::fs::File::from(o)), Box::new(std::fs::File::from(e))),
+            None => (
+                Box::new(child.stdout.take().expect("piped")),
+                Box::new(child.stderr.take().expect("piped")),
+            ),
         };
-        let screen = p.output != Output::Log && !at.terminal_taken;
-        let out = child.stdout.take().expect("piped");
-        let err = child.stderr.take().expect("piped");
-        relays.push(relay(out, at.tag.clone(), Sink::Stdout, screen, log.clone()));
-        relays.push(relay(err, at.tag.clone(), Sink::Stderr, screen, log));
+        let own = |file: String| -> anyhow::Result<Option<SharedFile>> {
+            at.log_dir.map(|d| create_log(d, &file)).transpose()
+        };
+        let combined = if p.output.combined_log() {
+            own(format!("{}.log", p.name))?
+        } else {
+            None
+        };
+        for (pipe, stderr) in [(out, false), (err, true)] {
+            let mut d = p.output.of(stderr);
+            if at.terminal_taken && d.screen {
+                d.screen = false;
+                d.log = true;
+            }
+            let suffix = if stderr { "stderr" } else { "stdout" };
+            relays.push(relay(
+                pipe,
+                Relay {
+                    name: p.name.clone(),
+                    tag: at.tag.clone(),
+                    sink: if stderr { Sink::Stderr } else { Sink::Stdout },
+                    screen: d.screen,
+                    launch_log: at.launch_log.clone().filter(|_| d.log),
+                    own: if d.own_log {
+                        own(format!("{}-{suffix}.log", p.name))?
+                    } else {
+                        None
+                    },
+                    combined: combined.clone(),
+                },
+            ));
+        }
     }
     Ok(Ok((
         Launched {
@@ -419,13 +681,13 @@ fn watch(
     while running.iter().any(|r| *r) {
         if stop.load(Ordering::Relaxed) {
             say.line("[launch] stopping every process".into());
-            stop_all(children);
+            stop_all(children, say);
             say.release();
             for (i, c) in children.iter_mut().enumerate() {
                 if running[i]
                     && let Ok(Some(status)) = c.child.try_wait()
                 {
-                    eprintln!("[launch] {} stopped ({status})", c.name);
+                    say.line(format!("[launch] {} stopped ({status})", c.name));
                 }
             }
             break;
@@ -455,7 +717,7 @@ fn watch(
         }
         if failed || shutdown {
             code = i32::from(failed);
-            stop_all(children);
+            stop_all(children, say);
             break;
         }
         std::thread::sleep(Duration::from_millis(50));
@@ -501,32 +763,54 @@ enum Sink {
     Stderr,
 }
 
-/// Copy lines from a child's pipe to our screen (prefixed) and/or its log file.
-fn relay(
-    pipe: impl std::io::Read + Send + 'static,
+/// Where the lines of one of a process's outputs go.
+struct Relay {
+    name: String,
+    /// The screen's prefix, `[name]` padded to the longest name.
     tag: String,
     sink: Sink,
     screen: bool,
-    log: Option<std::sync::Arc<std::sync::Mutex<std::fs::File>>>,
-) -> std::thread::JoinHandle<()> {
+    /// `launch.log`, each line after its time.
+    launch_log: Option<SharedFile>,
+    /// `NAME-stdout.log` or `NAME-stderr.log`.
+    own: Option<SharedFile>,
+    /// `NAME.log`, both outputs.
+    combined: Option<SharedFile>,
+}
+
+/// Copy lines from a child's pipe or pty to their destinations. Bytes that are not UTF-8 are
+/// replaced, not a reason to stop reading (the child would then block on a full pipe); a pty's
+/// line ends (`\r\n`) are a line's end. A pty's master reads an error once the child has
+/// closed it: the end, as for a pipe.
+fn relay(pipe: impl std::io::Read + Send + 'static, r: Relay) -> std::thread::JoinHandle<()> {
     std::thread::spawn(move || {
-        for line in BufReader::new(pipe).lines() {
-            let Ok(line) = line else { break };
-            if let Some(f) = &log
-                && let Ok(mut f) = f.lock()
-            {
-                let _ = writeln!(f, "{line}");
+        let mut reader = BufReader::new(pipe);
+        let mut bytes = Vec::new();
+        loop {
+            bytes.clear();
+            match reader.read_until(b'\n', &mut bytes) {
+                Ok(0) | Err(_) => break,
+                Ok(_) => {}
             }
-            if !screen {
+            let text = String::from_utf8_lossy(&bytes);
+            let line = text.trim_end_matches(['\n', '\r']);
+            let named = format!("[{}] {line}", r.name);
+            if let Some(f) = &r.launch_log {
+                append(f, &format!("{} {named}", stamp()));
+            }
+            for f in [&r.own, &r.combined].into_iter().flatten() {
+                append(f, &named);
+            }
+            if !r.screen {
                 continue;
             }
-            match sink {
+            match r.sink {
                 Sink::Stderr => {
-                    let _ = writeln!(std::io::stderr().lock(), "{tag} {line}");
+                    let _ = writeln!(std::io::stderr().lock(), "{} {line}", r.tag);
                 }
                 Sink::Stdout => {
                     let mut o = std::io::stdout().lock();
-                    let _ = writeln!(o, "{tag} {line}");
+                    let _ = writeln!(o, "{} {line}", r.tag);
                     let _ = o.flush();
                 }
             }
@@ -535,7 +819,7 @@ fn relay(
 }
 
 /// SIGTERM every running child (its process group), then SIGKILL those still alive after 10 s.
-fn stop_all(children: &mut [Launched]) {
+fn stop_all(children: &mut [Launched], say: &mut Say) {
     // A process that has exited may have left children in its group: signal the group anyway.
     for c in children.iter_mut() {
         if c.own_group || c.child.try_wait().ok().flatten().is_none() {
@@ -548,7 +832,7 @@ fn stop_all(children: &mut [Launched]) {
             match c.child.try_wait() {
                 Ok(Some(_)) | Err(_) => break,
                 Ok(None) if Instant::now() > deadline => {
-                    eprintln!("[launch] {} ignored SIGTERM for 10 s: killing it", c.name);
+                    say.line(format!("[launch] {} ignored SIGTERM for 10 s: killing it", c.name));
                     c.signal(libc::SIGKILL);
                     let _ = c.child.wait();
                     break;
@@ -579,7 +863,7 @@ launch:
 - executable:
     cmd: gbar monitor --config $(var config)
     name: monitor
-    output: log
+    output: screen
     emulate_tty: true
     on_exit: shutdown
 "#;
@@ -605,15 +889,44 @@ launch:
             ]
         );
         assert_eq!(p[0].env, [("RUST_LOG".to_string(), "info".to_string())]);
+        // ROS 2's default output is `log`.
         assert_eq!(
-            (p[0].output, p[0].terminal, p[0].shutdown_on_exit),
-            (Output::Screen, false, false)
+            (p[0].output, p[0].emulate_tty, p[0].shutdown_on_exit),
+            (Output::LOG, false, false)
         );
         assert_eq!(p[1].name, "monitor");
         assert_eq!(
-            (p[1].output, p[1].terminal, p[1].shutdown_on_exit),
-            (Output::Log, true, true)
+            (p[1].output, p[1].emulate_tty, p[1].shutdown_on_exit),
+            (Output::SCREEN, true, true)
         );
+    }
+
+    #[test]
+    fn output_sends_each_source_where_ros_2_launch_sends_it() {
+        let of = |output: &str| -> Output {
+            let text = format!("launch:\n- executable: {{cmd: a, output: {output}}}\n");
+            parse(&text, Path::new("."), &given(&[])).unwrap()[0].output
+        };
+        // (stdout, stderr, NAME.log) as launch/logging/__init__.py's get_output_loggers has them.
+        let d = |screen, log, own_log| Destinations { screen, log, own_log };
+        let routes = |o: Output| (o.of(false), o.of(true), o.combined_log());
+        let none = d(false, false, false);
+        assert_eq!(
+            routes(of("screen")),
+            (d(true, false, false), d(true, false, false), false)
+        );
+        assert_eq!(routes(of("log")), (d(false, true, false), d(true, true, false), false));
+        assert_eq!(routes(of("both")), (d(true, true, false), d(true, true, false), false));
+        assert_eq!(
+            routes(of("own_log")),
+            (d(false, false, true), d(false, false, true), true)
+        );
+        assert_eq!(routes(of("full")), (d(true, true, true), d(true, true, true), true));
+        assert_eq!(
+            routes(of("{stdout: screen, stderr: [log, own_log]}")),
+            (d(true, false, false), d(false, true, true), false)
+        );
+        assert_eq!(routes(of("{both: own_log}")), (none, none, true));
     }
 
     #[test]
@@ -649,14 +962,20 @@ launch:
         assert!(refused("launch:\n- arg: {name: a}\n- executable: {cmd: gbar}\n", &[]).contains("has no default"));
         assert!(refused(FILE, &[("nope", "1")]).contains("is not declared"));
         assert!(refused("launch:\n- executable: {cmd: \"gbar 'x\"}\n", &[]).contains("unbalanced quotes"));
-        let two_terminals =
-            "launch:\n- executable: {cmd: a, emulate_tty: true}\n- executable: {cmd: b, emulate_tty: true}\n";
-        assert!(refused(two_terminals, &[]).contains("only one process can have the terminal"));
         let same_name = "launch:\n- executable: {cmd: a, name: n}\n- executable: {cmd: b, name: n}\n";
         assert!(refused(same_name, &[]).contains("two processes are named `n`"));
         assert!(refused("launch: []\n", &[]).contains("starts no process"));
         assert!(
-            refused("launch:\n- executable: {cmd: a, output: tty}\n", &[]).contains("expected screen, log or both")
+            refused("launch:\n- executable: {cmd: a, output: tty}\n", &[])
+                .contains("`output: tty`: expected screen, log, both, own_log or full")
+        );
+        assert!(
+            refused("launch:\n- executable: {cmd: a, output: {stdout: tty}}\n", &[])
+                .contains("expected screen, log or own_log")
+        );
+        assert!(
+            refused("launch:\n- executable: {cmd: a, output: {stdin: log}}\n", &[])
+                .contains("`output` source `stdin`: expected stdout, stderr or both")
         );
     }
 }
