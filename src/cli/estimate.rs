@@ -28,7 +28,7 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> Result<(), Failure> {
-    let config = load_config(&a.config)?;
+    let config = super::analysable(load_config(&a.config)?)?;
     let mode = a.mode.unwrap_or(config.estimator().mode());
     let mut acc = Accumulator::from_config_with_mode(&config, mode);
 

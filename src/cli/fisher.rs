@@ -29,7 +29,7 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> Result<(), Failure> {
-    let config = load_config(&a.config)?;
+    let config = super::analysable(load_config(&a.config)?)?;
     count(a.atoms, "--atoms", 1, MAX_FISHER_ATOMS, "atoms of the Monte Carlo")?;
     let mode = a.mode.unwrap_or(config.estimator().mode());
     let model = Model::from_config(&config);

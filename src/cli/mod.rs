@@ -97,6 +97,13 @@ pub fn load_config(path: &Path) -> Result<Config, Failure> {
     })
 }
 
+/// A configuration the likelihood models (see [`Config::check_analysable`]), for the commands
+/// that analyse events or compute the Fisher information; a refusal has exit code 2.
+pub fn analysable(config: Config) -> Result<Config, Failure> {
+    config.check_analysable().map_err(|e| bad_input(e.into()))?;
+    Ok(config)
+}
+
 /// A refused input (exit code 2).
 pub fn bad_input(error: anyhow::Error) -> Failure {
     Failure {

@@ -49,7 +49,11 @@ const PRESENCE_EVERY: Duration = Duration::from_secs(1);
 
 pub fn run(a: Args) -> Result<(), Failure> {
     let node = "gbar_monitor"; // the name in the code; `-r __node:=` renames it
-    let config = a.transport_args.transport_config(a.config.as_deref(), node)?;
+    let mut config = a.transport_args.transport_config(a.config.as_deref(), node)?;
+    if a.config.is_some() {
+        // The Cramér–Rao expectation is the perfect detector's.
+        config = super::analysable(config)?;
+    }
     let source = match a.input {
         Transport::Iox2 => format!("iceoryx2, prefix {}", config.transport().iox2_prefix()),
         Transport::Ros2 => format!(

@@ -248,7 +248,7 @@ pub struct EstimatorArgs {
 
 pub fn estimator(a: EstimatorArgs) -> Result<(), Failure> {
     let node = "gbar_estimator"; // the name in the code; `-r __node:=` renames it
-    let config = a.transport_args.apply(load_config(&a.config)?, node)?;
+    let config = super::analysable(a.transport_args.apply(load_config(&a.config)?, node)?)?;
     if let Some(r) = a.max_rate {
         rate_hz(r, "--max-rate")?;
     }

@@ -74,7 +74,7 @@ pub fn run(a: Args) -> Result<(), Failure> {
         ),
     ];
     if let Some(path) = &a.config {
-        let config = load_config(path)?;
+        let config = super::analysable(load_config(path)?)?;
         let model = gbar::simulate::Model::from_config(&config);
         let report = gbar::fisher::fisher(&model, config.estimator().mode(), 300_000, 1);
         let g0 = model.g_m_s2;

@@ -107,7 +107,7 @@ pub fn run(c: Command) -> Result<(), Failure> {
 }
 
 fn dispersion(a: DispersionArgs) -> Result<(), Failure> {
-    let config = load_config(&a.config)?;
+    let config = super::analysable(load_config(&a.config)?)?;
     let partial = run_dispersion(&config, &a.common, a.shard.unwrap_or(Shard::WHOLE))?;
     finish(&partial, a.out.as_deref(), a.json)
 }
@@ -241,7 +241,7 @@ pub(super) fn run_jobs(study: &Study, jobs: &[(u64, u64)]) -> (Vec<DrawResult>, 
 }
 
 fn tau(a: TauArgs) -> Result<(), Failure> {
-    let config = load_config(&a.config)?;
+    let config = super::analysable(load_config(&a.config)?)?;
     a.common.validate()?;
     if a.taus.iter().any(|t| !(t.is_finite() && *t > 0.0)) {
         return Err(bad_input(anyhow::anyhow!(
@@ -294,7 +294,7 @@ fn tau(a: TauArgs) -> Result<(), Failure> {
 }
 
 fn qr(a: QrArgs) -> Result<(), Failure> {
-    let config = load_config(&a.config)?;
+    let config = super::analysable(load_config(&a.config)?)?;
     a.common.validate()?;
     count(
         a.fraction_atoms,

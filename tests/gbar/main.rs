@@ -11,6 +11,7 @@ mod cli;
 mod config;
 mod crash;
 mod current;
+mod detector;
 mod fisher;
 mod geometry;
 mod intervals;

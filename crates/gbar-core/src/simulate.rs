@@ -8,7 +8,9 @@
 //!
 //! The trajectory is followed exactly from surface to surface ([`Geometry::first_hit`]); at each
 //! hit the atom is quantum-reflected with probability |r|²(v⊥) (specular bounce) up to the
-//! configured cap, and otherwise annihilates there. Disk annihilations are events too.
+//! configured cap, and otherwise annihilates there. Disk annihilations are events too. The
+//! detector then reports the annihilation with its resolution ([`Detector::report`], whose
+//! draws come last); `tof_s` and the counts stay the truth.
 
 use rand::{Rng, RngExt, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;
@@ -17,6 +19,7 @@ use rayon::prelude::*;
 use crate::config::Config;
 use crate::event::{Event, SimEvent, Surface};
 use crate::numerics::splitmix64;
+use crate::physics::detector::Detector;
 use crate::physics::geometry::{Face, Geometry, Vec3};
 use crate::physics::photodetachment::Photodetachment;
 use crate::physics::reflection::{QuantumReflection, specular};
@@ -29,6 +32,8 @@ pub struct Model {
     pub velocity: VelocityModel,
     pub photodetachment: Photodetachment,
     pub reflection: QuantumReflection,
+    /// What the detector reports of each annihilation.
+    pub detector: Detector,
     /// Gravity acceleration used by the simulator, m/s² (acceleration (0, 0, −g)).
     pub g_m_s2: f64,
 }
@@ -42,6 +47,7 @@ impl Model {
                 tau_s: config.source().tau_s(),
             },
             reflection: QuantumReflection::from_config(config),
+            detector: Detector::from_config(config),
             g_m_s2: config.physics().g_m_s2(),
         }
     }
@@ -151,7 +157,13 @@ impl Simulator {
         let m = &self.model;
         let v0 = m.velocity.sample(rng);
         let t0 = m.photodetachment.sample(rng);
-        self.follow(rng, v0, t0, event_id)
+        match self.follow(rng, v0, t0, event_id) {
+            Fate::Annihilated(mut e) if !m.detector.is_perfect() => {
+                e.event = m.detector.report(rng, &m.geometry, &e.event);
+                Fate::Annihilated(e)
+            }
+            fate => fate,
+        }
     }
 
     /// Follow a path launched from the source with velocity `v0` at photodetachment time `t0`.

@@ -39,7 +39,8 @@ mod raw;
 mod validate;
 
 use validate::{
-    Validator, validate_chamber_and_disks, validate_estimator, validate_physics, validate_source, validate_transport,
+    Validator, validate_chamber_and_disks, validate_detector, validate_estimator, validate_physics, validate_source,
+    validate_transport,
 };
 
 pub use raw::*;
@@ -234,6 +235,30 @@ impl PhysicsConfig {
     }
 }
 
+/// The detector's response (`[detector]`). Validated: resolutions finite and >= 0, the position
+/// resolution below a tenth of the chamber's radius (a resolution the size of the chamber is
+/// no position at all), the time resolution at most 1 s.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DetectorConfig {
+    position_resolution_m: f64,
+    time_resolution_s: f64,
+}
+
+impl DetectorConfig {
+    /// Gaussian σ of the reported position along the surface, in m (0: exact).
+    pub fn position_resolution_m(&self) -> f64 {
+        self.position_resolution_m
+    }
+    /// Gaussian σ of the reported time, in s (0: exact).
+    pub fn time_resolution_s(&self) -> f64 {
+        self.time_resolution_s
+    }
+    /// The seed's perfect detector: every annihilation reported at its true point and time.
+    pub fn is_perfect(&self) -> bool {
+        self.position_resolution_m == 0.0 && self.time_resolution_s == 0.0
+    }
+}
+
 /// The g grid and the evaluation of the likelihood. Validated: `g_min < g_max`, finite, within
 /// ±[`MAX_ABS_G_M_S2`], 2 ≤ `grid_points` ≤ [`MAX_GRID_POINTS`] with distinct points, background
 /// >= 0.
@@ -299,6 +324,7 @@ pub struct Config {
     disks: DisksConfig,
     source: SourceConfig,
     physics: PhysicsConfig,
+    detector: DetectorConfig,
     estimator: EstimatorConfig,
     transport: TransportConfig,
     raw: RawConfig,
@@ -364,6 +390,7 @@ impl Config {
         let (chamber, disks) = validate_chamber_and_disks(&v, &raw.chamber, &raw.disks)?;
         let source = validate_source(&v, &raw.source)?;
         let physics = validate_physics(&v, &raw.physics)?;
+        let detector = validate_detector(&v, &raw.detector, &chamber)?;
         let estimator = validate_estimator(&v, &raw.estimator, &physics, &disks)?;
         let transport = validate_transport(&v, &raw.transport)?;
         Ok(Config {
@@ -372,6 +399,7 @@ impl Config {
             disks,
             source,
             physics,
+            detector,
             estimator,
             raw,
             origin,
@@ -390,8 +418,39 @@ impl Config {
     pub fn physics(&self) -> &PhysicsConfig {
         &self.physics
     }
+    pub fn detector(&self) -> &DetectorConfig {
+        &self.detector
+    }
     pub fn estimator(&self) -> &EstimatorConfig {
         &self.estimator
+    }
+
+    /// Whether the likelihood models this configuration. The detector's resolution is simulated
+    /// but not yet in the likelihood (issue 16): analysing smeared events with the perfect
+    /// detector's likelihood would give a biased ǧ and refuse events just inside the shadow, so
+    /// the analyses refuse it, naming the keys.
+    pub fn check_analysable(&self) -> Result<(), ConfigError> {
+        if self.detector.is_perfect() {
+            return Ok(());
+        }
+        let key = if self.detector.position_resolution_m > 0.0 {
+            "detector.position_resolution_m"
+        } else {
+            "detector.time_resolution_s"
+        };
+        let value = if self.detector.position_resolution_m > 0.0 {
+            self.detector.position_resolution_m
+        } else {
+            self.detector.time_resolution_s
+        };
+        Err(ConfigError::Invalid {
+            origin: self.origin.clone(),
+            key,
+            value: value.to_string(),
+            expected: "the detector's resolution is simulated (gbar simulate, gbar source) but not yet in \
+                       the likelihood: analyse with a configuration without [detector] resolutions"
+                .to_string(),
+        })
     }
     pub fn transport(&self) -> &TransportConfig {
         &self.transport

@@ -58,6 +58,32 @@ pub struct RawPhysics {
     pub qr_scattering_length_m: f64,
 }
 
+/// `[detector]` as written in the file: how the detector reports an annihilation. Absent (or all
+/// defaults): the perfect detector of the seed, which reports the true point and time.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct RawDetector {
+    /// Standard deviation of the reported position along the surface, in m: z and the azimuthal
+    /// arc on the wall, x and y on the floor, the ceiling and the disks (Gaussian, truncated to
+    /// the surface). 0: exact.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub position_resolution_m: f64,
+    /// Standard deviation of the reported time, in s (Gaussian). 0: exact.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub time_resolution_s: f64,
+}
+
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
+}
+
+impl RawDetector {
+    /// The perfect detector (what an absent section means).
+    pub fn is_perfect(&self) -> bool {
+        self.position_resolution_m == 0.0 && self.time_resolution_s == 0.0
+    }
+}
+
 /// `[estimator]` as written in the file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -259,6 +285,8 @@ pub struct RawConfig {
     pub disks: RawDisks,
     pub source: RawSource,
     pub physics: RawPhysics,
+    #[serde(default, skip_serializing_if = "RawDetector::is_perfect")]
+    pub detector: RawDetector,
     #[serde(default)]
     pub estimator: RawEstimator,
     #[serde(default)]

@@ -182,6 +182,32 @@ pub(super) fn validate_physics(v: &Validator<'_>, p: &RawPhysics) -> Result<Phys
     })
 }
 
+/// `[detector]`: resolutions finite and >= 0, the position resolution below a tenth of the
+/// chamber's radius, the time resolution at most 1 s.
+pub(super) fn validate_detector(
+    v: &Validator<'_>,
+    d: &RawDetector,
+    c: &ChamberConfig,
+) -> Result<DetectorConfig, ConfigError> {
+    let r = c.radius_m();
+    v.check(
+        "detector.position_resolution_m",
+        d.position_resolution_m,
+        d.position_resolution_m.is_finite() && d.position_resolution_m >= 0.0 && d.position_resolution_m < 0.1 * r,
+        &format!("expected a finite length >= 0 and below a tenth of chamber.radius_m = {r}"),
+    )?;
+    v.check(
+        "detector.time_resolution_s",
+        d.time_resolution_s,
+        d.time_resolution_s.is_finite() && d.time_resolution_s >= 0.0 && d.time_resolution_s <= 1.0,
+        "expected a finite time >= 0 and at most 1 s",
+    )?;
+    Ok(DetectorConfig {
+        position_resolution_m: d.position_resolution_m,
+        time_resolution_s: d.time_resolution_s,
+    })
+}
+
 /// `[estimator]`: the grid (range, points, resolution, adaptive limits), the densities, and the
 /// disk-count term (which needs disks and no quantum reflection: `p`, `d` are validated).
 pub(super) fn validate_estimator(

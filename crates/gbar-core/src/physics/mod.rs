@@ -1,6 +1,8 @@
 //! The physical model of the experiment: chamber geometry, initial velocity, photodetachment
-//! time and quantum reflection. Pure functions of the configuration, no I/O.
+//! time, quantum reflection and the detector's response. Pure functions of the configuration,
+//! no I/O.
 
+pub mod detector;
 pub mod geometry;
 pub mod photodetachment;
 pub mod reflection;
