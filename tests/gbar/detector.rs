@@ -146,7 +146,7 @@ fn points_near_an_edge_stay_on_their_surface_and_floor_points_move_in_x_and_y() 
 }
 
 #[test]
-fn a_bad_detector_section_is_refused_and_the_analyses_refuse_a_resolution_they_do_not_model() {
+fn a_bad_detector_section_is_refused_and_the_analyses_refuse_what_they_do_not_model() {
     let text = std::fs::read_to_string(preset_path("paper-walls.toml")).unwrap();
     for (section, why) in [
         ("position_resolution_m = -1e-3", "detector.position_resolution_m"),
@@ -195,4 +195,22 @@ fn a_bad_detector_section_is_refused_and_the_analyses_refuse_a_resolution_they_d
             "{args:?}: {err}"
         );
     }
+    // The time resolution is in the likelihood up to 3 τ (τ = 200 µs here).
+    let estimate = |section: &str| {
+        let config = dir.path().join("timed.toml");
+        std::fs::write(&config, format!("{text}\n[detector]\n{section}\n")).unwrap();
+        Command::new(gbar_bin())
+            .args(["estimate", "--config"])
+            .arg(&config)
+            .arg("--events")
+            .arg(&csv)
+            .output()
+            .unwrap()
+    };
+    let o = estimate("time_resolution_s = 1e-4");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = estimate("time_resolution_s = 7e-4");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("up to 3 × source.tau_s = 600.0 µs"), "{err}");
 }

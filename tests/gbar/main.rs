@@ -26,6 +26,7 @@ mod reflection;
 mod ros_args;
 mod simulate;
 mod study;
+mod time_resolution;
 mod transports;
 mod trust;
 mod velocity;

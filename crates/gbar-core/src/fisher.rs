@@ -131,7 +131,10 @@ pub fn fisher(model: &Model, mode: CurrentMode, atoms: u64, seed: u64) -> Fisher
                 s.tof += e.tof_s;
                 let mut p = current.prepare(&e.event);
                 p.allowed.time_intervals(g0, &mut scratch);
+                // (With a time resolution, T − tof is t0 + ε and the average over t0 alone is
+                // not available: the plain score is used, unbiased with a larger variance.)
                 let near_step = tau > 0.0
+                    && !current.kernel.has_resolution()
                     && scratch.iter().any(|&(a, b)| {
                         (a > 0.0 && (e.tof_s - a).abs() < RB_WINDOW_TAUS * tau)
                             || (b.is_finite() && (b - e.tof_s).abs() < RB_WINDOW_TAUS * tau)

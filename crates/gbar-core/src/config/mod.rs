@@ -425,33 +425,45 @@ impl Config {
         &self.estimator
     }
 
-    /// Whether the likelihood models this configuration. The detector's resolution is simulated
-    /// but not yet in the likelihood (issue 16): analysing smeared events with the perfect
-    /// detector's likelihood would give a biased ǧ and refuse events just inside the shadow, so
-    /// the analyses refuse it, naming the keys.
+    /// Whether the likelihood models this configuration. The detector's time resolution is in
+    /// the likelihood up to [`MAX_RESOLUTION_OVER_TAU`] τ (where its quadrature is validated);
+    /// its position resolution is simulated but not yet in the likelihood (issue 16). Analysing
+    /// such events with a likelihood that ignores it would give a biased ǧ and refuse events just
+    /// inside the shadow, so the analyses refuse the configuration, naming the key.
     pub fn check_analysable(&self) -> Result<(), ConfigError> {
-        if self.detector.is_perfect() {
-            return Ok(());
+        let d = &self.detector;
+        let refuse = |key, value: f64, expected: String| {
+            Err(ConfigError::Invalid {
+                origin: self.origin.clone(),
+                key,
+                value: value.to_string(),
+                expected,
+            })
+        };
+        if d.position_resolution_m > 0.0 {
+            return refuse(
+                "detector.position_resolution_m",
+                d.position_resolution_m,
+                "the detector's position resolution is simulated (gbar simulate, gbar source) but not yet in \
+                 the likelihood: analyse with a configuration without it"
+                    .to_string(),
+            );
         }
-        let key = if self.detector.position_resolution_m > 0.0 {
-            "detector.position_resolution_m"
-        } else {
-            "detector.time_resolution_s"
-        };
-        let value = if self.detector.position_resolution_m > 0.0 {
-            self.detector.position_resolution_m
-        } else {
-            self.detector.time_resolution_s
-        };
-        Err(ConfigError::Invalid {
-            origin: self.origin.clone(),
-            key,
-            value: value.to_string(),
-            expected: "the detector's resolution is simulated (gbar simulate, gbar source) but not yet in \
-                       the likelihood: analyse with a configuration without [detector] resolutions"
-                .to_string(),
-        })
+        let tau = self.source.tau_s;
+        let limit = crate::likelihood::time_kernel::MAX_RESOLUTION_OVER_TAU;
+        if d.time_resolution_s > 0.0 && tau > 0.0 && d.time_resolution_s > limit * tau {
+            return refuse(
+                "detector.time_resolution_s",
+                d.time_resolution_s,
+                format!(
+                    "the likelihood models time resolutions up to {limit} × source.tau_s = {:.1} µs",
+                    limit * tau * 1e6
+                ),
+            );
+        }
+        Ok(())
     }
+
     pub fn transport(&self) -> &TransportConfig {
         &self.transport
     }

@@ -30,6 +30,13 @@
 //! Without either, an event that only they can explain has J = 0 for every g of the grid and is
 //! refused as impossible (counted by the accumulator, never folded in as −∞).
 //!
+//! The detector's time resolution (`[detector] time_resolution_s`, σ_t) adds a Gaussian to the
+//! spread of T: every convolution then takes the kernel k = δ_τ ⊛ N(0, σ_t²) of
+//! [`crate::likelihood::time_kernel`] instead of δ_τ. In `exact` mode, an allowed interval
+//! covering the window takes k's own three-point rule, and any other by Gauss–Legendre panels
+//! weighted by k; in `fast` mode each step is smoothed by k's distribution function H in place
+//! of θ_τ. Without a time resolution every line below is the logistic's, bit for bit.
+//!
 //! Background: an optional uniform density b (configuration `estimator.background_per_m2_s`, in
 //! the same units as J) is added, J + b, so that a detector background event cannot make the
 //! likelihood vanish.
@@ -40,6 +47,7 @@ pub mod logistic_gauss;
 pub mod map;
 pub mod reflected;
 pub mod shadow;
+pub mod time_kernel;
 
 pub use map::{
     FLOOR_ATOMS, MAP_ATOMS, MAP_BINS, MAP_EMPTY_BIN_FRACTION, MAP_SLOPE_STEP_M_S2, MultipleReflectionMap,
@@ -50,6 +58,7 @@ use crate::config::CurrentMode;
 use crate::event::{Event, Surface};
 use crate::likelihood::logistic_gauss::{WHOLE_NODE, WHOLE_W0, WHOLE_W1};
 use crate::likelihood::shadow::AllowedQ;
+use crate::likelihood::time_kernel::TimeKernel;
 use crate::numerics::gauss_legendre;
 use crate::physics::geometry::Vec3;
 use crate::physics::photodetachment::logistic_cdf;
@@ -157,18 +166,33 @@ pub struct CurrentModel {
     pub multiple_reflection_map: Option<std::sync::Arc<MultipleReflectionMap>>,
     /// Gauss–Legendre nodes and weights on [−1, 1] for each panel of the `exact` convolution.
     nodes: Vec<(f64, f64)>,
+    /// The spread of T around the time of flight: the logistic of τ, with the detector's
+    /// Gaussian time resolution when there is one.
+    pub kernel: TimeKernel,
+    /// Gauss–Legendre nodes and weights on [−1, 1] for the panels weighted by the kernel.
+    resolved_nodes: Vec<(f64, f64)>,
 }
+
+/// Panels of the `exact` convolution weighted by a kernel with a time resolution: this many,
+/// uniform, over the whole window (each at most 1.34 τ wide for σ_t ≤ 3 τ), of
+/// [`RESOLVED_NODES`] nodes.
+const RESOLVED_PANELS: usize = 80;
+const RESOLVED_NODES: usize = 8;
 
 impl CurrentModel {
     pub fn new(model: Model, mode: CurrentMode, background_per_m2_s: f64) -> CurrentModel {
         let (x, w) = gauss_legendre(EXACT_NODES);
         let nodes = x.iter().zip(&w).map(|(&x, &w)| (x, w)).collect();
+        let (x, w) = gauss_legendre(RESOLVED_NODES);
+        let resolved_nodes = x.iter().zip(&w).map(|(&x, &w)| (x, w)).collect();
         CurrentModel {
             model,
             mode,
             background_per_m2_s,
             multiple_reflection_map: None,
             nodes,
+            kernel: TimeKernel::new(model.photodetachment.tau_s, model.detector.time_resolution_s),
+            resolved_nodes,
         }
     }
 
@@ -214,6 +238,19 @@ impl CurrentModel {
         }
     }
 
+    /// Λ(T) = Σ_intervals H(T − t_lo) − H(T − t_hi), the allowed windows smoothed by the spread
+    /// of T (the seed's eq. J_tau_app; H = θ_τ without a time resolution).
+    #[inline]
+    fn smoothed(&self, intervals: &[(f64, f64)], t_det: f64) -> f64 {
+        if !self.kernel.has_resolution() {
+            return smoothed_steps(intervals, t_det, self.model.photodetachment.tau_s);
+        }
+        intervals
+            .iter()
+            .map(|&(a, b)| self.kernel.cdf_difference(t_det - a, t_det - b))
+            .sum()
+    }
+
     /// The density added to the modelled terms at g: the floor, plus the map's density scaled by
     /// the map's weight at g (so that the total probability of a chamber event follows g).
     #[inline]
@@ -257,12 +294,12 @@ impl CurrentModel {
         if !self.model.reflection.enabled {
             return 0.0;
         }
-        let tau = self.model.photodetachment.tau_s;
         let t_det = ev.t_s;
-        if tau == 0.0 {
+        if self.kernel.is_delta() {
             return self.j_reflected(ev, t_det, g);
         }
-        let (w_lo, w_hi) = (t_det - WINDOW_TAUS * tau, t_det + WINDOW_TAUS * tau);
+        let w = self.kernel.window_s();
+        let (w_lo, w_hi) = (t_det - w, t_det + w);
         let (g_ref, scale) = scaled_time(g);
         let mut pieces = Vec::new();
         self.reflected_pieces(ev, g_ref, g, w_lo * scale, w_hi * scale, &mut pieces);
@@ -304,7 +341,12 @@ impl CurrentModel {
         out.clear();
         let m = &self.model;
         let sig = |s: f64| crate::likelihood::reflected::signature(m, ev.surface, &ev.r_m, s, g_ref, prune_g);
-        let step = REFLECTED_SAMPLE_STEP_TAUS * m.photodetachment.tau_s * crate::constants::G0_M_S2.sqrt();
+        let scale = if self.kernel.has_resolution() {
+            self.kernel.scale_s()
+        } else {
+            m.photodetachment.tau_s
+        };
+        let step = REFLECTED_SAMPLE_STEP_TAUS * scale * crate::constants::G0_M_S2.sqrt();
         let (k_lo, k_hi) = ((s_lo / step).floor() as i64, (s_hi / step).ceil() as i64);
         let mut start = f64::NEG_INFINITY;
         let mut s_prev = k_lo as f64 * step;
@@ -348,15 +390,21 @@ impl CurrentModel {
     /// interpolated by Chebyshev series on panels of the grid, each checked at the midpoints
     /// between its nodes to [`REFLECTED_LOG_TOLERANCE`] (else split, down to direct evaluation).
     fn add_reflected_on_grid(&self, ev: &PreparedEvent, grid: &[f64], out: &mut [f64]) {
-        let tau = self.model.photodetachment.tau_s;
+        // τ, or the kernel's scale with a time resolution: how far a step is smoothed.
+        let tau = if self.kernel.has_resolution() {
+            self.kernel.scale_s()
+        } else {
+            self.model.photodetachment.tau_s
+        };
         let (g_a, g_b) = (grid[0], grid[grid.len() - 1]);
-        if tau == 0.0 || g_a * g_b <= 0.0 || g_a.is_nan() || g_b.is_nan() {
+        if self.kernel.is_delta() || g_a * g_b <= 0.0 || g_a.is_nan() || g_b.is_nan() {
             for (o, &g) in out.iter_mut().zip(grid) {
                 *o += self.reflected_current(ev, g);
             }
             return;
         }
-        let (w_lo, w_hi) = (ev.t_s - WINDOW_TAUS * tau, ev.t_s + WINDOW_TAUS * tau);
+        let w = self.kernel.window_s();
+        let (w_lo, w_hi) = (ev.t_s - w, ev.t_s + w);
         // The scaled-time span of the windows of every g in [ga, gb].
         let span = |ga: f64, gb: f64| {
             let (sa, sb) = (scaled_time(ga).1, scaled_time(gb).1);
@@ -432,6 +480,9 @@ impl CurrentModel {
     /// one with a single end inside the window the half-line rule of [`crate::likelihood::logistic_gauss`]
     /// (three evaluations of f each, exact to degree 5), and one with both ends inside panels.
     fn convolve(&self, intervals: &[(f64, f64)], t_det: f64, f: impl Fn(f64) -> f64) -> f64 {
+        if self.kernel.has_resolution() {
+            return self.convolve_resolved(intervals, t_det, f);
+        }
         let tau = self.model.photodetachment.tau_s;
         let mut sum = 0.0;
         for &(a, b) in intervals {
@@ -458,6 +509,46 @@ impl CurrentModel {
             let (nodes, weights) = rule;
             for k in 0..3 {
                 sum += weights[k] * f(t_det - tau * nodes[k]);
+            }
+        }
+        sum
+    }
+
+    /// [`Self::convolve`] with the kernel of a time resolution: ∫ f(t) k(T − t) dt over the
+    /// allowed intervals, in s = T − t within the window (|s| < W). An interval covering the
+    /// window takes k's three-point rule (exact for polynomials of degree 5, as the logistic's);
+    /// otherwise its part in the window is integrated on the [`RESOLVED_PANELS`] uniform panels
+    /// of the window (cut at the interval's ends: never across a step) weighted by k.
+    fn convolve_resolved(&self, intervals: &[(f64, f64)], t_det: f64, f: impl Fn(f64) -> f64) -> f64 {
+        let w = self.kernel.window_s();
+        let width = 2.0 * w / RESOLVED_PANELS as f64;
+        let mut sum = 0.0;
+        for &(a, b) in intervals {
+            let s_lo = (t_det - b).max(-w);
+            let s_hi = (t_det - a.max(0.0)).min(w);
+            if s_lo >= s_hi {
+                continue;
+            }
+            if t_det - b <= -w && t_det - a.max(0.0) >= w {
+                let (d, w0, w1) = self.kernel.whole_line_rule();
+                sum += w0 * f(t_det) + w1 * (f(t_det - d) + f(t_det + d));
+                continue;
+            }
+            let mut lo = s_lo;
+            while lo < s_hi {
+                // The next edge of the uniform lattice −W + k width above lo.
+                // (Rounding can put the computed edge at lo itself: then the one after it.)
+                let mut next = -w + (((lo + w) / width).floor() + 1.0) * width;
+                if next <= lo {
+                    next += width;
+                }
+                let next = next.min(s_hi);
+                let (c, h) = (0.5 * (lo + next), 0.5 * (next - lo));
+                for &(x, wt) in &self.resolved_nodes {
+                    let s = c + h * x;
+                    sum += wt * h * self.kernel.density(s) * f(t_det - s);
+                }
+                lo = next;
             }
         }
         sum
@@ -490,9 +581,8 @@ impl CurrentModel {
     /// [`Self::current`] with J_QR(g) already computed.
     fn current_with_reflected(&self, ev: &PreparedEvent, g: f64, reflected: f64, scratch: &mut Vec<(f64, f64)>) -> f64 {
         ev.allowed.time_intervals(g, scratch);
-        let tau = self.model.photodetachment.tau_s;
         let t_det = ev.t_s;
-        let direct = if tau == 0.0 {
+        let direct = if self.kernel.is_delta() {
             if inside(scratch, t_det) {
                 self.j0(ev, t_det, g)
             } else {
@@ -501,7 +591,7 @@ impl CurrentModel {
         } else {
             match self.mode {
                 CurrentMode::Fast => {
-                    let lambda: f64 = smoothed_steps(scratch, t_det, tau);
+                    let lambda: f64 = self.smoothed(scratch, t_det);
                     if lambda > 0.0 {
                         self.j0(ev, t_det, g) * lambda
                     } else {
@@ -528,6 +618,10 @@ impl CurrentModel {
         let tau = self.model.photodetachment.tau_s;
         let t = ev.t_s;
         match self.mode {
+            CurrentMode::Exact if self.kernel.has_resolution() => {
+                let (d, w0, w1) = self.kernel.whole_line_rule();
+                w0 * self.j0(ev, t, g) + w1 * (self.j0(ev, t - d, g) + self.j0(ev, t + d, g))
+            }
             CurrentMode::Exact if tau > 0.0 => {
                 let d = WHOLE_NODE * tau;
                 WHOLE_W0 * self.j0(ev, t, g) + WHOLE_W1 * (self.j0(ev, t - d, g) + self.j0(ev, t + d, g))
@@ -550,9 +644,8 @@ impl CurrentModel {
         out: &mut [f64],
         scratch: &mut Vec<(f64, f64)>,
     ) {
-        let tau = self.model.photodetachment.tau_s;
         let (g_lo, g_hi) = (grid[0], grid[grid.len() - 1]);
-        let smooth = if tau > 0.0 && grid.len() > 32 {
+        let smooth = if !self.kernel.is_delta() && grid.len() > 32 {
             crate::numerics::Chebyshev::fit_checked(g_lo, g_hi, 1e-10, |g| self.direct_without_steps(ev, g).ln())
         } else {
             None
@@ -571,7 +664,8 @@ impl CurrentModel {
         };
         smooth.eval_many(grid, out);
         let t_det = ev.t_s;
-        let (w_lo, w_hi) = (t_det - WINDOW_TAUS * tau, t_det + WINDOW_TAUS * tau);
+        let w = self.kernel.window_s();
+        let (w_lo, w_hi) = (t_det - w, t_det + w);
         for ((o, &g), &r) in out.iter_mut().zip(grid).zip(&reflected) {
             ev.allowed.time_intervals(g, scratch);
             // The interpolant holds when one allowed interval covers the whole window.
@@ -583,7 +677,7 @@ impl CurrentModel {
                 CurrentMode::Fast => {
                     // J_τ = j0(T) Λ: Λ from the logistic steps (also their far tails, as in
                     // `current`).
-                    let lambda: f64 = smoothed_steps(scratch, t_det, tau);
+                    let lambda: f64 = self.smoothed(scratch, t_det);
                     if lambda > 0.0 { o.exp() * lambda } else { 0.0 }
                 }
             };
@@ -601,7 +695,14 @@ impl CurrentModel {
         let t_det = ev.t_s;
         let pd = crate::physics::photodetachment::Photodetachment { tau_s: tau };
         let dt_dg = |t: f64| if t.is_finite() && t > 0.0 { -t / (2.0 * g) } else { 0.0 };
-        let d = if tau == 0.0 {
+        let density = |s: f64| {
+            if self.kernel.has_resolution() {
+                self.kernel.density(s)
+            } else {
+                pd.density(s)
+            }
+        };
+        let d = if self.kernel.is_delta() {
             if inside(scratch, t_det) {
                 self.dj0_dg(ev, t_det, g)
             } else {
@@ -625,15 +726,15 @@ impl CurrentModel {
                     1.0
                 };
                 if a > 0.0 {
-                    d -= boundary * ja * pd.density(t_det - a) * dt_dg(a);
+                    d -= boundary * ja * density(t_det - a) * dt_dg(a);
                 }
                 if b.is_finite() {
-                    d += boundary * jb * pd.density(t_det - b) * dt_dg(b);
+                    d += boundary * jb * density(t_det - b) * dt_dg(b);
                 }
             }
             d + match self.mode {
                 CurrentMode::Fast => {
-                    let lambda: f64 = smoothed_steps(scratch, t_det, tau);
+                    let lambda: f64 = self.smoothed(scratch, t_det);
                     self.dj0_dg(ev, t_det, g) * lambda
                 }
                 CurrentMode::Exact => self.convolve(scratch, t_det, |t| self.dj0_dg(ev, t, g)),
