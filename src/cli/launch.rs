@@ -5,7 +5,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, anyhow};
-use gbar_launch::{parse, supervise};
+use gbar_launch::{parse_launch, supervise};
 
 use super::{Failure, bad_input};
 
@@ -37,18 +37,37 @@ pub fn run(a: Args) -> Result<(), Failure> {
         .ok()
         .and_then(|p| p.parent().map(Path::to_path_buf))
         .unwrap_or_else(|| PathBuf::from("."));
-    let processes =
-        parse(&text, &dirname, &given).map_err(|e| bad_input(e.context(format!("{}", a.file.display()))))?;
+    let launch =
+        parse_launch(&text, &dirname, &given).map_err(|e| bad_input(e.context(format!("{}", a.file.display()))))?;
+    // ROS 2's launch takes arguments the file does not declare (as launch configurations):
+    // taken, and said, since a misspelt one then changes nothing.
+    for k in &launch.undeclared {
+        eprintln!(
+            "[launch] warning: argument `{k}` is not declared by {} (it declares {}); ignored",
+            a.file.display(),
+            if launch.declared.is_empty() {
+                "none".to_string()
+            } else {
+                launch.declared.join(", ")
+            }
+        );
+    }
+    let processes = launch.processes;
     let terminal = match &a.terminal {
         None => None,
-        Some(name) => Some(processes.iter().position(|p| &p.name == name).ok_or_else(|| {
-            let names: Vec<&str> = processes.iter().map(|p| p.name.as_str()).collect();
-            bad_input(anyhow!(
-                "--terminal {name}: {} starts no process of that name (it starts {})",
-                a.file.display(),
-                names.join(", ")
-            ))
-        })?),
+        Some(name) => Some(
+            processes
+                .iter()
+                .position(|p| &p.name == name || &p.final_name == name)
+                .ok_or_else(|| {
+                    let names: Vec<&str> = processes.iter().map(|p| p.name.as_str()).collect();
+                    bad_input(anyhow!(
+                        "--terminal {name}: {} starts no process of that name (it starts {})",
+                        a.file.display(),
+                        names.join(", ")
+                    ))
+                })?,
+        ),
     };
     let me = std::env::current_exe().context("cannot find the gbar executable")?;
     let code = supervise(&processes, &me, super::interrupt_flag(), terminal)?;

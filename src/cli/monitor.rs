@@ -210,7 +210,13 @@ fn owns_a_terminal() -> bool {
         (unsafe { libc::fstat(fd, &mut st) } == 0).then_some(st.st_rdev)
     };
     let (input, output) = (std::io::stdin().as_raw_fd(), std::io::stdout().as_raw_fd());
-    device(input).is_some() && device(input) == device(output) && unsafe { libc::tcgetpgrp(input) == libc::getpgrp() }
+    // A terminal of no size (`script` with nothing behind it, some CI runners) shows nothing.
+    let mut size: libc::winsize = unsafe { std::mem::zeroed() };
+    let sized = unsafe { libc::ioctl(output, libc::TIOCGWINSZ, &mut size) } == 0 && size.ws_col > 0 && size.ws_row > 0;
+    sized
+        && device(input).is_some()
+        && device(input) == device(output)
+        && unsafe { libc::tcgetpgrp(input) == libc::getpgrp() }
 }
 
 fn wall_s() -> f64 {

@@ -42,17 +42,24 @@ fn launch_runs_the_replay_file_prefixes_each_line_and_ends_with_the_estimate() {
             .arg(format!("prefix:={p}")),
     )
     .finish(Duration::from_secs(90));
-    let err = std::fs::read_to_string(dir.path().join("launch.err")).unwrap();
+    // Everything on the screen is on standard output, as ROS 2's launch writes it: its own
+    // lines, the estimator's (`output: screen`) and the source's standard error (`log`).
     assert!(
-        err.contains("[launch] started estimator") && err.contains("[launch] source finished"),
-        "{err}"
+        out.contains("[launch] started estimator-1") && out.contains("[launch] source-2 finished"),
+        "{out}"
     );
     assert!(
-        err.lines().any(|l| l.starts_with("[source   ] gbar source: published")),
-        "{err}"
+        out.lines()
+            .any(|l| l.starts_with("[source-2   ] gbar source: published")),
+        "{out}"
     );
     for line in out.lines() {
-        assert!(line.starts_with("[estimator] "), "unprefixed line `{line}`");
+        assert!(
+            ["[estimator-1] ", "[source-2   ] ", "[launch] "]
+                .iter()
+                .any(|p| line.starts_with(p)),
+            "unprefixed line `{line}`"
+        );
     }
     let used = format!("used {}", reference.counts().used);
     assert!(out.contains(&used), "{out}");
@@ -72,21 +79,21 @@ fn launch_stops_everything_and_fails_when_one_process_fails() {
     .unwrap();
     let start = Instant::now();
     let o = launch_cmd(&file, &dir.path().join("logs")).output().unwrap();
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(1), "{err}");
-    assert!(start.elapsed() < Duration::from_secs(15), "{err}");
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(o.status.code(), Some(1), "{out}");
+    assert!(start.elapsed() < Duration::from_secs(15), "{out}");
     assert!(
-        err.contains("[broken ] gbar: error") && err.contains("broken failed"),
-        "{err}"
+        out.contains("[broken-2 ] gbar: error") && out.contains("broken-2 failed"),
+        "{out}"
     );
-    assert!(!pid_alive(started_pid(&err, "sleeper")), "{err}");
+    assert!(!pid_alive(started_pid(&out, "sleeper-1")), "{out}");
 }
 
-fn started_pid(stderr: &str, name: &str) -> i32 {
-    let line = stderr
+fn started_pid(out: &str, name: &str) -> i32 {
+    let line = out
         .lines()
         .find(|l| l.starts_with(&format!("[launch] started {name} (pid ")))
-        .unwrap_or_else(|| panic!("no start line for {name}: {stderr}"));
+        .unwrap_or_else(|| panic!("no start line for {name}: {out}"));
     line.rsplit("pid ")
         .next()
         .unwrap()
@@ -101,15 +108,20 @@ fn pid_alive(pid: i32) -> bool {
 }
 
 #[test]
-fn launch_stops_every_process_on_sigterm() {
+fn launch_stops_every_process_on_sigterm_with_sigint_first_as_ros2_launch_does() {
     let dir = tempfile::tempdir().unwrap();
     let file = dir.path().join("long.launch.yaml");
     let p = prefix("sigterm");
+    // `polite` says which signal reached it first (ROS 2's launch sends SIGINT, then SIGTERM
+    // after 5 s; gbar launch sent SIGTERM only).
     std::fs::write(
         &file,
         format!(
             "launch:\n- arg: {{name: config}}\n- executable: {{name: sleeper, cmd: sleep 60}}\n\
-             - executable:\n    name: estimator\n    cmd: gbar estimator --config $(var config) --publish iox2 --iox2-prefix {p}\n"
+             - executable:\n    name: estimator\n    cmd: gbar estimator --config $(var config) --publish iox2 --iox2-prefix {p}\n\
+             - executable:\n    name: polite\n    output: screen\n    cmd: >-\n      \
+             sh -c 'trap \"echo got SIGINT; exit 0\" INT; trap \"echo got SIGTERM; exit 0\" TERM;\n      \
+             while true; do sleep 0.05; done'\n"
         ),
     )
     .unwrap();
@@ -121,12 +133,12 @@ fn launch_stops_every_process_on_sigterm() {
         .spawn()
         .unwrap();
     // Wait until the estimator says it is ready, then signal the launcher.
-    let stderr = child.stderr.take().unwrap();
+    let stdout = child.stdout.take().unwrap();
     let (tx, rx) = std::sync::mpsc::channel();
     std::thread::spawn(move || {
         use std::io::BufRead;
         let mut all = String::new();
-        for line in std::io::BufReader::new(stderr).lines().map_while(Result::ok) {
+        for line in std::io::BufReader::new(stdout).lines().map_while(Result::ok) {
             all.push_str(&line);
             all.push('\n');
             if line.contains("estimator: ready") {
@@ -149,16 +161,19 @@ fn launch_stops_every_process_on_sigterm() {
         assert!(start.elapsed() < Duration::from_secs(15), "launch did not stop");
         std::thread::sleep(Duration::from_millis(20));
     };
-    let rest = rx.recv_timeout(Duration::from_secs(5)).unwrap_or_default();
-    assert!(status.success(), "{ready}{rest}");
-    assert!(!pid_alive(started_pid(&ready, "sleeper")));
-    assert!(!pid_alive(started_pid(&ready, "estimator")));
+    let out = rx.recv_timeout(Duration::from_secs(5)).unwrap_or_default();
+    assert!(status.success(), "{out}");
+    assert!(!pid_alive(started_pid(&ready, "sleeper-1")));
+    assert!(!pid_alive(started_pid(&ready, "estimator-2")));
+    assert!(
+        out.contains("[polite-3   ] got SIGINT") && !out.contains("got SIGTERM"),
+        "{out}"
+    );
     // The estimator stopped cleanly: it printed its final estimate, which (standard output,
     // ROS 2's default `output: log`) is in the launch's log, not on the screen.
-    let out = std::io::read_to_string(child.stdout.take().unwrap()).unwrap();
-    assert!(!out.contains("[estimator] events 0"), "{out}");
+    assert!(!out.contains("[estimator-2] events 0"), "{out}");
     let (_, log) = launch_log(&logs);
-    assert!(log.contains("[estimator] events 0"), "{log}");
+    assert!(log.contains("[estimator-2] events 0"), "{log}");
 }
 
 #[test]
@@ -190,6 +205,10 @@ fn launch_refuses_files_it_cannot_run() {
             "launch:\n- executable: {cmd: sleep 1, on_exit: restart}\n",
             "supports `on_exit: shutdown` only",
         ),
+        (
+            "launch:\n- executable: {cmd: sleep 1, output: {stdout: screen}}\n",
+            "ROS 2's YAML launch reads a string",
+        ),
     ] {
         let file = dir.path().join("bad.launch.yaml");
         std::fs::write(&file, text).unwrap();
@@ -200,12 +219,18 @@ fn launch_refuses_files_it_cannot_run() {
     }
     let file = dir.path().join("ok.launch.yaml");
     std::fs::write(&file, "launch:\n- executable: {cmd: sleep 0}\n").unwrap();
+    // An argument the file does not declare: taken as ROS 2's launch takes it, and said.
     let o = launch_cmd(&file, &dir.path().join("logs"))
         .arg("undeclared:=1")
         .output()
         .unwrap();
-    assert_eq!(o.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&o.stderr).contains("not declared"));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(
+        err.contains("warning: argument `undeclared` is not declared by")
+            && err.contains("(it declares none); ignored"),
+        "{err}"
+    );
     // The terminal goes to a process the file starts, by name.
     let o = launch_cmd(&file, &dir.path().join("logs"))
         .args(["--terminal", "monitor"])
@@ -224,47 +249,64 @@ fn launch_routes_each_output_as_ros2_launch_does_and_ends_when_an_on_exit_shutdo
     let dir = tempfile::tempdir().unwrap();
     let file = dir.path().join("l.launch.yaml");
     let logs = dir.path().join("logs");
+    // Each process is named NAME-N as ROS 2's launch names it; `sh` twice without a name is
+    // sh-8 and sh-9 (a file ROS 2 runs, which was refused for two processes named `sh`).
     std::fs::write(
         &file,
         "launch:\n\
+         - arg: {name: where, default: screen}\n\
          - executable: {name: quiet, cmd: \"sh -c 'echo out-of-quiet; echo err-of-quiet >&2; sleep 60'\"}\n\
          - executable: {name: loud, cmd: \"sh -c 'echo to-both'\", output: both}\n\
          - executable: {name: own, cmd: \"sh -c 'echo o; echo e >&2'\", output: own_log}\n\
-         - executable: {name: bytes, cmd: \"printf 'x\\\\377y\\\\nafter\\\\n'\", output: screen}\n\
+         - executable: {name: bytes, cmd: \"printf 'x\\\\377y\\\\nafter\\\\n'\", output: \"$(var where)\"}\n\
          - executable:\n    name: tty\n    output: screen\n    emulate_tty: true\n    cmd: >-\n      \
              sh -c 'test -t 1 && echo stdout is a terminal; test -t 2 && echo stderr is a terminal >&2;\n      \
-             test -t 0 || echo no keyboard'\n\
+             test -t 0 || echo no keyboard; printf no-line-end'\n\
          - executable: {name: piped, cmd: \"sh -c 'test -t 1 || echo stdout is a pipe'\", output: screen}\n\
-         - executable: {name: last, cmd: \"sh -c 'sleep 2'\", on_exit: shutdown}\n",
+         - executable: {name: last, cmd: \"sh -c 'sleep 2'\", on_exit: shutdown}\n\
+         - executable: {cmd: \"sh -c 'echo first sh'\", output: screen}\n\
+         - executable: {cmd: \"sh -c 'echo second sh'\", output: screen}\n",
     )
     .unwrap();
     let started = Instant::now();
     let o = launch_cmd(&file, &logs).stdin(Stdio::null()).output().unwrap();
     let (out, err) = (String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
     assert!(o.status.success(), "{out}{err}");
+    // Everything shown is on standard output, as ROS 2's launch writes it.
+    assert_eq!(err, "", "{out}");
     // `quiet` sleeps 60 s: the launch ended when `last` exited, stopping it.
-    assert!(started.elapsed() < Duration::from_secs(30), "{err}");
-    assert!(err.contains("last has on_exit: shutdown"), "{err}");
+    assert!(started.elapsed() < Duration::from_secs(30), "{out}");
+    assert!(out.contains("last-7 has on_exit: shutdown"), "{out}");
     // `log`, ROS 2's default: standard output to the launch's log only, standard error to both.
     assert!(
-        !out.contains("out-of-quiet") && err.contains("[quiet] err-of-quiet"),
-        "{out}{err}"
+        !out.contains("out-of-quiet") && out.contains("[quiet-1] err-of-quiet\n"),
+        "{out}"
     );
-    assert!(out.contains("[loud ] to-both"), "{out}");
-    // A byte that is not UTF-8 does not end the relay (it used to: the rest was lost).
+    assert!(out.contains("[loud-2 ] to-both\n"), "{out}");
+    // A byte that is not UTF-8 does not end the relay (it used to: the rest was lost); the
+    // output `$(var where)` is substituted.
     assert!(
-        out.contains("[bytes] x\u{fffd}y\n") && out.contains("[bytes] after\n"),
+        out.contains("[bytes-4] x\u{fffd}y\n") && out.contains("[bytes-4] after\n"),
         "{out}"
     );
     // emulate_tty: a pty for standard output and error (its \r\n read as a line's end), no
-    // keyboard; without it, a pipe.
-    assert!(out.contains("[tty  ] stdout is a terminal\n"), "{out}");
-    assert!(err.contains("[tty  ] stderr is a terminal\n"), "{err}");
-    assert!(out.contains("[tty  ] no keyboard\n"), "{out}");
-    assert!(out.contains("[piped] stdout is a pipe\n"), "{out}");
-    assert!(!out.contains('\r') && !err.contains('\r'), "{out:?}{err:?}");
+    // keyboard; without it, a pipe. The last text without a line end is a line too.
+    assert!(out.contains("[tty-5  ] stdout is a terminal\n"), "{out}");
+    assert!(out.contains("[tty-5  ] stderr is a terminal\n"), "{out}");
+    assert!(out.contains("[tty-5  ] no keyboard\n"), "{out}");
+    assert!(out.contains("[tty-5  ] no-line-end\n"), "{out}");
+    assert!(out.contains("[piped-6] stdout is a pipe\n"), "{out}");
+    assert!(
+        out.contains("[sh-8   ] first sh\n") && out.contains("[sh-9   ] second sh\n"),
+        "{out}"
+    );
+    assert!(!out.contains('\r'), "{out:?}");
+    // Each line whole: every line of the screen starts with a tag.
+    for line in out.lines() {
+        assert!(line.starts_with('['), "a line broken or merged: `{line}` in\n{out}");
+    }
     // own_log: files of its own, in nothing else.
-    assert!(!out.contains("[own") && !err.contains("[own"), "{out}{err}");
+    assert!(!out.contains("[own"), "{out}");
     let (run_dir, log) = launch_log(&logs);
     let stamped = |line: &str| {
         log.lines().any(|l| {
@@ -272,20 +314,89 @@ fn launch_routes_each_output_as_ros2_launch_does_and_ends_when_an_on_exit_shutdo
                 .is_some_and(|(t, rest)| t.parse::<f64>().is_ok_and(|t| t > 1.7e9) && rest == line)
         })
     };
-    for line in ["[quiet] out-of-quiet", "[quiet] err-of-quiet", "[loud] to-both"] {
+    for line in ["[quiet-1] out-of-quiet", "[quiet-1] err-of-quiet", "[loud-2] to-both"] {
         assert!(stamped(line), "`{line}` is not in launch.log after its time:\n{log}");
     }
-    assert!(log.contains("[launch] started quiet (pid "), "{log}");
+    assert!(log.contains("[launch] started quiet-1 (pid "), "{log}");
     assert!(
-        !log.contains("[own]") && !log.contains("[tty]") && !log.contains("[bytes]"),
+        !log.contains("[own-3]") && !log.contains("[tty-5]") && !log.contains("[bytes-4]"),
         "{log}"
     );
     let read = |name: &str| std::fs::read_to_string(run_dir.join(name)).unwrap_or_else(|e| panic!("{name}: {e}"));
-    assert_eq!(read("own-stdout.log"), "[own] o\n");
-    assert_eq!(read("own-stderr.log"), "[own] e\n");
-    let both = read("own.log");
-    assert!(both.contains("[own] o\n") && both.contains("[own] e\n"), "{both}");
-    assert!(!run_dir.join("quiet.log").exists() && !run_dir.join("loud-stdout.log").exists());
+    assert_eq!(read("own-3-stdout.log"), "[own-3] o\n");
+    assert_eq!(read("own-3-stderr.log"), "[own-3] e\n");
+    let both = read("own-3.log");
+    assert!(both.contains("[own-3] o\n") && both.contains("[own-3] e\n"), "{both}");
+    assert!(!run_dir.join("quiet-1.log").exists() && !run_dir.join("loud-2-stdout.log").exists());
+}
+
+#[test]
+fn processes_follow_ros2_launchs_overrides_and_die_with_a_killed_launcher() {
+    let dir = tempfile::tempdir().unwrap();
+    let logs = dir.path().join("logs");
+    let file = dir.path().join("o.launch.yaml");
+    std::fs::write(
+        &file,
+        "launch:\n- executable: {name: p, cmd: \"sh -c 'test -t 1 && echo on a pty; echo shown'\", output: screen}\n",
+    )
+    .unwrap();
+    // OVERRIDE_LAUNCH_PROCESS_OUTPUT=log over the file's `screen`, and emulate_tty:=true over
+    // every process's emulate_tty (ROS 2's ExecuteLocal).
+    let o = launch_cmd(&file, &logs)
+        .env("OVERRIDE_LAUNCH_PROCESS_OUTPUT", "log")
+        .arg("emulate_tty:=true")
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success() && !out.contains("shown"), "{out}");
+    let (_, log) = launch_log(&logs);
+    assert!(log.contains("[p-1] on a pty") && log.contains("[p-1] shown"), "{log}");
+    // An empty ROS_LOG_DIR counts as unset, and ROS_HOME's `~` is the home directory.
+    let home = tempfile::tempdir().unwrap();
+    let o = Command::new(gbar_bin())
+        .arg("launch")
+        .arg(&file)
+        .env("ROS_LOG_DIR", "")
+        .env("ROS_HOME", "~/ros-home")
+        .env("HOME", home.path())
+        .current_dir(dir.path())
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(home.path().join("ros-home/log").is_dir(), "no ~/ros-home/log");
+    let here: Vec<String> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert!(
+        !here.iter().any(|n| n == "~" || n.starts_with("gbar-launch")),
+        "{here:?}"
+    );
+    // A launcher killed with SIGKILL takes its processes with it.
+    let file = dir.path().join("k.launch.yaml");
+    std::fs::write(
+        &file,
+        "launch:\n- executable: {name: sleeper, cmd: sleep 60, output: screen}\n",
+    )
+    .unwrap();
+    let mut child = launch_cmd(&file, &logs).stdout(Stdio::piped()).spawn().unwrap();
+    let mut first = String::new();
+    {
+        use std::io::BufRead;
+        let mut r = std::io::BufReader::new(child.stdout.take().unwrap());
+        while !first.contains("started sleeper-1") {
+            first.clear();
+            r.read_line(&mut first).unwrap();
+        }
+    }
+    let sleeper = started_pid(&first, "sleeper-1");
+    unsafe { libc::kill(child.id() as i32, libc::SIGKILL) };
+    let _ = child.wait();
+    let deadline = Instant::now() + Duration::from_secs(5);
+    while pid_alive(sleeper) && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(!pid_alive(sleeper), "the launched process outlived its killed launcher");
 }
 
 #[test]
@@ -314,19 +425,19 @@ fn the_live_demo_runs_without_a_terminal_as_ros2_launch_runs_it_and_ends_by_itse
     assert!(o.status.success(), "{out}{err}");
     assert!(started.elapsed() < Duration::from_secs(60), "{err}");
     assert!(
-        err.contains("[launch] not in a terminal: monitor runs as the launch file says"),
-        "{err}"
+        out.contains("[launch] not in a terminal: monitor runs as the launch file says"),
+        "{out}"
     );
-    assert!(err.contains("[launch] monitor has on_exit: shutdown"), "{err}");
+    assert!(out.contains("[launch] monitor-3 has on_exit: shutdown"), "{out}");
     // The source's and the estimator's log lines (standard error) are on the screen, as ROS 2's
     // `output: log` has them; the estimator's final estimate (standard output) in launch.log.
-    assert!(err.contains("[source   ] gbar source: published 120 events"), "{err}");
+    assert!(out.contains("[source-2   ] gbar source: published 120 events"), "{out}");
     let (_, log) = launch_log(&logs);
     let summary = log
         .lines()
         .rev()
         .find_map(|l| {
-            l.split_once(" [estimator] ")
+            l.split_once(" [estimator-1] ")
                 .map(|(_, s)| s)
                 .filter(|s| s.starts_with("gbar estimator: run") && s.contains(" used "))
         })
@@ -334,7 +445,7 @@ fn the_live_demo_runs_without_a_terminal_as_ros2_launch_runs_it_and_ends_by_itse
     // The monitor's lines, prefixed, end with the estimator gone and the same numbers.
     let last = out
         .lines()
-        .rfind(|l| l.starts_with("[monitor  ] "))
+        .rfind(|l| l.starts_with("[monitor-3  ] gbar monitor · GONE"))
         .unwrap_or_else(|| panic!("no monitor line:\n{out}"));
     assert!(last.contains("GONE") && last.contains("received 120"), "{out}");
     let used = |text: &str| {

@@ -411,14 +411,14 @@ fn the_live_demo_launched_with_terminal_monitor_gives_the_monitor_the_terminal_l
     assert_eq!(logs.len(), 1, "one directory per launch: {logs:?}");
     let launch_log = std::fs::read_to_string(logs[0].join("launch.log")).unwrap();
     assert!(
-        launch_log.contains("[source] gbar source: published 150 events"),
+        launch_log.contains("[source-2] gbar source: published 150 events"),
         "{launch_log}"
     );
     let summary = launch_log
         .lines()
         .rev()
         .find_map(|l| {
-            l.split_once(" [estimator] gbar estimator: run")
+            l.split_once(" [estimator-1] gbar estimator: run")
                 .map(|(_, s)| s)
                 .filter(|s| s.contains(" used "))
         })
@@ -441,9 +441,91 @@ fn the_live_demo_launched_with_terminal_monitor_gives_the_monitor_the_terminal_l
     let after = tmux.screen();
     assert!(after.contains("launch exited with 0"), "{after}");
     // The launcher's own messages come after the dashboard, not over it.
-    assert!(after.contains("[launch] monitor has on_exit: shutdown"), "{after}");
+    assert!(after.contains("[launch] monitor-3 has on_exit: shutdown"), "{after}");
     let stty = std::fs::read_to_string(dir.path().join("stty.txt")).unwrap_or_default();
     assert!(stty.split_whitespace().any(|m| m == "icanon"), "{stty}");
+}
+
+#[test]
+fn a_process_given_the_terminal_that_dies_leaves_it_as_it_was() {
+    // From the adversarial pass: `--terminal` for a process that leaves the terminal raw, on the
+    // alternate screen with the cursor hidden, and dies; the shell came back unusable.
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("t.launch.yaml");
+    std::fs::write(
+        &file,
+        "launch:\n\
+         - executable:\n    name: bad\n    cmd: >-\n      \
+             sh -c 'stty raw -echo; printf \"\\033[?1049h\\033[?25l\"; sleep 1; exit 3'\n\
+         - executable: {name: other, cmd: sleep 30, output: screen}\n",
+    )
+    .unwrap();
+    let tmux = Tmux::start(
+        "bad",
+        100,
+        30,
+        &format!(
+            "ROS_LOG_DIR={logs} {bin} launch {file} --terminal bad; echo \"launch exited with $?\"; stty -a > {stty}; sleep 600",
+            logs = dir.path().join("logs").display(),
+            bin = gbar_bin(),
+            file = file.display(),
+            stty = dir.path().join("stty.txt").display(),
+        ),
+    );
+    tmux.wait_for("the launch's end", Duration::from_secs(30), |s| {
+        s.contains("launch exited with")
+    });
+    let s = tmux.screen();
+    assert!(s.contains("launch exited with 1") && s.contains("bad-1 failed"), "{s}");
+    assert_eq!(
+        tmux.format("#{alternate_on}"),
+        "0",
+        "left on the alternate screen:\n{s}"
+    );
+    assert_eq!(tmux.format("#{cursor_flag}"), "1", "cursor left hidden");
+    let deadline = Instant::now() + Duration::from_secs(5);
+    let stty_path = dir.path().join("stty.txt");
+    while !stty_path.exists() && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_millis(100));
+    let stty = std::fs::read_to_string(&stty_path).unwrap();
+    let modes: Vec<&str> = stty.split_whitespace().collect();
+    for m in ["icanon", "echo", "isig", "opost"] {
+        assert!(modes.contains(&m), "terminal left with -{m}:\n{stty}");
+    }
+}
+
+#[test]
+fn after_the_terminal_process_ends_the_others_are_on_the_screen_again() {
+    // From the adversarial pass: once the process with the terminal had ended, the others'
+    // lines still went to launch.log only.
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("q.launch.yaml");
+    std::fs::write(
+        &file,
+        "launch:\n- executable: {name: quick, cmd: \"sleep 1\"}\n\
+         - executable: {name: other, cmd: \"sh -c 'echo before; sleep 3; echo after the terminal'\", output: screen}\n",
+    )
+    .unwrap();
+    let tmux = Tmux::start(
+        "quick",
+        100,
+        30,
+        &format!(
+            "ROS_LOG_DIR={logs} {bin} launch {file} --terminal quick; echo \"launch exited with $?\"; sleep 600",
+            logs = dir.path().join("logs").display(),
+            bin = gbar_bin(),
+            file = file.display(),
+        ),
+    );
+    tmux.wait_for("the launch's end", Duration::from_secs(30), |s| {
+        s.contains("launch exited with 0")
+    });
+    let s = tmux.screen();
+    assert!(s.contains("[other-2] after the terminal"), "{s}");
+    // While `quick` had the terminal, `other`'s first line went to launch.log only.
+    assert!(!s.contains("[other-2] before"), "{s}");
 }
 
 #[test]
@@ -620,4 +702,67 @@ fn a_monitor_run_as_ros2_launch_runs_an_emulate_tty_process_prints_lines_and_end
             .unwrap_or_else(|| panic!("{case}:\n{shown}"));
         assert_shows(last, &expected_lines(&v)[..2]);
     }
+}
+
+#[test]
+fn a_monitor_on_a_terminal_of_no_size_prints_lines_and_ends_by_itself() {
+    // From the adversarial pass: under `script` with nothing behind it (a pty of 0×0, its own
+    // keyboard and screen) the monitor drew a dashboard nobody sees and never ended.
+    use std::os::unix::process::CommandExt;
+    let dir = tempfile::tempdir().unwrap();
+    let p = prefix("mon_nosize");
+    let (master, slave) = openpty();
+    let mut monitor = Command::new(gbar_bin());
+    monitor
+        .args(["monitor", "--input", "iox2", "--iox2-prefix", &p])
+        .stdin(slave.try_clone().unwrap())
+        .stdout(slave.try_clone().unwrap())
+        .stderr(slave);
+    unsafe {
+        monitor.pre_exec(|| {
+            libc::setsid();
+            if libc::ioctl(0, libc::TIOCSCTTY, 0) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            Ok(())
+        })
+    };
+    let mut child = monitor.spawn().unwrap();
+    drop(monitor);
+    let reader = std::thread::spawn(move || {
+        use std::io::Read;
+        let mut all = Vec::new();
+        let _ = std::fs::File::from(master).read_to_end(&mut all);
+        String::from_utf8_lossy(&all).into_owned()
+    });
+    let est = Proc::start(
+        dir.path(),
+        "estimator",
+        estimator_cmd_idle("iox2", "iox2", "2").args(["--iox2-prefix", &p]),
+    );
+    Proc::start(
+        dir.path(),
+        "source",
+        source_cmd_atoms("iox2", 1, 200).args(["--iox2-prefix", &p, "--rate", "400"]),
+    )
+    .finish(Duration::from_secs(60));
+    est.finish(Duration::from_secs(60));
+    let deadline = Instant::now() + Duration::from_secs(20);
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break Some(s);
+        }
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            break None;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let shown = reader.join().unwrap();
+    assert!(
+        status.is_some_and(|s| s.success()),
+        "the monitor did not end by itself ({status:?}):\n{shown}"
+    );
+    assert!(shown.contains("GONE") && !shown.contains("\x1b[?1049h"), "{shown}");
 }

@@ -12,7 +12,7 @@
 //!     args: "--json"           # appended to cmd
 //!     cwd: /some/dir
 //!     env: [{name: RUST_LOG, value: info}]
-//!     output: screen           # log (default) | screen | both | own_log | full, or a map
+//!     output: screen           # log (default) | screen | both | own_log | full
 //!     emulate_tty: true        # its standard output and error on a pty
 //!     on_exit: shutdown        # when it exits, stop the others and end the launch
 //! ```
@@ -23,12 +23,16 @@
 //! `output` is ROS 2's (launch/logging `get_output_loggers`): `log`, the default, writes standard
 //! output and error to the launch's log file and standard error to the screen as well; `screen`
 //! both to the screen; `both` both to the screen and the log file; `own_log` each to a file of
-//! the process's own (`NAME-stdout.log`, `NAME-stderr.log`, and both in `NAME.log`); `full` all
-//! of these; or a map `{stdout: …, stderr: …, both: …}` of `screen`, `log`, `own_log` (one or a
-//! list). On the screen each line is prefixed with `[name]`, in the files too, and the launch's
-//! log file `launch.log` has the time of each line in front. The log directory is
+//! the process's own (`NAME-N-stdout.log`, `NAME-N-stderr.log`, and both in `NAME-N.log`);
+//! `full` all of these. (ROS 2's Python API also takes a map of sources to destinations; its
+//! YAML front end does not, so a map is refused.) `OVERRIDE_LAUNCH_PROCESS_OUTPUT` in the
+//! environment overrides every process's `output`, `emulate_tty:=BOOL` on the command line every
+//! process's `emulate_tty`, as in ROS 2. Each process is named `NAME-N` (ROS 2's final name, N its
+//! number in the launch). Everything shown goes to standard output, as ROS 2's launch writes
+//! it, each line prefixed with `[NAME-N]` and written whole; `launch.log` has the time of each
+//! line in front and the launcher's own messages too. The log directory is
 //! `LOG_DIR/gbar-launch-<time>-<pid>/`, LOG_DIR being `$ROS_LOG_DIR`, else `$ROS_HOME/log`, else
-//! `~/.ros/log` (ROS 2's rule).
+//! `~/.ros/log` (ROS 2's rule: an empty variable is unset, `~` the home directory).
 //!
 //! `emulate_tty: true` is ROS 2's too: the process's standard output and error are a pty of the
 //! launch's (so that it line-buffers and colours as on a terminal), read and relayed like a
@@ -36,10 +40,13 @@
 //! runs in a process group of its own. The launch's terminal itself is given to one process by
 //! the command line only ([`supervise`]'s `terminal`, `gbar launch FILE --terminal NAME`), so that
 //! the file means the same under both launchers; the others' screen output then goes to the
-//! launch's log file until it lets the terminal go.
+//! launch's log file until it ends, and if it ends without restoring the terminal (killed,
+//! crashed) the launcher restores it.
 //!
-//! Ctrl-C or SIGTERM stops every process (SIGTERM, then SIGKILL after 10 s); when one exits with
-//! a failure the others are stopped and the launch fails.
+//! Ctrl-C, SIGTERM, a failure or an `on_exit: shutdown` stops every process as ROS 2's launch
+//! does: SIGINT, then SIGTERM after 5 s, then SIGKILL after 5 s more, to its process group; what
+//! exited processes left in their groups is stopped at the end, and a launcher killed outright
+//! takes its processes with it (their parent-death signal).
 
 use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader, IsTerminal, Write};
@@ -55,7 +62,11 @@ use serde_yaml_ng::Value;
 /// One process to start.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Process {
+    /// The name as the file gives it (`name`, else the command's file name).
     pub name: String,
+    /// ROS 2's name for it, `NAME-N` with N its number in the launch (1, 2, …): the prefix of
+    /// its lines and the name of its own log files.
+    pub final_name: String,
     pub argv: Vec<String>,
     pub cwd: Option<PathBuf>,
     pub env: Vec<(String, String)>,
@@ -169,56 +180,43 @@ impl Output {
     pub fn combined_log(&self) -> bool {
         self.both.own_log
     }
-
-    fn any_file(&self) -> bool {
-        let (o, e) = (self.of(false), self.of(true));
-        o.log || o.own_log || e.log || e.own_log || self.combined_log()
-    }
 }
 
-/// `output:` as written: an alias, or a map of sources to destinations.
-fn parse_output(v: Option<&Value>, at: &dyn Fn(&str) -> String) -> anyhow::Result<Output> {
+/// `output:` as written: one of ROS 2's aliases, after substitutions. (ROS 2's Python API also
+/// takes a map of sources to destinations; its YAML front end reads a string, so a map in a
+/// file would run here and fail under `ros2 launch`: refused.)
+fn parse_output(
+    v: Option<&Value>,
+    at: &dyn Fn(&str) -> String,
+    vars: &BTreeMap<String, String>,
+    dirname: &Path,
+) -> anyhow::Result<Output> {
     const ALIASES: &str = "screen, log, both, own_log or full";
     let Some(v) = v else { return Ok(Output::LOG) };
-    if let Some(m) = v.as_mapping() {
-        let mut out = Output::default();
-        for (k, d) in m {
-            let source = k.as_str().unwrap_or("");
-            let names: Vec<String> = match d {
-                Value::Sequence(list) => list.iter().map(scalar).collect::<anyhow::Result<_>>()?,
-                d => vec![scalar(d)?],
-            };
-            let mut set = Destinations::NONE;
-            for n in &names {
-                set = set.or(match n.as_str() {
-                    "screen" => Destinations::SCREEN,
-                    "log" => Destinations::LOG,
-                    "own_log" => Destinations::OWN_LOG,
-                    o => bail!(
-                        "{}: `output: {{{source}: {o}}}`: expected screen, log or own_log",
-                        at("executable")
-                    ),
-                });
-            }
-            match source {
-                "stdout" => out.stdout = set,
-                "stderr" => out.stderr = set,
-                "both" => out.both = set,
-                o => bail!(
-                    "{}: `output` source `{o}`: expected stdout, stderr or both",
-                    at("executable")
-                ),
-            }
-        }
-        return Ok(out);
+    if v.is_mapping() {
+        bail!(
+            "{}: `output` is a map: ROS 2's YAML launch reads a string ({ALIASES}); maps are its Python API's",
+            at("executable")
+        );
     }
-    let name = scalar(v)?;
+    let name = substitute(&scalar(v)?, vars, dirname).with_context(|| at("executable output"))?;
     Output::alias(&name).ok_or_else(|| anyhow!("{}: `output: {name}`: expected {ALIASES}", at("executable")))
 }
 
+/// What a launch file starts, and the given arguments it does not declare (ROS 2's launch
+/// accepts them as launch configurations; the launcher says they were ignored).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Launch {
+    pub processes: Vec<Process>,
+    pub undeclared: Vec<String>,
+    pub declared: Vec<String>,
+}
+
 /// Parse a launch file's text into the processes it starts. `dirname` is the file's directory,
-/// `given` the command-line arguments.
-pub fn parse(text: &str, dirname: &Path, given: &BTreeMap<String, String>) -> anyhow::Result<Vec<Process>> {
+/// `given` the command-line arguments; `emulate_tty:=true|false` among them sets every
+/// process's `emulate_tty`, and `OVERRIDE_LAUNCH_PROCESS_OUTPUT` in the environment every
+/// process's `output`, as in ROS 2.
+pub fn parse_launch(text: &str, dirname: &Path, given: &BTreeMap<String, String>) -> anyhow::Result<Launch> {
     let doc: Value = serde_yaml_ng::from_str(text).context("not valid YAML")?;
     let actions = doc
         .get("launch")
@@ -260,23 +258,46 @@ pub fn parse(text: &str, dirname: &Path, given: &BTreeMap<String, String>) -> an
             other => bail!("launch[{i}]: unknown action `{other}`"),
         }
     }
-    for k in given.keys() {
-        if !declared.contains(k) {
-            bail!(
-                "launch argument `{k}` is not declared by the file (declared: {})",
-                declared.join(", ")
-            );
-        }
-    }
     if out.is_empty() {
         bail!("the launch file starts no process");
     }
-    Ok(out)
+    if let Some(v) = given.get("emulate_tty") {
+        let on = match v.as_str() {
+            "true" | "True" => true,
+            "false" | "False" => false,
+            o => bail!("launch argument `emulate_tty:={o}`: expected true or false"),
+        };
+        for p in &mut out {
+            p.emulate_tty = on;
+        }
+    }
+    let undeclared = given
+        .keys()
+        .filter(|k| !declared.contains(k) && k.as_str() != "emulate_tty")
+        .cloned()
+        .collect();
+    Ok(Launch {
+        processes: out,
+        undeclared,
+        declared,
+    })
+}
+
+/// [`parse_launch`]'s processes, refusing arguments the file does not declare.
+pub fn parse(text: &str, dirname: &Path, given: &BTreeMap<String, String>) -> anyhow::Result<Vec<Process>> {
+    let l = parse_launch(text, dirname, given)?;
+    if let Some(k) = l.undeclared.first() {
+        bail!(
+            "launch argument `{k}` is not declared by the file (declared: {})",
+            l.declared.join(", ")
+        );
+    }
+    Ok(l.processes)
 }
 
 /// One `executable:` action: its command (with `args`) split as a shell would, name, cwd, env,
 /// output, pty and exit policy. `at` names the action in errors; `earlier` are the processes
-/// before it (names are unique).
+/// before it (its number is theirs plus one).
 fn parse_executable(
     body: &Value,
     at: &dyn Fn(&str) -> String,
@@ -321,10 +342,14 @@ fn parse_executable(
             ));
         }
     }
-    if earlier.iter().any(|p: &Process| p.name == name) {
-        bail!("{}: two processes are named `{name}`", at("executable"));
-    }
-    let output = parse_output(body.get("output"), at)?;
+    let final_name = format!("{name}-{}", earlier.len() + 1);
+    // ROS 2's ExecuteLocal: the environment's OVERRIDE_LAUNCH_PROCESS_OUTPUT over the file's.
+    let output = match std::env::var("OVERRIDE_LAUNCH_PROCESS_OUTPUT") {
+        Ok(o) if !o.is_empty() => {
+            parse_output(Some(&Value::String(o)), at, vars, dirname).context("in OVERRIDE_LAUNCH_PROCESS_OUTPUT")?
+        }
+        _ => parse_output(body.get("output"), at, vars, dirname)?,
+    };
     let flag = |key: &str| -> anyhow::Result<bool> {
         match body.get(key).map(scalar).transpose()?.as_deref() {
             None | Some("false") | Some("False") => Ok(false),
@@ -343,6 +368,7 @@ fn parse_executable(
     };
     Ok(Process {
         name,
+        final_name,
         argv,
         cwd,
         env,
@@ -406,10 +432,20 @@ fn create_log(dir: &Path, name: &str) -> anyhow::Result<SharedFile> {
     Ok(Arc::new(Mutex::new(f)))
 }
 
+/// One line to a file, in one write.
 fn append(f: &SharedFile, line: &str) {
     if let Ok(mut f) = f.lock() {
-        let _ = writeln!(f, "{line}");
+        let _ = f.write_all(format!("{line}\n").as_bytes());
     }
+}
+
+/// One line to the screen: ROS 2's launch writes everything it shows (the processes' standard
+/// output and error, and its own messages) to its standard output, each line in one write so
+/// that the lines of several processes never mix.
+fn screen(line: &str) {
+    let mut o = std::io::stdout().lock();
+    let _ = o.write_all(format!("{line}\n").as_bytes());
+    let _ = o.flush();
 }
 
 /// The time in front of each line of `launch.log`, as ROS 2's launch writes it (`{created:.7f}`).
@@ -420,29 +456,46 @@ fn stamp() -> String {
     format!("{t:.7}")
 }
 
-/// The launcher's own messages: on stderr (and in `launch.log`), except while a process has the
-/// terminal, when the screen's copy waits until it has let it go.
+/// The launcher's own messages: on the screen and in `launch.log`, except that while a process
+/// has the terminal the screen's copy waits until it has let it go.
 struct Say {
     deferred: Option<Vec<String>>,
-    log: Option<SharedFile>,
+    log: SharedFile,
 }
 
 impl Say {
     fn line(&mut self, m: String) {
-        if let Some(f) = &self.log {
-            append(f, &format!("{} {m}", stamp()));
-        }
+        append(&self.log, &format!("{} {m}", stamp()));
         match &mut self.deferred {
             Some(d) => d.push(m),
-            None => eprintln!("{m}"),
+            None => screen(&m),
         }
     }
 
     /// The terminal is free again: print what waited.
     fn release(&mut self) {
         for m in self.deferred.take().unwrap_or_default() {
-            eprintln!("{m}");
+            screen(&m);
         }
+    }
+}
+
+/// The terminal's settings while a process has it, to restore them if it ends without doing
+/// so itself (killed, crashed): its modes, and the normal screen with the cursor shown.
+struct SavedTerminal(libc::termios);
+
+impl SavedTerminal {
+    fn save() -> Option<SavedTerminal> {
+        let mut t: libc::termios = unsafe { std::mem::zeroed() };
+        (unsafe { libc::tcgetattr(libc::STDIN_FILENO, &mut t) } == 0).then_some(SavedTerminal(t))
+    }
+
+    fn restore(&self) {
+        unsafe { libc::tcsetattr(libc::STDIN_FILENO, libc::TCSANOW, &self.0) };
+        // Leave the alternate screen, show the cursor.
+        let mut o = std::io::stdout().lock();
+        let _ = o.write_all(b"\x1b[?1049l\x1b[?25h");
+        let _ = o.flush();
     }
 }
 
@@ -450,8 +503,8 @@ impl Say {
 /// `stop` is set (the caller's Ctrl-C / SIGTERM flag) or when one fails. A command starting with
 /// `gbar` runs the executable `gbar`. `terminal` is the index of the process given the launch's
 /// terminal (standard input, output and error as they are, in the launch's process group) when
-/// the launch runs in one; the others' screen output then goes to `launch.log` only. Returns
-/// the exit code of the launch.
+/// the launch runs in one; until it ends, the others' screen output goes to `launch.log` only.
+/// Returns the exit code of the launch.
 pub fn supervise(
     processes: &[Process],
     gbar: &Path,
@@ -459,12 +512,16 @@ pub fn supervise(
     terminal: Option<usize>,
 ) -> anyhow::Result<i32> {
     let me = gbar.to_path_buf();
-    let width = processes.iter().map(|p| p.name.len()).max().unwrap_or(0);
+    let width = processes.iter().map(|p| p.final_name.len()).max().unwrap_or(0);
     let on_terminal = std::io::stdin().is_terminal() && std::io::stdout().is_terminal();
+    // ROS 2's launch always keeps a log directory with its launch.log.
+    let dir = log_dir()?;
+    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create the log directory {}", dir.display()))?;
     let mut say = Say {
         deferred: None,
-        log: None,
+        log: create_log(&dir, "launch.log")?,
     };
+    say.line(format!("[launch] logs in {}", dir.display()));
     let owner = match terminal {
         Some(i) if !on_terminal => {
             say.line(format!(
@@ -475,18 +532,11 @@ pub fn supervise(
         }
         t => t,
     };
-    let log_dir = if owner.is_some() || processes.iter().any(|p| p.output.any_file()) {
-        let dir = log_dir()?;
-        std::fs::create_dir_all(&dir).with_context(|| format!("cannot create the log directory {}", dir.display()))?;
-        say.log = Some(create_log(&dir, "launch.log")?);
-        say.line(format!("[launch] logs in {}", dir.display()));
-        Some(dir)
-    } else {
-        None
-    };
+    let taken = Arc::new(AtomicBool::new(owner.is_some()));
+    let saved = owner.and_then(|_| SavedTerminal::save());
     if let Some(i) = owner {
         say.line(format!(
-            "[launch] {} has the terminal; the others' output is in launch.log",
+            "[launch] {} has the terminal; the others' output is in launch.log until it ends",
             processes[i].name
         ));
         say.deferred = Some(Vec::new());
@@ -501,27 +551,46 @@ pub fn supervise(
         };
         let placement = Placement {
             has_terminal: owner == Some(i),
-            terminal_taken: owner.is_some(),
-            log_dir: log_dir.as_deref(),
+            terminal_taken: taken.clone(),
+            log_dir: &dir,
             launch_log: say.log.clone(),
-            tag: format!("[{:width$}]", p.name),
+            tag: format!("[{:width$}]", p.final_name),
         };
         match start(p, &program, &placement)? {
             Ok((launched, r)) => {
-                say.line(format!("[launch] started {} (pid {})", p.name, launched.child.id()));
+                say.line(format!(
+                    "[launch] started {} (pid {})",
+                    p.final_name,
+                    launched.child.id()
+                ));
                 relays.extend(r);
                 children.push(launched);
             }
             Err(e) => {
                 say.release();
-                say.line(format!("[launch] cannot start {} ({}): {e}", p.name, program.display()));
+                say.line(format!(
+                    "[launch] cannot start {} ({}): {e}",
+                    p.final_name,
+                    program.display()
+                ));
                 stop_all(&mut children, &mut say);
                 return Ok(1);
             }
         }
     }
-    let code = watch(&mut children, processes, owner, &stop, &mut say)?;
+    let owner_exit = Owner {
+        index: owner,
+        taken: &taken,
+        saved: saved.as_ref(),
+    };
+    let code = watch(&mut children, processes, &owner_exit, &stop, &mut say)?;
     say.release();
+    // What exited processes left behind in their groups is stopped too.
+    for c in &children {
+        if c.own_group {
+            c.signal(libc::SIGTERM);
+        }
+    }
     // The relays end when the last writer of each pipe is gone; something a process started
     // outside its group could hold a pipe: wait for that 2 s at most.
     let deadline = Instant::now() + Duration::from_secs(2);
@@ -531,15 +600,22 @@ pub fn supervise(
     Ok(code)
 }
 
+/// The process with the terminal, and what its end gives back.
+struct Owner<'a> {
+    index: Option<usize>,
+    taken: &'a AtomicBool,
+    saved: Option<&'a SavedTerminal>,
+}
+
 /// Where a process's terminal and output go.
 struct Placement<'a> {
     /// It gets the launch's terminal (standard input, output and error as they are).
     has_terminal: bool,
-    /// Some process has the terminal: the others' screen output goes to `launch.log` instead.
-    terminal_taken: bool,
-    log_dir: Option<&'a Path>,
-    launch_log: Option<SharedFile>,
-    /// The prefix of its lines on the screen, `[name]` padded.
+    /// While some process has the terminal the others' screen output goes to `launch.log`.
+    terminal_taken: Arc<AtomicBool>,
+    log_dir: &'a Path,
+    launch_log: SharedFile,
+    /// The prefix of its lines on the screen, `[name-N]` padded.
     tag: String,
 }
 
@@ -579,8 +655,16 @@ fn start(
     program: &Path,
     at: &Placement<'_>,
 ) -> anyhow::Result<std::io::Result<(Launched, Vec<std::thread::JoinHandle<()>>)>> {
+    use std::os::unix::process::CommandExt;
     let mut cmd = Command::new(program);
     cmd.args(&p.argv[1..]);
+    // Stopped with the launcher, even when it is killed (SIGKILL leaves no time to stop them).
+    unsafe {
+        cmd.pre_exec(|| {
+            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+            Ok(())
+        })
+    };
     let mut ptys = None;
     if at.has_terminal {
         // In the launch's process group, the terminal's foreground: it may read the keys.
@@ -589,7 +673,7 @@ fn start(
             .stderr(Stdio::inherit());
     } else {
         // A process group of its own, so that stopping it stops what it started too.
-        std::os::unix::process::CommandExt::process_group(&mut cmd, 0);
+        cmd.process_group(0);
         cmd.stdin(Stdio::null());
         if p.emulate_tty {
             // As ROS 2's launch (osrf_pycommon's pty mode): a pty each for output and error.
@@ -623,31 +707,26 @@ fn start(
                 Box::new(child.stderr.take().expect("piped")),
             ),
         };
-        let own = |file: String| -> anyhow::Result<Option<SharedFile>> {
-            at.log_dir.map(|d| create_log(d, &file)).transpose()
-        };
+        let own = |file: String| create_log(at.log_dir, &file);
         let combined = if p.output.combined_log() {
-            own(format!("{}.log", p.name))?
+            Some(own(format!("{}.log", p.final_name))?)
         } else {
             None
         };
         for (pipe, stderr) in [(out, false), (err, true)] {
-            let mut d = p.output.of(stderr);
-            if at.terminal_taken && d.screen {
-                d.screen = false;
-                d.log = true;
-            }
+            let d = p.output.of(stderr);
             let suffix = if stderr { "stderr" } else { "stdout" };
             relays.push(relay(
                 pipe,
                 Relay {
-                    name: p.name.clone(),
+                    name: p.final_name.clone(),
                     tag: at.tag.clone(),
-                    sink: if stderr { Sink::Stderr } else { Sink::Stdout },
                     screen: d.screen,
-                    launch_log: at.launch_log.clone().filter(|_| d.log),
+                    log: d.log,
+                    terminal_taken: at.terminal_taken.clone(),
+                    launch_log: at.launch_log.clone(),
                     own: if d.own_log {
-                        own(format!("{}-{suffix}.log", p.name))?
+                        Some(own(format!("{}-{suffix}.log", p.final_name))?)
                     } else {
                         None
                     },
@@ -658,7 +737,7 @@ fn start(
     }
     Ok(Ok((
         Launched {
-            name: p.name.clone(),
+            name: p.final_name.clone(),
             child,
             own_group: !at.has_terminal,
         },
@@ -668,11 +747,12 @@ fn start(
 
 /// Watch the started processes until a stop request (every process stopped), a failure (the
 /// others stopped, code 1), an `on_exit: shutdown` process's end (the others stopped, code 0),
-/// or the end of them all. `owner` is the index of the process with the terminal.
+/// or the end of them all. When the process with the terminal ends, the terminal is given back
+/// (restored if it did not end cleanly) and the others' screen output goes to the screen again.
 fn watch(
     children: &mut [Launched],
     processes: &[Process],
-    owner: Option<usize>,
+    owner: &Owner<'_>,
     stop: &AtomicBool,
     say: &mut Say,
 ) -> anyhow::Result<i32> {
@@ -700,7 +780,13 @@ fn watch(
             }
             if let Some(status) = child.try_wait()? {
                 running[i] = false;
-                if owner == Some(i) {
+                if owner.index == Some(i) {
+                    if !status.success()
+                        && let Some(t) = owner.saved
+                    {
+                        t.restore();
+                    }
+                    owner.taken.store(false, Ordering::Relaxed);
                     say.release();
                 }
                 if status.success() {
@@ -742,14 +828,23 @@ impl Launched {
     }
 }
 
-/// ROS 2's log directory rule, with a directory per launch.
+/// ROS 2's log directory rule (`_get_logging_directory`): `$ROS_LOG_DIR`, else `$ROS_HOME/log`,
+/// else `~/.ros/log`, an empty variable counting as unset and a leading `~` as the home
+/// directory; a directory per launch below it.
 fn log_dir() -> anyhow::Result<PathBuf> {
-    let base = match (std::env::var_os("ROS_LOG_DIR"), std::env::var_os("ROS_HOME")) {
-        (Some(d), _) => PathBuf::from(d),
-        (None, Some(h)) => PathBuf::from(h).join("log"),
-        (None, None) => PathBuf::from(std::env::var_os("HOME").ok_or_else(|| anyhow!("HOME is not set"))?)
-            .join(".ros")
-            .join("log"),
+    let var = |k: &str| std::env::var_os(k).filter(|v| !v.is_empty());
+    let home = || var("HOME").map(PathBuf::from).ok_or_else(|| anyhow!("HOME is not set"));
+    let expand = |p: std::ffi::OsString| -> anyhow::Result<PathBuf> {
+        let s = p.to_string_lossy();
+        Ok(match s.strip_prefix('~') {
+            Some(rest) if rest.is_empty() || rest.starts_with('/') => home()?.join(rest.trim_start_matches('/')),
+            _ => PathBuf::from(p),
+        })
+    };
+    let base = match (var("ROS_LOG_DIR"), var("ROS_HOME")) {
+        (Some(d), _) => expand(d)?,
+        (None, Some(h)) => expand(h)?.join("log"),
+        (None, None) => home()?.join(".ros").join("log"),
     };
     let secs = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
@@ -757,89 +852,100 @@ fn log_dir() -> anyhow::Result<PathBuf> {
     Ok(base.join(format!("gbar-launch-{secs}-{}", std::process::id())))
 }
 
-#[derive(Clone, Copy)]
-enum Sink {
-    Stdout,
-    Stderr,
-}
-
 /// Where the lines of one of a process's outputs go.
 struct Relay {
+    /// `NAME-N`, in the files.
     name: String,
-    /// The screen's prefix, `[name]` padded to the longest name.
+    /// The screen's prefix, `[NAME-N]` padded to the longest name.
     tag: String,
-    sink: Sink,
     screen: bool,
-    /// `launch.log`, each line after its time.
-    launch_log: Option<SharedFile>,
-    /// `NAME-stdout.log` or `NAME-stderr.log`.
+    /// To `launch.log`, each line after its time.
+    log: bool,
+    /// While set, screen lines go to `launch.log` instead.
+    terminal_taken: Arc<AtomicBool>,
+    launch_log: SharedFile,
+    /// `NAME-N-stdout.log` or `NAME-N-stderr.log`.
     own: Option<SharedFile>,
-    /// `NAME.log`, both outputs.
+    /// `NAME-N.log`, both outputs.
     combined: Option<SharedFile>,
 }
 
 /// Copy lines from a child's pipe or pty to their destinations. Bytes that are not UTF-8 are
 /// replaced, not a reason to stop reading (the child would then block on a full pipe); a pty's
-/// line ends (`\r\n`) are a line's end. A pty's master reads an error once the child has
-/// closed it: the end, as for a pipe.
+/// line ends (`\r\n`) are a line's end; what follows the last line end is relayed as a line
+/// when the output ends. A pty's master reads an error once the child has closed it: the end,
+/// as for a pipe.
 fn relay(pipe: impl std::io::Read + Send + 'static, r: Relay) -> std::thread::JoinHandle<()> {
     std::thread::spawn(move || {
         let mut reader = BufReader::new(pipe);
         let mut bytes = Vec::new();
         loop {
             bytes.clear();
-            match reader.read_until(b'\n', &mut bytes) {
-                Ok(0) | Err(_) => break,
-                Ok(_) => {}
+            let end = !matches!(reader.read_until(b'\n', &mut bytes), Ok(n) if n > 0);
+            if bytes.is_empty() {
+                break;
             }
             let text = String::from_utf8_lossy(&bytes);
             let line = text.trim_end_matches(['\n', '\r']);
             let named = format!("[{}] {line}", r.name);
-            if let Some(f) = &r.launch_log {
-                append(f, &format!("{} {named}", stamp()));
+            let on_screen = r.screen && !r.terminal_taken.load(Ordering::Relaxed);
+            if r.log || (r.screen && !on_screen) {
+                append(&r.launch_log, &format!("{} {named}", stamp()));
             }
             for f in [&r.own, &r.combined].into_iter().flatten() {
                 append(f, &named);
             }
-            if !r.screen {
-                continue;
+            if on_screen {
+                screen(&format!("{} {line}", r.tag));
             }
-            match r.sink {
-                Sink::Stderr => {
-                    let _ = writeln!(std::io::stderr().lock(), "{} {line}", r.tag);
-                }
-                Sink::Stdout => {
-                    let mut o = std::io::stdout().lock();
-                    let _ = writeln!(o, "{} {line}", r.tag);
-                    let _ = o.flush();
-                }
+            if end {
+                break;
             }
         }
     })
 }
 
-/// SIGTERM every running child (its process group), then SIGKILL those still alive after 10 s.
+/// ROS 2's shutdown of a process: SIGINT, SIGTERM after 5 s (`sigterm_timeout`), SIGKILL 5 s
+/// later (`sigkill_timeout`), to every running child's process group.
 fn stop_all(children: &mut [Launched], say: &mut Say) {
     // A process that has exited may have left children in its group: signal the group anyway.
     for c in children.iter_mut() {
         if c.own_group || c.child.try_wait().ok().flatten().is_none() {
-            c.signal(libc::SIGTERM);
+            c.signal(libc::SIGINT);
         }
     }
-    let deadline = Instant::now() + Duration::from_secs(10);
-    for c in children.iter_mut() {
-        loop {
-            match c.child.try_wait() {
-                Ok(Some(_)) | Err(_) => break,
-                Ok(None) if Instant::now() > deadline => {
-                    say.line(format!("[launch] {} ignored SIGTERM for 10 s: killing it", c.name));
-                    c.signal(libc::SIGKILL);
-                    let _ = c.child.wait();
-                    break;
-                }
-                Ok(None) => std::thread::sleep(Duration::from_millis(20)),
+    let start = Instant::now();
+    let mut termed = false;
+    loop {
+        let running: Vec<usize> = (0..children.len())
+            .filter(|&i| matches!(children[i].child.try_wait(), Ok(None)))
+            .collect();
+        if running.is_empty() {
+            break;
+        }
+        if start.elapsed() > Duration::from_secs(10) {
+            for i in running {
+                let c = &mut children[i];
+                say.line(format!(
+                    "[launch] {} ignored SIGINT and SIGTERM for 10 s: killing it",
+                    c.name
+                ));
+                c.signal(libc::SIGKILL);
+                let _ = c.child.wait();
+            }
+            break;
+        }
+        if start.elapsed() > Duration::from_secs(5) && !termed {
+            termed = true;
+            for &i in &running {
+                say.line(format!(
+                    "[launch] {} still running 5 s after SIGINT: SIGTERM",
+                    children[i].name
+                ));
+                children[i].signal(libc::SIGTERM);
             }
         }
+        std::thread::sleep(Duration::from_millis(20));
     }
 }
 
@@ -910,7 +1016,6 @@ launch:
         // (stdout, stderr, NAME.log) as launch/logging/__init__.py's get_output_loggers has them.
         let d = |screen, log, own_log| Destinations { screen, log, own_log };
         let routes = |o: Output| (o.of(false), o.of(true), o.combined_log());
-        let none = d(false, false, false);
         assert_eq!(
             routes(of("screen")),
             (d(true, false, false), d(true, false, false), false)
@@ -922,11 +1027,6 @@ launch:
             (d(false, false, true), d(false, false, true), true)
         );
         assert_eq!(routes(of("full")), (d(true, true, true), d(true, true, true), true));
-        assert_eq!(
-            routes(of("{stdout: screen, stderr: [log, own_log]}")),
-            (d(true, false, false), d(false, true, true), false)
-        );
-        assert_eq!(routes(of("{both: own_log}")), (none, none, true));
     }
 
     #[test]
@@ -969,13 +1069,10 @@ launch:
             refused("launch:\n- executable: {cmd: a, output: tty}\n", &[])
                 .contains("`output: tty`: expected screen, log, both, own_log or full")
         );
+        // ROS 2's YAML launch reads `output` as a string: a map would run here and fail there.
         assert!(
-            refused("launch:\n- executable: {cmd: a, output: {stdout: tty}}\n", &[])
-                .contains("expected screen, log or own_log")
-        );
-        assert!(
-            refused("launch:\n- executable: {cmd: a, output: {stdin: log}}\n", &[])
-                .contains("`output` source `stdin`: expected stdout, stderr or both")
+            refused("launch:\n- executable: {cmd: a, output: {stdout: screen}}\n", &[])
+                .contains("`output` is a map: ROS 2's YAML launch reads a string")
         );
     }
 }
