@@ -606,6 +606,39 @@ fn a_plain_monitor_whose_reader_closes_the_pipe_ends_quietly() {
     assert_eq!(status.code(), Some(0), "{status}");
 }
 
+/// A short run over the iceoryx2 prefix `p`: an estimator that stops 2 s after the last event
+/// and a source of 200 atoms; the estimator's final JSON.
+fn short_run(dir: &Path, p: &str) -> serde_json::Value {
+    let est = Proc::start(
+        dir,
+        "estimator",
+        estimator_cmd_idle("iox2", "iox2", "2").args(["--iox2-prefix", p]),
+    );
+    Proc::start(
+        dir,
+        "source",
+        source_cmd_atoms("iox2", 1, 200).args(["--iox2-prefix", p, "--rate", "400"]),
+    )
+    .finish(Duration::from_secs(60));
+    serde_json::from_str(est.finish(Duration::from_secs(60)).trim()).unwrap()
+}
+
+/// The exit status of `child` within `timeout`; `None` (and the child killed) after it.
+fn exit_within(child: &mut std::process::Child, timeout: Duration) -> Option<std::process::ExitStatus> {
+    let deadline = Instant::now() + timeout;
+    loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            return Some(s);
+        }
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            return None;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
 /// A pseudo-terminal: (master, slave). The slave is a terminal a process can be given.
 fn openpty() -> (std::os::fd::OwnedFd, std::os::fd::OwnedFd) {
     use std::os::fd::FromRawFd;
@@ -672,18 +705,7 @@ fn a_monitor_run_as_ros2_launch_runs_an_emulate_tty_process_prints_lines_and_end
             })
         };
         let launch = launch.spawn().unwrap();
-        let est = Proc::start(
-            dir.path(),
-            "estimator",
-            estimator_cmd_idle("iox2", "iox2", "2").args(["--iox2-prefix", &p]),
-        );
-        Proc::start(
-            dir.path(),
-            "source",
-            source_cmd_atoms("iox2", 1, 200).args(["--iox2-prefix", &p, "--rate", "400"]),
-        )
-        .finish(Duration::from_secs(60));
-        let v: serde_json::Value = serde_json::from_str(est.finish(Duration::from_secs(60)).trim()).unwrap();
+        let v = short_run(dir.path(), &p);
         let o = launch.wait_with_output().unwrap();
         drop(keyboard);
         let shown = String::from_utf8_lossy(&o.stdout);
@@ -735,30 +757,8 @@ fn a_monitor_on_a_terminal_of_no_size_prints_lines_and_ends_by_itself() {
         let _ = std::fs::File::from(master).read_to_end(&mut all);
         String::from_utf8_lossy(&all).into_owned()
     });
-    let est = Proc::start(
-        dir.path(),
-        "estimator",
-        estimator_cmd_idle("iox2", "iox2", "2").args(["--iox2-prefix", &p]),
-    );
-    Proc::start(
-        dir.path(),
-        "source",
-        source_cmd_atoms("iox2", 1, 200).args(["--iox2-prefix", &p, "--rate", "400"]),
-    )
-    .finish(Duration::from_secs(60));
-    est.finish(Duration::from_secs(60));
-    let deadline = Instant::now() + Duration::from_secs(20);
-    let status = loop {
-        if let Some(s) = child.try_wait().unwrap() {
-            break Some(s);
-        }
-        if Instant::now() > deadline {
-            let _ = child.kill();
-            let _ = child.wait();
-            break None;
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    };
+    short_run(dir.path(), &p);
+    let status = exit_within(&mut child, Duration::from_secs(20));
     let shown = reader.join().unwrap();
     assert!(
         status.is_some_and(|s| s.success()),
