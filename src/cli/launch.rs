@@ -53,6 +53,20 @@ pub fn run(a: Args) -> Result<(), Failure> {
         );
     }
     let processes = launch.processes;
+    if let Some(name) = &a.terminal {
+        let same: Vec<&str> = processes
+            .iter()
+            .filter(|p| &p.name == name)
+            .map(|p| p.final_name.as_str())
+            .collect();
+        if same.len() > 1 {
+            return Err(bad_input(anyhow!(
+                "--terminal {name}: {} processes are named {name} ({}): give one of those",
+                same.len(),
+                same.join(", ")
+            )));
+        }
+    }
     let terminal = match &a.terminal {
         None => None,
         Some(name) => Some(

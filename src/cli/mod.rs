@@ -57,6 +57,9 @@ enum Command {
     Plot(plot::Args),
     /// Run a ROS 2 YAML launch file (executable actions) without a ROS 2 installation.
     Launch(launch::Args),
+    /// Internal: the guard `gbar launch` starts to stop its processes if it is killed.
+    #[command(name = "launch-watchdog", hide = true)]
+    LaunchWatchdog,
 }
 
 /// A failure with the exit code it maps to.
@@ -274,6 +277,7 @@ pub fn main() -> i32 {
         Command::Monitor(a) => monitor::run(a),
         Command::Plot(a) => plot::run(a),
         Command::Launch(a) => launch::run(a),
+        Command::LaunchWatchdog => std::process::exit(gbar_launch::watchdog_main()),
     };
     match result {
         Ok(()) => 0,

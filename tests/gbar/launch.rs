@@ -49,13 +49,12 @@ fn launch_runs_the_replay_file_prefixes_each_line_and_ends_with_the_estimate() {
         "{out}"
     );
     assert!(
-        out.lines()
-            .any(|l| l.starts_with("[source-2   ] gbar source: published")),
+        out.lines().any(|l| l.starts_with("[source-2] gbar source: published")),
         "{out}"
     );
     for line in out.lines() {
         assert!(
-            ["[estimator-1] ", "[source-2   ] ", "[launch] "]
+            ["[estimator-1] ", "[source-2] ", "[launch] "]
                 .iter()
                 .any(|p| line.starts_with(p)),
             "unprefixed line `{line}`"
@@ -83,7 +82,7 @@ fn launch_stops_everything_and_fails_when_one_process_fails() {
     assert_eq!(o.status.code(), Some(1), "{out}");
     assert!(start.elapsed() < Duration::from_secs(15), "{out}");
     assert!(
-        out.contains("[broken-2 ] gbar: error") && out.contains("broken-2 failed"),
+        out.contains("[broken-2] gbar: error") && out.contains("broken-2 failed"),
         "{out}"
     );
     assert!(!pid_alive(started_pid(&out, "sleeper-1")), "{out}");
@@ -166,7 +165,7 @@ fn launch_stops_every_process_on_sigterm_with_sigint_first_as_ros2_launch_does()
     assert!(!pid_alive(started_pid(&ready, "sleeper-1")));
     assert!(!pid_alive(started_pid(&ready, "estimator-2")));
     assert!(
-        out.contains("[polite-3   ] got SIGINT") && !out.contains("got SIGTERM"),
+        out.contains("[polite-3] got SIGINT") && !out.contains("got SIGTERM"),
         "{out}"
     );
     // The estimator stopped cleanly: it printed its final estimate, which (standard output,
@@ -231,6 +230,23 @@ fn launch_refuses_files_it_cannot_run() {
             && err.contains("(it declares none); ignored"),
         "{err}"
     );
+    // The terminal goes to one process: a name two processes share is refused.
+    let twins = dir.path().join("twins.launch.yaml");
+    std::fs::write(
+        &twins,
+        "launch:\n- executable: {name: x, cmd: sleep 0}\n- executable: {name: x, cmd: sleep 0}\n",
+    )
+    .unwrap();
+    let o = launch_cmd(&twins, &dir.path().join("logs"))
+        .args(["--terminal", "x"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("2 processes are named x (x-1, x-2): give one of those"),
+        "{err}"
+    );
     // The terminal goes to a process the file starts, by name.
     let o = launch_cmd(&file, &dir.path().join("logs"))
         .args(["--terminal", "monitor"])
@@ -282,7 +298,10 @@ fn launch_routes_each_output_as_ros2_launch_does_and_ends_when_an_on_exit_shutdo
         !out.contains("out-of-quiet") && out.contains("[quiet-1] err-of-quiet\n"),
         "{out}"
     );
-    assert!(out.contains("[loud-2 ] to-both\n"), "{out}");
+    assert!(out.contains("[loud-2] to-both\n"), "{out}");
+    // A process's lines come before its end is announced.
+    let (line, end) = (out.find("[loud-2] to-both"), out.find("[launch] loud-2 finished"));
+    assert!(line.is_some() && end.is_some() && line < end, "{out}");
     // A byte that is not UTF-8 does not end the relay (it used to: the rest was lost); the
     // output `$(var where)` is substituted.
     assert!(
@@ -291,13 +310,13 @@ fn launch_routes_each_output_as_ros2_launch_does_and_ends_when_an_on_exit_shutdo
     );
     // emulate_tty: a pty for standard output and error (its \r\n read as a line's end), no
     // keyboard; without it, a pipe. The last text without a line end is a line too.
-    assert!(out.contains("[tty-5  ] stdout is a terminal\n"), "{out}");
-    assert!(out.contains("[tty-5  ] stderr is a terminal\n"), "{out}");
-    assert!(out.contains("[tty-5  ] no keyboard\n"), "{out}");
-    assert!(out.contains("[tty-5  ] no-line-end\n"), "{out}");
+    assert!(out.contains("[tty-5] stdout is a terminal\n"), "{out}");
+    assert!(out.contains("[tty-5] stderr is a terminal\n"), "{out}");
+    assert!(out.contains("[tty-5] no keyboard\n"), "{out}");
+    assert!(out.contains("[tty-5] no-line-end\n"), "{out}");
     assert!(out.contains("[piped-6] stdout is a pipe\n"), "{out}");
     assert!(
-        out.contains("[sh-8   ] first sh\n") && out.contains("[sh-9   ] second sh\n"),
+        out.contains("[sh-8] first sh\n") && out.contains("[sh-9] second sh\n"),
         "{out}"
     );
     assert!(!out.contains('\r'), "{out:?}");
@@ -372,31 +391,45 @@ fn processes_follow_ros2_launchs_overrides_and_die_with_a_killed_launcher() {
         !here.iter().any(|n| n == "~" || n.starts_with("gbar-launch")),
         "{here:?}"
     );
-    // A launcher killed with SIGKILL takes its processes with it.
+    // A launcher killed with SIGKILL takes its processes with it, and what they started (a
+    // shell's background job; the first pass stopped the shell only, and with SIGTERM only,
+    // which `stubborn` ignores).
     let file = dir.path().join("k.launch.yaml");
     std::fs::write(
         &file,
-        "launch:\n- executable: {name: sleeper, cmd: sleep 60, output: screen}\n",
+        "launch:\n- executable: {name: sleeper, cmd: \"sh -c 'sleep 61 & echo job $!; sleep 60'\", output: screen}\n\
+         - executable:\n    name: stubborn\n    output: screen\n    cmd: >-\n      \
+             sh -c 'trap \"\" INT TERM; echo ready; while true; do sleep 0.05; done'\n",
     )
     .unwrap();
     let mut child = launch_cmd(&file, &logs).stdout(Stdio::piped()).spawn().unwrap();
-    let mut first = String::new();
+    let mut seen = String::new();
     {
         use std::io::BufRead;
         let mut r = std::io::BufReader::new(child.stdout.take().unwrap());
-        while !first.contains("started sleeper-1") {
-            first.clear();
-            r.read_line(&mut first).unwrap();
+        while !(seen.contains("[sleeper-1] job ") && seen.contains("[stubborn-2] ready")) {
+            let mut line = String::new();
+            assert!(r.read_line(&mut line).unwrap() > 0, "{seen}");
+            seen.push_str(&line);
         }
     }
-    let sleeper = started_pid(&first, "sleeper-1");
+    let job: i32 = seen
+        .lines()
+        .find_map(|l| l.strip_prefix("[sleeper-1] job "))
+        .unwrap()
+        .trim()
+        .parse()
+        .unwrap();
+    let pids = [started_pid(&seen, "sleeper-1"), started_pid(&seen, "stubborn-2"), job];
     unsafe { libc::kill(child.id() as i32, libc::SIGKILL) };
     let _ = child.wait();
-    let deadline = Instant::now() + Duration::from_secs(5);
-    while pid_alive(sleeper) && Instant::now() < deadline {
+    let deadline = Instant::now() + Duration::from_secs(8);
+    while pids.iter().any(|&p| pid_alive(p)) && Instant::now() < deadline {
         std::thread::sleep(Duration::from_millis(20));
     }
-    assert!(!pid_alive(sleeper), "the launched process outlived its killed launcher");
+    for p in pids {
+        assert!(!pid_alive(p), "pid {p} outlived its killed launcher:\n{seen}");
+    }
 }
 
 #[test]
@@ -425,13 +458,13 @@ fn the_live_demo_runs_without_a_terminal_as_ros2_launch_runs_it_and_ends_by_itse
     assert!(o.status.success(), "{out}{err}");
     assert!(started.elapsed() < Duration::from_secs(60), "{err}");
     assert!(
-        out.contains("[launch] not in a terminal: monitor runs as the launch file says"),
+        out.contains("[launch] not in a terminal: monitor-3 runs as the launch file says"),
         "{out}"
     );
     assert!(out.contains("[launch] monitor-3 has on_exit: shutdown"), "{out}");
     // The source's and the estimator's log lines (standard error) are on the screen, as ROS 2's
     // `output: log` has them; the estimator's final estimate (standard output) in launch.log.
-    assert!(out.contains("[source-2   ] gbar source: published 120 events"), "{out}");
+    assert!(out.contains("[source-2] gbar source: published 120 events"), "{out}");
     let (_, log) = launch_log(&logs);
     let summary = log
         .lines()
@@ -445,7 +478,7 @@ fn the_live_demo_runs_without_a_terminal_as_ros2_launch_runs_it_and_ends_by_itse
     // The monitor's lines, prefixed, end with the estimator gone and the same numbers.
     let last = out
         .lines()
-        .rfind(|l| l.starts_with("[monitor-3  ] gbar monitor · GONE"))
+        .rfind(|l| l.starts_with("[monitor-3] gbar monitor · GONE"))
         .unwrap_or_else(|| panic!("no monitor line:\n{out}"));
     assert!(last.contains("GONE") && last.contains("received 120"), "{out}");
     let used = |text: &str| {

@@ -448,20 +448,28 @@ fn the_live_demo_launched_with_terminal_monitor_gives_the_monitor_the_terminal_l
 
 #[test]
 fn a_process_given_the_terminal_that_dies_leaves_it_as_it_was() {
-    // From the adversarial pass: `--terminal` for a process that leaves the terminal raw, on the
-    // alternate screen with the cursor hidden, and dies; the shell came back unusable.
+    // From the adversarial passes: `--terminal` for a process that leaves the terminal raw, on
+    // the alternate screen with the cursor hidden, and ends, with a failure or with code 0; the
+    // shell came back unusable.
+    for code in [3, 0] {
+        the_terminal_is_restored_after(code);
+    }
+}
+
+fn the_terminal_is_restored_after(code: i32) {
     let dir = tempfile::tempdir().unwrap();
     let file = dir.path().join("t.launch.yaml");
     std::fs::write(
         &file,
         "launch:\n\
          - executable:\n    name: bad\n    cmd: >-\n      \
-             sh -c 'stty raw -echo; printf \"\\033[?1049h\\033[?25l\"; sleep 1; exit 3'\n\
-         - executable: {name: other, cmd: sleep 30, output: screen}\n",
+             sh -c 'stty raw -echo; printf \"\\033[?1049h\\033[?25l\"; sleep 1; exit CODE'\n\
+         - executable: {name: other, cmd: sleep 3, output: screen}\n"
+            .replace("CODE", &code.to_string()),
     )
     .unwrap();
     let tmux = Tmux::start(
-        "bad",
+        &format!("bad{code}"),
         100,
         30,
         &format!(
@@ -476,7 +484,12 @@ fn a_process_given_the_terminal_that_dies_leaves_it_as_it_was() {
         s.contains("launch exited with")
     });
     let s = tmux.screen();
-    assert!(s.contains("launch exited with 1") && s.contains("bad-1 failed"), "{s}");
+    let expected = if code == 0 {
+        "launch exited with 0"
+    } else {
+        "launch exited with 1"
+    };
+    assert!(s.contains(expected), "{s}");
     assert_eq!(
         tmux.format("#{alternate_on}"),
         "0",

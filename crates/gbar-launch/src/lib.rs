@@ -41,12 +41,12 @@
 //! the command line only ([`supervise`]'s `terminal`, `gbar launch FILE --terminal NAME`), so that
 //! the file means the same under both launchers; the others' screen output then goes to the
 //! launch's log file until it ends, and if it ends without restoring the terminal (killed,
-//! crashed) the launcher restores it.
+//! crashed, or an exit that left it raw) the launcher restores it.
 //!
 //! Ctrl-C, SIGTERM, a failure or an `on_exit: shutdown` stops every process as ROS 2's launch
 //! does: SIGINT, then SIGTERM after 5 s, then SIGKILL after 5 s more, to its process group; what
 //! exited processes left in their groups is stopped at the end, and a launcher killed outright
-//! takes its processes with it (their parent-death signal).
+//! takes its processes and their groups with it (its watchdog, [`watchdog_main`]).
 
 use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader, IsTerminal, Write};
@@ -490,6 +490,16 @@ impl SavedTerminal {
         (unsafe { libc::tcgetattr(libc::STDIN_FILENO, &mut t) } == 0).then_some(SavedTerminal(t))
     }
 
+    /// Whether the terminal's modes are not the saved ones (a process that ended without
+    /// restoring them, whatever its exit code).
+    fn changed(&self) -> bool {
+        let mut now: libc::termios = unsafe { std::mem::zeroed() };
+        if unsafe { libc::tcgetattr(libc::STDIN_FILENO, &mut now) } != 0 {
+            return false;
+        }
+        (now.c_iflag, now.c_oflag, now.c_lflag) != (self.0.c_iflag, self.0.c_oflag, self.0.c_lflag)
+    }
+
     fn restore(&self) {
         unsafe { libc::tcsetattr(libc::STDIN_FILENO, libc::TCSANOW, &self.0) };
         // Leave the alternate screen, show the cursor.
@@ -512,7 +522,6 @@ pub fn supervise(
     terminal: Option<usize>,
 ) -> anyhow::Result<i32> {
     let me = gbar.to_path_buf();
-    let width = processes.iter().map(|p| p.final_name.len()).max().unwrap_or(0);
     let on_terminal = std::io::stdin().is_terminal() && std::io::stdout().is_terminal();
     // ROS 2's launch always keeps a log directory with its launch.log.
     let dir = log_dir()?;
@@ -526,7 +535,7 @@ pub fn supervise(
         Some(i) if !on_terminal => {
             say.line(format!(
                 "[launch] not in a terminal: {} runs as the launch file says",
-                processes[i].name
+                processes[i].final_name
             ));
             None
         }
@@ -537,12 +546,15 @@ pub fn supervise(
     if let Some(i) = owner {
         say.line(format!(
             "[launch] {} has the terminal; the others' output is in launch.log until it ends",
-            processes[i].name
+            processes[i].final_name
         ));
         say.deferred = Some(Vec::new());
     }
     let mut children: Vec<Launched> = Vec::new();
-    let mut relays = Vec::new();
+    let mut watchdog = Watchdog::start(&me);
+    if watchdog.is_none() {
+        say.line("[launch] warning: no watchdog: a launcher killed outright would leave its processes running".into());
+    }
     for (i, p) in processes.iter().enumerate() {
         let program = if p.argv[0] == "gbar" {
             me.clone()
@@ -554,16 +566,18 @@ pub fn supervise(
             terminal_taken: taken.clone(),
             log_dir: &dir,
             launch_log: say.log.clone(),
-            tag: format!("[{:width$}]", p.final_name),
+            tag: format!("[{}]", p.final_name),
         };
         match start(p, &program, &placement)? {
-            Ok((launched, r)) => {
+            Ok(launched) => {
                 say.line(format!(
                     "[launch] started {} (pid {})",
                     p.final_name,
                     launched.child.id()
                 ));
-                relays.extend(r);
+                if let Some(w) = &mut watchdog {
+                    w.guard(launched.child.id(), launched.own_group);
+                }
                 children.push(launched);
             }
             Err(e) => {
@@ -591,10 +605,13 @@ pub fn supervise(
             c.signal(libc::SIGTERM);
         }
     }
+    if let Some(w) = watchdog {
+        w.done();
+    }
     // The relays end when the last writer of each pipe is gone; something a process started
     // outside its group could hold a pipe: wait for that 2 s at most.
     let deadline = Instant::now() + Duration::from_secs(2);
-    while relays.iter().any(|r| !r.is_finished()) && Instant::now() < deadline {
+    while children.iter().flat_map(|c| &c.relays).any(|r| !r.is_finished()) && Instant::now() < deadline {
         std::thread::sleep(Duration::from_millis(20));
     }
     Ok(code)
@@ -615,7 +632,7 @@ struct Placement<'a> {
     terminal_taken: Arc<AtomicBool>,
     log_dir: &'a Path,
     launch_log: SharedFile,
-    /// The prefix of its lines on the screen, `[name-N]` padded.
+    /// The prefix of its lines on the screen, `[NAME-N]` as ROS 2 writes it.
     tag: String,
 }
 
@@ -650,21 +667,10 @@ fn openpty() -> std::io::Result<(std::os::fd::OwnedFd, std::os::fd::OwnedFd)> {
 /// Start one process (`program` with the arguments of `p`) and the threads that relay its
 /// output. The outer error is the launch's own (a log file or pty it cannot create); the inner
 /// one says the process could not be started.
-fn start(
-    p: &Process,
-    program: &Path,
-    at: &Placement<'_>,
-) -> anyhow::Result<std::io::Result<(Launched, Vec<std::thread::JoinHandle<()>>)>> {
+fn start(p: &Process, program: &Path, at: &Placement<'_>) -> anyhow::Result<std::io::Result<Launched>> {
     use std::os::unix::process::CommandExt;
     let mut cmd = Command::new(program);
     cmd.args(&p.argv[1..]);
-    // Stopped with the launcher, even when it is killed (SIGKILL leaves no time to stop them).
-    unsafe {
-        cmd.pre_exec(|| {
-            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
-            Ok(())
-        })
-    };
     let mut ptys = None;
     if at.has_terminal {
         // In the launch's process group, the terminal's foreground: it may read the keys.
@@ -735,14 +741,12 @@ fn start(
             ));
         }
     }
-    Ok(Ok((
-        Launched {
-            name: p.final_name.clone(),
-            child,
-            own_group: !at.has_terminal,
-        },
+    Ok(Ok(Launched {
+        name: p.final_name.clone(),
+        child,
+        own_group: !at.has_terminal,
         relays,
-    )))
+    }))
 }
 
 /// Watch the started processes until a stop request (every process stopped), a failure (the
@@ -774,15 +778,17 @@ fn watch(
         }
         let mut failed = false;
         let mut shutdown = false;
-        for (i, Launched { name, child, .. }) in children.iter_mut().enumerate() {
+        for (i, c) in children.iter_mut().enumerate() {
             if !running[i] {
                 continue;
             }
-            if let Some(status) = child.try_wait()? {
+            if let Some(status) = c.child.try_wait()? {
                 running[i] = false;
+                c.drain(Duration::from_millis(500));
+                let name = &c.name;
                 if owner.index == Some(i) {
-                    if !status.success()
-                        && let Some(t) = owner.saved
+                    if let Some(t) = owner.saved
+                        && (!status.success() || t.changed())
                     {
                         t.restore();
                     }
@@ -817,6 +823,19 @@ struct Launched {
     child: Child,
     /// In a process group of its own (every process but the one with the terminal).
     own_group: bool,
+    /// The threads relaying its output.
+    relays: Vec<std::thread::JoinHandle<()>>,
+}
+
+impl Launched {
+    /// Wait (at most `timeout`) for the relays of an exited process to pass on its last lines,
+    /// so that they come before its exit is announced.
+    fn drain(&self, timeout: Duration) {
+        let deadline = Instant::now() + timeout;
+        while self.relays.iter().any(|r| !r.is_finished()) && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
 }
 
 impl Launched {
@@ -826,6 +845,69 @@ impl Launched {
             libc::kill(if self.own_group { -pid } else { pid }, signal);
         }
     }
+}
+
+/// A process of its own (`gbar launch-watchdog`, [`watchdog_main`]) that stops the launch's
+/// processes if the launcher dies without doing so (SIGKILL, a crash): the launcher tells it
+/// each process it starts on a pipe, and `done` at its normal end; the pipe's end without
+/// `done` means the launcher is gone. (A parent-death signal would reach only the launcher's
+/// direct children, not what they started, and could not escalate to SIGKILL.)
+struct Watchdog {
+    child: Child,
+    pipe: std::process::ChildStdin,
+}
+
+impl Watchdog {
+    fn start(gbar: &Path) -> Option<Watchdog> {
+        use std::os::unix::process::CommandExt;
+        let mut child = Command::new(gbar)
+            .arg("launch-watchdog")
+            .process_group(0)
+            .stdin(Stdio::piped())
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .ok()?;
+        let pipe = child.stdin.take()?;
+        Some(Watchdog { child, pipe })
+    }
+
+    /// Guard a started process: its process group (`group`) or itself.
+    fn guard(&mut self, pid: u32, group: bool) {
+        let _ = writeln!(self.pipe, "{} {pid}", if group { "group" } else { "pid" });
+        let _ = self.pipe.flush();
+    }
+
+    /// The launch ended normally: nothing to stop.
+    fn done(mut self) {
+        let _ = writeln!(self.pipe, "done");
+        drop(self.pipe);
+        let _ = self.child.wait();
+    }
+}
+
+/// `gbar launch-watchdog`: reads `group PID` and `pid PID` lines on standard input until `done`
+/// (exit) or the end of input (the launcher is gone): then SIGTERM to each, SIGKILL 2 s later.
+pub fn watchdog_main() -> i32 {
+    let mut guarded: Vec<libc::pid_t> = Vec::new();
+    let stdin = std::io::stdin();
+    for line in stdin.lock().lines() {
+        let Ok(line) = line else { break };
+        let mut words = line.split_whitespace();
+        match (words.next(), words.next().and_then(|p| p.parse::<libc::pid_t>().ok())) {
+            (Some("done"), _) => return 0,
+            (Some("group"), Some(p)) if p > 0 => guarded.push(-p),
+            (Some("pid"), Some(p)) if p > 0 => guarded.push(p),
+            _ => {}
+        }
+    }
+    for signal in [libc::SIGTERM, libc::SIGKILL] {
+        for &p in &guarded {
+            unsafe { libc::kill(p, signal) };
+        }
+        std::thread::sleep(Duration::from_secs(2));
+    }
+    0
 }
 
 /// ROS 2's log directory rule (`_get_logging_directory`): `$ROS_LOG_DIR`, else `$ROS_HOME/log`,
@@ -856,7 +938,7 @@ fn log_dir() -> anyhow::Result<PathBuf> {
 struct Relay {
     /// `NAME-N`, in the files.
     name: String,
-    /// The screen's prefix, `[NAME-N]` padded to the longest name.
+    /// The screen's prefix, `[NAME-N]`.
     tag: String,
     screen: bool,
     /// To `launch.log`, each line after its time.
@@ -1062,8 +1144,13 @@ launch:
         assert!(refused("launch:\n- arg: {name: a}\n- executable: {cmd: gbar}\n", &[]).contains("has no default"));
         assert!(refused(FILE, &[("nope", "1")]).contains("is not declared"));
         assert!(refused("launch:\n- executable: {cmd: \"gbar 'x\"}\n", &[]).contains("unbalanced quotes"));
+        // Two processes of one name run, as ROS 2 runs them: NAME-1 and NAME-2.
         let same_name = "launch:\n- executable: {cmd: a, name: n}\n- executable: {cmd: b, name: n}\n";
-        assert!(refused(same_name, &[]).contains("two processes are named `n`"));
+        let twins = parse(same_name, dir, &given(&[])).unwrap();
+        assert_eq!(
+            (twins[0].final_name.as_str(), twins[1].final_name.as_str()),
+            ("n-1", "n-2")
+        );
         assert!(refused("launch: []\n", &[]).contains("starts no process"));
         assert!(
             refused("launch:\n- executable: {cmd: a, output: tty}\n", &[])
