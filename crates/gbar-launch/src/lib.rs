@@ -1,5 +1,5 @@
 //! The launch files of `gbar launch FILE [NAME:=VALUE …]`: a ROS 2 YAML launch file parsed
-//! ([`parse`], [`substitute`]) and its processes supervised ([`supervise`]) without a ROS 2
+//! ([`parse_launch`], [`substitute`]) and its processes supervised ([`supervise`]) without a ROS 2
 //! installation, the way ROS 2's own `launch` runs the same file. Supported (the part of the
 //! format gbar's launch files use):
 //!
@@ -281,18 +281,6 @@ pub fn parse_launch(text: &str, dirname: &Path, given: &BTreeMap<String, String>
         undeclared,
         declared,
     })
-}
-
-/// [`parse_launch`]'s processes, refusing arguments the file does not declare.
-pub fn parse(text: &str, dirname: &Path, given: &BTreeMap<String, String>) -> anyhow::Result<Vec<Process>> {
-    let l = parse_launch(text, dirname, given)?;
-    if let Some(k) = l.undeclared.first() {
-        bail!(
-            "launch argument `{k}` is not declared by the file (declared: {})",
-            l.declared.join(", ")
-        );
-    }
-    Ok(l.processes)
 }
 
 /// One `executable:` action: its command (with `args`) split as a shell would, name, cwd, env,
@@ -1035,6 +1023,11 @@ fn stop_all(children: &mut [Launched], say: &mut Say) {
 mod tests {
     use super::*;
 
+    /// The processes of a launch file.
+    fn parse(text: &str, dirname: &Path, given: &BTreeMap<String, String>) -> anyhow::Result<Vec<Process>> {
+        parse_launch(text, dirname, given).map(|l| l.processes)
+    }
+
     fn given(pairs: &[(&str, &str)]) -> BTreeMap<String, String> {
         pairs.iter().map(|(k, v)| (k.to_string(), v.to_string())).collect()
     }
@@ -1142,7 +1135,13 @@ launch:
         };
         assert!(refused("launch:\n- node: {pkg: x, exec: y}\n", &[]).contains("need a ROS 2 installation"));
         assert!(refused("launch:\n- arg: {name: a}\n- executable: {cmd: gbar}\n", &[]).contains("has no default"));
-        assert!(refused(FILE, &[("nope", "1")]).contains("is not declared"));
+        // An argument the file does not declare is taken (as ROS 2 takes it) and named, for the
+        // launcher's warning.
+        let l = parse_launch(FILE, dir, &given(&[("nope", "1")])).unwrap();
+        assert_eq!(
+            (l.undeclared, l.declared),
+            (vec!["nope".to_string()], vec!["config".to_string(), "rate".to_string()])
+        );
         assert!(refused("launch:\n- executable: {cmd: \"gbar 'x\"}\n", &[]).contains("unbalanced quotes"));
         // Two processes of one name run, as ROS 2 runs them: NAME-1 and NAME-2.
         let same_name = "launch:\n- executable: {cmd: a, name: n}\n- executable: {cmd: b, name: n}\n";

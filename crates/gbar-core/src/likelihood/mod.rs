@@ -341,12 +341,8 @@ impl CurrentModel {
         out.clear();
         let m = &self.model;
         let sig = |s: f64| crate::likelihood::reflected::signature(m, ev.surface, &ev.r_m, s, g_ref, prune_g);
-        let scale = if self.kernel.has_resolution() {
-            self.kernel.scale_s()
-        } else {
-            m.photodetachment.tau_s
-        };
-        let step = REFLECTED_SAMPLE_STEP_TAUS * scale * crate::constants::G0_M_S2.sqrt();
+        // τ, or max(τ, σ_t) with a time resolution.
+        let step = REFLECTED_SAMPLE_STEP_TAUS * self.kernel.scale_s() * crate::constants::G0_M_S2.sqrt();
         let (k_lo, k_hi) = ((s_lo / step).floor() as i64, (s_hi / step).ceil() as i64);
         let mut start = f64::NEG_INFINITY;
         let mut s_prev = k_lo as f64 * step;
@@ -390,12 +386,8 @@ impl CurrentModel {
     /// interpolated by Chebyshev series on panels of the grid, each checked at the midpoints
     /// between its nodes to [`REFLECTED_LOG_TOLERANCE`] (else split, down to direct evaluation).
     fn add_reflected_on_grid(&self, ev: &PreparedEvent, grid: &[f64], out: &mut [f64]) {
-        // τ, or the kernel's scale with a time resolution: how far a step is smoothed.
-        let tau = if self.kernel.has_resolution() {
-            self.kernel.scale_s()
-        } else {
-            self.model.photodetachment.tau_s
-        };
+        // How far a step is smoothed: τ, or max(τ, σ_t) with a time resolution.
+        let tau = self.kernel.scale_s();
         let (g_a, g_b) = (grid[0], grid[grid.len() - 1]);
         if self.kernel.is_delta() || g_a * g_b <= 0.0 || g_a.is_nan() || g_b.is_nan() {
             for (o, &g) in out.iter_mut().zip(grid) {

@@ -103,7 +103,8 @@ impl TimeKernel {
         }
     }
 
-    /// A time scale of the kernel, for lattices that must resolve it: max(τ, σ_t).
+    /// A time scale of the kernel, for lattices that must resolve it: max(τ, σ_t) (exactly τ
+    /// without a time resolution).
     pub fn scale_s(&self) -> f64 {
         self.tau_s.max(self.sigma_s)
     }
