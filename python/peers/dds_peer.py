@@ -11,10 +11,12 @@ fields of msg/*.msg, as an rclpy node would see them.
         every GravityEstimate a late transient-local keep-all reader is sent within S seconds, as
         JSON {count, last}: a keep-last 1 writer sends one (the latest)
   dds_peer.py graph --domain D --node NAME [--namespace NS] [--min-writers N] [--min-readers N]
+                    [--writes TOPIC,...] [--reads TOPIC,...]
         what `ros2 node info` and `ros2 topic info -v` are built from: the nodes of
         ros_discovery_info (rmw_dds_common/msg/ParticipantEntitiesInfo) and the DDS endpoints
         (DCPSPublication / DCPSSubscription with their USER_DATA, where the type hash is), as
-        JSON, once node NAME lists N writers and N readers that discovery knows (or at timeout)
+        JSON, once node NAME lists N writers and N readers that discovery knows, among them
+        writers and readers of the named topics (or at timeout)
   dds_peer.py publish --domain D --csv FILE --run-id R [--wait-readers N] [--garbage K]
         publish the events of an event CSV on /gbar/events (reliable, keep-last 4096); with
         --garbage K, first write K samples of random bytes of another type on the same topic
@@ -297,7 +299,16 @@ def graph(a) -> int:
             return False
         w = [g for g in n["writers"] if g in endpoints["publications"]]
         r = [g for g in n["readers"] if g in endpoints["subscriptions"]]
-        return len(w) >= a.min_writers and len(r) >= a.min_readers
+        # Counts alone are not enough: ros_discovery_info's writer counts as one, and the
+        # endpoints are discovered in any order; the named topics must be among them.
+        w_topics = {endpoints["publications"][g]["topic"] for g in w}
+        r_topics = {endpoints["subscriptions"][g]["topic"] for g in r}
+        return (
+            len(w) >= a.min_writers
+            and len(r) >= a.min_readers
+            and set(filter(None, a.writes.split(","))) <= w_topics
+            and set(filter(None, a.reads.split(","))) <= r_topics
+        )
 
     deadline = time.monotonic() + a.timeout
     print("ready", file=sys.stderr, flush=True)
@@ -495,6 +506,8 @@ def main() -> int:
     p.add_argument("--namespace", default="/")
     p.add_argument("--min-writers", type=int, default=1)
     p.add_argument("--min-readers", type=int, default=0)
+    p.add_argument("--writes", default="", help="graph: TOPIC,... the node must be seen writing")
+    p.add_argument("--reads", default="", help="graph: TOPIC,... the node must be seen reading")
     p.add_argument("--until", default="")
     p.add_argument("--domain", type=int, required=True)
     p.add_argument("--until-used", type=int, default=1)

@@ -150,6 +150,15 @@ fn written_topics(graph: &serde_json::Value) -> Vec<String> {
         .collect()
 }
 
+/// The topics a gbar node writes, as a graph peer waits for them.
+fn written_by(node: &str) -> &'static [&'static str] {
+    match node {
+        "gbar_source" => &["rt/gbar/events", "rt/gbar/run_info", "rt/rosout"],
+        "gbar_estimator" => &["rt/gbar/estimate", "rt/gbar/likelihood", "rt/rosout"],
+        _ => unreachable!("{node}"),
+    }
+}
+
 #[test]
 fn events_estimates_and_the_graph_cross_a_lab_network_to_a_default_cyclonedds_peer() {
     let dir = tempfile::tempdir().unwrap();
@@ -203,7 +212,7 @@ fn events_estimates_and_the_graph_cross_a_lab_network_to_a_default_cyclonedds_pe
             &format!("py_graph_{node}"),
             &mut lab.on(
                 "peer",
-                graph_peer("44", node, 3, 0).env("CYCLONEDDS_URI", CYCLONE_DEFAULT),
+                graph_peer("44", node, written_by(node), &[]).env("CYCLONEDDS_URI", CYCLONE_DEFAULT),
             ),
         )
     };
@@ -222,14 +231,14 @@ fn events_estimates_and_the_graph_cross_a_lab_network_to_a_default_cyclonedds_pe
         ),
     );
     let g = graph_of(graph_source);
-    for topic in ["rt/gbar/events", "rt/gbar/run_info", "rt/rosout"] {
+    for topic in written_by("gbar_source") {
         assert!(
             written_topics(&g).contains(&topic.to_string()),
             "gbar_source on the DAQ host writes {topic}: {g:#}"
         );
     }
     let g = graph_of(graph_estimator);
-    for topic in ["rt/gbar/estimate", "rt/gbar/likelihood", "rt/rosout"] {
+    for topic in written_by("gbar_estimator") {
         assert!(
             written_topics(&g).contains(&topic.to_string()),
             "gbar_estimator on the analysis host writes {topic}: {g:#}"

@@ -417,8 +417,9 @@ pub(crate) fn node_endpoints(graph: &serde_json::Value, writers: bool) -> Vec<(S
 }
 
 /// A Cyclone DDS peer (`dds_peer.py graph`) that waits (30 s at most) until node `name` lists
-/// `writers` writers and `readers` readers that discovery knows, then prints the graph.
-pub(crate) fn graph_peer(domain: &str, name: &str, writers: usize, readers: usize) -> Command {
+/// writers of the topics `writes` and readers of `reads` that discovery knows, then prints the
+/// graph. (A count of endpoints would not do: they are discovered in any order.)
+pub(crate) fn graph_peer(domain: &str, name: &str, writes: &[&str], reads: &[&str]) -> Command {
     let mut c = Command::new(python());
     c.arg(peer("dds_peer.py")).args([
         "graph",
@@ -426,10 +427,10 @@ pub(crate) fn graph_peer(domain: &str, name: &str, writers: usize, readers: usiz
         domain,
         "--node",
         name,
-        "--min-writers",
-        &writers.to_string(),
-        "--min-readers",
-        &readers.to_string(),
+        "--writes",
+        &writes.join(","),
+        "--reads",
+        &reads.join(","),
         "--timeout",
         "30",
     ]);

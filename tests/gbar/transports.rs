@@ -621,12 +621,12 @@ fn the_nodes_log_on_rosout_as_well_as_stderr_for_a_cyclonedds_reader() {
 }
 
 /// The ROS graph as a Cyclone DDS peer on loopback sees it: node `name`'s entry and the DDS
-/// endpoints, once the node lists `writers` writers and `readers` readers that discovery knows.
-fn ros_graph(dir: &Path, domain: &str, name: &str, writers: usize, readers: usize) -> serde_json::Value {
+/// endpoints, once the node lists writers of `writes` and readers of `reads` that discovery knows.
+fn ros_graph(dir: &Path, domain: &str, name: &str, writes: &[&str], reads: &[&str]) -> serde_json::Value {
     let peer = Proc::start(
         dir,
         &format!("py_graph_{name}"),
-        &mut graph_peer(domain, name, writers, readers),
+        &mut graph_peer(domain, name, writes, reads),
     );
     graph_of(peer)
 }
@@ -651,7 +651,13 @@ fn the_nodes_endpoints_are_theirs_in_the_ros_graph_and_carry_their_type_hashes()
         // Two readers awaited: the peer's own reader of the events does not start the run.
         source_cmd_atoms("ros2", 2, 50).args(["--domain-id", "43"]),
     );
-    let g = ros_graph(dir.path(), "43", "gbar_source", 3, 0);
+    let g = ros_graph(
+        dir.path(),
+        "43",
+        "gbar_source",
+        &["rt/gbar/events", "rt/gbar/run_info", "rt/rosout"],
+        &[],
+    );
     let w = node_endpoints(&g, true);
     for (topic, hash) in [
         ("rt/gbar/events", typehash(AnnihilationEvent::type_hash())),
@@ -671,7 +677,13 @@ fn the_nodes_endpoints_are_theirs_in_the_ros_graph_and_carry_their_type_hashes()
         "estimator",
         estimator_cmd_idle("ros2", "ros2", "3").args(["--domain-id", "43"]),
     );
-    let g = ros_graph(dir.path(), "43", "gbar_estimator", 3, 2);
+    let g = ros_graph(
+        dir.path(),
+        "43",
+        "gbar_estimator",
+        &["rt/gbar/estimate", "rt/gbar/likelihood", "rt/rosout"],
+        &["rt/gbar/events", "rt/gbar/run_info"],
+    );
     let w = node_endpoints(&g, true);
     for (topic, hash) in [
         ("rt/gbar/estimate", typehash(GravityEstimate::type_hash())),
@@ -726,7 +738,7 @@ fn the_endpoints_every_node_has_carry_the_published_type_hashes_of_their_interfa
     let peer = Proc::start(
         dir.path(),
         "py_graph_standard",
-        graph_peer("43", "gbar_estimator", 12, 10).arg("--standard"),
+        graph_peer("43", "gbar_estimator", &[], &[]).args(["--standard", "--min-writers", "12", "--min-readers", "10"]),
     );
     let g = graph_of(peer);
     let (w, r) = (node_endpoints(&g, true), node_endpoints(&g, false));
