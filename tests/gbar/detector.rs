@@ -163,10 +163,20 @@ fn a_bad_detector_section_is_refused_and_the_analyses_refuse_what_they_do_not_mo
             .to_string();
         assert!(e.contains(why), "{section}: {e}");
     }
-    // Simulated, but not analysed with the perfect detector's likelihood: said, exit code 2.
+    // A position resolution is simulated and analysed; with quantum reflection it is not yet in
+    // the likelihood (the reflected terms are not smoothed by it): said, exit code 2.
     let dir = tempfile::tempdir().unwrap();
     let config = dir.path().join("smeared.toml");
     std::fs::write(&config, format!("{text}\n[detector]\nposition_resolution_m = 1e-3\n")).unwrap();
+    let qr_config = dir.path().join("smeared-qr.toml");
+    std::fs::write(
+        &qr_config,
+        format!(
+            "{}\n[detector]\nposition_resolution_m = 1e-3\n",
+            text.replace("quantum_reflection = false", "quantum_reflection = true")
+        ),
+    )
+    .unwrap();
     let csv = dir.path().join("run.csv");
     let sim = Command::new(gbar_bin())
         .args(["simulate", "--config"])
@@ -176,6 +186,13 @@ fn a_bad_detector_section_is_refused_and_the_analyses_refuse_what_they_do_not_mo
         .output()
         .unwrap();
     assert!(sim.status.success(), "{}", String::from_utf8_lossy(&sim.stderr));
+    let o = Command::new(gbar_bin())
+        .args(["estimate", "--config"])
+        .arg(&config)
+        .args(["--events", csv.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     for args in [
         vec!["estimate", "--events", csv.to_str().unwrap()],
         vec!["fisher"],
@@ -184,14 +201,14 @@ fn a_bad_detector_section_is_refused_and_the_analyses_refuse_what_they_do_not_mo
         let o = Command::new(gbar_bin())
             .arg(args[0])
             .arg("--config")
-            .arg(&config)
+            .arg(&qr_config)
             .args(&args[1..])
             .output()
             .unwrap();
         let err = String::from_utf8_lossy(&o.stderr);
         assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
         assert!(
-            err.contains("detector.position_resolution_m") && err.contains("not yet in the likelihood"),
+            err.contains("detector.position_resolution_m") && err.contains("not yet with quantum reflection"),
             "{args:?}: {err}"
         );
     }

@@ -22,6 +22,7 @@ mod live;
 mod mcap;
 mod monitor;
 mod msg;
+mod position_resolution;
 mod reflection;
 mod ros_args;
 mod simulate;

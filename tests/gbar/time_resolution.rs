@@ -204,7 +204,13 @@ fn a_vanishing_time_resolution_gives_the_current_and_the_information_without_one
 
 /// ǧ of `draws` draws of `atoms` atoms simulated and analysed (fast mode) with `config`, and
 /// the same events analysed with `analysed_with`.
-fn draws(config: &Config, analysed_with: &Config, atoms: u64, draws: u64, seed: u64) -> (Vec<f64>, Vec<f64>) {
+pub(crate) fn draws(
+    config: &Config,
+    analysed_with: &Config,
+    atoms: u64,
+    draws: u64,
+    seed: u64,
+) -> (Vec<f64>, Vec<f64>) {
     let sim = Simulator::from_config(config);
     let grid = Grid::from_config(config);
     let (own, other) = (
@@ -227,7 +233,7 @@ fn draws(config: &Config, analysed_with: &Config, atoms: u64, draws: u64, seed: 
         .unzip()
 }
 
-fn mean_se(x: &[f64]) -> (f64, f64) {
+pub(crate) fn mean_se(x: &[f64]) -> (f64, f64) {
     let n = x.len() as f64;
     let m = x.iter().sum::<f64>() / n;
     (

@@ -440,12 +440,12 @@ impl Config {
                 expected,
             })
         };
-        if d.position_resolution_m > 0.0 {
+        if d.position_resolution_m > 0.0 && self.physics().quantum_reflection() {
             return refuse(
                 "detector.position_resolution_m",
                 d.position_resolution_m,
-                "the detector's position resolution is simulated (gbar simulate, gbar source) but not yet in \
-                 the likelihood: analyse with a configuration without it"
+                "the likelihood models the detector's position resolution for the direct paths only, not yet \
+                 with quantum reflection (physics.quantum_reflection = true): analyse without one of them"
                     .to_string(),
             );
         }

@@ -45,6 +45,7 @@ pub mod current;
 pub mod disk_count;
 pub mod logistic_gauss;
 pub mod map;
+pub mod position_kernel;
 pub mod reflected;
 pub mod shadow;
 pub mod time_kernel;
@@ -57,6 +58,7 @@ pub use map::{
 use crate::config::CurrentMode;
 use crate::event::{Event, Surface};
 use crate::likelihood::logistic_gauss::{WHOLE_NODE, WHOLE_W0, WHOLE_W1};
+use crate::likelihood::position_kernel::Smearing;
 use crate::likelihood::shadow::AllowedQ;
 use crate::likelihood::time_kernel::TimeKernel;
 use crate::numerics::gauss_legendre;
@@ -152,6 +154,9 @@ pub struct PreparedEvent {
     /// With the multiple-reflection map: its density at R and T (at the map's g; scaled with g
     /// by [`MultipleReflectionMap::weight`]). 0 without a map.
     pub map_per_m2_s: f64,
+    /// With a position resolution: the allowed set smoothed by it
+    /// ([`crate::likelihood::position_kernel`]). None for a perfect position.
+    pub smearing: Option<Smearing>,
 }
 
 /// Evaluates J(R, T; g) for a configuration.
@@ -227,12 +232,15 @@ impl CurrentModel {
     /// The g-independent part of a chamber event (call once per event).
     pub fn prepare(&self, event: &Event) -> PreparedEvent {
         let geo = &self.model.geometry;
+        let allowed = geo.allowed_q(event.surface, &event.position_m);
+        let sigma_x = self.model.detector.position_resolution_m;
         PreparedEvent {
             surface: event.surface,
             r_m: event.position_m,
             t_s: event.t_s,
             normal: geo.chamber_normal(event.surface, &event.position_m),
-            allowed: geo.allowed_q(event.surface, &event.position_m),
+            smearing: (sigma_x > 0.0).then(|| Smearing::new(geo, event.surface, &event.position_m, &allowed, sigma_x)),
+            allowed,
             floor_per_m2_s: self.background_per_m2_s,
             map_per_m2_s: self.multiple_reflection_map.as_ref().map_or(0.0, |m| m.density(event)),
         }
@@ -264,7 +272,13 @@ impl CurrentModel {
     /// j0(R, t; g) = p(v0) (v(t)·n) / t³ for the prepared point.
     #[inline]
     pub fn j0(&self, ev: &PreparedEvent, t_s: f64, g: f64) -> f64 {
-        let (j0, flux) = crate::likelihood::current::j0_through(&self.model, &ev.r_m, &ev.normal, t_s, g);
+        self.j0_at(&ev.r_m, &ev.normal, t_s, g)
+    }
+
+    /// j0 at the point `r_m` of outward normal `normal`, with the annihilation probability.
+    #[inline]
+    fn j0_at(&self, r_m: &Vec3, normal: &Vec3, t_s: f64, g: f64) -> f64 {
+        let (j0, flux) = crate::likelihood::current::j0_through(&self.model, r_m, normal, t_s, g);
         if j0 == 0.0 {
             return 0.0;
         }
@@ -460,6 +474,109 @@ impl CurrentModel {
         }
     }
 
+    /// The direct current with a position resolution, its edge factor included (see
+    /// [`crate::likelihood::position_kernel`]): in `exact` mode the convolution of the
+    /// smoothed integrand, in `fast` mode j0(T) times the steps smoothed in time.
+    fn direct_smeared(&self, ev: &PreparedEvent, sm: &Smearing, g: f64) -> f64 {
+        let t_det = ev.t_s;
+        let direct = match self.mode {
+            CurrentMode::Fast => {
+                let lambda = self.smeared_steps(sm, g, t_det);
+                if lambda > 0.0 {
+                    self.j0(ev, t_det, g) * lambda
+                } else {
+                    0.0
+                }
+            }
+            CurrentMode::Exact if self.kernel.is_delta() => self.smeared_integrand(ev, sm, t_det, g),
+            CurrentMode::Exact => self.convolve_smeared(ev, sm, g),
+        };
+        direct * sm.edge_factor
+    }
+
+    /// j0(R, t) m(q(t)) + σ Σ_b ±φ(x_b) ∂_b j0(R, t), the direct current at t averaged over the
+    /// position error (0 for t ≤ 0; never negative).
+    fn smeared_integrand(&self, ev: &PreparedEvent, sm: &Smearing, t: f64, g: f64) -> f64 {
+        if t <= 0.0 {
+            return 0.0;
+        }
+        let q = 0.5 * g * t * t;
+        let m = sm.allowed_probability(q);
+        let mut v = if m > 0.0 { self.j0(ev, t, g) * m } else { 0.0 };
+        for (end, sign) in sm.ends() {
+            let phi = end.density_factor(q);
+            if phi > 0.0 {
+                let (ahead, behind) = (&end.ahead, &end.behind);
+                let d =
+                    (self.j0_at(&ahead.0, &ahead.1, t, g) - self.j0_at(&behind.0, &behind.1, t, g)) / (2.0 * end.h_m);
+                v += sign * sm.sigma_m * phi * d;
+            }
+        }
+        v.max(0.0)
+    }
+
+    /// ∫ k(s) f(T − s) ds over the window (t = T − s > 0), f the smoothed integrand: the
+    /// [`RESOLVED_PANELS`] uniform panels, each end's step refined at 0, ±½, ±1, ±2, ±3, ±5 and
+    /// ±8 of its time spread (at the step itself when sharp), [`RESOLVED_NODES`] nodes each.
+    fn convolve_smeared(&self, ev: &PreparedEvent, sm: &Smearing, g: f64) -> f64 {
+        const OFFSETS: [f64; 13] = [-8.0, -5.0, -3.0, -2.0, -1.0, -0.5, 0.0, 0.5, 1.0, 2.0, 3.0, 5.0, 8.0];
+        let t_det = ev.t_s;
+        let w = self.kernel.window_s();
+        let (lo, hi) = (-w, w.min(t_det));
+        if lo >= hi {
+            return 0.0;
+        }
+        let width = 2.0 * w / RESOLVED_PANELS as f64;
+        let mut edges: Vec<f64> = (0..=RESOLVED_PANELS).map(|k| -w + k as f64 * width).collect();
+        for (end, _) in sm.ends() {
+            if let Some(t_b) = end.time_s(g) {
+                let spread = end.time_spread_s(g, t_b);
+                for c in OFFSETS {
+                    edges.push(t_det - t_b + c * spread);
+                    if spread == 0.0 {
+                        break;
+                    }
+                }
+            }
+        }
+        edges.retain(|&e| e > lo && e < hi);
+        edges.push(lo);
+        edges.push(hi);
+        edges.sort_by(f64::total_cmp);
+        edges.dedup();
+        let mut sum = 0.0;
+        for p in edges.windows(2) {
+            let (c, h) = (0.5 * (p[0] + p[1]), 0.5 * (p[1] - p[0]));
+            for &(x, wt) in &self.resolved_nodes {
+                let s = c + h * x;
+                sum += wt * h * self.kernel.density(s) * self.smeared_integrand(ev, sm, t_det - s, g);
+            }
+        }
+        sum
+    }
+
+    /// Σ_intervals P(q_lo(R + δ) < q(T − t0 − ε) < q_hi(R + δ)) for `fast` mode: each end's step
+    /// in time at t_b smoothed by the time kernel and the Gaussian of its time spread.
+    fn smeared_steps(&self, sm: &Smearing, g: f64, t_det: f64) -> f64 {
+        let tau = self.model.photodetachment.tau_s;
+        let sigma_t = self.kernel.sigma_s;
+        // P(q_b(R + δ) < q(T − t0 − ε)).
+        let below = |end: &position_kernel::End| match end.time_s(g) {
+            Some(t_b) => {
+                let spread = end.time_spread_s(g, t_b);
+                let c = position_kernel::logistic_gauss_cdf(t_det - t_b, tau, sigma_t.hypot(spread));
+                // q grows with t for g > 0, falls for g < 0.
+                if g > 0.0 { c } else { 1.0 - c }
+            }
+            None => end.below(0.5 * g * t_det * t_det),
+        };
+        sm.intervals
+            .iter()
+            .map(|(lo, hi)| below(lo) - below(hi))
+            .sum::<f64>()
+            .max(0.0)
+    }
+
     /// ∂j0/∂g at fixed (R, t), by a central difference (j0 is smooth in g at fixed t).
     #[inline]
     pub fn dj0_dg(&self, ev: &PreparedEvent, t_s: f64, g: f64) -> f64 {
@@ -574,7 +691,9 @@ impl CurrentModel {
     fn current_with_reflected(&self, ev: &PreparedEvent, g: f64, reflected: f64, scratch: &mut Vec<(f64, f64)>) -> f64 {
         ev.allowed.time_intervals(g, scratch);
         let t_det = ev.t_s;
-        let direct = if self.kernel.is_delta() {
+        let direct = if let Some(sm) = &ev.smearing {
+            self.direct_smeared(ev, sm, g)
+        } else if self.kernel.is_delta() {
             if inside(scratch, t_det) {
                 self.j0(ev, t_det, g)
             } else {
@@ -660,11 +779,14 @@ impl CurrentModel {
         let (w_lo, w_hi) = (t_det - w, t_det + w);
         for ((o, &g), &r) in out.iter_mut().zip(grid).zip(&reflected) {
             ev.allowed.time_intervals(g, scratch);
-            // The interpolant holds when one allowed interval covers the whole window.
-            let covered = scratch.iter().any(|&(a, b)| a <= w_lo && b >= w_hi && w_lo > 0.0);
+            // The interpolant holds when one allowed interval covers the whole window (with a
+            // position resolution, also no end's smoothed step within reach of it).
+            let covered = scratch.iter().any(|&(a, b)| a <= w_lo && b >= w_hi && w_lo > 0.0)
+                && ev.smearing.as_ref().is_none_or(|sm| !sm.step_within(g, w_lo, w_hi));
             let direct = match self.mode {
                 // Covered: J = the interpolated step-free current (for `fast`, Λ = 1 to e^−25).
-                _ if covered => o.exp(),
+                _ if covered => o.exp() * ev.smearing.as_ref().map_or(1.0, |sm| sm.edge_factor),
+                _ if ev.smearing.is_some() => self.direct_smeared(ev, ev.smearing.as_ref().unwrap(), g),
                 CurrentMode::Exact => self.convolve(scratch, t_det, |t| self.j0(ev, t, g)),
                 CurrentMode::Fast => {
                     // J_τ = j0(T) Λ: Λ from the logistic steps (also their far tails, as in
@@ -683,6 +805,12 @@ impl CurrentModel {
     /// the boundary terms of the convolution; the smooth part differentiates j0 under the integral.
     pub fn current_and_derivative(&self, ev: &PreparedEvent, g: f64, scratch: &mut Vec<(f64, f64)>) -> (f64, f64) {
         let j = self.current(ev, g, scratch);
+        if ev.smearing.is_some() {
+            // With a position resolution every step is smooth in g: a central difference.
+            let h = 1e-5 * g.abs().max(1.0);
+            let d = (self.current(ev, g + h, scratch) - self.current(ev, g - h, scratch)) / (2.0 * h);
+            return (j, d);
+        }
         let tau = self.model.photodetachment.tau_s;
         let t_det = ev.t_s;
         let pd = crate::physics::photodetachment::Photodetachment { tau_s: tau };

@@ -220,6 +220,10 @@ impl TimeKernel {
 }
 
 /// The Gauss–Hermite rule of [`HERMITE_NODES`] nodes, computed once.
+pub fn hermite_rule() -> &'static (Vec<f64>, Vec<f64>) {
+    hermite()
+}
+
 fn hermite() -> &'static (Vec<f64>, Vec<f64>) {
     static RULE: std::sync::OnceLock<(Vec<f64>, Vec<f64>)> = std::sync::OnceLock::new();
     RULE.get_or_init(|| gauss_hermite(HERMITE_NODES))

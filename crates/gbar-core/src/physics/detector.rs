@@ -64,40 +64,58 @@ impl Detector {
     }
 }
 
-/// The true point `p` on `surface` moved along it by a Gaussian of σ = `s` in each of its two
-/// coordinates, drawn again while beyond the surface's edge.
-fn smeared_point<R: Rng + ?Sized>(rng: &mut R, geometry: &Geometry, surface: Surface, p: &Vec3, s: f64) -> Vec3 {
-    let mut draw = || -> (f64, f64) { (rng.sample(StandardNormal), rng.sample(StandardNormal)) };
+/// The point `p` of `surface` moved along it by `du` and `dv` (m) in its two coordinates: the
+/// azimuthal arc R·φ and z on the wall, x and y on the floor, the ceiling and the disks. The
+/// surface is taken as unbounded (see [`on_surface`] for its edges).
+pub fn moved_along(geometry: &Geometry, surface: Surface, p: &Vec3, du: f64, dv: f64) -> Vec3 {
     match surface {
         Surface::Wall => {
             let r = geometry.chamber_radius_m;
-            let phi = p.y.atan2(p.x);
-            let lo = geometry.floor_z_m.unwrap_or(f64::NEG_INFINITY);
-            let hi = geometry.ceiling_z_m.unwrap_or(f64::INFINITY);
-            for _ in 0..MAX_REDRAWS {
-                let (n_arc, n_z) = draw();
-                let z = p.z + s * n_z;
-                if (lo..=hi).contains(&z) {
-                    let phi = phi + s * n_arc / r;
-                    return Vec3::new(r * phi.cos(), r * phi.sin(), z);
-                }
-            }
-            *p
+            let phi = p.y.atan2(p.x) + du / r;
+            Vec3::new(r * phi.cos(), r * phi.sin(), p.z + dv)
         }
         Surface::Floor | Surface::Ceiling | Surface::DiskUpper | Surface::DiskLower => {
-            let radius = if surface.is_chamber() {
-                geometry.chamber_radius_m
-            } else {
-                geometry.disk_radius_m
-            };
-            for _ in 0..MAX_REDRAWS {
-                let (nx, ny) = draw();
-                let (x, y) = (p.x + s * nx, p.y + s * ny);
-                if x.hypot(y) <= radius {
-                    return Vec3::new(x, y, p.z);
-                }
-            }
-            *p
+            Vec3::new(p.x + du, p.y + dv, p.z)
         }
     }
+}
+
+/// Whether a point [`moved_along`] `surface` is still within its edges.
+pub fn on_surface(geometry: &Geometry, surface: Surface, p: &Vec3) -> bool {
+    match surface {
+        Surface::Wall => {
+            let lo = geometry.floor_z_m.unwrap_or(f64::NEG_INFINITY);
+            let hi = geometry.ceiling_z_m.unwrap_or(f64::INFINITY);
+            (lo..=hi).contains(&p.z)
+        }
+        Surface::Floor | Surface::Ceiling => p.x.hypot(p.y) <= geometry.chamber_radius_m,
+        Surface::DiskUpper | Surface::DiskLower => p.x.hypot(p.y) <= geometry.disk_radius_m,
+    }
+}
+
+/// The distance (m) along a chamber surface from `p` to its nearest edge: to the floor or the
+/// ceiling on the wall (infinite in the open cylinder), to the wall on the floor and the ceiling.
+pub fn distance_to_edge_m(geometry: &Geometry, surface: Surface, p: &Vec3) -> f64 {
+    match surface {
+        Surface::Wall => {
+            let lo = geometry.floor_z_m.map_or(f64::INFINITY, |f| p.z - f);
+            let hi = geometry.ceiling_z_m.map_or(f64::INFINITY, |c| c - p.z);
+            lo.min(hi)
+        }
+        Surface::Floor | Surface::Ceiling => geometry.chamber_radius_m - p.x.hypot(p.y),
+        Surface::DiskUpper | Surface::DiskLower => geometry.disk_radius_m - p.x.hypot(p.y),
+    }
+}
+
+/// The true point `p` on `surface` moved along it by a Gaussian of σ = `s` in each of its two
+/// coordinates, drawn again while beyond the surface's edge.
+fn smeared_point<R: Rng + ?Sized>(rng: &mut R, geometry: &Geometry, surface: Surface, p: &Vec3, s: f64) -> Vec3 {
+    for _ in 0..MAX_REDRAWS {
+        let (nu, nv): (f64, f64) = (rng.sample(StandardNormal), rng.sample(StandardNormal));
+        let q = moved_along(geometry, surface, p, s * nu, s * nv);
+        if on_surface(geometry, surface, &q) {
+            return q;
+        }
+    }
+    *p
 }
