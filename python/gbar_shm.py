@@ -53,7 +53,7 @@ class AnnihilationEvent(ctypes.Structure):
 
 
 class GravityEstimate(ctypes.Structure):
-    """gbar::GravityEstimate, 128 bytes. The estimate is that of the whole run only when
+    """gbar::GravityEstimate, 160 bytes. The estimate is that of the whole run only when
     run_ended is 1 and n_missing and n_conflicting are 0; NaN before any event is used."""
 
     _fields_ = [
@@ -76,6 +76,10 @@ class GravityEstimate(ctypes.Structure):
         ("ci68_high_m_s2", ctypes.c_double),
         ("ci95_low_m_s2", ctypes.c_double),
         ("ci95_high_m_s2", ctypes.c_double),
+        ("p_g_negative", ctypes.c_double),
+        ("sign_prior_limit_m_s2", ctypes.c_double),
+        ("target_rel_precision", ctypes.c_double),
+        ("events_to_target", ctypes.c_double),
     ]
 
     @staticmethod

@@ -91,7 +91,7 @@ typedef struct gbar_annihilation_event {
     double t_s; /* detected time since the photodetachment trigger */
 } gbar_annihilation_event;
 
-/* Type name "gbar::GravityEstimate", 128 bytes. Booleans are one byte, 0 or 1. The estimate
+/* Type name "gbar::GravityEstimate", 160 bytes. Booleans are one byte, 0 or 1. The estimate
  * is that of the whole run only when run_ended is 1 and n_missing and n_conflicting are 0;
  * before any event is used (n_used 0) the estimate fields are NaN. */
 typedef struct gbar_gravity_estimate {
@@ -115,6 +115,10 @@ typedef struct gbar_gravity_estimate {
     double ci68_high_m_s2;
     double ci95_low_m_s2;
     double ci95_high_m_s2;
+    double p_g_negative; /* P(g < 0) with a flat prior on +-sign_prior_limit_m_s2 */
+    double sign_prior_limit_m_s2;
+    double target_rel_precision; /* NaN without a target */
+    double events_to_target; /* further chamber events to the target; 0 once reached */
 } gbar_gravity_estimate;
 
 /* Type name "gbar::LikelihoodHeader", 40 bytes: the user header of gbar/likelihood, whose

@@ -34,3 +34,14 @@ float64 ci68_low_m_s2
 float64 ci68_high_m_s2
 float64 ci95_low_m_s2
 float64 ci95_high_m_s2
+# The probability that g < 0 given the events used, with a flat prior on
+# [-sign_prior_limit_m_s2, sign_prior_limit_m_s2] (the estimate's own prior excludes g < 0).
+# 0 when the likelihood at g <= 0 is below e^-40 of its maximum. NaN before any event is used.
+float64 p_g_negative
+float64 sign_prior_limit_m_s2
+# With a target relative precision (gbar estimator --target-precision; NaN without one): the
+# further chamber events expected to bring g_std_m_s2 to target_rel_precision * |g_mean_m_s2|, at
+# the configuration's Fisher information per event (the Cramer-Rao rate: a lower estimate while
+# the run is short). 0 once reached; NaN without a target or an estimate.
+float64 target_rel_precision
+float64 events_to_target

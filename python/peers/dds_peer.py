@@ -28,6 +28,7 @@ unicast discovery of 127.0.0.1), which is also what finds RustDDS participants r
 import argparse
 import csv
 import json
+import math
 import os
 import sys
 import time
@@ -90,6 +91,10 @@ class GravityEstimate_(IdlStruct, typename="gbar_msgs::msg::dds_::GravityEstimat
     ci68_high_m_s2: float64
     ci95_low_m_s2: float64
     ci95_high_m_s2: float64
+    p_g_negative: float64
+    sign_prior_limit_m_s2: float64
+    target_rel_precision: float64
+    events_to_target: float64
 
 
 @dataclass
@@ -169,7 +174,9 @@ ROSOUT_QOS = Qos(Policy.Reliability.Reliable(duration(seconds=1)), Policy.Durabi
 
 
 def to_dict(m) -> dict:
+    """The message's fields, NaN as None (JSON has no NaN: null, as the Rust side reads it)."""
     d = {k: getattr(m, k) for k in m.__dataclass_fields__}
+    d = {k: None if isinstance(v, float) and math.isnan(v) else v for k, v in d.items()}
     if "stamp" in d:
         d["stamp"] = {"sec": m.stamp.sec, "nanosec": m.stamp.nanosec}
     if "likelihood" in d:

@@ -17,6 +17,7 @@ import argparse
 import csv
 import ctypes
 import json
+import math
 import os
 import sys
 import time
@@ -108,7 +109,11 @@ def send_run_info(pub, run_id: int, config_toml: bytes, ended: bool, n_events: i
 
 
 def struct_dict(s) -> dict:
-    return {name: getattr(s, name) for name, _ in s._fields_ if not name.startswith("_")}
+    """The struct's fields, NaN as None (JSON has no NaN: null, as the Rust side reads it)."""
+    def value(v):
+        return None if isinstance(v, float) and math.isnan(v) else v
+
+    return {name: value(getattr(s, name)) for name, _ in s._fields_ if not name.startswith("_")}
 
 
 def read_events(a) -> int:

@@ -329,6 +329,37 @@ fn duration(s: f64) -> String {
     }
 }
 
+/// The shift's questions (see `gbar::shift`): the sign, and the events to the target precision.
+fn shift_text(e: &GravityEstimate) -> String {
+    let sign = if e.p_g_negative.is_nan() {
+        "P(ḡ < 0): not yet".to_string()
+    } else if e.p_g_negative == 0.0 {
+        format!(
+            "P(ḡ < 0) ≈ 0 (L below e⁻⁴⁰ of its maximum at g ≤ 0; flat prior on ±{:.2} m/s²)",
+            e.sign_prior_limit_m_s2
+        )
+    } else {
+        format!(
+            "P(ḡ < 0) = {:.2e} (flat prior on ±{:.2} m/s²)",
+            e.p_g_negative, e.sign_prior_limit_m_s2
+        )
+    };
+    let target = if e.target_rel_precision.is_nan() {
+        String::new()
+    } else if e.events_to_target.is_nan() {
+        format!(" · target {:.3} %: not yet", 100.0 * e.target_rel_precision)
+    } else if e.events_to_target == 0.0 {
+        format!(" · target {:.3} % reached", 100.0 * e.target_rel_precision)
+    } else {
+        format!(
+            " · target {:.3} %: ≈ {} more chamber events",
+            100.0 * e.target_rel_precision,
+            e.events_to_target
+        )
+    };
+    format!("{sign}{target}")
+}
+
 fn plain_line(v: &View) -> String {
     let (status, _) = status_text(v);
     match v.state.latest() {
@@ -341,13 +372,14 @@ fn plain_line(v: &View) -> String {
             rate_text(v)
         ),
         Some(e) => format!(
-            "gbar monitor · {status} · {} · {} · 68 %  [{:.4}, {:.4}] m/s² · 95 %  [{:.4}, {:.4}] m/s² · {}",
+            "gbar monitor · {status} · {} · {} · 68 %  [{:.4}, {:.4}] m/s² · 95 %  [{:.4}, {:.4}] m/s² · {} · {}",
             run_state_text(e),
             summary(e),
             e.ci68_low_m_s2,
             e.ci68_high_m_s2,
             e.ci95_low_m_s2,
             e.ci95_high_m_s2,
+            shift_text(e),
             rate_text(v)
         ),
     }
@@ -367,7 +399,7 @@ fn draw(f: &mut Frame, v: &View) {
         .direction(Direction::Vertical)
         .constraints([
             Constraint::Length(3),
-            Constraint::Length(7),
+            Constraint::Length(8),
             Constraint::Length(5),
             Constraint::Min(0),
             Constraint::Length(1),
@@ -460,6 +492,7 @@ fn estimate_lines(v: &View) -> Vec<Line<'static>> {
                 Line::from(format!("95 %  {}", interval(e.ci95_low_m_s2, e.ci95_high_m_s2))),
                 Line::from(format!("maximum of the likelihood {:.4} m/s²", e.g_mle_m_s2)),
                 Line::from(crb),
+                Line::from(shift_text(e)),
             ]
         }
     }

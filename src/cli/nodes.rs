@@ -242,8 +242,46 @@ pub struct EstimatorArgs {
     /// Print the final estimate as one JSON object (the keys of `gbar estimate --json`).
     #[arg(long)]
     json: bool,
+    /// A target relative precision of g (0.01 for 1 %): every estimate then says how many more
+    /// chamber events reach it, at the configuration's Fisher information per event.
+    #[arg(long)]
+    target_precision: Option<f64>,
     #[command(flatten)]
     transport_args: TransportArgs,
+}
+
+/// Atoms simulated for the Fisher information behind `--target-precision` (its Monte Carlo
+/// error, logged, is about a per cent).
+const TARGET_FISHER_ATOMS: u64 = 50_000;
+
+/// The target of `--target-precision`: the configuration's spread of ǧ at its g, from its Fisher
+/// information and min-max model (`fast` mode, [`TARGET_FISHER_ATOMS`] atoms, seed 1).
+fn target(config: &gbar::config::Config, rel_precision: f64) -> Result<gbar::live::estimator::Target, Failure> {
+    if !(rel_precision > 0.0 && rel_precision < 1.0) {
+        return Err(super::bad_input(anyhow::anyhow!(
+            "--target-precision {rel_precision}: expected a relative precision in (0, 1), e.g. 0.01 for 1 %"
+        )));
+    }
+    let model = gbar::simulate::Model::from_config(config);
+    let f = gbar::fisher::fisher(&model, gbar::config::CurrentMode::Fast, TARGET_FISHER_ATOMS, 1);
+    if !(f.information > 0.0 && f.chamber_fraction > 0.0) {
+        return Err(super::bad_input(anyhow::anyhow!(
+            "--target-precision: the configuration's Fisher information is {} (no chamber event informs g)",
+            f.information
+        )));
+    }
+    let spread = gbar::shift::Spread::from_fisher(&f);
+    node_log!(
+        Info,
+        "gbar estimator: target {:.3} % of g: σ/g ≈ max({:.3}/N, {:.4}/√N) over N atoms ({TARGET_FISHER_ATOMS} \
+         simulated, Cramér–Rao term ± {:.1} %): about {:.0} chamber events in all",
+        100.0 * rel_precision,
+        spread.minmax_rel_sigma_times_n,
+        spread.crb_rel_sigma_sqrt_n,
+        100.0 * f.crb_rel_sigma_sqrt_n_se / f.crb_rel_sigma_sqrt_n,
+        spread.events_for(rel_precision)
+    );
+    Ok(gbar::live::estimator::Target { rel_precision, spread })
 }
 
 pub fn estimator(a: EstimatorArgs) -> Result<(), Failure> {
@@ -266,7 +304,11 @@ pub fn estimator(a: EstimatorArgs) -> Result<(), Failure> {
     // The state and its journal first, then the input, as close as can be to the loop that
     // takes from it: on iceoryx2 a subscriber must take soon after it subscribes (it keeps the
     // samples of a source that has gone only if it received while the source was there).
+    let target = a.target_precision.map(|p| target(&config, p)).transpose()?;
     let mut state = LiveEstimator::new(&config, a.run_id);
+    if let Some(t) = target {
+        state = state.with_target(t);
+    }
     let journal_dir = a
         .journal_dir
         .clone()

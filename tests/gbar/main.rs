@@ -25,6 +25,7 @@ mod msg;
 mod position_resolution;
 mod reflection;
 mod ros_args;
+mod shift;
 mod simulate;
 mod study;
 mod time_resolution;

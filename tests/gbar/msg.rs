@@ -169,7 +169,11 @@ fn rust_layouts() -> BTreeMap<String, BTreeMap<String, (usize, usize)>> {
                 ci68_low_m_s2,
                 ci68_high_m_s2,
                 ci95_low_m_s2,
-                ci95_high_m_s2
+                ci95_high_m_s2,
+                p_g_negative,
+                sign_prior_limit_m_s2,
+                target_rel_precision,
+                events_to_target
             ),
         ),
         (
@@ -187,7 +191,7 @@ fn rust_layouts() -> BTreeMap<String, BTreeMap<String, (usize, usize)>> {
 fn shared_memory_layouts_have_the_documented_sizes() {
     let l = rust_layouts();
     assert_eq!(l["AnnihilationEvent"]["__size__"].0, 56);
-    assert_eq!(l["GravityEstimate"]["__size__"].0, 128);
+    assert_eq!(l["GravityEstimate"]["__size__"].0, 160);
     assert_eq!(l["LikelihoodHeader"]["__size__"].0, 40);
     assert_eq!(l["RunInfoHeader"]["__size__"].0, 24);
 }

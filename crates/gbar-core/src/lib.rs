@@ -49,6 +49,7 @@ pub mod fisher;
 pub mod likelihood;
 pub mod numerics;
 pub mod physics;
+pub mod shift;
 pub mod simulate;
 pub mod study;
 pub mod text;

@@ -13,6 +13,7 @@ use gbar_core::config::Config;
 use gbar_core::estimate::{
     Accumulator, EstimateReport, IdCounts, Outcome, Rejection, estimate_from_normalised, normalise,
 };
+use gbar_core::shift::SignPosterior;
 use std::path::{Path, PathBuf};
 
 use super::journal::{Fsync, Journal, JournalError};
@@ -194,6 +195,17 @@ pub struct LiveEstimator {
     notes: Vec<String>,
     /// Runs announced with another analysis: their events are refused.
     refused_runs: BTreeSet<u32>,
+    /// The posterior of the sign of g, on the events used (see [`gbar_core::shift`]).
+    sign: SignPosterior,
+    /// With a target: the relative precision and the configuration's spread of ǧ.
+    target: Option<Target>,
+}
+
+/// A target relative precision and the spread of ǧ it is reached with.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Target {
+    pub rel_precision: f64,
+    pub spread: gbar_core::shift::Spread,
 }
 
 /// A failure that stops the estimator.
@@ -209,7 +221,14 @@ impl LiveEstimator {
     /// An estimator for `config`; with `run_id`, only that run is followed, otherwise the first
     /// run announced or seen.
     pub fn new(config: &Config, run_id: Option<u32>) -> LiveEstimator {
+        let e = config.estimator();
+        let (lo, hi) = e.g_limits_m_s2();
+        let limit = [lo, hi, e.g_min_m_s2(), e.g_max_m_s2()]
+            .iter()
+            .fold(0.0f64, |m, g| m.max(g.abs()));
         LiveEstimator {
+            sign: SignPosterior::new(gbar_core::likelihood::CurrentModel::from_config(config), limit),
+            target: None,
             acc: Accumulator::from_config(config),
             run_id,
             ids: IdTracker::default(),
@@ -223,6 +242,12 @@ impl LiveEstimator {
             notes: Vec::new(),
             refused_runs: BTreeSet::new(),
         }
+    }
+
+    /// Say in every estimate how many more events reach `target` (see [`gbar_core::shift`]).
+    pub fn with_target(mut self, target: Target) -> LiveEstimator {
+        self.target = Some(target);
+        self
     }
 
     /// Keep a journal of the accepted events in `dir` (one file per run), and replay the run's
@@ -316,8 +341,12 @@ impl LiveEstimator {
         let mut refused = Vec::new();
         for _ in 0..max.min(self.to_fold.len()) {
             let (m, e) = self.to_fold.pop_front().expect("counted");
-            if let Outcome::Rejected(r) = self.acc.add(&e) {
-                refused.push((m, r));
+            match self.acc.add(&e) {
+                Outcome::Rejected(r) => refused.push((m, r)),
+                Outcome::Used => {
+                    self.sign.add(&e);
+                }
+                Outcome::Disk => {}
             }
         }
         refused
@@ -535,6 +564,15 @@ impl LiveEstimator {
         m.run_ended = self.run_end.is_some();
         m.n_run_events = self.run_end.as_ref().map_or(0, |e| e.n_events);
         m.truncated = estimate.as_ref().is_some_and(|e| e.truncated);
+        if estimate.is_some() {
+            m.p_g_negative = self.sign.probability_negative().unwrap_or(f64::NAN);
+        }
+        m.sign_prior_limit_m_s2 = self.sign.limit_m_s2();
+        if let Some(t) = self.target {
+            m.target_rel_precision = t.rel_precision;
+            m.events_to_target =
+                gbar_core::shift::events_to_target(t.rel_precision, &t.spread, m.n_used, m.g_mean_m_s2, m.g_std_m_s2);
+        }
         let l = Likelihood {
             stamp,
             run_id,

@@ -174,6 +174,13 @@ pub struct GravityEstimate {
     pub ci68_high_m_s2: f64,
     pub ci95_low_m_s2: f64,
     pub ci95_high_m_s2: f64,
+    /// P(g < 0 | events) with a flat prior on ±`sign_prior_limit_m_s2` (NaN before any event).
+    pub p_g_negative: f64,
+    pub sign_prior_limit_m_s2: f64,
+    /// The target relative precision, NaN without one.
+    pub target_rel_precision: f64,
+    /// Further chamber events to reach it (0 once reached; NaN without a target or estimate).
+    pub events_to_target: f64,
 }
 
 impl GravityEstimate {
@@ -211,6 +218,10 @@ impl GravityEstimate {
             ci68_high_m_s2: 0.0,
             ci95_low_m_s2: 0.0,
             ci95_high_m_s2: 0.0,
+            p_g_negative: f64::NAN,
+            sign_prior_limit_m_s2: f64::NAN,
+            target_rel_precision: f64::NAN,
+            events_to_target: f64::NAN,
         }
         .with_estimate(None)
     }

@@ -143,7 +143,7 @@ impl From<&AnnihilationEvent> for msg::AnnihilationEvent {
     }
 }
 
-/// `gbar::GravityEstimate`, 128 bytes (the fields of `GravityEstimate.msg`; booleans as one
+/// `gbar::GravityEstimate`, 160 bytes (the fields of `GravityEstimate.msg`; booleans as one
 /// byte, 0 or 1).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
@@ -168,6 +168,10 @@ pub struct GravityEstimate {
     pub ci68_high_m_s2: f64,
     pub ci95_low_m_s2: f64,
     pub ci95_high_m_s2: f64,
+    pub p_g_negative: f64,
+    pub sign_prior_limit_m_s2: f64,
+    pub target_rel_precision: f64,
+    pub events_to_target: f64,
 }
 
 impl From<&msg::GravityEstimate> for GravityEstimate {
@@ -192,6 +196,10 @@ impl From<&msg::GravityEstimate> for GravityEstimate {
             ci68_high_m_s2: m.ci68_high_m_s2,
             ci95_low_m_s2: m.ci95_low_m_s2,
             ci95_high_m_s2: m.ci95_high_m_s2,
+            p_g_negative: m.p_g_negative,
+            sign_prior_limit_m_s2: m.sign_prior_limit_m_s2,
+            target_rel_precision: m.target_rel_precision,
+            events_to_target: m.events_to_target,
         }
     }
 }
@@ -217,6 +225,10 @@ impl From<&GravityEstimate> for msg::GravityEstimate {
             ci68_high_m_s2: s.ci68_high_m_s2,
             ci95_low_m_s2: s.ci95_low_m_s2,
             ci95_high_m_s2: s.ci95_high_m_s2,
+            p_g_negative: s.p_g_negative,
+            sign_prior_limit_m_s2: s.sign_prior_limit_m_s2,
+            target_rel_precision: s.target_rel_precision,
+            events_to_target: s.events_to_target,
         }
     }
 }
