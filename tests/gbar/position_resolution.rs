@@ -25,16 +25,7 @@ fn with_position_resolution(name: &str, sigma_m: f64) -> Config {
 fn simpson(a: f64, b: f64, n: usize) -> Vec<(f64, f64)> {
     let h = (b - a) / n as f64;
     (0..=n)
-        .map(|k| {
-            let w = if k == 0 || k == n {
-                1.0
-            } else if k % 2 == 1 {
-                4.0
-            } else {
-                2.0
-            };
-            (a + k as f64 * h, w * h / 3.0)
-        })
+        .map(|k| (a + k as f64 * h, crate::support::simpson_weight(k, n) * h / 3.0))
         .collect()
 }
 

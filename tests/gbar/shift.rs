@@ -26,32 +26,12 @@ fn brute_force_p_negative(cm: &CurrentModel, events: &[gbar::event::Event], limi
         })
         .collect();
     let max = log_l.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    let (mut below, mut all) = (0.0, 0.0);
-    for (k, &l) in log_l.iter().enumerate() {
-        let w = if k == 0 || k == n {
-            1.0
-        } else if k % 2 == 1 {
-            4.0
-        } else {
-            2.0
-        };
-        let v = w * (l - max).exp();
-        all += v;
-        // n/2 even: g = 0 is the lattice point n/2, counted half on each side.
-        let g = -limit + k as f64 * h;
-        if g < 0.0 {
-            below += v;
-        } else if g == 0.0 {
-            below += 0.5 * v;
-        }
-    }
-    // Trapezoids on every `stride`-th point: the sign grid's lattice (stride n/400) and one
-    // twice as coarse.
-    let trapezoid = |stride: usize| {
+    // The mass below 0 over the whole, for a rule of weights `w` on every `stride`-th point
+    // (n/2 even: g = 0 is the lattice point n/2, counted half on each side).
+    let fraction = |stride: usize, w: &dyn Fn(usize) -> f64| {
         let (mut below, mut all) = (0.0, 0.0);
         for k in (0..=n).step_by(stride) {
-            let w = if k == 0 || k == n { 0.5 } else { 1.0 };
-            let v = w * (log_l[k] - max).exp();
+            let v = w(k) * (log_l[k] - max).exp();
             all += v;
             let g = -limit + k as f64 * h;
             if g < 0.0 {
@@ -62,9 +42,12 @@ fn brute_force_p_negative(cm: &CurrentModel, events: &[gbar::event::Event], limi
         }
         if all > 0.0 { below / all } else { 0.0 }
     };
+    let simpson = fraction(1, &|k| crate::support::simpson_weight(k, n));
+    // Trapezoids on the sign grid's lattice (stride n/400) and one twice as coarse.
+    let trapezoid = |stride: usize| fraction(stride, &|k| if k == 0 || k == n { 0.5 } else { 1.0 });
     let cells = gbar::shift::SIGN_GRID_POINTS - 1;
     assert_eq!(n % (2 * cells), 0);
-    (below / all, (trapezoid(n / cells) - trapezoid(2 * n / cells)).abs())
+    (simpson, (trapezoid(n / cells) - trapezoid(2 * n / cells)).abs())
 }
 
 #[test]

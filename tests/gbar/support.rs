@@ -40,6 +40,17 @@ pub(crate) fn gl(n: usize, a: f64, b: f64) -> Vec<(f64, f64)> {
 
 /// Pearson χ² of observed counts against expected counts; bins expected below 5 are pooled
 /// into one. Returns (χ², degrees of freedom).
+/// Composite Simpson's weight of lattice point `k` of `n` (even) intervals, in units of h/3.
+pub(crate) fn simpson_weight(k: usize, n: usize) -> f64 {
+    if k == 0 || k == n {
+        1.0
+    } else if k % 2 == 1 {
+        4.0
+    } else {
+        2.0
+    }
+}
+
 pub(crate) fn chi2(observed: &[f64], expected: &[f64]) -> (f64, usize) {
     let (mut o_pool, mut e_pool) = (0.0, 0.0);
     let mut chi2 = 0.0;

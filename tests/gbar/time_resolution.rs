@@ -39,13 +39,7 @@ fn brute_force(without: &CurrentModel, e: &gbar::event::Event, g: f64, sigma: f6
         shifted.t_s -= eps;
         let p = without.prepare(&shifted);
         let phi = (-0.5 * (eps / sigma).powi(2)).exp() / ((2.0 * std::f64::consts::PI).sqrt() * sigma);
-        let w = if k == 0 || k == n {
-            1.0
-        } else if k % 2 == 1 {
-            4.0
-        } else {
-            2.0
-        };
+        let w = crate::support::simpson_weight(k, n);
         sum += w * phi * without.current(&p, g, &mut scratch);
     }
     sum * h / 3.0

@@ -37,6 +37,12 @@
 //! weighted by k; in `fast` mode each step is smoothed by k's distribution function H in place
 //! of θ_τ. Without a time resolution every line below is the logistic's, bit for bit.
 //!
+//! The detector's position resolution (`[detector] position_resolution_m`, σ_x) smooths the
+//! shadow along the surface: the direct current is then that of
+//! [`crate::likelihood::position_kernel`] (the allowed set smoothed by σ_x, each boundary with its
+//! slope, j0's variation to first order, the truncation at the surface's edges), in both modes.
+//! Not yet with quantum reflection (the configuration is refused).
+//!
 //! Background: an optional uniform density b (configuration `estimator.background_per_m2_s`, in
 //! the same units as J) is added, J + b, so that a detector background event cannot make the
 //! likelihood vanish.
