@@ -344,16 +344,29 @@ fn shift_text(e: &GravityEstimate) -> String {
             e.p_g_negative, e.sign_prior_limit_m_s2
         )
     };
+    let pct = |p: f64| {
+        let x = 100.0 * p;
+        if x >= 0.1 {
+            format!("{x:.3}")
+        } else {
+            format!("{x:.2e}")
+        }
+    };
     let target = if e.target_rel_precision.is_nan() {
         String::new()
+    } else if e.events_to_target.is_nan() && e.truncated {
+        format!(
+            " · target {} %: no count while the grid cuts the likelihood",
+            pct(e.target_rel_precision)
+        )
     } else if e.events_to_target.is_nan() {
-        format!(" · target {:.3} %: not yet", 100.0 * e.target_rel_precision)
+        format!(" · target {} %: not yet", pct(e.target_rel_precision))
     } else if e.events_to_target == 0.0 {
-        format!(" · target {:.3} % reached", 100.0 * e.target_rel_precision)
+        format!(" · target {} % reached", pct(e.target_rel_precision))
     } else {
         format!(
-            " · target {:.3} %: ≈ {} more chamber events",
-            100.0 * e.target_rel_precision,
+            " · target {} %: ≈ {} more chamber events",
+            pct(e.target_rel_precision),
             e.events_to_target
         )
     };

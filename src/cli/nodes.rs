@@ -251,15 +251,15 @@ pub struct EstimatorArgs {
 }
 
 /// Atoms simulated for the Fisher information behind `--target-precision` (its Monte Carlo
-/// error, logged, is about a per cent).
+/// error, logged, is several per cent: the announced count is good to ~±15 %).
 const TARGET_FISHER_ATOMS: u64 = 50_000;
 
 /// The target of `--target-precision`: the configuration's spread of ǧ at its g, from its Fisher
 /// information and min-max model (`fast` mode, [`TARGET_FISHER_ATOMS`] atoms, seed 1).
 fn target(config: &gbar::config::Config, rel_precision: f64) -> Result<gbar::live::estimator::Target, Failure> {
-    if !(rel_precision > 0.0 && rel_precision < 1.0) {
+    if !(1e-6..1.0).contains(&rel_precision) {
         return Err(super::bad_input(anyhow::anyhow!(
-            "--target-precision {rel_precision}: expected a relative precision in (0, 1), e.g. 0.01 for 1 %"
+            "--target-precision {rel_precision}: expected a relative precision from 1e-6 to below 1, e.g. 0.01 for 1 %"
         )));
     }
     let model = gbar::simulate::Model::from_config(config);

@@ -228,3 +228,28 @@ fn the_live_estimate_carries_the_sign_and_the_events_to_target_to_shared_memory_
     let want = format!("target 0.500 %: ≈ {} more chamber events", m.events_to_target);
     assert!(lines.contains("P(ḡ < 0)") && lines.contains(&want), "{want}: {lines}");
 }
+
+#[test]
+fn events_of_a_negative_g_make_the_sign_negative_even_where_the_estimates_prior_refuses_them() {
+    // Antimatter falling up: events simulated at g = −9.81 analysed with paper-walls, whose
+    // estimate has the prior [g0/2, 2 g0] and refuses most of them as impossible for every g.
+    // The sign's flat prior on ±2 g0 takes them: after 40 events P(ḡ < 0) is ~1. (It used to
+    // take only the events the estimate used: an adversarial run saw P(ḡ < 0) = 0.84 after 42
+    // such events.)
+    let config = crate::preset("paper-walls.toml");
+    let text = std::fs::read_to_string(crate::preset_path("paper-walls.toml")).unwrap();
+    let falling_up = gbar::config::Config::from_toml_str(
+        &text.replace("g_m_s2 = 9.81", "g_m_s2 = -9.81"),
+        gbar::config::Origin::Inline,
+    )
+    .unwrap();
+    assert_eq!(falling_up.physics().g_m_s2(), -9.81);
+    let (atoms, _) = Simulator::from_config(&falling_up).simulate(3, 400);
+    let mut est = LiveEstimator::new(&config, Some(1));
+    for (i, s) in atoms.iter().take(40).enumerate() {
+        est.on_event(&message(1, i as u64, &s.event)).unwrap();
+    }
+    let m = est.estimate_msg(Time::default());
+    assert!(m.n_rejected > 0, "the estimate's prior refuses some: {m:?}");
+    assert!(m.p_g_negative > 0.999, "P(ḡ < 0) = {}: {m:?}", m.p_g_negative);
+}

@@ -341,8 +341,15 @@ impl LiveEstimator {
         let mut refused = Vec::new();
         for _ in 0..max.min(self.to_fold.len()) {
             let (m, e) = self.to_fold.pop_front().expect("counted");
+            // The sign's posterior takes every valid chamber event, also those the estimate's
+            // own prior cannot explain (an event of ḡ < 0 is impossible for every g of [g0/2, 2 g0]).
             match self.acc.add(&e) {
-                Outcome::Rejected(r) => refused.push((m, r)),
+                Outcome::Rejected(r) => {
+                    if r == Rejection::Impossible {
+                        self.sign.add(&e);
+                    }
+                    refused.push((m, r))
+                }
                 Outcome::Used => {
                     self.sign.add(&e);
                 }
@@ -564,14 +571,20 @@ impl LiveEstimator {
         m.run_ended = self.run_end.is_some();
         m.n_run_events = self.run_end.as_ref().map_or(0, |e| e.n_events);
         m.truncated = estimate.as_ref().is_some_and(|e| e.truncated);
-        if estimate.is_some() {
-            m.p_g_negative = self.sign.probability_negative().unwrap_or(f64::NAN);
-        }
+        m.p_g_negative = self.sign.probability_negative().unwrap_or(f64::NAN);
         m.sign_prior_limit_m_s2 = self.sign.limit_m_s2();
         if let Some(t) = self.target {
             m.target_rel_precision = t.rel_precision;
-            m.events_to_target =
-                gbar_core::shift::events_to_target(t.rel_precision, &t.spread, m.n_used, m.g_mean_m_s2, m.g_std_m_s2);
+            // Cut by the grid, σ is not the posterior's: no number to the target (NaN).
+            if !m.truncated {
+                m.events_to_target = gbar_core::shift::events_to_target(
+                    t.rel_precision,
+                    &t.spread,
+                    m.n_used,
+                    m.g_mean_m_s2,
+                    m.g_std_m_s2,
+                );
+            }
         }
         let l = Likelihood {
             stamp,

@@ -449,6 +449,17 @@ impl Config {
                     .to_string(),
             );
         }
+        let max_x = crate::likelihood::position_kernel::MAX_POSITION_RESOLUTION_M;
+        if d.position_resolution_m > max_x {
+            return refuse(
+                "detector.position_resolution_m",
+                d.position_resolution_m,
+                format!(
+                    "the likelihood's model of the position resolution (its boundaries linear over σ) holds up to {} mm",
+                    max_x * 1e3
+                ),
+            );
+        }
         let tau = self.source.tau_s;
         let limit = crate::likelihood::time_kernel::MAX_RESOLUTION_OVER_TAU;
         if d.time_resolution_s > 0.0 && tau > 0.0 && d.time_resolution_s > limit * tau {

@@ -40,6 +40,12 @@ use crate::physics::detector::{distance_to_edge_m, moved_along};
 use crate::physics::geometry::{Geometry, Vec3};
 use crate::physics::photodetachment::logistic_cdf;
 
+/// The largest σ_x the likelihood takes (larger ones are simulated, not analysed): the model is
+/// checked against a brute-force average up to 3 mm and unbiased at 2 mm (tests/gbar/
+/// position_resolution.rs); at 25 mm (a tenth of the chamber's radius) `fast` was measured biased
+/// by +0.06 m/s².
+pub const MAX_POSITION_RESOLUTION_M: f64 = 5e-3;
+
 /// Beyond this many σ a boundary's smoothing, and an edge's truncation, are taken as complete.
 pub const REACH_SIGMAS: f64 = 8.0;
 
@@ -74,10 +80,12 @@ impl End {
         }
     }
 
-    /// P(q_b(R + δ) < q): Φ((q − q_b)/s_b), a step for a sharp end.
+    /// P(q_b(R + δ) < q): Φ((q − q_b)/s_b), a step for a sharp end; 0 or 1 beyond
+    /// [`REACH_SIGMAS`] (as in `fast` mode: a point farther into the shadow is not explained by
+    /// the resolution, and is not allowed to steer the likelihood by its Gaussian tail).
     #[inline]
     pub fn below(&self, q: f64) -> f64 {
-        if self.spread_m > 0.0 {
+        if self.spread_m > 0.0 && (q - self.q_m).abs() < REACH_SIGMAS * self.spread_m {
             normal_cdf((q - self.q_m) / self.spread_m)
         } else if q > self.q_m {
             1.0
@@ -89,7 +97,7 @@ impl End {
     /// φ(x_b) = φ((q − q_b)/s_b), the weight of the first-order term; 0 for a sharp end.
     #[inline]
     pub fn density_factor(&self, q: f64) -> f64 {
-        if self.spread_m > 0.0 {
+        if self.spread_m > 0.0 && (q - self.q_m).abs() < REACH_SIGMAS * self.spread_m {
             let x = (q - self.q_m) / self.spread_m;
             (-0.5 * x * x).exp() / (2.0 * std::f64::consts::PI).sqrt()
         } else {
