@@ -97,5 +97,17 @@ fn render_summary(s: &Summary, seed: u64, g: f64) -> String {
     if s.escaped > 0 {
         text += &format!("  escaped (never met a surface, not written): {}\n", s.escaped);
     }
+    let missed: u64 = s.undetected.iter().sum();
+    if missed > 0 {
+        let per: Vec<String> = Surface::ALL
+            .iter()
+            .filter(|x| s.undetected[x.code() as usize] > 0)
+            .map(|x| format!("{} {}", x.as_str(), s.undetected[x.code() as usize]))
+            .collect();
+        text += &format!(
+            "  missed by the detector (its efficiencies, not written): {missed} ({})\n",
+            per.join(", ")
+        );
+    }
     text
 }

@@ -133,18 +133,30 @@ pub struct Chebyshev {
 }
 
 impl Chebyshev {
+    /// The `n` Chebyshev points of the first kind on [a, b], x_k = (a+b)/2 + (b−a)/2 cos(π(k+½)/n).
+    pub fn nodes(a: f64, b: f64, n: usize) -> Vec<f64> {
+        (0..n)
+            .map(|k| 0.5 * (a + b) + 0.5 * (b - a) * (std::f64::consts::PI * (k as f64 + 0.5) / n as f64).cos())
+            .collect()
+    }
+
     /// Interpolate `f` at `n` Chebyshev points of the first kind; `None` if a value is not finite.
     pub fn fit(a: f64, b: f64, n: usize, f: impl Fn(f64) -> f64) -> Option<Chebyshev> {
-        let nf = n as f64;
         let mut values = Vec::with_capacity(n);
-        for k in 0..n {
-            let u = (std::f64::consts::PI * (k as f64 + 0.5) / nf).cos();
-            let v = f(0.5 * (a + b) + 0.5 * (b - a) * u);
+        for x in Chebyshev::nodes(a, b, n) {
+            let v = f(x);
             if !v.is_finite() {
                 return None;
             }
             values.push(v);
         }
+        Some(Chebyshev::from_values(a, b, &values))
+    }
+
+    /// The interpolant through `values` at the points of [`Chebyshev::nodes`]`(a, b, values.len())`.
+    pub fn from_values(a: f64, b: f64, values: &[f64]) -> Chebyshev {
+        let n = values.len();
+        let nf = n as f64;
         let coeffs = (0..n)
             .map(|j| {
                 let s: f64 = (0..n)
@@ -153,7 +165,7 @@ impl Chebyshev {
                 s * if j == 0 { 1.0 } else { 2.0 } / nf
             })
             .collect();
-        Some(Chebyshev { a, b, coeffs })
+        Chebyshev { a, b, coeffs }
     }
 
     /// Fit with 8, 16, 32 points until the interpolant matches `f` to `tolerance` (absolute) at

@@ -9,8 +9,11 @@
 //! The trajectory is followed exactly from surface to surface ([`Geometry::first_hit`]); at each
 //! hit the atom is quantum-reflected with probability |r|²(v⊥) (specular bounce) up to the
 //! configured cap, and otherwise annihilates there. Disk annihilations are events too. The
-//! detector then reports the annihilation with its resolution ([`Detector::report`], whose
-//! draws come last); `tof_s` and the counts stay the truth.
+//! detector then reports the annihilation with its resolution ([`Detector::report`]) or misses
+//! it ([`Detector::detects`], the efficiency of the surface): its draws come last, so runs with
+//! and without a detector share their trajectories. `tof_s` stays the truth. An event's
+//! `event_id` is its atom's index: a missed atom leaves a gap (the source node numbers the
+//! events it publishes consecutively).
 
 use rand::{Rng, RngExt, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;
@@ -66,14 +69,19 @@ pub enum Fate {
     /// Never meets a surface: only an exactly vertical launch in a chamber without floor or
     /// ceiling (probability zero in exact arithmetic). Counted, not written.
     Escaped,
+    /// Annihilated where the detector missed it (its efficiency): the truth, counted, not
+    /// written.
+    Undetected(SimEvent),
 }
 
 /// Counts of a simulated run.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct Summary {
     pub atoms: u64,
-    /// Annihilations per surface, indexed by [`Surface::code`].
+    /// Reported annihilations (the events) per surface, indexed by [`Surface::code`].
     pub per_surface: [u64; 5],
+    /// Annihilations the detector missed, per surface.
+    pub undetected: [u64; 5],
     /// Chamber events (wall, floor, ceiling) that were reflected at least once before.
     pub chamber_reflected: u64,
     pub escaped: u64,
@@ -90,12 +98,16 @@ impl Summary {
                 }
             }
             Fate::Escaped => self.escaped += 1,
+            Fate::Undetected(e) => self.undetected[e.event.surface.code() as usize] += 1,
         }
     }
 
     pub fn merge(&mut self, other: &Summary) {
         self.atoms += other.atoms;
         for (a, b) in self.per_surface.iter_mut().zip(other.per_surface) {
+            *a += b;
+        }
+        for (a, b) in self.undetected.iter_mut().zip(other.undetected) {
             *a += b;
         }
         self.chamber_reflected += other.chamber_reflected;
@@ -111,12 +123,20 @@ impl Summary {
         self.count(Surface::Wall) + self.count(Surface::Floor) + self.count(Surface::Ceiling)
     }
 
-    /// Fraction of atoms annihilating on `s`.
+    /// Annihilations on the chamber surfaces the detector missed.
+    pub fn chamber_undetected(&self) -> u64 {
+        [Surface::Wall, Surface::Floor, Surface::Ceiling]
+            .iter()
+            .map(|s| self.undetected[s.code() as usize])
+            .sum()
+    }
+
+    /// Fraction of atoms whose annihilation on `s` is reported.
     pub fn fraction(&self, s: Surface) -> f64 {
         self.count(s) as f64 / self.atoms.max(1) as f64
     }
 
-    /// Fraction of atoms annihilating on the chamber, the P_c of the seed.
+    /// Fraction of atoms reported on the chamber (the P_c of the seed with a perfect detector).
     pub fn chamber_fraction(&self) -> f64 {
         self.chamber() as f64 / self.atoms.max(1) as f64
     }
@@ -159,8 +179,14 @@ impl Simulator {
         let t0 = m.photodetachment.sample(rng);
         match self.follow(rng, v0, t0, event_id) {
             Fate::Annihilated(mut e) if !m.detector.is_perfect() => {
-                e.event = m.detector.report(rng, &m.geometry, &e.event);
-                Fate::Annihilated(e)
+                if m.detector.has_resolution() {
+                    e.event = m.detector.report(rng, &m.geometry, &e.event);
+                }
+                if m.detector.detects(rng, e.event.surface) {
+                    Fate::Annihilated(e)
+                } else {
+                    Fate::Undetected(e)
+                }
             }
             fate => fate,
         }

@@ -237,11 +237,14 @@ impl PhysicsConfig {
 
 /// The detector's response (`[detector]`). Validated: resolutions finite and >= 0, the position
 /// resolution below a tenth of the chamber's radius (a resolution the size of the chamber is
-/// no position at all), the time resolution at most 1 s.
+/// no position at all), the time resolution at most 1 s; efficiencies within [0, 1], not all
+/// zero on the chamber, and set only for surfaces the chamber has.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DetectorConfig {
     position_resolution_m: f64,
     time_resolution_s: f64,
+    /// Per surface, indexed by [`crate::event::Surface::code`].
+    efficiency: [f64; 5],
 }
 
 impl DetectorConfig {
@@ -253,9 +256,17 @@ impl DetectorConfig {
     pub fn time_resolution_s(&self) -> f64 {
         self.time_resolution_s
     }
+    /// The probability that an annihilation on `surface` is reported (1: every one).
+    pub fn efficiency(&self, surface: crate::event::Surface) -> f64 {
+        self.efficiency[surface.code() as usize]
+    }
+    /// The efficiencies of every surface, indexed by [`crate::event::Surface::code`].
+    pub fn efficiencies(&self) -> [f64; 5] {
+        self.efficiency
+    }
     /// The seed's perfect detector: every annihilation reported at its true point and time.
     pub fn is_perfect(&self) -> bool {
-        self.position_resolution_m == 0.0 && self.time_resolution_s == 0.0
+        self.position_resolution_m == 0.0 && self.time_resolution_s == 0.0 && self.efficiency == [1.0; 5]
     }
 }
 
@@ -392,6 +403,15 @@ impl Config {
         let physics = validate_physics(&v, &raw.physics)?;
         let detector = validate_detector(&v, &raw.detector, &chamber)?;
         let estimator = validate_estimator(&v, &raw.estimator, &physics, &disks)?;
+        if estimator.disk_count_term() {
+            v.check(
+                "estimator.disk_count_term",
+                "true",
+                detector.efficiencies() == [1.0; 5],
+                "the disk-count term needs every atom's fate reported (the atoms a detector misses are not \
+                 counted): not with a [detector] efficiency below 1",
+            )?;
+        }
         let transport = validate_transport(&v, &raw.transport)?;
         Ok(Config {
             transport,

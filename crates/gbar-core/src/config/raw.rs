@@ -60,7 +60,7 @@ pub struct RawPhysics {
 
 /// `[detector]` as written in the file: how the detector reports an annihilation. Absent (or all
 /// defaults): the perfect detector of the seed, which reports the true point and time.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawDetector {
     /// Standard deviation of the reported position along the surface, in m: z and the azimuthal
@@ -71,16 +71,58 @@ pub struct RawDetector {
     /// Standard deviation of the reported time, in s (Gaussian). 0: exact.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub time_resolution_s: f64,
+    /// Probability that an annihilation on the wall is reported, 0 to 1. 1: every one.
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub efficiency_wall: f64,
+    /// The same on the floor.
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub efficiency_floor: f64,
+    /// The same on the ceiling.
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub efficiency_ceiling: f64,
+    /// The same on the two disks.
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub efficiency_disks: f64,
 }
 
 fn is_zero(x: &f64) -> bool {
     *x == 0.0
 }
 
+fn one() -> f64 {
+    1.0
+}
+
+fn is_one(x: &f64) -> bool {
+    *x == 1.0
+}
+
+impl Default for RawDetector {
+    fn default() -> RawDetector {
+        RawDetector {
+            position_resolution_m: 0.0,
+            time_resolution_s: 0.0,
+            efficiency_wall: 1.0,
+            efficiency_floor: 1.0,
+            efficiency_ceiling: 1.0,
+            efficiency_disks: 1.0,
+        }
+    }
+}
+
 impl RawDetector {
     /// The perfect detector (what an absent section means).
     pub fn is_perfect(&self) -> bool {
-        self.position_resolution_m == 0.0 && self.time_resolution_s == 0.0
+        self.position_resolution_m == 0.0
+            && self.time_resolution_s == 0.0
+            && [
+                self.efficiency_wall,
+                self.efficiency_floor,
+                self.efficiency_ceiling,
+                self.efficiency_disks,
+            ]
+            .iter()
+            .all(is_one)
     }
 }
 

@@ -2,6 +2,7 @@
 //! section, or says which key of which file is wrong, what was found and what was expected.
 
 use crate::constants::ELEMENTARY_CHARGE_C;
+use crate::event::Surface;
 
 use super::*;
 
@@ -202,9 +203,65 @@ pub(super) fn validate_detector(
         d.time_resolution_s.is_finite() && d.time_resolution_s >= 0.0 && d.time_resolution_s <= 1.0,
         "expected a finite time >= 0 and at most 1 s",
     )?;
+    let keys = [
+        ("detector.efficiency_wall", d.efficiency_wall, true, "the wall"),
+        (
+            "detector.efficiency_floor",
+            d.efficiency_floor,
+            c.floor_z_m().is_some(),
+            "a floor",
+        ),
+        (
+            "detector.efficiency_ceiling",
+            d.efficiency_ceiling,
+            c.ceiling_z_m().is_some(),
+            "a ceiling",
+        ),
+    ];
+    for (key, eff, exists, what) in keys {
+        v.check(
+            key,
+            eff,
+            (0.0..=1.0).contains(&eff),
+            "expected a probability from 0 to 1",
+        )?;
+        v.check(
+            key,
+            eff,
+            exists || eff == 1.0,
+            &format!(
+                "the chamber has no {} (chamber.{}_z_m): remove the key",
+                &what[2..],
+                &what[2..]
+            ),
+        )?;
+    }
+    v.check(
+        "detector.efficiency_disks",
+        d.efficiency_disks,
+        (0.0..=1.0).contains(&d.efficiency_disks),
+        "expected a probability from 0 to 1",
+    )?;
+    v.check(
+        "detector.efficiency_wall",
+        d.efficiency_wall,
+        keys.iter().any(|&(_, eff, exists, _)| exists && eff > 0.0),
+        "the detector must see some of the chamber: an efficiency above 0 on the wall, the floor or the ceiling",
+    )?;
+    let mut efficiency = [1.0; 5];
+    for (s, eff) in [
+        (Surface::Wall, d.efficiency_wall),
+        (Surface::Floor, d.efficiency_floor),
+        (Surface::Ceiling, d.efficiency_ceiling),
+        (Surface::DiskUpper, d.efficiency_disks),
+        (Surface::DiskLower, d.efficiency_disks),
+    ] {
+        efficiency[s.code() as usize] = eff;
+    }
     Ok(DetectorConfig {
         position_resolution_m: d.position_resolution_m,
         time_resolution_s: d.time_resolution_s,
+        efficiency,
     })
 }
 
@@ -399,7 +456,13 @@ impl Validator<'_> {
         }
     }
 
-    fn check(&self, key: &'static str, value: impl fmt::Display, ok: bool, expected: &str) -> Result<(), ConfigError> {
+    pub(super) fn check(
+        &self,
+        key: &'static str,
+        value: impl fmt::Display,
+        ok: bool,
+        expected: &str,
+    ) -> Result<(), ConfigError> {
         if ok {
             Ok(())
         } else {

@@ -66,6 +66,13 @@ impl MultipleReflectionMap {
     /// holds no event.
     pub fn simulate(model: &Model, empty_bin_per_m2_s: f64) -> MultipleReflectionMap {
         use rayon::prelude::*;
+        // The map is of J, every annihilation counted: the detector's efficiencies enter the
+        // current apart ([`crate::likelihood::efficiency`]).
+        let full = Model {
+            detector: model.detector.with_full_efficiency(),
+            ..*model
+        };
+        let model = &full;
         let sim = crate::simulate::Simulator::new(*model);
         let multi: Vec<crate::event::Event> = (0..MAP_CHUNKS)
             .into_par_iter()
@@ -266,7 +273,11 @@ const FLOOR_SEED: u64 = 0x6D75_6C74_6952_6566;
 /// which can be everywhere but a distant g. The floor is about
 /// 1e-3 of a typical current, so ordinary events are not affected. Deterministic (fixed seed).
 pub fn multiple_reflection_density(model: &Model) -> f64 {
-    let sim = crate::simulate::Simulator::new(*model);
+    // A density of J, every annihilation counted (as for the map).
+    let sim = crate::simulate::Simulator::new(Model {
+        detector: model.detector.with_full_efficiency(),
+        ..*model
+    });
     let (events, _) = sim.simulate(FLOOR_SEED, FLOOR_ATOMS);
     let multi: Vec<_> = events
         .iter()

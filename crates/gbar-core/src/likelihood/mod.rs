@@ -49,6 +49,7 @@
 
 pub mod current;
 pub mod disk_count;
+pub mod efficiency;
 pub mod logistic_gauss;
 pub mod map;
 pub mod position_kernel;
@@ -63,6 +64,7 @@ pub use map::{
 
 use crate::config::CurrentMode;
 use crate::event::{Event, Surface};
+use crate::likelihood::efficiency::MeanEfficiency;
 use crate::likelihood::logistic_gauss::{WHOLE_NODE, WHOLE_W0, WHOLE_W1};
 use crate::likelihood::position_kernel::Smearing;
 use crate::likelihood::shadow::AllowedQ;
@@ -182,6 +184,9 @@ pub struct CurrentModel {
     pub kernel: TimeKernel,
     /// Gauss–Legendre nodes and weights on [−1, 1] for the panels weighted by the kernel.
     resolved_nodes: Vec<(f64, f64)>,
+    /// With detector efficiencies below 1: the chamber's mean efficiency ε̄(g)
+    /// ([`efficiency`]); each event's current is multiplied by ε_s / ε̄(g).
+    pub mean_efficiency: Option<std::sync::Arc<MeanEfficiency>>,
 }
 
 /// Panels of the `exact` convolution weighted by a kernel with a time resolution: this many,
@@ -190,8 +195,27 @@ pub struct CurrentModel {
 const RESOLVED_PANELS: usize = 80;
 const RESOLVED_NODES: usize = 8;
 
+/// The range of g on which ε̄ is computed for a model built without a configuration: g0 ± |g0|
+/// (at least ± 1 m/s²).
+pub fn default_efficiency_range(g0_m_s2: f64) -> (f64, f64) {
+    let w = g0_m_s2.abs().max(1.0);
+    (g0_m_s2 - w, g0_m_s2 + w)
+}
+
 impl CurrentModel {
+    /// The model's current; with detector efficiencies below 1, ε̄ is computed on
+    /// [`default_efficiency_range`] of the model's g.
     pub fn new(model: Model, mode: CurrentMode, background_per_m2_s: f64) -> CurrentModel {
+        Self::with_efficiency_range(model, mode, background_per_m2_s, default_efficiency_range(model.g_m_s2))
+    }
+
+    /// The model's current, with ε̄ (if the detector needs it) computed on `range` (m/s²).
+    pub fn with_efficiency_range(
+        model: Model,
+        mode: CurrentMode,
+        background_per_m2_s: f64,
+        range: (f64, f64),
+    ) -> CurrentModel {
         let (x, w) = gauss_legendre(EXACT_NODES);
         let nodes = x.iter().zip(&w).map(|(&x, &w)| (x, w)).collect();
         let (x, w) = gauss_legendre(RESOLVED_NODES);
@@ -204,6 +228,10 @@ impl CurrentModel {
             nodes,
             kernel: TimeKernel::new(model.photodetachment.tau_s, model.detector.time_resolution_s),
             resolved_nodes,
+            mean_efficiency: model
+                .detector
+                .has_efficiencies()
+                .then(|| std::sync::Arc::new(MeanEfficiency::new(&model, range.0, range.1))),
         }
     }
 
@@ -215,6 +243,8 @@ impl CurrentModel {
     /// The model of a configuration in the given mode. With quantum reflection on, the density
     /// floor for multiple reflections ([`multiple_reflection_density`], or the configured
     /// `estimator.multiple_reflection_density_per_m2_s`) is added to the background.
+    /// ε̄ (with efficiencies below 1) is computed on [−L, L], L the largest |g| the estimate's
+    /// grid and prior reach, which holds the sign's posterior too ([`crate::shift`]).
     pub fn from_config_with_mode(config: &crate::config::Config, mode: CurrentMode) -> CurrentModel {
         let e = config.estimator();
         let model = Model::from_config(config);
@@ -224,15 +254,20 @@ impl CurrentModel {
         } else {
             0.0
         };
+        let (lo, hi) = e.g_limits_m_s2();
+        let l = [lo, hi, e.g_min_m_s2(), e.g_max_m_s2()]
+            .iter()
+            .fold(0.0_f64, |m, g| m.max(g.abs()));
+        let range = (-l, l);
         if model.reflection.enabled && e.multiple_reflection_map() {
-            let mut m = CurrentModel::new(model, mode, e.background_per_m2_s());
+            let mut m = CurrentModel::with_efficiency_range(model, mode, e.background_per_m2_s(), range);
             m.multiple_reflection_map = Some(std::sync::Arc::new(MultipleReflectionMap::simulate(
                 &model,
                 MAP_EMPTY_BIN_FRACTION * floor,
             )));
             return m;
         }
-        CurrentModel::new(model, mode, e.background_per_m2_s() + floor)
+        CurrentModel::with_efficiency_range(model, mode, e.background_per_m2_s() + floor, range)
     }
 
     /// The g-independent part of a chamber event (call once per event).
@@ -718,15 +753,33 @@ impl CurrentModel {
                 CurrentMode::Exact => self.convolve(scratch, t_det, |t| self.j0(ev, t, g)),
             }
         };
-        (direct + reflected + self.unmodelled(ev, g)) / self.chamber_weight(g)
+        (direct + reflected + self.unmodelled(ev, g)) / self.chamber_weight(ev, g)
     }
 
-    /// With the map: P_c(g)/P_c(g0), which the current is divided by (1 without the map).
+    /// What the current is divided by: with the map, P_c(g)/P_c(g0); with efficiencies,
+    /// ε̄(g)/ε_s ([`efficiency`]); their product, 1 without either.
     #[inline]
-    fn chamber_weight(&self, g: f64) -> f64 {
-        self.multiple_reflection_map
+    fn chamber_weight(&self, ev: &PreparedEvent, g: f64) -> f64 {
+        let map = self
+            .multiple_reflection_map
             .as_ref()
-            .map_or(1.0, |m| m.chamber_weight(g))
+            .map_or(1.0, |m| m.chamber_weight(g));
+        match &self.mean_efficiency {
+            Some(e) => map * e.mean(g) / self.model.detector.efficiency(ev.surface),
+            None => map,
+        }
+    }
+
+    /// d chamber_weight / dg.
+    fn chamber_weight_derivative(&self, ev: &PreparedEvent, g: f64) -> f64 {
+        let (w, dw) = self
+            .multiple_reflection_map
+            .as_ref()
+            .map_or((1.0, 0.0), |m| (m.chamber_weight(g), m.chamber_weight_derivative(g)));
+        match &self.mean_efficiency {
+            Some(e) => (dw * e.mean(g) + w * e.mean_derivative(g)) / self.model.detector.efficiency(ev.surface),
+            None => dw,
+        }
     }
 
     /// The direct current where no step lies within the convolution window of T: the
@@ -801,7 +854,7 @@ impl CurrentModel {
                     if lambda > 0.0 { o.exp() * lambda } else { 0.0 }
                 }
             };
-            let j = (direct + r + self.unmodelled(ev, g)) / self.chamber_weight(g);
+            let j = (direct + r + self.unmodelled(ev, g)) / self.chamber_weight(ev, g);
             *o = if j > 0.0 { j.ln() } else { f64::NEG_INFINITY };
         }
     }
@@ -873,15 +926,12 @@ impl CurrentModel {
         } else {
             0.0
         };
-        // j is J/w_c (w_c = P_c(g)/P_c(g0), 1 without the map); d, d_reflected are of J.
-        let (d_map, w, dw) = match &self.multiple_reflection_map {
-            Some(m) => (
-                ev.map_per_m2_s * m.weight_derivative(g),
-                m.chamber_weight(g),
-                m.chamber_weight_derivative(g),
-            ),
-            None => (0.0, 1.0, 0.0),
-        };
+        // j is J/w_c (w_c = [`Self::chamber_weight`]); d, d_reflected are of J.
+        let d_map = self
+            .multiple_reflection_map
+            .as_ref()
+            .map_or(0.0, |m| ev.map_per_m2_s * m.weight_derivative(g));
+        let (w, dw) = (self.chamber_weight(ev, g), self.chamber_weight_derivative(ev, g));
         (j, (d + d_reflected + d_map) / w - j * dw / w)
     }
 }

@@ -8,6 +8,12 @@
 //! the surface it was found on. The perfect detector (σ_x = σ_t = 0, the seed's and the default)
 //! draws nothing, so that a configuration without `[detector]` simulates the same events bit for
 //! bit.
+//!
+//! Each surface also has a detection efficiency ε_s (`efficiency_wall`, `efficiency_floor`,
+//! `efficiency_ceiling`, `efficiency_disks`, default 1): an annihilation there is reported with
+//! probability ε_s, decided by one uniform variate drawn after the resolution's (none where
+//! ε_s = 1). The likelihood then takes the density of a *reported* event,
+//! ε_s J / ε̄(g) relative to the perfect detector's ([`crate::likelihood::efficiency`]).
 
 use rand::{Rng, RngExt};
 use rand_distr::StandardNormal;
@@ -23,6 +29,9 @@ pub struct Detector {
     pub position_resolution_m: f64,
     /// σ_t, s.
     pub time_resolution_s: f64,
+    /// ε_s, the probability that an annihilation on a surface is reported, indexed by
+    /// [`Surface::code`].
+    pub efficiency: [f64; 5],
 }
 
 /// Draws of a point beyond its surface's edge before the true point is kept (reached only
@@ -33,17 +42,48 @@ impl Detector {
     pub const PERFECT: Detector = Detector {
         position_resolution_m: 0.0,
         time_resolution_s: 0.0,
+        efficiency: [1.0; 5],
     };
 
     pub fn from_config(config: &Config) -> Detector {
         Detector {
             position_resolution_m: config.detector().position_resolution_m(),
             time_resolution_s: config.detector().time_resolution_s(),
+            efficiency: config.detector().efficiencies(),
         }
     }
 
     pub fn is_perfect(&self) -> bool {
-        self.position_resolution_m == 0.0 && self.time_resolution_s == 0.0
+        !self.has_resolution() && !self.has_efficiencies()
+    }
+
+    /// Whether a position or a time is reported with an error.
+    pub fn has_resolution(&self) -> bool {
+        self.position_resolution_m != 0.0 || self.time_resolution_s != 0.0
+    }
+
+    /// Whether some surface reports less than every annihilation.
+    pub fn has_efficiencies(&self) -> bool {
+        self.efficiency != [1.0; 5]
+    }
+
+    /// ε_s of `surface`.
+    #[inline]
+    pub fn efficiency(&self, surface: Surface) -> f64 {
+        self.efficiency[surface.code() as usize]
+    }
+
+    /// This detector with every annihilation reported (its resolutions kept).
+    pub fn with_full_efficiency(mut self) -> Detector {
+        self.efficiency = [1.0; 5];
+        self
+    }
+
+    /// Whether the annihilation on `surface` is reported: one uniform variate where ε_s < 1,
+    /// none where ε_s = 1.
+    pub fn detects<R: Rng + ?Sized>(&self, rng: &mut R, surface: Surface) -> bool {
+        let eff = self.efficiency(surface);
+        eff >= 1.0 || rng.random::<f64>() < eff
     }
 
     /// What the detector reports of the annihilation `truth` (its true point on its surface of
