@@ -36,8 +36,8 @@ pub struct Args {
     #[arg(long, default_value = "fast")]
     mode: CurrentMode,
     /// Run only these parts (comma-separated: currents, likelihoods, shadow, dispersion,
-    /// two-tau, tau, histograms, qr, qr-choices, qr-bias, coverage); the report then holds only
-    /// them.
+    /// two-tau, tau, histograms, qr, qr-choices, qr-bias, coverage, resolution, systematics);
+    /// the report then holds only them.
     #[arg(long, value_delimiter = ',')]
     only: Option<Vec<String>>,
 }
@@ -116,7 +116,7 @@ pub fn run(a: Args) -> Result<(), Failure> {
     }
     let walls = preset("paper-walls.toml").map_err(bad_input)?;
     let chamber_qr = preset("paper-chamber-qr.toml").map_err(bad_input)?;
-    let steps: [(&str, &str, Step); 11] = [
+    let steps: [(&str, &str, Step); 13] = [
         ("currents", "wall current", fig_currents),
         ("likelihoods", "likelihood samples", fig_likelihoods),
         ("shadow", "shadow zones", fig_shadow_zones),
@@ -128,6 +128,8 @@ pub fn run(a: Args) -> Result<(), Failure> {
         ("qr-choices", "Section V: chamber height and τ", section5_choices),
         ("qr-bias", "Section V: where the bias comes from", section5_bias),
         ("coverage", "coverage of the intervals", coverage_table),
+        ("resolution", "the detector's resolution", resolution_scan),
+        ("systematics", "what each parameter must be known to", systematics_table),
     ];
     if let Some(only) = &a.only {
         let known: Vec<&str> = steps.iter().map(|s| s.0).collect();
@@ -859,4 +861,221 @@ Figure `fig_coverage`, numbers in `coverage.csv`. The intervals are the central 
     )
     .ok();
     Ok(())
+}
+
+/// Beyond the seed: σ√N/g and the Cramér–Rao bound against the detector's position and time
+/// resolution in the closed chamber (τ = 500 µs), with and without the disks
+/// ([`gbar::study::resolution`]).
+fn resolution_scan(ctx: &mut Ctx, _: &Config, _: &Config) -> anyhow::Result<()> {
+    use gbar::study::resolution::{
+        POSITION_RESOLUTIONS_M, TIME_RESOLUTIONS_S, edge_gain, halving_point, settings, with_resolution, without_disks,
+    };
+    let chamber = preset("paper-chamber.toml")?;
+    let draws = ctx.draws(20, 200);
+    let fisher_atoms = if ctx.quick { 40_000 } else { 200_000 };
+    let n = 1000u64;
+    writeln!(
+        ctx.report,
+        "## Beyond the seed: the detector's resolution (closed chamber ±0.30 m, τ = 500 µs, N = {n}, {draws} draws per point, Fisher information from {fisher_atoms} atoms)\n\n\
+         The edges' gain G = CRB(no disks) / CRB(disks) is how many times the shadow edges shrink the Cramér–Rao bound in the same chamber.\n\n\
+         | σ_x (mm) | σ_t (µs) | σ/g·√N (draws) | CRB σ/g·√N | CRB without disks | G |\n|---|---|---|---|---|---|"
+    )
+    .ok();
+    let mut csv = String::from(
+        "position_resolution_m,time_resolution_s,rel_std_sqrt_n,rel_std_sqrt_n_se,crb,crb_se,crb_no_disks,crb_no_disks_se,edge_gain,edge_gain_se\n",
+    );
+    let (mut along_x, mut along_t) = (Vec::new(), Vec::new());
+    let stop = super::interrupt_flag();
+    let points = settings(&POSITION_RESOLUTIONS_M, &TIME_RESOLUTIONS_S).map_err(anyhow::Error::msg)?;
+    for s in points {
+        let cfg = with_resolution(&chamber, s)?;
+        let bare = without_disks(&cfg)?;
+        let (rows, report) = rows_for(ctx, &cfg, &[n], draws, ctx.seed ^ 0x7E50, fisher_atoms)?;
+        let bare_report = gbar::fisher::fisher(&Model::from_config(&bare), ctx.mode, fisher_atoms, ctx.seed);
+        let (gain, gain_se) = edge_gain(&report, &bare_report);
+        let r = &rows[0];
+        let spread_se = r.rel_std_sqrt_n * r.g_std_se_m_s2 / r.g_std_m_s2;
+        writeln!(
+            ctx.report,
+            "| {:.1} | {:.0} | {:.3} ± {:.3} | {:.3} ± {:.3} | {:.3} ± {:.3} | {:.2} ± {:.2} |",
+            1e3 * s.position_resolution_m,
+            1e6 * s.time_resolution_s,
+            r.rel_std_sqrt_n,
+            spread_se,
+            report.crb_rel_sigma_sqrt_n,
+            report.crb_rel_sigma_sqrt_n_se,
+            bare_report.crb_rel_sigma_sqrt_n,
+            bare_report.crb_rel_sigma_sqrt_n_se,
+            gain,
+            gain_se
+        )
+        .ok();
+        writeln!(
+            csv,
+            "{},{},{},{spread_se},{},{},{},{},{gain},{gain_se}",
+            s.position_resolution_m,
+            s.time_resolution_s,
+            r.rel_std_sqrt_n,
+            report.crb_rel_sigma_sqrt_n,
+            report.crb_rel_sigma_sqrt_n_se,
+            bare_report.crb_rel_sigma_sqrt_n,
+            bare_report.crb_rel_sigma_sqrt_n_se
+        )
+        .ok();
+        let point = (
+            r.rel_std_sqrt_n,
+            report.crb_rel_sigma_sqrt_n,
+            bare_report.crb_rel_sigma_sqrt_n,
+            gain,
+        );
+        if s.time_resolution_s == 0.0 {
+            along_x.push((1e3 * s.position_resolution_m, point));
+        }
+        if s.position_resolution_m == 0.0 {
+            along_t.push((1e6 * s.time_resolution_s, point));
+        }
+        if stop.load(Ordering::SeqCst) {
+            break;
+        }
+    }
+    std::fs::write(ctx.out.join("resolution.csv"), csv)?;
+    for (axis, label, name, points) in [
+        ("position", "σ_x (mm)", "figR1_sigma_vs_position_resolution", &along_x),
+        ("time", "σ_t (µs)", "figR2_sigma_vs_time_resolution", &along_t),
+    ] {
+        let pick = |f: fn(&(f64, f64, f64, f64)) -> f64| points.iter().map(|(x, p)| (*x, f(p))).collect::<Vec<_>>();
+        save(
+            &Figure {
+                caption: format!("σ√N/g against the detector's {axis} resolution, closed chamber, τ = 500 µs, N = {n}"),
+                x_label: label.into(),
+                y_label: "relative spread × √N".into(),
+                x_log: false,
+                y_log: false,
+                series: vec![
+                    Series::new(format!("σ/g·√N, {draws} draws"), pick(|p| p.0), Style::Points),
+                    Series::new("Cramér–Rao bound", pick(|p| p.1), Style::Line),
+                    Series::new("Cramér–Rao bound without the disks", pick(|p| p.2), Style::Dashed),
+                ],
+            },
+            &ctx.out,
+            name,
+        )?;
+        let half = halving_point(&pick(|p| p.3));
+        writeln!(
+            ctx.report,
+            "\n{}: G − 1 falls to half its value with a perfect detector {}.",
+            if axis == "position" { "Position" } else { "Time" },
+            match half {
+                Some(x) => format!("at {label} ≈ {x:.2} (linear between the points)"),
+                None => "nowhere within the scan".to_string(),
+            }
+        )
+        .ok();
+    }
+    writeln!(
+        ctx.report,
+        "\nFigures `figR1_sigma_vs_position_resolution` and `figR2_sigma_vs_time_resolution`; the numbers in `resolution.csv`. Reproduce with `gbar study resolution --config launch_configs/paper-chamber.toml --atoms {n} --draws {draws} --seed {}`.\n",
+        ctx.seed ^ 0x7E50
+    )
+    .ok();
+    Ok(())
+}
+
+/// Beyond the seed: the bias of ǧ per unit of each model parameter and the tolerances
+/// ([`gbar::study::systematics`]), each derivative checked against an unpaired pair of studies.
+fn systematics_table(ctx: &mut Ctx, _: &Config, _: &Config) -> anyhow::Result<()> {
+    use gbar::study::systematics::{PARAMETERS, derivative, unpaired_derivative};
+    let chamber = preset("paper-chamber.toml")?;
+    let chamber = variant(&chamber, |r| r.detector.time_resolution_s = 1e-4)?;
+    let draws = ctx.draws(20, 200);
+    let ns: Vec<u64> = if ctx.quick { vec![1000] } else { vec![1000, 10_000] };
+    let seed = ctx.seed ^ 0x5757;
+    writeln!(
+        ctx.report,
+        "## Beyond the seed: what each parameter must be known to (closed chamber ±0.30 m, τ = 500 µs, a time resolution of 100 µs, {draws} paired draws per N)\n\n\
+         Events simulated with θ ± δθ are analysed with θ, the same atoms on both sides: dǧ/dθ = (ǧ₊ − ǧ₋)/2δθ. The tolerance keeps |bias| below 0.1 % of g, or below a tenth of the spread σ of ǧ at N. \
+         The unpaired check is the same derivative from two studies with different atoms (its error is that of the spread of ǧ).\n\n\
+         | parameter | value | δθ | N | dǧ/dθ (m/s² per unit) | unpaired check | tolerance 0.1 % | tolerance 0.1 σ |\n|---|---|---|---|---|---|---|---|"
+    )
+    .ok();
+    let mut csv = String::from(
+        "parameter,unit,value,step,atoms,dg_dtheta,dg_dtheta_se,unpaired,unpaired_se,tolerance_0p1_percent,tolerance_0p1_sigma\n",
+    );
+    let mut figure_points: Vec<Series> = Vec::new();
+    let stop = super::interrupt_flag();
+    'all: for p in PARAMETERS.iter().filter(|p| p.value(chamber.raw()).is_some()) {
+        let mut tol = Vec::new();
+        for &n in &ns {
+            let d = derivative(&chamber, p, ctx.mode, n, draws, seed)?;
+            let (u, use_) = if n == ns[0] {
+                unpaired_derivative(&chamber, p, ctx.mode, n, draws, seed ^ 0xA)?
+            } else {
+                (f64::NAN, f64::NAN)
+            };
+            writeln!(
+                ctx.report,
+                "| `{}` | {} {} | {} | {n} | {:+.3e} ± {:.1e} | {} | {:.2e} {} | {:.2e} {} |",
+                p.key,
+                readable(d.value),
+                p.unit,
+                readable(p.step),
+                d.dg_dtheta,
+                d.dg_dtheta_se,
+                if u.is_nan() {
+                    "–".to_string()
+                } else {
+                    format!("{u:+.3e} ± {use_:.1e}")
+                },
+                d.tolerance_0p1_percent,
+                p.unit,
+                d.tolerance_0p1_sigma,
+                p.unit
+            )
+            .ok();
+            writeln!(
+                csv,
+                "{},{},{},{},{n},{},{},{u},{use_},{},{}",
+                p.key,
+                p.unit,
+                d.value,
+                p.step,
+                d.dg_dtheta,
+                d.dg_dtheta_se,
+                d.tolerance_0p1_percent,
+                d.tolerance_0p1_sigma
+            )
+            .ok();
+            tol.push((n as f64, d.tolerance_0p1_sigma / d.value.abs()));
+            if stop.load(Ordering::SeqCst) {
+                break 'all;
+            }
+        }
+        figure_points.push(Series::new(p.key, tol, Style::Points));
+    }
+    std::fs::write(ctx.out.join("systematics.csv"), csv)?;
+    save(
+        &Figure {
+            caption: "relative tolerance on each parameter for a bias below 0.1 σ of ǧ, against N".into(),
+            x_label: "N (atoms)".into(),
+            y_label: "tolerance / value".into(),
+            x_log: true,
+            y_log: true,
+            series: figure_points,
+        },
+        &ctx.out,
+        "figS1_tolerances",
+    )?;
+    writeln!(
+        ctx.report,
+        "\nFigure `figS1_tolerances`; the numbers in `systematics.csv`. Reproduce with `gbar study systematics --config FILE --atoms {} --draws {draws} --seed {seed}` (FILE: paper-chamber.toml with `[detector] time_resolution_s = 1e-4`).\n",
+        ns.iter().map(|n| n.to_string()).collect::<Vec<_>>().join(",")
+    )
+    .ok();
+    Ok(())
+}
+
+/// A number in readable form (2.86, 0.0001, 1000000), not 2.864e0.
+fn readable(x: f64) -> String {
+    let s = format!("{x}");
+    if s.len() > 10 { format!("{x:.4e}") } else { s }
 }

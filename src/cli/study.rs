@@ -22,6 +22,12 @@ pub enum Command {
     Tau(TauArgs),
     /// The same draws with and without quantum reflection (seed, Section V).
     Qr(QrArgs),
+    /// σ√N/g and the Cramér–Rao bound against the detector's position and time resolution,
+    /// with and without the disks: where the shadow edges' gain vanishes.
+    Resolution(ResolutionArgs),
+    /// The bias of ǧ per unit of each model parameter (events simulated with θ ± δθ, analysed
+    /// with θ, the same atoms) and the tolerance on each that keeps it below 0.1 % and 0.1 σ.
+    Systematics(SystematicsArgs),
     /// Combine the partial results of shards into the result of the whole study.
     Merge(MergeArgs),
     /// Every figure of the seed paper and REPORT.md.
@@ -82,6 +88,47 @@ pub struct QrArgs {
 }
 
 #[derive(Debug, clap::Args)]
+pub struct ResolutionArgs {
+    /// Experiment configuration (TOML); its [detector] resolutions are replaced by each setting
+    /// (its efficiencies kept).
+    #[arg(long)]
+    config: PathBuf,
+    #[command(flatten)]
+    common: Common,
+    /// Position resolutions σ_x, m, comma-separated, each with no time resolution.
+    #[arg(long, value_delimiter = ',', allow_negative_numbers = true, default_values_t = gbar::study::resolution::POSITION_RESOLUTIONS_M)]
+    position_resolutions: Vec<f64>,
+    /// Time resolutions σ_t, s, comma-separated, each with no position resolution.
+    #[arg(long, value_delimiter = ',', allow_negative_numbers = true, default_values_t = gbar::study::resolution::TIME_RESOLUTIONS_S)]
+    time_resolutions: Vec<f64>,
+    #[arg(long)]
+    json: bool,
+    /// Directory for resolution.json.
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct SystematicsArgs {
+    /// Experiment configuration (TOML): the model the events are analysed with.
+    #[arg(long)]
+    config: PathBuf,
+    #[command(flatten)]
+    common: Common,
+    /// The parameters to vary (configuration keys, comma-separated; default: every one the
+    /// configuration has, of disks.height_m, disks.radius_m, chamber.radius_m,
+    /// chamber.floor_z_m, source.excess_energy_ueV, source.trap_frequency_hz, source.tau_s,
+    /// detector.time_resolution_s).
+    #[arg(long, value_delimiter = ',')]
+    parameters: Option<Vec<String>>,
+    #[arg(long)]
+    json: bool,
+    /// Directory for systematics.json.
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+#[derive(Debug, clap::Args)]
 pub struct MergeArgs {
     /// The partial-K-of-N.json files of all shards.
     #[arg(required = true)]
@@ -101,6 +148,8 @@ pub fn run(c: Command) -> Result<(), Failure> {
         Command::Dispersion(a) => dispersion(a),
         Command::Tau(a) => tau(a),
         Command::Qr(a) => qr(a),
+        Command::Resolution(a) => resolution(a),
+        Command::Systematics(a) => systematics(a),
         Command::Merge(a) => merge_parts(a),
         Command::Paper(a) => super::paper::run(a),
     }
@@ -293,6 +342,204 @@ fn tau(a: TauArgs) -> Result<(), Failure> {
     })
 }
 
+fn resolution(a: ResolutionArgs) -> Result<(), Failure> {
+    use gbar::study::resolution::{Setting, settings, with_resolution, without_disks};
+    let config = super::analysable(load_config(&a.config)?)?;
+    a.common.validate()?;
+    writable_out(a.out.as_deref())?;
+    let points = settings(&a.position_resolutions, &a.time_resolutions).map_err(|e| bad_input(anyhow::anyhow!(e)))?;
+    // Every setting is checked before any is run: a scan refused at its last point would waste
+    // the others.
+    let mut configs = Vec::new();
+    for &s in &points {
+        let cfg = with_resolution(&config, s).map_err(|e| bad_input(e.into()))?;
+        cfg.check_analysable().map_err(|e| {
+            bad_input(anyhow::anyhow!(
+                "{e} (setting σ_x = {} m, σ_t = {} s)",
+                s.position_resolution_m,
+                s.time_resolution_s
+            ))
+        })?;
+        let bare = without_disks(&cfg).map_err(|e| bad_input(e.into()))?;
+        configs.push((s, cfg, bare));
+    }
+    let mode = a.common.mode.unwrap_or(config.estimator().mode());
+    let mut rows = Vec::new();
+    for (s, cfg, bare) in &configs {
+        let Setting {
+            position_resolution_m: sx,
+            time_resolution_s: st,
+        } = *s;
+        eprintln!("gbar study resolution: σ_x = {sx} m, σ_t = {st} s");
+        let p = run_dispersion(cfg, &a.common, Shard::WHOLE)?;
+        let bare_model = gbar::simulate::Model::from_config(bare);
+        // In the open cylinder without disks the information per atom is not finite
+        // ([`gbar::fisher::information_is_finite`]): no bound, no gain.
+        let bare_report = gbar::fisher::information_is_finite(&bare_model)
+            .then(|| fisher(&bare_model, mode, a.common.fisher_atoms, a.common.seed));
+        let with_report = fisher(
+            &gbar::simulate::Model::from_config(cfg),
+            mode,
+            a.common.fisher_atoms,
+            a.common.seed,
+        );
+        for r in summarise(
+            &p.results,
+            &p.failed,
+            p.g_m_s2,
+            with_report.crb_rel_sigma_sqrt_n,
+            with_report.minmax_rel_sigma_times_n,
+        ) {
+            let mut v = serde_json::to_value(r)?;
+            v["position_resolution_m"] = json!(sx);
+            v["time_resolution_s"] = json!(st);
+            v["crb_rel_sigma_sqrt_n_se"] = json!(with_report.crb_rel_sigma_sqrt_n_se);
+            let (gain, gain_se) = match &bare_report {
+                Some(b) => {
+                    v["crb_no_disks_rel_sigma_sqrt_n"] = json!(b.crb_rel_sigma_sqrt_n);
+                    v["crb_no_disks_rel_sigma_sqrt_n_se"] = json!(b.crb_rel_sigma_sqrt_n_se);
+                    gbar::study::resolution::edge_gain(&with_report, b)
+                }
+                None => {
+                    v["crb_no_disks_rel_sigma_sqrt_n"] = json!(null);
+                    v["no_disks_information_finite"] = json!(false);
+                    (f64::NAN, f64::NAN)
+                }
+            };
+            v["edge_gain"] = json!(gain);
+            v["edge_gain_se"] = json!(gain_se);
+            rows.push(v);
+        }
+        if p.interrupted {
+            break;
+        }
+    }
+    let out = json!({
+        "study": "resolution",
+        "seed": a.common.seed,
+        "draws": a.common.draws,
+        "atoms": a.common.atoms,
+        "mode": mode.to_string(),
+        "fisher_atoms": a.common.fisher_atoms,
+        "config_toml": config.to_toml_string(),
+        "rows": rows,
+    });
+    print_and_save(&out, a.out.as_deref(), "resolution.json", a.json, |v| {
+        let mut s = String::from("  σ_x (mm)  σ_t (µs)      N  σ/g·√N         CRB       CRB no disks  edge gain\n");
+        for r in v["rows"].as_array().into_iter().flatten() {
+            let f = |k: &str| r[k].as_f64().unwrap_or(f64::NAN);
+            s += &format!(
+                "  {:>8.2}  {:>8.1}  {:>5}  {:.4}±{:.4}  {:.4}±{:.4}  {:.4}±{:.4}  {:.3}±{:.3}\n",
+                1e3 * f("position_resolution_m"),
+                1e6 * f("time_resolution_s"),
+                r["atoms"],
+                f("rel_std_sqrt_n"),
+                f("g_std_se_m_s2") / f("g_std_m_s2").max(f64::MIN_POSITIVE) * f("rel_std_sqrt_n"),
+                f("crb_rel_sigma_sqrt_n"),
+                f("crb_rel_sigma_sqrt_n_se"),
+                f("crb_no_disks_rel_sigma_sqrt_n"),
+                f("crb_no_disks_rel_sigma_sqrt_n_se"),
+                f("edge_gain"),
+                f("edge_gain_se"),
+            );
+        }
+        s
+    })
+}
+
+fn systematics(a: SystematicsArgs) -> Result<(), Failure> {
+    use gbar::study::systematics::{PARAMETERS, derivative, parameter, shifted};
+    let config = super::analysable(load_config(&a.config)?)?;
+    a.common.validate()?;
+    writable_out(a.out.as_deref())?;
+    let params: Vec<_> = match &a.parameters {
+        Some(keys) => keys
+            .iter()
+            .map(|k| {
+                parameter(k).ok_or_else(|| {
+                    bad_input(anyhow::anyhow!(
+                        "--parameters: unknown parameter `{k}` (parameters: {})",
+                        PARAMETERS.iter().map(|p| p.key).collect::<Vec<_>>().join(", ")
+                    ))
+                })
+            })
+            .collect::<Result<_, _>>()?,
+        None => PARAMETERS
+            .iter()
+            .copied()
+            .filter(|p| p.value(config.raw()).is_some())
+            .collect(),
+    };
+    // Every shifted configuration is checked before any is run.
+    for p in &params {
+        if p.value(config.raw()).is_none() {
+            return Err(bad_input(anyhow::anyhow!(
+                "--parameters: this configuration has no {} to vary",
+                p.key
+            )));
+        }
+        for delta in [p.step, -p.step] {
+            shifted(&config, p, delta)
+                .and_then(|c| c.check_analysable().map(|()| c))
+                .map_err(|e| bad_input(anyhow::anyhow!("{} moved by {delta:+e}: {e}", p.key)))?;
+        }
+    }
+    let mode = a.common.mode.unwrap_or(config.estimator().mode());
+    let stop = super::interrupt_flag();
+    let mut rows = Vec::new();
+    'all: for p in &params {
+        for &n in &a.common.atoms {
+            if stop.load(std::sync::atomic::Ordering::SeqCst) {
+                break 'all;
+            }
+            eprintln!("gbar study systematics: {} ± {} at N = {n}", p.key, p.step);
+            let d = derivative(&config, p, mode, n, a.common.draws, a.common.seed).map_err(|e| bad_input(e.into()))?;
+            if d.failed_draws > 0 {
+                eprintln!(
+                    "gbar study systematics: {} at N = {n}: {} of {} draws without an estimate on both sides (the likelihood vanished on every g: the events moved by δθ = {} are ones the analysed model cannot produce; the derivative uses the others)",
+                    p.key, d.failed_draws, a.common.draws, p.step
+                );
+            }
+            rows.push(serde_json::to_value(d)?);
+        }
+    }
+    let out = json!({
+        "study": "systematics",
+        "seed": a.common.seed,
+        "draws": a.common.draws,
+        "atoms": a.common.atoms,
+        "mode": mode.to_string(),
+        "config_toml": config.to_toml_string(),
+        "rows": rows,
+    });
+    print_and_save(&out, a.out.as_deref(), "systematics.json", a.json, |v| {
+        let mut s = String::from(
+            "  parameter                    value        δθ          N   dǧ/dθ (m/s² per unit)    tol. 0.1 %   tol. 0.1 σ\n",
+        );
+        for r in v["rows"].as_array().into_iter().flatten() {
+            let f = |k: &str| r[k].as_f64().unwrap_or(f64::NAN);
+            s += &format!(
+                "  {:<26} {:>11.4e} {:>10.2e} {:>6}   {:>+11.4e} ± {:<9.2e} {:>11.3e}  {:>11.3e}  {}{}\n",
+                r["key"].as_str().unwrap_or("?"),
+                f("value"),
+                f("step"),
+                r["atoms"],
+                f("dg_dtheta"),
+                f("dg_dtheta_se"),
+                f("tolerance_0p1_percent"),
+                f("tolerance_0p1_sigma"),
+                r["unit"].as_str().unwrap_or(""),
+                match (r["draws"].as_u64(), r["resolved"].as_bool()) {
+                    (Some(d), _) if d < 2 => "  (fewer than 2 draws with an estimate: no derivative)",
+                    (_, Some(false)) => "  (not resolved: tolerances from its upper limit |dǧ/dθ| + 2 SE)",
+                    _ => "",
+                }
+            );
+        }
+        s
+    })
+}
+
 fn qr(a: QrArgs) -> Result<(), Failure> {
     let config = super::analysable(load_config(&a.config)?)?;
     a.common.validate()?;
@@ -354,6 +601,16 @@ fn qr(a: QrArgs) -> Result<(), Failure> {
         }
         s
     })
+}
+
+/// Refuse an output directory that cannot be created, before a study runs (rather than after).
+fn writable_out(out: Option<&Path>) -> Result<(), Failure> {
+    if let Some(dir) = out {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("--out: cannot create {}", dir.display()))
+            .map_err(bad_input)?;
+    }
+    Ok(())
 }
 
 fn print_and_save(

@@ -134,6 +134,30 @@ fn the_detector_reports_each_surfaces_annihilations_with_its_efficiency() {
         err.contains("missed by the detector (its efficiencies, not written)"),
         "{err}"
     );
+    // What the detector reports is numbered as reported: 0, 1, 2, … with no gap, so `gbar
+    // estimate` finds nothing missing.
+    let text = std::fs::read_to_string(dir.path().join("eff.csv")).unwrap();
+    let ids: Vec<u64> = text
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').next().unwrap().parse().unwrap())
+        .collect();
+    assert!(ids.len() < 1800, "{} of 2000 atoms reported", ids.len());
+    assert!(
+        ids.iter().enumerate().all(|(i, &id)| id == i as u64),
+        "ids run 0, 1, 2, …"
+    );
+    let o = Command::new(gbar_bin())
+        .args(["estimate", "--config"])
+        .arg(&path)
+        .arg("--events")
+        .arg(dir.path().join("eff.csv"))
+        .args(["--mode", "fast", "--json"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["n_missing"], 0, "{v}");
 }
 
 /// ε̄ at g from `atoms` atoms of `seed` and its standard error: ε̄ = Σ ε_s n_s / n, the mean of
@@ -159,7 +183,8 @@ fn direct(model: &Model, g: f64, atoms: u64, seed: u64) -> (f64, f64) {
 
 #[test]
 fn the_mean_efficiency_matches_a_direct_simulation_across_the_range() {
-    // ε̄(g) of the likelihood (200 000 atoms at each Chebyshev point, interpolated) against an
+    // ε̄(g) of the likelihood (200 000 atoms at each Chebyshev point, 25 000 in the segments
+    // beyond the estimate's prior, interpolated) against an
     // independent direct simulation of 400 000 atoms at g between the points: within 4 standard
     // errors of the two samples together (a failure of the interpolation would show as a
     // systematic offset; ε̄ moves by 0.1 over the range).
@@ -175,7 +200,10 @@ fn the_mean_efficiency_matches_a_direct_simulation_across_the_range() {
     let mut shown = Vec::new();
     for g in [-15.0, -3.3, 2.0, 4.9, 8.81, 9.81, 10.81, 14.0, 19.0] {
         let (d, se) = direct(&model, g, 400_000, 0xD1EC7);
-        let se_table = se * (400_000.0_f64 / 200_000.0).sqrt();
+        // The table's atoms at g: 200 000 in the segments meeting the estimate's prior (4.9 …
+        // 19.6 m/s²; the segments of [−19.62, 19.62] are 7.85 wide), 25 000 below 3.92.
+        let table_atoms = if g < 3.92 { 25_000.0 } else { 200_000.0 };
+        let se_table = se * (400_000.0_f64 / table_atoms).sqrt();
         let got = me.mean(g);
         shown.push(format!("g {g}: ε̄ {got:.5}, direct {d:.5} ± {se:.5}"));
         assert!(
@@ -231,6 +259,7 @@ fn the_mean_efficiencys_own_monte_carlo_error_moves_the_estimate_by_far_less_tha
             &model,
             lo,
             hi,
+            config.estimator().g_limits_m_s2(),
             gbar::likelihood::efficiency::EFFICIENCY_ATOMS,
             seed,
         )));

@@ -53,15 +53,31 @@ pub fn write_simulation<W: Write>(
     mut progress: impl FnMut(u64),
 ) -> std::io::Result<Summary> {
     writeln!(w, "{HEADER}")?;
+    // A detector that misses atoms numbers the events it reports: the rows are then renumbered
+    // 0, 1, 2, … in order (as the live source numbers what it publishes), which needs the count
+    // of the chunks before, so they are formatted in order. Otherwise `event_id` is the atom's
+    // index, already consecutive, and chunks are formatted in parallel.
+    let renumber = sim.model.detector.has_efficiencies();
+    let mut next_id = 0u64;
     sim.run_ordered(
         seed,
         atoms,
         |events| {
+            if renumber {
+                return (Vec::new(), events.to_vec());
+            }
             let mut buf = Vec::with_capacity(events.len() * 110);
             format_rows(events, &mut buf);
-            buf
+            (buf, Vec::new())
         },
-        |buf, s| {
+        |(mut buf, mut events), s| {
+            if renumber {
+                for e in &mut events {
+                    e.event.event_id = next_id;
+                    next_id += 1;
+                }
+                format_rows(&events, &mut buf);
+            }
             w.write_all(&buf)?;
             progress(s.atoms);
             Ok(())

@@ -31,11 +31,17 @@
 //!     their current;
 //!   - [`likelihood::logistic_gauss`]: Gauss rules for the logistic weight, whole and truncated
 //!     at a step (the quadrature of the convolution);
-//!   - [`likelihood::disk_count`]: the optional disk-count term N_disk ln P_disk(g).
+//!   - [`likelihood::disk_count`]: the optional disk-count term N_disk ln P_disk(g);
+//!   - [`likelihood::time_kernel`], [`likelihood::position_kernel`]: the detector's time and
+//!     position resolution; [`likelihood::efficiency`]: its efficiencies, the chamber's mean
+//!     efficiency ε̄(g) each event's current is divided by.
 //! - [`estimate`]: the running log-likelihood on a g grid, event validation, and the estimators
 //!   (ǧ, σ, maximum, credible intervals, support).
 //! - [`fisher`]: Fisher information, Cramér–Rao bound, the edge term I2 and the min-max model.
-//! - [`study`]: Monte Carlo studies of the estimator (per-draw seeding, shards, summaries).
+//! - [`study`]: Monte Carlo studies of the estimator (per-draw seeding, shards, summaries;
+//!   [`study::resolution`], the detector's resolution against the bound and the edges' gain;
+//!   [`study::systematics`], the bias per unit of each model parameter from paired draws).
+//! - [`shift`]: what a shift asks: P(ḡ < 0) and the atoms to a target precision.
 //! - [`numerics`]: quadrature and small numerical helpers.
 //! - [`text`]: input quoted in messages, cut to a readable length.
 //! - [`csv`]: event files (read and written).

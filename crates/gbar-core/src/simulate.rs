@@ -12,8 +12,8 @@
 //! detector then reports the annihilation with its resolution ([`Detector::report`]) or misses
 //! it ([`Detector::detects`], the efficiency of the surface): its draws come last, so runs with
 //! and without a detector share their trajectories. `tof_s` stays the truth. An event's
-//! `event_id` is its atom's index: a missed atom leaves a gap (the source node numbers the
-//! events it publishes consecutively).
+//! `event_id` here is its atom's index, so a missed atom leaves a gap; what a detector reports
+//! (the CSV of `gbar simulate`, the live source) is numbered consecutively.
 
 use rand::{Rng, RngExt, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;

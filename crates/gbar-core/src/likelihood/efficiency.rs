@@ -17,8 +17,10 @@
 //! ε̄(g) is computed once per configuration: the same [`EFFICIENCY_ATOMS`] atoms (common random
 //! numbers, so that ε̄ is smooth in g) are simulated with every annihilation reported at the
 //! Chebyshev points of segments at most [`SEGMENT_WIDTH_M_S2`] wide covering the range of g the
-//! analysis may visit, and ln ε̄ is interpolated on each segment. Beyond the range it is held at
-//! the value of its nearest end. Any geometry and quantum reflection are handled alike, since
+//! analysis may visit, and ln ε̄ is interpolated on each segment. Segments outside the range of
+//! the estimate's prior (visited only by the sign's posterior, [`crate::shift`], where a short run
+//! has no precision to spare) take [`COARSE_DIVISOR`] times fewer atoms. Beyond the range ε̄ is
+//! held at the value of its nearest end. Any geometry and quantum reflection are handled alike, since
 //! the simulator itself decides each atom's surface.
 
 use rayon::prelude::*;
@@ -31,6 +33,8 @@ use crate::simulate::{Fate, Model, Simulator};
 /// Atoms simulated at each point of g (the Monte Carlo error of ε̄'s slope at g0 is then
 /// ~1e-4 per m/s² in the presets, a bias of ǧ below 0.01 %: tests/gbar/efficiency.rs).
 pub const EFFICIENCY_ATOMS: u64 = 200_000;
+/// Segments that do not meet the finely computed range take this many times fewer atoms.
+pub const COARSE_DIVISOR: u64 = 8;
 /// Widest segment of g with its own interpolant, m/s².
 pub const SEGMENT_WIDTH_M_S2: f64 = 8.0;
 /// Chebyshev points per segment.
@@ -50,24 +54,46 @@ pub struct MeanEfficiency {
 impl MeanEfficiency {
     /// ε̄ of `model`'s detector on [lo, hi] (m/s²), from [`EFFICIENCY_ATOMS`] atoms.
     pub fn new(model: &Model, lo_m_s2: f64, hi_m_s2: f64) -> MeanEfficiency {
-        Self::with_atoms(model, lo_m_s2, hi_m_s2, EFFICIENCY_ATOMS, EFFICIENCY_SEED)
+        Self::with_atoms(
+            model,
+            lo_m_s2,
+            hi_m_s2,
+            (lo_m_s2, hi_m_s2),
+            EFFICIENCY_ATOMS,
+            EFFICIENCY_SEED,
+        )
     }
 
-    /// The same from `atoms` atoms of the run `seed` (for tests of its Monte Carlo error).
-    pub fn with_atoms(model: &Model, lo_m_s2: f64, hi_m_s2: f64, atoms: u64, seed: u64) -> MeanEfficiency {
+    /// ε̄ on [lo, hi] from `atoms` atoms of the run `seed` in the segments that meet `fine`
+    /// (m/s²) and [`COARSE_DIVISOR`] times fewer in the others.
+    pub fn with_atoms(
+        model: &Model,
+        lo_m_s2: f64,
+        hi_m_s2: f64,
+        fine: (f64, f64),
+        atoms: u64,
+        seed: u64,
+    ) -> MeanEfficiency {
         assert!(lo_m_s2 < hi_m_s2, "the range of g must not be empty");
         let k = ((hi_m_s2 - lo_m_s2) / SEGMENT_WIDTH_M_S2).ceil().max(1.0) as usize;
         let width = (hi_m_s2 - lo_m_s2) / k as f64;
         let bounds: Vec<(f64, f64)> = (0..k)
             .map(|i| (lo_m_s2 + i as f64 * width, lo_m_s2 + (i + 1) as f64 * width))
             .collect();
-        let points: Vec<f64> = bounds
+        let points: Vec<(f64, u64)> = bounds
             .iter()
-            .flat_map(|&(a, b)| Chebyshev::nodes(a, b, SEGMENT_NODES))
+            .flat_map(|&(a, b)| {
+                let n = if b >= fine.0 && a <= fine.1 {
+                    atoms
+                } else {
+                    (atoms / COARSE_DIVISOR).max(1)
+                };
+                Chebyshev::nodes(a, b, SEGMENT_NODES).into_iter().map(move |g| (g, n))
+            })
             .collect();
         let values: Vec<f64> = points
             .par_iter()
-            .map(|&g| mean_efficiency_at(model, g, atoms, seed).ln())
+            .map(|&(g, n)| mean_efficiency_at(model, g, n, seed).ln())
             .collect();
         let segments = bounds
             .iter()

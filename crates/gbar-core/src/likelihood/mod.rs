@@ -206,15 +206,18 @@ impl CurrentModel {
     /// The model's current; with detector efficiencies below 1, ε̄ is computed on
     /// [`default_efficiency_range`] of the model's g.
     pub fn new(model: Model, mode: CurrentMode, background_per_m2_s: f64) -> CurrentModel {
-        Self::with_efficiency_range(model, mode, background_per_m2_s, default_efficiency_range(model.g_m_s2))
+        let range = default_efficiency_range(model.g_m_s2);
+        Self::with_efficiency_range(model, mode, background_per_m2_s, range, range)
     }
 
-    /// The model's current, with ε̄ (if the detector needs it) computed on `range` (m/s²).
+    /// The model's current, with ε̄ (if the detector needs it) computed on `range` (m/s²), finely
+    /// where it meets `fine`.
     pub fn with_efficiency_range(
         model: Model,
         mode: CurrentMode,
         background_per_m2_s: f64,
         range: (f64, f64),
+        fine: (f64, f64),
     ) -> CurrentModel {
         let (x, w) = gauss_legendre(EXACT_NODES);
         let nodes = x.iter().zip(&w).map(|(&x, &w)| (x, w)).collect();
@@ -228,10 +231,16 @@ impl CurrentModel {
             nodes,
             kernel: TimeKernel::new(model.photodetachment.tau_s, model.detector.time_resolution_s),
             resolved_nodes,
-            mean_efficiency: model
-                .detector
-                .has_efficiencies()
-                .then(|| std::sync::Arc::new(MeanEfficiency::new(&model, range.0, range.1))),
+            mean_efficiency: model.detector.has_efficiencies().then(|| {
+                std::sync::Arc::new(MeanEfficiency::with_atoms(
+                    &model,
+                    range.0,
+                    range.1,
+                    fine,
+                    efficiency::EFFICIENCY_ATOMS,
+                    efficiency::EFFICIENCY_SEED,
+                ))
+            }),
         }
     }
 
@@ -244,7 +253,8 @@ impl CurrentModel {
     /// floor for multiple reflections ([`multiple_reflection_density`], or the configured
     /// `estimator.multiple_reflection_density_per_m2_s`) is added to the background.
     /// ε̄ (with efficiencies below 1) is computed on [−L, L], L the largest |g| the estimate's
-    /// grid and prior reach, which holds the sign's posterior too ([`crate::shift`]).
+    /// grid and prior reach, which holds the sign's posterior too ([`crate::shift`]); finely on
+    /// the estimate's prior.
     pub fn from_config_with_mode(config: &crate::config::Config, mode: CurrentMode) -> CurrentModel {
         let e = config.estimator();
         let model = Model::from_config(config);
@@ -259,15 +269,16 @@ impl CurrentModel {
             .iter()
             .fold(0.0_f64, |m, g| m.max(g.abs()));
         let range = (-l, l);
+        let fine = (lo.min(e.g_min_m_s2()), hi.max(e.g_max_m_s2()));
         if model.reflection.enabled && e.multiple_reflection_map() {
-            let mut m = CurrentModel::with_efficiency_range(model, mode, e.background_per_m2_s(), range);
+            let mut m = CurrentModel::with_efficiency_range(model, mode, e.background_per_m2_s(), range, fine);
             m.multiple_reflection_map = Some(std::sync::Arc::new(MultipleReflectionMap::simulate(
                 &model,
                 MAP_EMPTY_BIN_FRACTION * floor,
             )));
             return m;
         }
-        CurrentModel::with_efficiency_range(model, mode, e.background_per_m2_s() + floor, range)
+        CurrentModel::with_efficiency_range(model, mode, e.background_per_m2_s() + floor, range, fine)
     }
 
     /// The g-independent part of a chamber event (call once per event).

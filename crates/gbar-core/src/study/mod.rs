@@ -9,6 +9,8 @@
 
 pub mod figures;
 pub mod paper;
+pub mod resolution;
+pub mod systematics;
 
 use serde::{Deserialize, Serialize};
 

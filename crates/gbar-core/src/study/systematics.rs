@@ -1,0 +1,276 @@
+//! `gbar study systematics`: what each model parameter must be known to.
+//!
+//! For a parameter θ of the configuration, events simulated with θ ± δθ are analysed with θ:
+//! the bias of ǧ per unit of θ is dǧ/dθ ≈ (ǧ(θ + δθ) − ǧ(θ − δθ)) / 2δθ. The two runs of a draw
+//! share their atoms (the same seed: every random variate is the same, only the model differs),
+//! so the difference is that of the model alone and its Monte Carlo error is small against the
+//! spread of ǧ. From the derivative, the tolerance on θ that keeps the bias below 0.1 % of g,
+//! 0.001 |g| / D, and below a tenth of the spread of ǧ at N atoms, 0.1 σ_N / D, with
+//! D = |dǧ/dθ| + 2 SE its upper limit (so that a derivative the draws do not resolve gives a
+//! tolerance that still holds, not an infinite one).
+
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::config::{Config, ConfigError, CurrentMode, RawConfig};
+use crate::estimate::Accumulator;
+use crate::simulate::Simulator;
+
+/// A parameter a user could get wrong: its configuration key, how to read and set it, and the
+/// step δθ of the paired runs (in the key's unit).
+#[derive(Debug, Clone, Copy)]
+pub struct Parameter {
+    pub key: &'static str,
+    pub unit: &'static str,
+    pub step: f64,
+    get: fn(&RawConfig) -> Option<f64>,
+    set: fn(&mut RawConfig, f64),
+}
+
+impl Parameter {
+    /// The parameter's value in `raw` (`None` when the configuration does not have it: a floor
+    /// in the open cylinder, an isotropic trap frequency in a per-axis trap).
+    pub fn value(&self, raw: &RawConfig) -> Option<f64> {
+        (self.get)(raw)
+    }
+
+    /// The same parameter varied by another step.
+    pub fn with_step(self, step: f64) -> Parameter {
+        Parameter { step, ..self }
+    }
+}
+
+/// The parameters of the study, with steps of the order of a realistic uncertainty (small
+/// enough for the bias to be linear, large enough for it to be resolved).
+pub const PARAMETERS: [Parameter; 12] = [
+    Parameter {
+        key: "disks.height_m",
+        unit: "m",
+        step: 1e-3,
+        get: |r| (r.disks.radius_m > 0.0).then_some(r.disks.height_m),
+        set: |r, x| r.disks.height_m = x,
+    },
+    Parameter {
+        key: "disks.radius_m",
+        unit: "m",
+        step: 2e-3,
+        get: |r| (r.disks.radius_m > 0.0).then_some(r.disks.radius_m),
+        set: |r, x| r.disks.radius_m = x,
+    },
+    Parameter {
+        key: "chamber.radius_m",
+        unit: "m",
+        // Within the 1 mm a reported point may lie off its surface (beyond it, the wall's
+        // events are refused as off the analysed wall).
+        step: 5e-4,
+        get: |r| Some(r.chamber.radius_m),
+        set: |r, x| r.chamber.radius_m = x,
+    },
+    Parameter {
+        key: "chamber.floor_z_m",
+        unit: "m",
+        step: 1e-2,
+        get: |r| r.chamber.floor_z_m,
+        set: |r, x| r.chamber.floor_z_m = Some(x),
+    },
+    Parameter {
+        key: "chamber.ceiling_z_m",
+        unit: "m",
+        step: 1e-2,
+        get: |r| r.chamber.ceiling_z_m,
+        set: |r, x| r.chamber.ceiling_z_m = Some(x),
+    },
+    Parameter {
+        key: "source.excess_energy_ueV",
+        unit: "µeV",
+        step: 5.0,
+        get: |r| Some(r.source.excess_energy_uev),
+        set: |r, x| r.source.excess_energy_uev = x,
+    },
+    Parameter {
+        key: "source.trap_frequency_hz",
+        unit: "Hz",
+        step: 1e5,
+        get: |r| r.source.trap_frequency_hz,
+        set: |r, x| r.source.trap_frequency_hz = Some(x),
+    },
+    Parameter {
+        key: "source.tau_s",
+        unit: "s",
+        step: 5e-5,
+        get: |r| Some(r.source.tau_s),
+        set: |r, x| r.source.tau_s = x,
+    },
+    Parameter {
+        key: "detector.time_resolution_s",
+        unit: "s",
+        step: 5e-5,
+        get: |r| (r.detector.time_resolution_s > 0.0).then_some(r.detector.time_resolution_s),
+        set: |r, x| r.detector.time_resolution_s = x,
+    },
+    // An efficiency is varied where it is below 1 (1 cannot be exceeded): the events' share
+    // between the surfaces, which ε̄(g) corrects for, is then misjudged.
+    Parameter {
+        key: "detector.efficiency_wall",
+        unit: "",
+        step: 0.02,
+        get: |r| (r.detector.efficiency_wall < 1.0).then_some(r.detector.efficiency_wall),
+        set: |r, x| r.detector.efficiency_wall = x,
+    },
+    Parameter {
+        key: "detector.efficiency_floor",
+        unit: "",
+        step: 0.02,
+        get: |r| {
+            (r.chamber.floor_z_m.is_some() && r.detector.efficiency_floor < 1.0).then_some(r.detector.efficiency_floor)
+        },
+        set: |r, x| r.detector.efficiency_floor = x,
+    },
+    Parameter {
+        key: "detector.efficiency_ceiling",
+        unit: "",
+        step: 0.02,
+        get: |r| {
+            (r.chamber.ceiling_z_m.is_some() && r.detector.efficiency_ceiling < 1.0)
+                .then_some(r.detector.efficiency_ceiling)
+        },
+        set: |r, x| r.detector.efficiency_ceiling = x,
+    },
+];
+
+/// The parameter named `key`.
+pub fn parameter(key: &str) -> Option<Parameter> {
+    PARAMETERS.iter().copied().find(|p| p.key == key)
+}
+
+/// `config` with the parameter moved by `delta` (validated again).
+pub fn shifted(config: &Config, p: &Parameter, delta: f64) -> Result<Config, ConfigError> {
+    let x = p.value(config.raw()).unwrap_or(f64::NAN);
+    config.variant(|raw| (p.set)(raw, x + delta))
+}
+
+/// dǧ/dθ of one parameter at N atoms, from paired draws.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Derivative {
+    pub key: &'static str,
+    pub unit: &'static str,
+    pub value: f64,
+    pub step: f64,
+    pub atoms: u64,
+    /// Draws with an estimate on both sides.
+    pub draws: u64,
+    /// Draws without: the likelihood vanished on every g (events the analysed model cannot
+    /// produce, a step too large for the parameter) or no event was used.
+    pub failed_draws: u64,
+    /// Whether the derivative is resolved (|dǧ/dθ| > 2 SE); if not, the tolerances are those
+    /// of its upper limit.
+    pub resolved: bool,
+    /// dǧ/dθ, m/s² per unit of θ, and its standard error over the draws.
+    pub dg_dtheta: f64,
+    pub dg_dtheta_se: f64,
+    /// The spread of ǧ over the draws (within θ − δθ and θ + δθ, pooled), m/s².
+    pub g_std_m_s2: f64,
+    /// |δθ| keeping |bias| below 0.1 % of g, and below 0.1 σ of ǧ at N atoms, from the upper
+    /// limit |dǧ/dθ| + 2 SE.
+    pub tolerance_0p1_percent: f64,
+    pub tolerance_0p1_sigma: f64,
+}
+
+/// ǧ of every draw of `atoms` atoms simulated with `truth` and analysed with `analysed` (in
+/// `mode`, on the analysed configuration's grid, as `gbar estimate`); `None` for a draw
+/// without an estimate. Draw d uses the seed `study::draw_seed(seed, atoms, d)`.
+pub fn estimates(
+    truth: &Config,
+    analysed: &Config,
+    mode: CurrentMode,
+    atoms: u64,
+    draws: u64,
+    seed: u64,
+) -> Vec<Option<f64>> {
+    let sim = Simulator::from_config(truth);
+    let template = Accumulator::from_config_with_mode(analysed, mode);
+    (0..draws)
+        .into_par_iter()
+        .map(|d| {
+            let (events, _) = sim.simulate(super::draw_seed(seed, atoms, d), atoms);
+            let mut acc = template.clone();
+            for e in &events {
+                acc.add(&e.event);
+            }
+            acc.estimate().map(|e| e.g_mean_m_s2)
+        })
+        .collect()
+}
+
+/// Mean and standard error of the mean.
+fn mean_se(x: &[f64]) -> (f64, f64) {
+    let n = x.len() as f64;
+    let m = x.iter().sum::<f64>() / n;
+    let var = x.iter().map(|v| (v - m).powi(2)).sum::<f64>() / (n - 1.0).max(1.0);
+    (m, (var / n).sqrt())
+}
+
+/// dǧ/dθ of `p` in `config` at N = `atoms`, from `draws` paired draws of the study `seed`.
+pub fn derivative(
+    config: &Config,
+    p: &Parameter,
+    mode: CurrentMode,
+    atoms: u64,
+    draws: u64,
+    seed: u64,
+) -> Result<Derivative, ConfigError> {
+    let value = p.value(config.raw()).unwrap_or(f64::NAN);
+    let (plus, minus) = (shifted(config, p, p.step)?, shifted(config, p, -p.step)?);
+    let up = estimates(&plus, config, mode, atoms, draws, seed);
+    let down = estimates(&minus, config, mode, atoms, draws, seed);
+    let pairs: Vec<(f64, f64)> = up.iter().zip(&down).filter_map(|(a, b)| Some(((*a)?, (*b)?))).collect();
+    let slopes: Vec<f64> = pairs.iter().map(|(a, b)| (a - b) / (2.0 * p.step)).collect();
+    let (d, se) = mean_se(&slopes);
+    // σ of ǧ within each side (their means differ by the bias), pooled.
+    let side = |x: Vec<f64>| {
+        let (_, se) = mean_se(&x);
+        se * se * x.len() as f64
+    };
+    let sigma = (0.5 * (side(pairs.iter().map(|p| p.0).collect()) + side(pairs.iter().map(|p| p.1).collect()))).sqrt();
+    let g = config.physics().g_m_s2().abs();
+    Ok(Derivative {
+        key: p.key,
+        unit: p.unit,
+        value,
+        step: p.step,
+        atoms,
+        draws: pairs.len() as u64,
+        failed_draws: draws - pairs.len() as u64,
+        resolved: d.abs() > 2.0 * se,
+        dg_dtheta: d,
+        dg_dtheta_se: se,
+        g_std_m_s2: sigma,
+        tolerance_0p1_percent: 1e-3 * g / (d.abs() + 2.0 * se),
+        tolerance_0p1_sigma: 0.1 * sigma / (d.abs() + 2.0 * se),
+    })
+}
+
+/// The independent check of [`derivative`]: two studies at θ + δθ and θ − δθ with different
+/// atoms (seeds `seed` and `seed + 1`), (mean ǧ₊ − mean ǧ₋) / 2δθ and its standard error. Its
+/// error is that of the spread of ǧ, not of the model's effect alone: far larger than the
+/// paired one for the same draws.
+pub fn unpaired_derivative(
+    config: &Config,
+    p: &Parameter,
+    mode: CurrentMode,
+    atoms: u64,
+    draws: u64,
+    seed: u64,
+) -> Result<(f64, f64), ConfigError> {
+    let (plus, minus) = (shifted(config, p, p.step)?, shifted(config, p, -p.step)?);
+    let up: Vec<f64> = estimates(&plus, config, mode, atoms, draws, seed)
+        .into_iter()
+        .flatten()
+        .collect();
+    let down: Vec<f64> = estimates(&minus, config, mode, atoms, draws, seed.wrapping_add(1))
+        .into_iter()
+        .flatten()
+        .collect();
+    let ((a, sa), (b, sb)) = (mean_se(&up), mean_se(&down));
+    Ok(((a - b) / (2.0 * p.step), (sa * sa + sb * sb).sqrt() / (2.0 * p.step)))
+}
