@@ -1012,9 +1012,18 @@ fn systematics_table(ctx: &mut Ctx, _: &Config, _: &Config) -> anyhow::Result<()
             } else {
                 (f64::NAN, f64::NAN)
             };
+            let tolerance = |t: f64| {
+                if t.is_finite() {
+                    format!("{t:.2e} {}", p.unit)
+                } else if t.is_nan() {
+                    "– (fewer than 2 draws with an estimate on both sides)".to_string()
+                } else {
+                    "none needed (the same events on both sides)".to_string()
+                }
+            };
             writeln!(
                 ctx.report,
-                "| `{}` | {} {} | {} | {n} | {:+.3e} ± {:.1e} | {} | {:.2e} {} | {:.2e} {} |",
+                "| `{}` | {} {} | {} | {n} | {:+.3e} ± {:.1e} | {} | {} | {} |",
                 p.key,
                 readable(d.value),
                 p.unit,
@@ -1026,10 +1035,8 @@ fn systematics_table(ctx: &mut Ctx, _: &Config, _: &Config) -> anyhow::Result<()
                 } else {
                     format!("{u:+.3e} ± {use_:.1e}")
                 },
-                d.tolerance_0p1_percent,
-                p.unit,
-                d.tolerance_0p1_sigma,
-                p.unit
+                tolerance(d.tolerance_0p1_percent),
+                tolerance(d.tolerance_0p1_sigma)
             )
             .ok();
             writeln!(

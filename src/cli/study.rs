@@ -157,7 +157,7 @@ pub fn run(c: Command) -> Result<(), Failure> {
 
 fn dispersion(a: DispersionArgs) -> Result<(), Failure> {
     let config = super::analysable(load_config(&a.config)?)?;
-    let partial = run_dispersion(&config, &a.common, a.shard.unwrap_or(Shard::WHOLE))?;
+    let (partial, _) = run_dispersion(&config, &a.common, a.shard.unwrap_or(Shard::WHOLE))?;
     finish(&partial, a.out.as_deref(), a.json)
 }
 
@@ -212,8 +212,13 @@ impl Common {
     }
 }
 
-/// Run the draws of one configuration (the shard's share), with progress and Ctrl-C handling.
-fn run_dispersion(config: &gbar::config::Config, c: &Common, shard: Shard) -> Result<Partial, Failure> {
+/// Run the draws of one configuration (the shard's share), with progress and Ctrl-C handling;
+/// with the Fisher report of its bounds.
+fn run_dispersion(
+    config: &gbar::config::Config,
+    c: &Common,
+    shard: Shard,
+) -> Result<(Partial, gbar::fisher::FisherReport), Failure> {
     c.validate()?;
     let mode = c.mode.unwrap_or(config.estimator().mode());
     let study = Study::from_config(config, mode, c.seed, gbar::study::Selection::All);
@@ -234,20 +239,23 @@ fn run_dispersion(config: &gbar::config::Config, c: &Common, shard: Shard) -> Re
         .flat_map(|&n| (0..c.draws).filter(|&d| shard.takes(d)).map(move |d| (n, d)))
         .collect();
     let (results, failed, interrupted) = run_jobs(&study, &jobs);
-    Ok(Partial {
-        seed: c.seed,
-        atoms: c.atoms.clone(),
-        draws: c.draws,
-        shard,
-        mode: mode.to_string(),
-        g_m_s2: study.simulator.model.g_m_s2,
-        crb_rel_sigma_sqrt_n: report.crb_rel_sigma_sqrt_n,
-        minmax_rel_sigma_times_n: report.minmax_rel_sigma_times_n,
-        config_toml: config.to_toml_string(),
-        results,
-        failed,
-        interrupted,
-    })
+    Ok((
+        Partial {
+            seed: c.seed,
+            atoms: c.atoms.clone(),
+            draws: c.draws,
+            shard,
+            mode: mode.to_string(),
+            g_m_s2: study.simulator.model.g_m_s2,
+            crb_rel_sigma_sqrt_n: report.crb_rel_sigma_sqrt_n,
+            minmax_rel_sigma_times_n: report.minmax_rel_sigma_times_n,
+            config_toml: config.to_toml_string(),
+            results,
+            failed,
+            interrupted,
+        },
+        report,
+    ))
 }
 
 /// Run the draws `jobs` = (N, draw index) with [`gbar::study::run_draws`], a progress bar on a
@@ -302,14 +310,7 @@ fn tau(a: TauArgs) -> Result<(), Failure> {
         let cfg = config
             .variant(|raw| raw.source.tau_s = t)
             .map_err(|e| bad_input(e.into()))?;
-        let p = run_dispersion(&cfg, &a.common, Shard::WHOLE)?;
-        let mode = a.common.mode.unwrap_or(cfg.estimator().mode());
-        let edge = fisher(
-            &gbar::simulate::Model::from_config(&cfg),
-            mode,
-            a.common.fisher_atoms,
-            a.common.seed,
-        );
+        let (p, edge) = run_dispersion(&cfg, &a.common, Shard::WHOLE)?;
         for r in summarise(
             &p.results,
             &p.failed,
@@ -371,18 +372,12 @@ fn resolution(a: ResolutionArgs) -> Result<(), Failure> {
             time_resolution_s: st,
         } = *s;
         eprintln!("gbar study resolution: σ_x = {sx} m, σ_t = {st} s");
-        let p = run_dispersion(cfg, &a.common, Shard::WHOLE)?;
+        let (p, with_report) = run_dispersion(cfg, &a.common, Shard::WHOLE)?;
         let bare_model = gbar::simulate::Model::from_config(bare);
         // In the open cylinder without disks the information per atom is not finite
         // ([`gbar::fisher::information_is_finite`]): no bound, no gain.
         let bare_report = gbar::fisher::information_is_finite(&bare_model)
             .then(|| fisher(&bare_model, mode, a.common.fisher_atoms, a.common.seed));
-        let with_report = fisher(
-            &gbar::simulate::Model::from_config(cfg),
-            mode,
-            a.common.fisher_atoms,
-            a.common.seed,
-        );
         for r in summarise(
             &p.results,
             &p.failed,
@@ -531,6 +526,9 @@ fn systematics(a: SystematicsArgs) -> Result<(), Failure> {
                 r["unit"].as_str().unwrap_or(""),
                 match (r["draws"].as_u64(), r["resolved"].as_bool()) {
                     (Some(d), _) if d < 2 => "  (fewer than 2 draws with an estimate: no derivative)",
+                    _ if f("dg_dtheta") == 0.0 && f("dg_dtheta_se") == 0.0 => {
+                        "  (the same events on both sides: ǧ does not depend on it here)"
+                    }
                     (_, Some(false)) => "  (not resolved: tolerances from its upper limit |dǧ/dθ| + 2 SE)",
                     _ => "",
                 }
@@ -560,7 +558,7 @@ fn qr(a: QrArgs) -> Result<(), Failure> {
             .map_err(|e| bad_input(e.into()))?;
         // The same seeds: the same atoms (initial velocities and t0), reflected or not.
         let (_, s) = Simulator::from_config(&cfg).simulate(a.common.seed, a.fraction_atoms);
-        let p = run_dispersion(&cfg, &a.common, Shard::WHOLE)?;
+        let (p, _) = run_dispersion(&cfg, &a.common, Shard::WHOLE)?;
         let rows = summarise(
             &p.results,
             &p.failed,

@@ -233,6 +233,17 @@ pub fn derivative(
     };
     let sigma = (0.5 * (side(pairs.iter().map(|p| p.0).collect()) + side(pairs.iter().map(|p| p.1).collect()))).sqrt();
     let g = config.physics().g_m_s2().abs();
+    // NaN without two draws (no derivative, no spread); infinite when both sides saw the same
+    // events (ǧ does not depend on θ here: the ceiling no atom reaches).
+    let tolerance = |bound: f64| {
+        if pairs.len() < 2 {
+            f64::NAN
+        } else if d == 0.0 && se == 0.0 {
+            f64::INFINITY
+        } else {
+            bound / (d.abs() + 2.0 * se)
+        }
+    };
     Ok(Derivative {
         key: p.key,
         unit: p.unit,
@@ -245,8 +256,8 @@ pub fn derivative(
         dg_dtheta: d,
         dg_dtheta_se: se,
         g_std_m_s2: sigma,
-        tolerance_0p1_percent: 1e-3 * g / (d.abs() + 2.0 * se),
-        tolerance_0p1_sigma: 0.1 * sigma / (d.abs() + 2.0 * se),
+        tolerance_0p1_percent: tolerance(1e-3 * g),
+        tolerance_0p1_sigma: tolerance(0.1 * sigma),
     })
 }
 
