@@ -43,6 +43,11 @@
 //! slope, j0's variation to first order, the truncation at the surface's edges), in both modes.
 //! Not yet with quantum reflection (the configuration is refused).
 //!
+//! The detector's efficiencies (`[detector] efficiency_*`, ε_s per surface): each event's current
+//! is multiplied by ε_s / ε̄(g), ε̄ the mean efficiency of the chamber's events at g
+//! ([`crate::likelihood::efficiency`]), so that the share of the surfaces' events moving with g
+//! does not bias ǧ. Without efficiencies nothing changes, bit for bit.
+//!
 //! Background: an optional uniform density b (configuration `estimator.background_per_m2_s`, in
 //! the same units as J) is added, J + b, so that a detector background event cannot make the
 //! likelihood vanish.
