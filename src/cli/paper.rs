@@ -984,7 +984,7 @@ fn resolution_scan(ctx: &mut Ctx, _: &Config, _: &Config) -> anyhow::Result<()> 
 /// Beyond the seed: the bias of ǧ per unit of each model parameter and the tolerances
 /// ([`gbar::study::systematics`]), each derivative checked against an unpaired pair of studies.
 fn systematics_table(ctx: &mut Ctx, _: &Config, _: &Config) -> anyhow::Result<()> {
-    use gbar::study::systematics::{PARAMETERS, derivative, unpaired_derivative};
+    use gbar::study::systematics::{Analysis, PARAMETERS, derivative, unpaired_derivative};
     let chamber = preset("paper-chamber.toml")?;
     let chamber = variant(&chamber, |r| r.detector.time_resolution_s = 1e-4)?;
     let draws = ctx.draws(20, 200);
@@ -1002,13 +1002,14 @@ fn systematics_table(ctx: &mut Ctx, _: &Config, _: &Config) -> anyhow::Result<()
         "parameter,unit,value,step,atoms,dg_dtheta,dg_dtheta_se,unpaired,unpaired_se,tolerance_0p1_percent,tolerance_0p1_sigma\n",
     );
     let mut figure_points: Vec<Series> = Vec::new();
+    let analysis = Analysis::new(&chamber, ctx.mode);
     let stop = super::interrupt_flag();
     'all: for p in PARAMETERS.iter().filter(|p| p.value(chamber.raw()).is_some()) {
         let mut tol = Vec::new();
         for &n in &ns {
-            let d = derivative(&chamber, p, ctx.mode, n, draws, seed)?;
+            let d = derivative(&analysis, p, n, draws, seed)?;
             let (u, use_) = if n == ns[0] {
-                unpaired_derivative(&chamber, p, ctx.mode, n, draws, seed ^ 0xA)?
+                unpaired_derivative(&analysis, p, n, draws, seed ^ 0xA)?
             } else {
                 (f64::NAN, f64::NAN)
             };

@@ -443,7 +443,7 @@ fn resolution(a: ResolutionArgs) -> Result<(), Failure> {
 }
 
 fn systematics(a: SystematicsArgs) -> Result<(), Failure> {
-    use gbar::study::systematics::{PARAMETERS, derivative, parameter, shifted};
+    use gbar::study::systematics::{Analysis, PARAMETERS, derivative, parameter, shifted};
     let config = super::analysable(load_config(&a.config)?)?;
     a.common.validate()?;
     writable_out(a.out.as_deref())?;
@@ -480,6 +480,7 @@ fn systematics(a: SystematicsArgs) -> Result<(), Failure> {
         }
     }
     let mode = a.common.mode.unwrap_or(config.estimator().mode());
+    let analysis = Analysis::new(&config, mode);
     let stop = super::interrupt_flag();
     let mut rows = Vec::new();
     'all: for p in &params {
@@ -488,7 +489,7 @@ fn systematics(a: SystematicsArgs) -> Result<(), Failure> {
                 break 'all;
             }
             eprintln!("gbar study systematics: {} ± {} at N = {n}", p.key, p.step);
-            let d = derivative(&config, p, mode, n, a.common.draws, a.common.seed).map_err(|e| bad_input(e.into()))?;
+            let d = derivative(&analysis, p, n, a.common.draws, a.common.seed).map_err(|e| bad_input(e.into()))?;
             if d.failed_draws > 0 {
                 eprintln!(
                     "gbar study systematics: {} at N = {n}: {} of {} draws without an estimate on both sides (the likelihood vanished on every g: the events moved by δθ = {} are ones the analysed model cannot produce; the derivative uses the others)",

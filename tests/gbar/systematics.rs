@@ -6,7 +6,7 @@ use gbar::config::CurrentMode;
 use gbar::fisher::fisher;
 use gbar::simulate::Model;
 use gbar::study::resolution::{Setting, edge_gain, with_resolution, without_disks};
-use gbar::study::systematics::{derivative, parameter, unpaired_derivative};
+use gbar::study::systematics::{Analysis, derivative, parameter, unpaired_derivative};
 
 use crate::support::gbar;
 
@@ -18,10 +18,11 @@ fn each_paired_derivative_agrees_with_an_independent_pair_of_studies() {
     // enough for the unpaired difference itself to be resolved (more than 4 of its standard
     // errors), so that a wrong paired derivative (a sign, a factor 2) fails.
     let config = crate::preset("paper-chamber.toml");
+    let analysis = Analysis::new(&config, CurrentMode::Fast);
     for (key, step, draws) in [("disks.radius_m", 2e-3, 40), ("disks.height_m", 1e-3, 80)] {
         let p = parameter(key).unwrap().with_step(step);
-        let d = derivative(&config, &p, CurrentMode::Fast, 1000, draws, 31).unwrap();
-        let (u, use_) = unpaired_derivative(&config, &p, CurrentMode::Fast, 1000, draws, 32).unwrap();
+        let d = derivative(&analysis, &p, 1000, draws, 31).unwrap();
+        let (u, use_) = unpaired_derivative(&analysis, &p, 1000, draws, 32).unwrap();
         eprintln!(
             "{key}: paired {:+.4e} ± {:.2e}, unpaired {u:+.4e} ± {use_:.2e}; σ(ǧ) {:.4}, tolerances {:.3e} / {:.3e}",
             d.dg_dtheta, d.dg_dtheta_se, d.g_std_m_s2, d.tolerance_0p1_percent, d.tolerance_0p1_sigma

@@ -176,19 +176,31 @@ pub struct Derivative {
     pub tolerance_0p1_sigma: f64,
 }
 
-/// ǧ of every draw of `atoms` atoms simulated with `truth` and analysed with `analysed` (in
-/// `mode`, on the analysed configuration's grid, as `gbar estimate`); `None` for a draw
-/// without an estimate. Draw d uses the seed `study::draw_seed(seed, atoms, d)`.
-pub fn estimates(
-    truth: &Config,
-    analysed: &Config,
-    mode: CurrentMode,
-    atoms: u64,
-    draws: u64,
-    seed: u64,
-) -> Vec<Option<f64>> {
+/// The model the events are analysed with: its configuration and an empty accumulator of it,
+/// built once for a whole study (building one computes the mean efficiency and, with quantum
+/// reflection, the multiple-reflection map: seconds each).
+#[derive(Debug, Clone)]
+pub struct Analysis<'a> {
+    pub config: &'a Config,
+    template: Accumulator,
+}
+
+impl<'a> Analysis<'a> {
+    /// `config` analysed in `mode`, as `gbar estimate` analyses it.
+    pub fn new(config: &'a Config, mode: CurrentMode) -> Analysis<'a> {
+        Analysis {
+            config,
+            template: Accumulator::from_config_with_mode(config, mode),
+        }
+    }
+}
+
+/// ǧ of every draw of `atoms` atoms simulated with `truth` and analysed with `analysis` (on
+/// its grid, as `gbar estimate`); `None` for a draw without an estimate. Draw d uses the seed
+/// `study::draw_seed(seed, atoms, d)`.
+pub fn estimates(truth: &Config, analysis: &Analysis<'_>, atoms: u64, draws: u64, seed: u64) -> Vec<Option<f64>> {
     let sim = Simulator::from_config(truth);
-    let template = Accumulator::from_config_with_mode(analysed, mode);
+    let template = &analysis.template;
     (0..draws)
         .into_par_iter()
         .map(|d| {
@@ -210,19 +222,20 @@ fn mean_se(x: &[f64]) -> (f64, f64) {
     (m, (var / n).sqrt())
 }
 
-/// dǧ/dθ of `p` in `config` at N = `atoms`, from `draws` paired draws of the study `seed`.
+/// dǧ/dθ of `p` in the analysed configuration at N = `atoms`, from `draws` paired draws of the
+/// study `seed`.
 pub fn derivative(
-    config: &Config,
+    analysis: &Analysis<'_>,
     p: &Parameter,
-    mode: CurrentMode,
     atoms: u64,
     draws: u64,
     seed: u64,
 ) -> Result<Derivative, ConfigError> {
+    let config = analysis.config;
     let value = p.value(config.raw()).unwrap_or(f64::NAN);
     let (plus, minus) = (shifted(config, p, p.step)?, shifted(config, p, -p.step)?);
-    let up = estimates(&plus, config, mode, atoms, draws, seed);
-    let down = estimates(&minus, config, mode, atoms, draws, seed);
+    let up = estimates(&plus, analysis, atoms, draws, seed);
+    let down = estimates(&minus, analysis, atoms, draws, seed);
     let pairs: Vec<(f64, f64)> = up.iter().zip(&down).filter_map(|(a, b)| Some(((*a)?, (*b)?))).collect();
     let slopes: Vec<f64> = pairs.iter().map(|(a, b)| (a - b) / (2.0 * p.step)).collect();
     let (d, se) = mean_se(&slopes);
@@ -266,19 +279,19 @@ pub fn derivative(
 /// error is that of the spread of ǧ, not of the model's effect alone: far larger than the
 /// paired one for the same draws.
 pub fn unpaired_derivative(
-    config: &Config,
+    analysis: &Analysis<'_>,
     p: &Parameter,
-    mode: CurrentMode,
     atoms: u64,
     draws: u64,
     seed: u64,
 ) -> Result<(f64, f64), ConfigError> {
+    let config = analysis.config;
     let (plus, minus) = (shifted(config, p, p.step)?, shifted(config, p, -p.step)?);
-    let up: Vec<f64> = estimates(&plus, config, mode, atoms, draws, seed)
+    let up: Vec<f64> = estimates(&plus, analysis, atoms, draws, seed)
         .into_iter()
         .flatten()
         .collect();
-    let down: Vec<f64> = estimates(&minus, config, mode, atoms, draws, seed.wrapping_add(1))
+    let down: Vec<f64> = estimates(&minus, analysis, atoms, draws, seed.wrapping_add(1))
         .into_iter()
         .flatten()
         .collect();
