@@ -251,38 +251,9 @@ fn fast_and_exact_agree_per_draw_with_a_position_resolution() {
 fn a_vanishing_position_resolution_gives_the_current_and_the_information_without_one() {
     let base = crate::preset("paper-chamber.toml");
     let config = with_position_resolution("paper-chamber.toml", 1e-7);
-    let (events, _) = Simulator::from_config(&base).simulate(45, 2000);
-    let mut scratch = Vec::new();
-    for mode in [CurrentMode::Exact, CurrentMode::Fast] {
-        let (a, b) = (
-            CurrentModel::from_config_with_mode(&base, mode),
-            CurrentModel::from_config_with_mode(&config, mode),
-        );
-        for e in events.iter().map(|e| &e.event).filter(|e| e.surface.is_chamber()) {
-            let (ja, jb) = (
-                a.current(&a.prepare(e), 9.81, &mut scratch),
-                b.current(&b.prepare(e), 9.81, &mut scratch),
-            );
-            // σ_x = 0.1 µm moves a step by ~0.1 µs ≪ τ = 500 µs: J by ~1e-4 at most, where the
-            // step is steepest (the logistic's slope over τ times the shift).
-            assert!(
-                (ja - jb).abs() <= 1e-3 * ja + 1e-12,
-                "{mode}: event {}: {ja:e} vs {jb:e}",
-                e.event_id
-            );
-        }
-    }
-    let f = |c: &Config| gbar::fisher::fisher(&gbar::simulate::Model::from_config(c), CurrentMode::Fast, 40_000, 8);
-    let (ia, ib) = (f(&base), f(&config));
-    let se = (ia.information_se.powi(2) + ib.information_se.powi(2)).sqrt();
-    assert!(
-        (ia.information - ib.information).abs() < 3.0 * se,
-        "I = {} ± {} without, {} ± {} with σ_x → 0",
-        ia.information,
-        ia.information_se,
-        ib.information,
-        ib.information_se
-    );
+    // σ_x = 0.1 µm moves a step by ~0.1 µs ≪ τ = 500 µs: J by ~1e-4 at most, where the step is
+    // steepest (the logistic's slope over τ times the shift).
+    crate::time_resolution::assert_vanishing_resolution_limit(&base, &config, (45, 8), (1e-3, 1e-12), "σ_x → 0");
 }
 
 #[test]

@@ -161,34 +161,47 @@ fn with_a_time_resolution_the_grid_and_the_derivative_agree_with_the_pointwise_c
 fn a_vanishing_time_resolution_gives_the_current_and_the_information_without_one() {
     let base = crate::preset("paper-chamber.toml");
     let config = with_time_resolution("paper-chamber.toml", 1e-3 * base.source().tau_s());
-    let (events, _) = Simulator::from_config(&base).simulate(44, 2000);
+    // The kernel's variance grows by σ_t² = 1e-6 τ² against π²τ²/3: J moves by ~1e-6. (With a
+    // resolution the Fisher information's plain score replaces the Rao–Blackwell average.)
+    assert_vanishing_resolution_limit(&base, &config, (44, 7), (1e-5, 0.0), "σ_t → 0");
+}
+
+/// A detector resolution → 0 in `config` against the perfect detector of `base`: the current of
+/// each chamber event of 2000 atoms (seed `seeds.0`) at g = 9.81 in both modes agrees within
+/// `tolerance.0` J + `tolerance.1`, and the Fisher information per atom (40 000 atoms, seed
+/// `seeds.1`, the same atoms for both) within three standard errors of the difference.
+pub(crate) fn assert_vanishing_resolution_limit(
+    base: &Config,
+    config: &Config,
+    seeds: (u64, u64),
+    tolerance: (f64, f64),
+    what: &str,
+) {
+    let (events, _) = Simulator::from_config(base).simulate(seeds.0, 2000);
     let mut scratch = Vec::new();
     for mode in [CurrentMode::Exact, CurrentMode::Fast] {
         let (a, b) = (
-            CurrentModel::from_config_with_mode(&base, mode),
-            CurrentModel::from_config_with_mode(&config, mode),
+            CurrentModel::from_config_with_mode(base, mode),
+            CurrentModel::from_config_with_mode(config, mode),
         );
         for e in events.iter().map(|e| &e.event).filter(|e| e.surface.is_chamber()) {
             let (ja, jb) = (
                 a.current(&a.prepare(e), 9.81, &mut scratch),
                 b.current(&b.prepare(e), 9.81, &mut scratch),
             );
-            // The kernel's variance grows by σ_t² = 1e-6 τ² against π²τ²/3: J moves by ~1e-6.
             assert!(
-                (ja - jb).abs() <= 1e-5 * ja,
-                "{mode}: event {}: {ja:e} vs {jb:e}",
+                (ja - jb).abs() <= tolerance.0 * ja + tolerance.1,
+                "{what}, {mode}: event {}: {ja:e} vs {jb:e}",
                 e.event_id
             );
         }
     }
-    // The Fisher information per atom: the same within three standard errors of the difference
-    // (the same atoms; with a resolution the plain score replaces the Rao–Blackwell average).
-    let f = |c: &Config| gbar::fisher::fisher(&Model::from_config(c), CurrentMode::Fast, 40_000, 7);
-    let (ia, ib) = (f(&base), f(&config));
+    let f = |c: &Config| gbar::fisher::fisher(&Model::from_config(c), CurrentMode::Fast, 40_000, seeds.1);
+    let (ia, ib) = (f(base), f(config));
     let se = (ia.information_se.powi(2) + ib.information_se.powi(2)).sqrt();
     assert!(
         (ia.information - ib.information).abs() < 3.0 * se,
-        "I = {} ± {} without, {} ± {} with σ_t → 0",
+        "I = {} ± {} without, {} ± {} with {what}",
         ia.information,
         ia.information_se,
         ib.information,
