@@ -8,6 +8,11 @@
 //! `per_event_update_1000_points`: one `Accumulator::add` (a live estimator's update, on one
 //! thread) at 1000 grid points, in both modes, without and with quantum reflection.
 //!
+//! `nuisance_run_n1000`: the analysis of one N = 1000 draw of paper-chamber.toml (fast mode, the
+//! configuration's adaptive grid) with θ fixed (the baseline) and with the disk height
+//! marginalised (`[estimator] nuisance`, 15 nodes that follow the posterior of θ): the ratio is
+//! the cost of the marginalisation, re-layings of the nodes included.
+//!
 //! Run: `cargo bench --bench likelihood`.
 
 use std::path::PathBuf;
@@ -88,6 +93,36 @@ fn bench(c: &mut Criterion) {
                 })
             });
         }
+    }
+    g.finish();
+
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("launch_configs/paper-chamber.toml");
+    let base = Config::load(&path).unwrap();
+    let fixed = base
+        .variant(|raw| raw.estimator.mode = CurrentMode::Fast)
+        .unwrap();
+    let marginal = fixed
+        .variant(|raw| {
+            raw.estimator.nuisance = vec![gbar::config::RawNuisance {
+                key: "disks.height_m".into(),
+                sigma: 1e-3,
+                points: 15,
+            }]
+        })
+        .unwrap();
+    let (events, _) = Simulator::from_config(&fixed).simulate(3, 1000);
+    let all: Vec<_> = events.iter().map(|e| e.event).collect();
+    let mut g = c.benchmark_group("nuisance_run_n1000");
+    g.sample_size(10);
+    for (label, config) in [("fixed_theta", &fixed), ("disks_height_15_nodes", &marginal)] {
+        let template = Accumulator::from_config(config);
+        g.bench_function(label, |b| {
+            b.iter(|| {
+                let mut acc = template.clone();
+                acc.add_batch(&all);
+                acc.estimate().unwrap().g_mean_m_s2
+            })
+        });
     }
     g.finish();
 }

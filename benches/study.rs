@@ -43,6 +43,7 @@ fn bench(c: &mut Criterion) {
             grid: Grid::from_config(&config),
             adaptive_limits_m_s2: None,
             disk_count_term: false,
+            nuisance: None,
             seed: 1,
             selection: gbar::study::Selection::All,
         };

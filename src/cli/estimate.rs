@@ -152,5 +152,33 @@ pub(super) fn to_text(acc: &Accumulator, e: Option<&Estimate>, mode: CurrentMode
             }
         }
     }
+    if let Some(n) = acc.nuisance_summary() {
+        s += "marginalised over [estimator] nuisance:\n";
+        for p in &n.parameters {
+            s += &format!(
+                "  {} = {} ± {} {} (prior) -> {} ± {} (posterior)\n",
+                p.key, p.prior_mean, p.prior_sigma, p.unit, p.posterior_mean, p.posterior_sigma
+            );
+        }
+        match (n.fixed, e) {
+            (Some(f), Some(e)) => {
+                s += &format!(
+                    "  with them fixed: g_mean = {:.6} ± {:.6}, 68 % interval [{:.6}, {:.6}] m/s² (the marginal one is {:.2} times as wide)\n",
+                    f.g_mean_m_s2,
+                    f.g_std_m_s2,
+                    f.ci68_m_s2.0,
+                    f.ci68_m_s2.1,
+                    (e.ci68_m_s2.1 - e.ci68_m_s2.0) / (f.ci68_m_s2.1 - f.ci68_m_s2.0)
+                )
+            }
+            _ => s += "  with them fixed: no estimate (the events exclude the configured values)\n",
+        }
+        if n.effective_nodes < 2.0 {
+            s += &format!(
+                "  warning: the posterior of the parameters lies on {:.1} nodes: too coarse (more points)\n",
+                n.effective_nodes
+            );
+        }
+    }
     s
 }

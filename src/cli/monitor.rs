@@ -62,6 +62,14 @@ pub fn run(a: Args) -> Result<(), Failure> {
         ),
     };
     // The Cramér–Rao expectation, computed while the monitor already shows the estimate.
+    let nuisance = config.estimator().nuisance();
+    let marginalised = (a.config.is_some() && !nuisance.is_empty()).then(|| {
+        let keys: Vec<String> = nuisance
+            .iter()
+            .map(|n| format!("{} ± {} {}", n.parameter().key, n.sigma(), n.parameter().unit))
+            .collect();
+        format!("marginalised over {}", keys.join(", "))
+    });
     let mut crb = a.config.as_ref().map(|_| {
         let config = config.clone();
         std::thread::spawn(move || Expectation::of(&config))
@@ -97,6 +105,7 @@ pub fn run(a: Args) -> Result<(), Failure> {
             source: &source,
             computing_crb: crb.is_some(),
             has_config: a.config.is_some(),
+            marginalised: marginalised.clone(),
         };
         match &mut terminal {
             Some(t) => {
@@ -230,6 +239,8 @@ struct View<'a> {
     source: &'a str,
     computing_crb: bool,
     has_config: bool,
+    /// With a `--config` that marginalises nuisance parameters: which, for the intervals' line.
+    marginalised: Option<String>,
 }
 
 fn status_text(v: &View) -> (String, Color) {
@@ -385,13 +396,14 @@ fn plain_line(v: &View) -> String {
             rate_text(v)
         ),
         Some(e) => format!(
-            "gbar monitor · {status} · {} · {} · 68 %  [{:.4}, {:.4}] m/s² · 95 %  [{:.4}, {:.4}] m/s² · {} · {}",
+            "gbar monitor · {status} · {} · {} · 68 %  [{:.4}, {:.4}] m/s² · 95 %  [{:.4}, {:.4}] m/s²{} · {} · {}",
             run_state_text(e),
             summary(e),
             e.ci68_low_m_s2,
             e.ci68_high_m_s2,
             e.ci95_low_m_s2,
             e.ci95_high_m_s2,
+            v.marginalised.as_ref().map(|m| format!(" ({m})")).unwrap_or_default(),
             shift_text(e),
             rate_text(v)
         ),
@@ -501,7 +513,10 @@ fn estimate_lines(v: &View) -> Vec<Line<'static>> {
                         e.g_std_m_s2 / G0_M_S2
                     )),
                 ]),
-                Line::from(format!("68 %  {}", interval(e.ci68_low_m_s2, e.ci68_high_m_s2))),
+                Line::from(match &v.marginalised {
+                    Some(m) => format!("68 %  {}   ({m})", interval(e.ci68_low_m_s2, e.ci68_high_m_s2)),
+                    None => format!("68 %  {}", interval(e.ci68_low_m_s2, e.ci68_high_m_s2)),
+                }),
                 Line::from(format!("95 %  {}", interval(e.ci95_low_m_s2, e.ci95_high_m_s2))),
                 Line::from(format!("maximum of the likelihood {:.4} m/s²", e.g_mle_m_s2)),
                 Line::from(crb),

@@ -23,6 +23,7 @@ mod live;
 mod mcap;
 mod monitor;
 mod msg;
+mod nuisance;
 mod position_resolution;
 mod reflection;
 mod ros_args;

@@ -19,6 +19,7 @@ use std::fmt;
 use crate::config::Config;
 use crate::event::Event;
 use crate::likelihood::CurrentModel;
+use crate::nuisance::{Folded, Marginal, NuisanceSummary};
 
 /// How far from its declared surface a detected point may lie, m: 1 mm. A detector reports
 /// positions rounded and calibrated (0.1 mm rounding moves a wall point by up to 87 µm off the
@@ -190,6 +191,9 @@ pub struct Accumulator {
     adaptive: Option<Adaptive>,
     /// With the disk-count term: ln P_disk(g_k) on the current grid.
     disk_log_p: Option<Vec<f64>>,
+    /// With nuisance parameters: the log-likelihood of every node; `log_l` is then their
+    /// marginal ([`crate::nuisance`]).
+    nuisance: Option<Box<Marginal>>,
 }
 
 /// State of the adaptive grid: every used event is kept (as projected onto its surface, 48
@@ -216,6 +220,29 @@ impl Accumulator {
             scratch_intervals: Vec::new(),
             adaptive: None,
             disk_log_p: None,
+            nuisance: None,
+        }
+    }
+
+    /// Marginalise the nuisance parameters of `marginal` (built for this accumulator's range of
+    /// g); call before adding events. Refused with the disk-count term (the configuration
+    /// refuses the two together).
+    pub fn with_nuisance(mut self, mut marginal: Marginal) -> Accumulator {
+        assert!(
+            self.disk_log_p.is_none(),
+            "nuisance parameters are not marginalised with the disk-count term"
+        );
+        marginal.recompute(&self.grid);
+        self.log_l.iter_mut().for_each(|l| *l = 0.0);
+        self.nuisance = Some(Box::new(marginal));
+        self
+    }
+
+    /// The range of g this accumulator's grid may cover (the adaptive limits, or the grid).
+    pub fn range_m_s2(&self) -> (f64, f64) {
+        match &self.adaptive {
+            Some(a) => a.range,
+            None => (self.grid.first(), self.grid.g_m_s2[self.grid.len() - 1]),
         }
     }
 
@@ -253,12 +280,16 @@ impl Accumulator {
     /// The accumulator of a configuration with another evaluation mode.
     pub fn from_config_with_mode(config: &Config, mode: crate::config::CurrentMode) -> Accumulator {
         let e = config.estimator();
-        Self::with_settings(
+        let acc = Self::with_settings(
             CurrentModel::from_config_with_mode(config, mode),
             Grid::from_config(config),
             e.adaptive_limits_m_s2(),
             e.disk_count_term(),
-        )
+        );
+        match Marginal::from_config(config, mode, acc.range_m_s2()) {
+            Some(m) => acc.with_nuisance(m),
+            None => acc,
+        }
     }
 
     /// The one constructor behind `gbar estimate`, the live estimator and the studies: an
@@ -317,6 +348,10 @@ impl Accumulator {
             .model
             .geometry
             .on_surface(e.surface, p, SURFACE_TOLERANCE_M)
+            && !self
+                .nuisance
+                .as_ref()
+                .is_some_and(|m| m.on_some_surface(e.surface, p, SURFACE_TOLERANCE_M))
         {
             return Err(Rejection::OffSurface);
         }
@@ -347,7 +382,7 @@ impl Accumulator {
     /// each in turn, whatever the number of threads. An adaptive accumulator adds one by one.
     pub fn add_batch(&mut self, events: &[Event]) -> Vec<Outcome> {
         use rayon::prelude::*;
-        if self.adaptive.is_some() {
+        if self.adaptive.is_some() || self.nuisance.is_some() {
             return events.iter().map(|e| self.add(e)).collect();
         }
         const CHUNK: usize = 64;
@@ -394,6 +429,7 @@ impl Accumulator {
         let outcome = match self.validate(e) {
             Err(r) => Outcome::Rejected(r),
             Ok(()) if !e.surface.is_chamber() => Outcome::Disk,
+            Ok(()) if self.nuisance.is_some() => self.fold_marginal(e),
             Ok(()) => self.fold(e),
         };
         self.count(outcome);
@@ -464,6 +500,41 @@ impl Accumulator {
         Outcome::Used
     }
 
+    /// [`Self::fold`] with nuisance parameters: every node's term, then the marginal.
+    fn fold_marginal(&mut self, e: &Event) -> Outcome {
+        let mut marginal = self.nuisance.take().expect("nuisance parameters");
+        let mut folded = marginal.fold(e, &self.grid);
+        if folded == Folded::NoneOnGrid
+            && let Some(range) = self.adaptive.as_ref().map(|a| a.range)
+            && (self.grid.first(), self.grid.g_m_s2[self.grid.len() - 1]) != range
+        {
+            // Impossible on a narrowed grid: look again on the whole range.
+            self.nuisance = Some(marginal);
+            self.regrid(range.0, range.1);
+            marginal = self.nuisance.take().expect("nuisance parameters");
+            folded = marginal.fold(e, &self.grid);
+        }
+        marginal.marginal_log_likelihood(&mut self.log_l);
+        self.nuisance = Some(marginal);
+        if folded != Folded::Added {
+            return Outcome::Rejected(Rejection::Impossible);
+        }
+        self.adapt();
+        Outcome::Used
+    }
+
+    /// With nuisance parameters: what the events say of them, and the estimate with them fixed
+    /// at the configured values; `None` without nuisance parameters or before any event.
+    pub fn nuisance_summary(&self) -> Option<NuisanceSummary> {
+        let m = self.nuisance.as_ref()?;
+        self.has_information().then(|| m.summary(&self.grid))
+    }
+
+    /// Whether the estimate is marginalised over nuisance parameters.
+    pub fn has_nuisance(&self) -> bool {
+        self.nuisance.is_some()
+    }
+
     /// Widen or narrow the adaptive grid to the region where log L is significant.
     fn adapt(&mut self) {
         let Some(range) = self.adaptive.as_ref().map(|a| a.range) else {
@@ -514,6 +585,12 @@ impl Accumulator {
         let Some(adaptive) = self.adaptive.take() else { return };
         self.grid = Grid::uniform(a, b, self.grid.len());
         self.log_l.iter_mut().for_each(|l| *l = 0.0);
+        if let Some(marginal) = &mut self.nuisance {
+            marginal.recompute(&self.grid);
+            marginal.marginal_log_likelihood(&mut self.log_l);
+            self.adaptive = Some(adaptive);
+            return;
+        }
         if self.disk_log_p.is_some() {
             let d = crate::likelihood::disk_count::log_disk_probability(&self.current.model, &self.grid.g_m_s2);
             for (l, x) in self.log_l.iter_mut().zip(&d) {
@@ -545,8 +622,17 @@ impl Accumulator {
         if self.disk_log_p.is_some() != other.disk_log_p.is_some() {
             return Err(MergeError::TermMismatch);
         }
-        for (a, b) in self.log_l.iter_mut().zip(&other.log_l) {
-            *a += b;
+        match (&mut self.nuisance, &other.nuisance) {
+            (None, None) => {
+                for (a, b) in self.log_l.iter_mut().zip(&other.log_l) {
+                    *a += b;
+                }
+            }
+            (Some(m), Some(o)) if m.same_parameters(o) => {
+                m.merge(o, &self.grid);
+                m.marginal_log_likelihood(&mut self.log_l);
+            }
+            _ => return Err(MergeError::NuisanceMismatch),
         }
         let (c, o) = (&mut self.counts, &other.counts);
         c.received += o.received;
@@ -588,6 +674,8 @@ pub enum MergeError {
     GridMismatch,
     #[error("one accumulator has the disk-count term and the other has not")]
     TermMismatch,
+    #[error("the two accumulators marginalise different nuisance parameters")]
+    NuisanceMismatch,
 }
 
 /// ℓ = L / ∫ L dg on a uniform grid of step `step`, from log L.
@@ -693,8 +781,27 @@ pub struct EstimateReport {
     pub mode: String,
     /// Whether the grid follows the posterior.
     pub adaptive: bool,
+    /// With `[estimator] nuisance`: the estimate above is marginalised over these parameters;
+    /// what the events say of them, and the estimate with them fixed.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub nuisance: Option<NuisanceReport>,
     #[serde(flatten)]
     pub ids: IdCounts,
+}
+
+/// The nuisance part of [`EstimateReport`].
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct NuisanceReport {
+    pub parameters: Vec<crate::nuisance::NuisanceParameterSummary>,
+    /// How many nodes the posterior of θ spreads over (below about 2: too coarse).
+    pub effective_nodes: f64,
+    /// With θ fixed at the configured values: ǧ, σ and the 68 % interval (`null` when the
+    /// events exclude those values).
+    pub fixed_g_mean_m_s2: Option<f64>,
+    pub fixed_g_std_m_s2: Option<f64>,
+    pub fixed_ci68_m_s2: Option<[f64; 2]>,
+    /// The marginal 68 % interval's width over the θ-fixed one's.
+    pub ci68_width_ratio: Option<f64>,
 }
 
 impl EstimateReport {
@@ -726,6 +833,17 @@ impl EstimateReport {
             },
             mode: mode.to_string(),
             adaptive: acc.is_adaptive(),
+            nuisance: acc.nuisance_summary().map(|n| NuisanceReport {
+                parameters: n.parameters,
+                effective_nodes: n.effective_nodes,
+                fixed_g_mean_m_s2: n.fixed.map(|f| f.g_mean_m_s2),
+                fixed_g_std_m_s2: n.fixed.map(|f| f.g_std_m_s2),
+                fixed_ci68_m_s2: n.fixed.map(|f| pair(f.ci68_m_s2)),
+                ci68_width_ratio: n
+                    .fixed
+                    .zip(e)
+                    .map(|(f, e)| (e.ci68_m_s2.1 - e.ci68_m_s2.0) / (f.ci68_m_s2.1 - f.ci68_m_s2.0)),
+            }),
             ids,
         }
     }

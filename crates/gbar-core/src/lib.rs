@@ -53,6 +53,7 @@ pub mod estimate;
 pub mod event;
 pub mod fisher;
 pub mod likelihood;
+pub mod nuisance;
 pub mod numerics;
 pub mod physics;
 pub mod shift;

@@ -39,6 +39,18 @@ impl SignPosterior {
         }
     }
 
+    /// The sign posterior of a configuration on [−limit, limit] (m/s²), marginalised over its
+    /// nuisance parameters when it has some, as the estimate is.
+    pub fn from_config(config: &crate::config::Config, limit_m_s2: f64) -> SignPosterior {
+        let mode = config.estimator().mode();
+        let mut sign = SignPosterior::new(CurrentModel::from_config_with_mode(config, mode), limit_m_s2);
+        let l = sign.limit_m_s2;
+        if let Some(m) = crate::nuisance::Marginal::from_config(config, mode, (-l, l)) {
+            sign.acc = sign.acc.with_nuisance(m);
+        }
+        sign
+    }
+
     /// The prior's half-width L, m/s².
     pub fn limit_m_s2(&self) -> f64 {
         self.limit_m_s2

@@ -227,7 +227,7 @@ impl LiveEstimator {
             .iter()
             .fold(0.0f64, |m, g| m.max(g.abs()));
         LiveEstimator {
-            sign: SignPosterior::new(gbar_core::likelihood::CurrentModel::from_config(config), limit),
+            sign: SignPosterior::from_config(config, limit),
             target: None,
             acc: Accumulator::from_config(config),
             run_id,

@@ -35,12 +35,13 @@
 //! Three files: this one holds the validated configuration and its errors, `raw.rs` the file as
 //! written (one struct per section, with the defaults), `validate.rs` one validation per section.
 
+pub mod parameters;
 mod raw;
 mod validate;
 
 use validate::{
-    Validator, validate_chamber_and_disks, validate_detector, validate_estimator, validate_physics, validate_source,
-    validate_transport,
+    Validator, validate_chamber_and_disks, validate_detector, validate_estimator, validate_nuisance, validate_physics,
+    validate_source, validate_transport,
 };
 
 pub use raw::*;
@@ -285,6 +286,65 @@ pub struct EstimatorConfig {
     multiple_reflection_density_per_m2_s: Option<f64>,
     multiple_reflection_map: bool,
     disk_count_term: bool,
+    nuisance: [Option<NuisanceConfig>; MAX_NUISANCE_PARAMETERS],
+}
+
+/// Nuisance parameters the estimate may marginalise at most.
+pub const MAX_NUISANCE_PARAMETERS: usize = 2;
+/// Nodes per nuisance parameter by default, and the most allowed.
+pub const DEFAULT_NUISANCE_POINTS: u32 = 15;
+pub const MAX_NUISANCE_POINTS: u32 = 41;
+/// The nodes of a nuisance parameter cover its prior's mean ± this many σ.
+pub const NUISANCE_SPAN_SIGMAS: f64 = 3.0;
+
+/// A validated `[estimator] nuisance` entry: the parameter, its prior N(mean, sigma²) (mean =
+/// the configured value) and its nodes.
+#[derive(Debug, Clone, Copy)]
+pub struct NuisanceConfig {
+    parameter: parameters::Parameter,
+    mean: f64,
+    sigma: f64,
+    points: u32,
+}
+
+impl PartialEq for NuisanceConfig {
+    fn eq(&self, o: &Self) -> bool {
+        (self.parameter.key, self.mean, self.sigma, self.points) == (o.parameter.key, o.mean, o.sigma, o.points)
+    }
+}
+
+impl NuisanceConfig {
+    pub fn parameter(&self) -> &parameters::Parameter {
+        &self.parameter
+    }
+    /// The prior's mean (the configured value), in the key's unit.
+    pub fn mean(&self) -> f64 {
+        self.mean
+    }
+    /// The prior's standard deviation, in the key's unit.
+    pub fn sigma(&self) -> f64 {
+        self.sigma
+    }
+    pub fn points(&self) -> u32 {
+        self.points
+    }
+    /// The nodes θ_i = mean + σ x_i, x_i uniform on ±[`NUISANCE_SPAN_SIGMAS`], and the log of
+    /// their prior weights: the trapezoidal rule of the Gaussian density, normalised over the
+    /// nodes (the prior truncated at ±3 σ).
+    pub fn nodes(&self) -> Vec<(f64, f64)> {
+        let n = self.points as usize;
+        let x = |i: usize| NUISANCE_SPAN_SIGMAS * (2.0 * i as f64 / (n - 1) as f64 - 1.0);
+        let w: Vec<f64> = (0..n)
+            .map(|i| {
+                let end = if i == 0 || i == n - 1 { 0.5 } else { 1.0 };
+                end * (-0.5 * x(i) * x(i)).exp()
+            })
+            .collect();
+        let total: f64 = w.iter().sum();
+        (0..n)
+            .map(|i| (self.mean + self.sigma * x(i), (w[i] / total).ln()))
+            .collect()
+    }
 }
 
 impl EstimatorConfig {
@@ -325,6 +385,10 @@ impl EstimatorConfig {
     /// Whether disk events add ln P_disk(g) to the likelihood.
     pub fn disk_count_term(&self) -> bool {
         self.disk_count_term
+    }
+    /// The nuisance parameters the estimate marginalises (none by default).
+    pub fn nuisance(&self) -> Vec<NuisanceConfig> {
+        self.nuisance.iter().flatten().copied().collect()
     }
 }
 
@@ -402,7 +466,10 @@ impl Config {
         let source = validate_source(&v, &raw.source)?;
         let physics = validate_physics(&v, &raw.physics)?;
         let detector = validate_detector(&v, &raw.detector, &chamber)?;
-        let estimator = validate_estimator(&v, &raw.estimator, &physics, &disks)?;
+        let mut estimator = validate_estimator(&v, &raw.estimator, &physics, &disks)?;
+        for (slot, n) in estimator.nuisance.iter_mut().zip(validate_nuisance(&v, &raw)?) {
+            *slot = Some(n);
+        }
         if estimator.disk_count_term() {
             v.check(
                 "estimator.disk_count_term",

@@ -164,6 +164,34 @@ pub struct RawEstimator {
     /// Add N_disk ln P_disk(g) to the likelihood (number of atoms known; no quantum reflection).
     #[serde(default)]
     pub disk_count_term: bool,
+    /// Up to two parameters of the model known only to a Gaussian prior, which the estimate
+    /// marginalises (see [`crate::nuisance`]); none by default.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub nuisance: Vec<RawNuisance>,
+}
+
+/// One entry of `[estimator] nuisance`: a parameter of the model
+/// ([`super::parameters::PARAMETERS`]) known to a Gaussian prior around its configured value.
+///
+/// ```toml
+/// [estimator]
+/// nuisance = [{ key = "disks.height_m", sigma = 0.5e-3 }]
+/// ```
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawNuisance {
+    /// The parameter's configuration key, e.g. `"disks.height_m"`.
+    pub key: String,
+    /// The prior's standard deviation, in the key's unit (m, µeV, Hz, s).
+    pub sigma: f64,
+    /// Nodes of the parameter, uniform over ±[`NUISANCE_SPAN_SIGMAS`] σ (odd, so that the
+    /// configured value is one).
+    #[serde(default = "default_nuisance_points")]
+    pub points: u32,
+}
+
+fn default_nuisance_points() -> u32 {
+    DEFAULT_NUISANCE_POINTS
 }
 
 impl Default for RawEstimator {
@@ -179,6 +207,7 @@ impl Default for RawEstimator {
             multiple_reflection_density_per_m2_s: None,
             multiple_reflection_map: false,
             disk_count_term: false,
+            nuisance: Vec::new(),
         }
     }
 }

@@ -378,7 +378,108 @@ pub(super) fn validate_estimator(
         multiple_reflection_density_per_m2_s: e.multiple_reflection_density_per_m2_s,
         multiple_reflection_map: e.multiple_reflection_map,
         disk_count_term: e.disk_count_term,
+        nuisance: [None; MAX_NUISANCE_PARAMETERS],
     })
+}
+
+/// `[estimator] nuisance`: at most [`MAX_NUISANCE_PARAMETERS`] distinct parameters of the table
+/// ([`parameters::PARAMETERS`]) that the configuration has, each with σ > 0 and an odd number of
+/// nodes, every node a valid configuration; not with quantum reflection or the disk-count term
+/// (the normalisation of the likelihood in θ, P_c(g, θ), is computed without them).
+pub(super) fn validate_nuisance(v: &Validator<'_>, raw: &RawConfig) -> Result<Vec<NuisanceConfig>, ConfigError> {
+    const KEY: &str = "estimator.nuisance";
+    let list = &raw.estimator.nuisance;
+    if list.is_empty() {
+        return Ok(Vec::new());
+    }
+    let keys: Vec<&str> = list.iter().map(|n| n.key.as_str()).collect();
+    v.check(
+        KEY,
+        format!("{keys:?}"),
+        list.len() <= MAX_NUISANCE_PARAMETERS,
+        &format!(
+            "expected at most {MAX_NUISANCE_PARAMETERS} parameters (the likelihood is kept on every node of their product)"
+        ),
+    )?;
+    v.check(
+        KEY,
+        format!("{keys:?}"),
+        !raw.physics.quantum_reflection,
+        "nuisance parameters are marginalised without quantum reflection only (the probability that an atom \
+         reaches the chamber, which normalises the likelihood in θ, is not yet computed with reflections)",
+    )?;
+    v.check(
+        KEY,
+        format!("{keys:?}"),
+        !raw.estimator.disk_count_term,
+        "not with estimator.disk_count_term (the marginal likelihood is that of the chamber's events given their number)",
+    )?;
+    let mut out = Vec::with_capacity(list.len());
+    for (i, n) in list.iter().enumerate() {
+        let Some(parameter) = parameters::parameter(&n.key) else {
+            let known: Vec<&str> = parameters::PARAMETERS.iter().map(|p| p.key).collect();
+            return Err(v.invalid(KEY, &n.key, &format!("expected one of {}", known.join(", "))));
+        };
+        let Some(mean) = parameter.value(raw) else {
+            return Err(v.invalid(
+                KEY,
+                &n.key,
+                "the configuration does not have this parameter (no floor, ceiling or disks; a per-axis trap; no \
+                 time resolution; an efficiency of 1, which cannot be exceeded)",
+            ));
+        };
+        v.check(
+            KEY,
+            &n.key,
+            !keys[..i].contains(&n.key.as_str()),
+            "each parameter may be named once",
+        )?;
+        v.check(
+            KEY,
+            format!("{} sigma = {}", n.key, n.sigma),
+            n.sigma.is_finite() && n.sigma > 0.0,
+            &format!(
+                "expected the prior's standard deviation, finite and > 0, in {}",
+                parameter.unit
+            ),
+        )?;
+        v.check(
+            KEY,
+            format!("{} points = {}", n.key, n.points),
+            (3..=MAX_NUISANCE_POINTS).contains(&n.points) && n.points % 2 == 1,
+            &format!("expected an odd number of nodes, 3 to {MAX_NUISANCE_POINTS} (odd: the configured value is one)"),
+        )?;
+        let c = NuisanceConfig {
+            parameter,
+            mean,
+            sigma: n.sigma,
+            points: n.points,
+        };
+        // The nodes' configurations, without the nuisance entries (a node is a fixed model).
+        for (x, _) in [c.nodes()[0], c.nodes()[n.points as usize - 1]] {
+            let mut node = raw.clone();
+            node.estimator.nuisance.clear();
+            parameter.set_value(&mut node, x);
+            if let Err(e) = Config::from_raw(node, Origin::Inline) {
+                let why = match e {
+                    ConfigError::Invalid {
+                        key, value, expected, ..
+                    } => format!("{key} = {value}: {expected}"),
+                    other => other.to_string(),
+                };
+                return Err(v.invalid(
+                    KEY,
+                    format!("{} sigma = {}", n.key, n.sigma),
+                    &format!(
+                        "the nodes span ±{NUISANCE_SPAN_SIGMAS} σ, and the node {} = {x} is not a valid configuration ({why}): a smaller sigma",
+                        n.key
+                    ),
+                ));
+            }
+        }
+        out.push(c);
+    }
+    Ok(out)
 }
 
 /// `[transport]`: the iceoryx2 prefix, the ROS 2 domain, the DDS interface addresses.

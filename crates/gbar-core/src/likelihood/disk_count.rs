@@ -26,6 +26,22 @@ const DISK_COUNT_SEED: u64 = 0x0D15_C0C0;
 
 /// ln P_disk(g_k) on a grid.
 pub fn log_disk_probability(model: &Model, grid: &[f64]) -> Vec<f64> {
+    if !model.geometry.has_disks() {
+        return vec![f64::NEG_INFINITY; grid.len()];
+    }
+    log_disk_probability_of(model, &sampled_velocities(model), grid)
+}
+
+/// The [`DISK_COUNT_ATOMS`] launch velocities of `model` that [`log_disk_probability`] uses
+/// (to share between models with the same source and other disks).
+pub fn sampled_velocities(model: &Model) -> Vec<crate::physics::geometry::Vec3> {
+    (0..DISK_COUNT_ATOMS)
+        .map(|i| model.velocity.sample(&mut atom_rng(DISK_COUNT_SEED, i)))
+        .collect()
+}
+
+/// ln P_disk(g_k) on a grid from the given launch velocities of `model`'s source.
+pub fn log_disk_probability_of(model: &Model, velocities: &[crate::physics::geometry::Vec3], grid: &[f64]) -> Vec<f64> {
     let n = grid.len();
     let geo = &model.geometry;
     if !geo.has_disks() {
@@ -47,9 +63,7 @@ pub fn log_disk_probability(model: &Model, grid: &[f64]) -> Vec<f64> {
             diff[b] -= 1;
         }
     };
-    for i in 0..DISK_COUNT_ATOMS {
-        let mut rng = atom_rng(DISK_COUNT_SEED, i);
-        let v = model.velocity.sample(&mut rng);
+    for v in velocities {
         let vh = v.xy().norm();
         if vh == 0.0 {
             continue; // on the axis: always meets a disk
@@ -74,7 +88,7 @@ pub fn log_disk_probability(model: &Model, grid: &[f64]) -> Vec<f64> {
     (0..n)
         .map(|k| {
             pass += diff[k];
-            let p_disk = 1.0 - pass as f64 / DISK_COUNT_ATOMS as f64;
+            let p_disk = 1.0 - pass as f64 / velocities.len() as f64;
             if p_disk > 0.0 { p_disk.ln() } else { f64::NEG_INFINITY }
         })
         .collect()

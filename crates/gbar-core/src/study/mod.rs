@@ -71,6 +71,8 @@ pub struct Study {
     pub adaptive_limits_m_s2: Option<(f64, f64)>,
     /// Add N_disk ln P_disk(g) (`[estimator] disk_count_term`).
     pub disk_count_term: bool,
+    /// The nuisance parameters marginalised (`[estimator] nuisance`; built once, cloned per draw).
+    pub nuisance: Option<crate::nuisance::Marginal>,
     pub seed: u64,
     pub selection: Selection,
 }
@@ -84,12 +86,18 @@ impl Study {
         seed: u64,
         selection: Selection,
     ) -> Study {
+        let e = config.estimator();
+        let grid = Grid::from_config(config);
+        let range = e
+            .adaptive_limits_m_s2()
+            .unwrap_or((grid.first(), grid.g_m_s2[grid.len() - 1]));
         Study {
             simulator: Simulator::from_config(config),
             current: CurrentModel::from_config_with_mode(config, mode),
-            grid: Grid::from_config(config),
-            adaptive_limits_m_s2: config.estimator().adaptive_limits_m_s2(),
-            disk_count_term: config.estimator().disk_count_term(),
+            grid,
+            adaptive_limits_m_s2: e.adaptive_limits_m_s2(),
+            disk_count_term: e.disk_count_term(),
+            nuisance: crate::nuisance::Marginal::from_config(config, mode, range),
             seed,
             selection,
         }
@@ -108,6 +116,9 @@ impl Study {
             self.adaptive_limits_m_s2,
             self.disk_count_term,
         );
+        if let Some(m) = &self.nuisance {
+            acc = acc.with_nuisance(m.clone());
+        }
         for e in &events {
             if self.selection == Selection::All || crate::likelihood::reflected::is_modelled(&self.simulator.model, e) {
                 acc.add(&e.event);

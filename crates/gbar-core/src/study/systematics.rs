@@ -12,141 +12,15 @@
 use rayon::prelude::*;
 use serde::Serialize;
 
-use crate::config::{Config, ConfigError, CurrentMode, RawConfig};
+pub use crate::config::parameters::{PARAMETERS, Parameter, parameter};
+use crate::config::{Config, ConfigError, CurrentMode};
 use crate::estimate::Accumulator;
 use crate::simulate::Simulator;
-
-/// A parameter a user could get wrong: its configuration key, how to read and set it, and the
-/// step δθ of the paired runs (in the key's unit).
-#[derive(Debug, Clone, Copy)]
-pub struct Parameter {
-    pub key: &'static str,
-    pub unit: &'static str,
-    pub step: f64,
-    get: fn(&RawConfig) -> Option<f64>,
-    set: fn(&mut RawConfig, f64),
-}
-
-impl Parameter {
-    /// The parameter's value in `raw` (`None` when the configuration does not have it: a floor
-    /// in the open cylinder, an isotropic trap frequency in a per-axis trap).
-    pub fn value(&self, raw: &RawConfig) -> Option<f64> {
-        (self.get)(raw)
-    }
-
-    /// The same parameter varied by another step.
-    pub fn with_step(self, step: f64) -> Parameter {
-        Parameter { step, ..self }
-    }
-}
-
-/// The parameters of the study, with steps of the order of a realistic uncertainty (small
-/// enough for the bias to be linear, large enough for it to be resolved).
-pub const PARAMETERS: [Parameter; 12] = [
-    Parameter {
-        key: "disks.height_m",
-        unit: "m",
-        step: 1e-3,
-        get: |r| (r.disks.radius_m > 0.0).then_some(r.disks.height_m),
-        set: |r, x| r.disks.height_m = x,
-    },
-    Parameter {
-        key: "disks.radius_m",
-        unit: "m",
-        step: 2e-3,
-        get: |r| (r.disks.radius_m > 0.0).then_some(r.disks.radius_m),
-        set: |r, x| r.disks.radius_m = x,
-    },
-    Parameter {
-        key: "chamber.radius_m",
-        unit: "m",
-        // Within the 1 mm a reported point may lie off its surface (beyond it, the wall's
-        // events are refused as off the analysed wall).
-        step: 5e-4,
-        get: |r| Some(r.chamber.radius_m),
-        set: |r, x| r.chamber.radius_m = x,
-    },
-    Parameter {
-        key: "chamber.floor_z_m",
-        unit: "m",
-        step: 1e-2,
-        get: |r| r.chamber.floor_z_m,
-        set: |r, x| r.chamber.floor_z_m = Some(x),
-    },
-    Parameter {
-        key: "chamber.ceiling_z_m",
-        unit: "m",
-        step: 1e-2,
-        get: |r| r.chamber.ceiling_z_m,
-        set: |r, x| r.chamber.ceiling_z_m = Some(x),
-    },
-    Parameter {
-        key: "source.excess_energy_ueV",
-        unit: "µeV",
-        step: 5.0,
-        get: |r| Some(r.source.excess_energy_uev),
-        set: |r, x| r.source.excess_energy_uev = x,
-    },
-    Parameter {
-        key: "source.trap_frequency_hz",
-        unit: "Hz",
-        step: 1e5,
-        get: |r| r.source.trap_frequency_hz,
-        set: |r, x| r.source.trap_frequency_hz = Some(x),
-    },
-    Parameter {
-        key: "source.tau_s",
-        unit: "s",
-        step: 5e-5,
-        get: |r| Some(r.source.tau_s),
-        set: |r, x| r.source.tau_s = x,
-    },
-    Parameter {
-        key: "detector.time_resolution_s",
-        unit: "s",
-        step: 5e-5,
-        get: |r| (r.detector.time_resolution_s > 0.0).then_some(r.detector.time_resolution_s),
-        set: |r, x| r.detector.time_resolution_s = x,
-    },
-    // An efficiency is varied where it is below 1 (1 cannot be exceeded): the events' share
-    // between the surfaces, which ε̄(g) corrects for, is then misjudged.
-    Parameter {
-        key: "detector.efficiency_wall",
-        unit: "",
-        step: 0.02,
-        get: |r| (r.detector.efficiency_wall < 1.0).then_some(r.detector.efficiency_wall),
-        set: |r, x| r.detector.efficiency_wall = x,
-    },
-    Parameter {
-        key: "detector.efficiency_floor",
-        unit: "",
-        step: 0.02,
-        get: |r| {
-            (r.chamber.floor_z_m.is_some() && r.detector.efficiency_floor < 1.0).then_some(r.detector.efficiency_floor)
-        },
-        set: |r, x| r.detector.efficiency_floor = x,
-    },
-    Parameter {
-        key: "detector.efficiency_ceiling",
-        unit: "",
-        step: 0.02,
-        get: |r| {
-            (r.chamber.ceiling_z_m.is_some() && r.detector.efficiency_ceiling < 1.0)
-                .then_some(r.detector.efficiency_ceiling)
-        },
-        set: |r, x| r.detector.efficiency_ceiling = x,
-    },
-];
-
-/// The parameter named `key`.
-pub fn parameter(key: &str) -> Option<Parameter> {
-    PARAMETERS.iter().copied().find(|p| p.key == key)
-}
 
 /// `config` with the parameter moved by `delta` (validated again).
 pub fn shifted(config: &Config, p: &Parameter, delta: f64) -> Result<Config, ConfigError> {
     let x = p.value(config.raw()).unwrap_or(f64::NAN);
-    config.variant(|raw| (p.set)(raw, x + delta))
+    config.variant(|raw| p.set_value(raw, x + delta))
 }
 
 /// dǧ/dθ of one parameter at N atoms, from paired draws.
