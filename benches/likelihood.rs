@@ -98,15 +98,13 @@ fn bench(c: &mut Criterion) {
 
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("launch_configs/paper-chamber.toml");
     let base = Config::load(&path).unwrap();
-    let fixed = base
-        .variant(|raw| raw.estimator.mode = CurrentMode::Fast)
-        .unwrap();
+    let fixed = base.variant(|raw| raw.estimator.mode = CurrentMode::Fast).unwrap();
     let marginal = fixed
         .variant(|raw| {
             raw.estimator.nuisance = vec![gbar::config::RawNuisance {
                 key: "disks.height_m".into(),
                 sigma: 1e-3,
-                points: 15,
+                points: Some(15),
             }]
         })
         .unwrap();

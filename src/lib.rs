@@ -24,7 +24,7 @@ pub use gbar_transport;
 /// The parts of the likelihood, also at the top level (`gbar::current`, `gbar::reflected`, …).
 pub use gbar_core::likelihood::{current, disk_count, logistic_gauss, reflected, shadow};
 pub use gbar_core::{
-    config, constants, estimate, event, fisher, likelihood, numerics, physics, shift, simulate, study, text,
+    config, constants, estimate, event, fisher, likelihood, nuisance, numerics, physics, shift, simulate, study, text,
 };
 
 /// The launch files (`gbar_launch`).

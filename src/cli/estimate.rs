@@ -153,27 +153,51 @@ pub(super) fn to_text(acc: &Accumulator, e: Option<&Estimate>, mode: CurrentMode
         }
     }
     if let Some(n) = acc.nuisance_summary() {
+        // Four significant digits, in exponent form outside 0.001 … 100 000.
+        let num = |x: f64| {
+            if x == 0.0 || (1e-3..1e5).contains(&x.abs()) {
+                format!("{}", (x * 1e4).round() / 1e4)
+                    .chars()
+                    .take(12)
+                    .collect::<String>()
+            } else {
+                format!("{x:.3e}")
+            }
+        };
         s += "marginalised over [estimator] nuisance:\n";
         for p in &n.parameters {
             s += &format!(
                 "  {} = {} ± {} {} (prior) -> {} ± {} (posterior)\n",
-                p.key, p.prior_mean, p.prior_sigma, p.unit, p.posterior_mean, p.posterior_sigma
+                p.key,
+                num(p.prior_mean),
+                num(p.prior_sigma),
+                p.unit,
+                num(p.posterior_mean),
+                num(p.posterior_sigma)
             );
-        }
-        match (n.fixed, e) {
-            (Some(f), Some(e)) => {
+            if p.at_prior_limit {
                 s += &format!(
-                    "  with them fixed: g_mean = {:.6} ± {:.6}, 68 % interval [{:.6}, {:.6}] m/s² (the marginal one is {:.2} times as wide)\n",
-                    f.g_mean_m_s2,
-                    f.g_std_m_s2,
-                    f.ci68_m_s2.0,
-                    f.ci68_m_s2.1,
-                    (e.ci68_m_s2.1 - e.ci68_m_s2.0) / (f.ci68_m_s2.1 - f.ci68_m_s2.0)
-                )
+                    "  warning: the posterior of {} is cut at its prior's limit (±3 σ): the events want a value the prior excludes (a wrong value or σ in the configuration); the interval of g above is then too narrow and shifted: do not use it\n",
+                    p.key
+                );
             }
-            _ => s += "  with them fixed: no estimate (the events exclude the configured values)\n",
         }
-        if n.effective_nodes < 2.0 {
+        match n.fixed {
+            Some(f) => {
+                s += &format!(
+                    "  with them fixed at the configured values: g_mean = {:.6} ± {:.6}, 68 % interval [{:.6}, {:.6}] m/s²\n",
+                    f.g_mean_m_s2, f.g_std_m_s2, f.ci68_m_s2.0, f.ci68_m_s2.1
+                );
+                if let Some(e) = e {
+                    s += &format!(
+                        "  the marginal 68 % interval is {:.2} times as wide\n",
+                        (e.ci68_m_s2.1 - e.ci68_m_s2.0) / (f.ci68_m_s2.1 - f.ci68_m_s2.0)
+                    );
+                }
+            }
+            None => s += "  with them fixed at the configured values: no estimate (the events exclude those values)\n",
+        }
+        if n.effective_nodes < gbar::nuisance::COARSE_NODES {
             s += &format!(
                 "  warning: the posterior of the parameters lies on {:.1} nodes: too coarse (more points)\n",
                 n.effective_nodes

@@ -53,7 +53,11 @@ fn nuisance_parameters_are_validated_naming_the_key_and_the_reason() {
         ),
         (
             chamber_with(r#"nuisance = [{ key = "disks.height_m", sigma = 1e-3, points = 101 }]"#),
-            "3 to 41",
+            "5 to 41",
+        ),
+        (
+            chamber_with(r#"nuisance = [{ key = "disks.height_m", sigma = 1e-3, points = 3 }]"#),
+            "5 to 41",
         ),
         (
             chamber_with(r#"nuisance = [{ key = "disks.height_m", sigma = 1e-3, colour = 1 }]"#),
@@ -116,7 +120,8 @@ fn nuisance_parameters_are_validated_naming_the_key_and_the_reason() {
         (w[0] / w[2] - 0.5 * (-4.5f64).exp()).abs() < 1e-14,
         "the ends take half a trapezoid: {w:?}"
     );
-    assert_eq!(n[1].points(), 15);
+    // Two parameters take 7 nodes each by default (one alone, 15).
+    assert_eq!(n[1].points(), 7);
     // The configuration's text keeps the entries (RunInfo carries it to the monitor).
     assert!(c.to_toml_string().contains("disks.height_m"), "{}", c.to_toml_string());
 }
@@ -156,15 +161,13 @@ fn coverage(key: &str, sigma: f64, atoms: u64, draws: u64, seed: u64) -> Vec<Cov
                     break z;
                 }
             };
-            let truth = config
+            // The truth is a fixed model (its nuisance entries would be validated around it).
+            let truth = without
                 .variant(|raw| p.parameter().set_value(raw, p.mean() + p.sigma() * z))
                 .unwrap();
             let (events, _) = Simulator::from_config(&truth).simulate(rng.random(), atoms);
             let mut acc = template.clone();
-            let mut known = Accumulator::from_config_with_mode(
-                &truth.variant(|raw| raw.estimator = without.raw().estimator.clone()).unwrap(),
-                CurrentMode::Fast,
-            );
+            let mut known = Accumulator::from_config_with_mode(&truth, CurrentMode::Fast);
             for e in &events {
                 acc.add(&e.event);
                 known.add(&e.event);
@@ -207,7 +210,10 @@ fn assert_marginal_covers(key: &str, sigma: f64, atoms: u64, draws: u64, seed: u
         ratios[ratios.len() / 4],
         ratios[3 * ratios.len() / 4]
     );
-    assert!((marginal - 0.68).abs() < 3.0 * se, "marginal coverage {marginal} ± {se}");
+    assert!(
+        (marginal - 0.68).abs() < 3.0 * se,
+        "marginal coverage {marginal} ± {se}"
+    );
     assert!(
         marginal - fixed > 3.0 * se_paired,
         "the θ-fixed interval should undercover: {fixed} against {marginal} ± {se_paired}"
@@ -302,4 +308,71 @@ fn a_live_run_with_a_nuisance_parameter_publishes_the_marginal_estimate() {
     let (m, s) = (want.parameters[0].posterior_mean, want.parameters[0].posterior_sigma);
     assert!(s > 0.0 && s < 5e-4 && (m - 0.01).abs() < 4.0 * s, "height {m} ± {s}");
     assert!(n["ci68_width_ratio"].as_f64().unwrap() > 0.0, "{n}");
+}
+
+#[test]
+fn an_estimator_marginalising_follows_a_run_whose_source_fixes_the_parameter() {
+    // Which parameters the estimate marginalises is the estimator's choice: a source of the same
+    // experiment without the nuisance entry is the same run (its configured values are the
+    // priors' means). Another value of the parameter is another experiment, refused.
+    use gbar::live::estimator::{LiveEstimator, Received};
+    use gbar::msg::{RunInfo, Time};
+    let with = Config::from_toml_str(
+        &chamber_with(r#"nuisance = [{ key = "disks.height_m", sigma = 1e-3, points = 5 }]"#),
+        Origin::Inline,
+    )
+    .unwrap();
+    let without = with.variant(|raw| raw.estimator.nuisance.clear()).unwrap();
+    let mut live = LiveEstimator::new(&with, None);
+    let r = live.on_run_info(&RunInfo::start(Time::now(), 3, without.to_toml_string()));
+    assert_eq!(r, Received::RunInfo(Ok(())));
+    let moved = without.variant(|raw| raw.disks.height_m = 0.0105).unwrap();
+    let mut live = LiveEstimator::new(&with, None);
+    let r = live.on_run_info(&RunInfo::start(Time::now(), 3, moved.to_toml_string()));
+    assert!(
+        matches!(r, Received::RunInfo(Err(ref why)) if why.contains("differs")),
+        "{r:?}"
+    );
+}
+
+#[test]
+fn a_truth_beyond_the_prior_is_flagged_and_a_prior_below_the_resolution_refused() {
+    // Events of disks 5 mm higher analysed with a prior of 1 mm around the configured height:
+    // the posterior of the height is cut at +3 σ, and the report says so.
+    let config = Config::from_toml_str(
+        &chamber_with(r#"nuisance = [{ key = "disks.height_m", sigma = 1e-3, points = 9 }]"#),
+        Origin::Inline,
+    )
+    .unwrap();
+    let truth = config
+        .variant(|raw| {
+            raw.estimator.nuisance.clear();
+            raw.disks.height_m = 0.015;
+        })
+        .unwrap();
+    let (events, _) = Simulator::from_config(&truth).simulate(11, 600);
+    let mut acc = Accumulator::from_config(&config);
+    for e in &events {
+        acc.add(&e.event);
+    }
+    let s = acc.nuisance_summary().unwrap();
+    assert!(s.parameters[0].at_prior_limit, "{s:?}");
+    let report =
+        gbar::estimate::EstimateReport::new(&acc, acc.estimate().as_ref(), CurrentMode::Fast, Default::default());
+    assert!(report.nuisance.unwrap().at_prior_limit);
+    // The same events of the configured height: not flagged.
+    let (events, _) = Simulator::from_config(&config).simulate(11, 600);
+    let mut acc = Accumulator::from_config(&config);
+    for e in &events {
+        acc.add(&e.event);
+    }
+    assert!(!acc.nuisance_summary().unwrap().parameters[0].at_prior_limit);
+    // σ = 1e-300 m: nodes that would coincide.
+    let e = Config::from_toml_str(
+        &chamber_with(r#"nuisance = [{ key = "disks.height_m", sigma = 1e-300 }]"#),
+        Origin::Inline,
+    )
+    .expect_err("a prior below the resolution")
+    .to_string();
+    assert!(e.contains("narrower than the floating-point resolution"), "{e}");
 }

@@ -793,8 +793,14 @@ pub struct EstimateReport {
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct NuisanceReport {
     pub parameters: Vec<crate::nuisance::NuisanceParameterSummary>,
-    /// How many nodes the posterior of θ spreads over (below about 2: too coarse).
+    /// How many nodes the posterior of θ spreads over (below [`crate::nuisance::COARSE_NODES`]:
+    /// too coarse, `coarse` is true).
     pub effective_nodes: f64,
+    pub coarse: bool,
+    /// Some parameter's posterior is cut at its prior's limit
+    /// ([`crate::nuisance::NuisanceParameterSummary::at_prior_limit`]): the estimate is not to
+    /// be trusted.
+    pub at_prior_limit: bool,
     /// With θ fixed at the configured values: ǧ, σ and the 68 % interval (`null` when the
     /// events exclude those values).
     pub fixed_g_mean_m_s2: Option<f64>,
@@ -834,8 +840,10 @@ impl EstimateReport {
             mode: mode.to_string(),
             adaptive: acc.is_adaptive(),
             nuisance: acc.nuisance_summary().map(|n| NuisanceReport {
+                at_prior_limit: n.parameters.iter().any(|p| p.at_prior_limit),
                 parameters: n.parameters,
                 effective_nodes: n.effective_nodes,
+                coarse: n.effective_nodes < crate::nuisance::COARSE_NODES,
                 fixed_g_mean_m_s2: n.fixed.map(|f| f.g_mean_m_s2),
                 fixed_g_std_m_s2: n.fixed.map(|f| f.g_std_m_s2),
                 fixed_ci68_m_s2: n.fixed.map(|f| pair(f.ci68_m_s2)),

@@ -184,6 +184,10 @@ impl Node {
     }
 }
 
+/// Below this effective number of nodes the posterior of θ is too coarsely sampled (the nodes
+/// keep about 2 to 3 within the posterior's ±2 σ once they have narrowed onto it).
+pub const COARSE_NODES: f64 = 1.5;
+
 /// How the nodes get P_c: it depends on θ only through the disks and the source.
 #[derive(Debug, Clone)]
 enum ChamberProbability {
@@ -503,6 +507,13 @@ impl Marginal {
         let p: Vec<f64> = log_mass.iter().map(|m| (m - max).exp()).collect();
         let total: f64 = p.iter().sum();
         let p: Vec<f64> = p.iter().map(|x| x / total).collect();
+        // The most probable node's index along each parameter.
+        let best = p
+            .iter()
+            .enumerate()
+            .max_by(|a, b| a.1.total_cmp(b.1))
+            .map_or(0, |(j, _)| j);
+        let best_at = self.axis_regions(|j| j == best);
         let parameters = self
             .parameters
             .iter()
@@ -516,6 +527,11 @@ impl Marginal {
                     .map(|(n, w)| w * (n.values[i] - mean).powi(2))
                     .sum();
                 let axis = &self.axes[i];
+                let (plo, phi) = self.prior_range(i);
+                let h = axis[1] - axis[0];
+                let at = best_at[i].0;
+                let at_prior_limit = (at == 0 && (axis[0] - plo).abs() <= 1e-9 * h)
+                    || (at == axis.len() - 1 && (axis[axis.len() - 1] - phi).abs() <= 1e-9 * h);
                 NuisanceParameterSummary {
                     key: c.parameter().key,
                     unit: c.parameter().unit,
@@ -525,6 +541,7 @@ impl Marginal {
                     node_range: (axis[0], axis[axis.len() - 1]),
                     posterior_mean: mean,
                     posterior_sigma: var.sqrt(),
+                    at_prior_limit,
                 }
             })
             .collect();
@@ -550,6 +567,10 @@ pub struct NuisanceParameterSummary {
     /// The mean and standard deviation of θ's posterior (on the nodes).
     pub posterior_mean: f64,
     pub posterior_sigma: f64,
+    /// The posterior's most probable node is at the end of the prior's ±3 σ: the events want θ
+    /// beyond what the prior allows (a wrong configured value or σ), the posterior of θ is cut
+    /// there and the interval of g is then too narrow and shifted. Do not trust the estimate.
+    pub at_prior_limit: bool,
 }
 
 /// The marginalisation's side results.

@@ -188,6 +188,8 @@ pub struct LiveEstimator {
     /// The source's end of run, once received: the run's events are the ids `0..n_events`.
     run_end: Option<RunInfo>,
     analysis_toml: String,
+    /// What a source's run must agree with ([`Config::run_toml_string`]).
+    run_toml: String,
     /// Accepted (and journaled) events waiting to be folded in, in order.
     to_fold: VecDeque<(AnnihilationEvent, gbar_core::event::Event)>,
     journal_dir: Option<(PathBuf, Fsync)>,
@@ -236,6 +238,7 @@ impl LiveEstimator {
             n_conflicting: 0,
             run_end: None,
             analysis_toml: config.analysis_toml_string(),
+            run_toml: config.run_toml_string(),
             to_fold: VecDeque::new(),
             journal_dir: None,
             journal: None,
@@ -413,13 +416,13 @@ impl LiveEstimator {
             )));
         }
         let theirs = match Config::from_toml_str(&info.config_toml, gbar_core::config::Origin::Inline) {
-            Ok(c) => c.analysis_toml_string(),
+            Ok(c) => c.run_toml_string(),
             Err(e) => {
                 self.refused_runs.insert(info.run_id);
                 return Received::RunInfo(Err(format!("run {}: its configuration is invalid: {e}", info.run_id)));
             }
         };
-        if theirs != self.analysis_toml {
+        if theirs != self.run_toml {
             self.refused_runs.insert(info.run_id);
             return Received::RunInfo(Err(format!(
                 "run {}: the source's configuration differs from the estimator's (physics or [estimator]); its events are refused",

@@ -291,8 +291,12 @@ pub struct EstimatorConfig {
 
 /// Nuisance parameters the estimate may marginalise at most.
 pub const MAX_NUISANCE_PARAMETERS: usize = 2;
-/// Nodes per nuisance parameter by default, and the most allowed.
+/// Nodes per nuisance parameter by default (one parameter; each of two), the fewest and the
+/// most allowed. Fewer than 5 misjudge even the prior (3 nodes at 0 and ±3 σ give it a spread of
+/// 0.3 σ).
 pub const DEFAULT_NUISANCE_POINTS: u32 = 15;
+pub const DEFAULT_NUISANCE_POINTS_OF_TWO: u32 = 7;
+pub const MIN_NUISANCE_POINTS: u32 = 5;
 pub const MAX_NUISANCE_POINTS: u32 = 41;
 /// The nodes of a nuisance parameter cover its prior's mean ± this many σ.
 pub const NUISANCE_SPAN_SIGMAS: f64 = 3.0;
@@ -577,6 +581,17 @@ impl Config {
         let mut raw = self.raw.clone();
         raw.transport = RawTransport::default();
         raw.journal = RawJournal::default();
+        toml::to_string(&raw).expect("a validated configuration always serialises")
+    }
+
+    /// [`Self::analysis_toml_string`] without `[estimator] nuisance`: what a source's run must
+    /// agree with. Which parameters the estimate marginalises is the estimator's choice; their
+    /// configured values (the priors' means) are in the text.
+    pub fn run_toml_string(&self) -> String {
+        let mut raw = self.raw.clone();
+        raw.transport = RawTransport::default();
+        raw.journal = RawJournal::default();
+        raw.estimator.nuisance.clear();
         toml::to_string(&raw).expect("a validated configuration always serialises")
     }
 

@@ -184,14 +184,11 @@ pub struct RawNuisance {
     pub key: String,
     /// The prior's standard deviation, in the key's unit (m, µeV, Hz, s).
     pub sigma: f64,
-    /// Nodes of the parameter, uniform over ±[`NUISANCE_SPAN_SIGMAS`] σ (odd, so that the
-    /// configured value is one).
-    #[serde(default = "default_nuisance_points")]
-    pub points: u32,
-}
-
-fn default_nuisance_points() -> u32 {
-    DEFAULT_NUISANCE_POINTS
+    /// Nodes of the parameter, uniform over ±[`NUISANCE_SPAN_SIGMAS`] σ at the start (odd, so
+    /// that the configured value is one); no key = [`DEFAULT_NUISANCE_POINTS`] for one
+    /// parameter, [`DEFAULT_NUISANCE_POINTS_OF_TWO`] each for two (their product is analysed).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub points: Option<u32>,
 }
 
 impl Default for RawEstimator {

@@ -443,20 +443,38 @@ pub(super) fn validate_nuisance(v: &Validator<'_>, raw: &RawConfig) -> Result<Ve
                 parameter.unit
             ),
         )?;
+        let points = n.points.unwrap_or(if list.len() == 1 {
+            DEFAULT_NUISANCE_POINTS
+        } else {
+            DEFAULT_NUISANCE_POINTS_OF_TWO
+        });
         v.check(
             KEY,
-            format!("{} points = {}", n.key, n.points),
-            (3..=MAX_NUISANCE_POINTS).contains(&n.points) && n.points % 2 == 1,
-            &format!("expected an odd number of nodes, 3 to {MAX_NUISANCE_POINTS} (odd: the configured value is one)"),
+            format!("{} points = {points}", n.key),
+            (MIN_NUISANCE_POINTS..=MAX_NUISANCE_POINTS).contains(&points) && points % 2 == 1,
+            &format!(
+                "expected an odd number of nodes, {MIN_NUISANCE_POINTS} to {MAX_NUISANCE_POINTS} (odd: the configured value is one)"
+            ),
+        )?;
+        // The nodes must be distinct numbers: their spacing a few units in the last place of θ.
+        let spacing = 2.0 * NUISANCE_SPAN_SIGMAS * n.sigma / f64::from(points - 1);
+        v.check(
+            KEY,
+            format!("{} sigma = {:e}", n.key, n.sigma),
+            spacing >= 1e3 * f64::EPSILON * mean.abs(),
+            &format!(
+                "the prior is narrower than the floating-point resolution of {} = {mean} (the nodes would coincide): fix the parameter instead (no nuisance entry)",
+                n.key
+            ),
         )?;
         let c = NuisanceConfig {
             parameter,
             mean,
             sigma: n.sigma,
-            points: n.points,
+            points,
         };
         // The nodes' configurations, without the nuisance entries (a node is a fixed model).
-        for (x, _) in [c.nodes()[0], c.nodes()[n.points as usize - 1]] {
+        for (x, _) in [c.nodes()[0], c.nodes()[points as usize - 1]] {
             let mut node = raw.clone();
             node.estimator.nuisance.clear();
             parameter.set_value(&mut node, x);
