@@ -298,35 +298,8 @@ fn a_live_run_with_efficiencies_numbers_the_reported_events_and_misses_none() {
         "the detector misses atoms: {} events",
         events.len()
     );
-    let mut est = Command::new(gbar_bin());
-    est.args(["estimator", "--config"]).arg(&path).args([
-        "--input",
-        "iox2",
-        "--publish",
-        "iox2",
-        "--exit-when-idle",
-        "2",
-        "--json",
-        "--iox2-prefix",
-        &p,
-    ]);
-    let est = Proc::start(dir.path(), "estimator", &mut est);
-    let mut src = Command::new(gbar_bin());
-    src.args(["source", "--config"]).arg(&path).args([
-        "--atoms",
-        &ATOMS.to_string(),
-        "--seed",
-        &SEED.to_string(),
-        "--transport",
-        "iox2",
-        "--wait-for-readers",
-        "1",
-        "--wait-timeout",
-        "20",
-        "--iox2-prefix",
-        &p,
-    ]);
-    let src = Proc::start(dir.path(), "source", &mut src);
+    let est = Proc::start(dir.path(), "estimator", &mut iox2_estimator_cmd(&path, &p, "2"));
+    let src = Proc::start(dir.path(), "source", &mut iox2_source_cmd(&path, &p, ATOMS, SEED, "20"));
     src.finish(std::time::Duration::from_secs(60));
     let out = est.finish(std::time::Duration::from_secs(60));
     assert_same_estimate(&out, &reference);

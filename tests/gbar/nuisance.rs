@@ -250,41 +250,14 @@ fn a_live_run_with_a_nuisance_parameter_publishes_the_marginal_estimate() {
     let path = dir.path().join("nuisance.toml");
     std::fs::write(&path, config.to_toml_string()).unwrap();
     let (events, reference) = reference(&config, SEED, ATOMS);
-    let mut est = Command::new(gbar_bin());
-    est.args(["estimator", "--config"]).arg(&path).args([
-        "--input",
-        "iox2",
-        "--publish",
-        "iox2",
-        "--exit-when-idle",
-        "3",
-        "--json",
-        "--iox2-prefix",
-        &p,
-    ]);
-    let est = Proc::start(dir.path(), "estimator", &mut est);
+    let est = Proc::start(dir.path(), "estimator", &mut iox2_estimator_cmd(&path, &p, "3"));
     // The shift's monitor, given the configuration, says that the interval is marginalised.
     let mut mon = Command::new(gbar_bin());
     mon.args(["monitor", "--plain", "--config"])
         .arg(&path)
         .args(["--input", "iox2", "--iox2-prefix", &p]);
     let mon = Proc::start(dir.path(), "monitor", &mut mon);
-    let mut src = Command::new(gbar_bin());
-    src.args(["source", "--config"]).arg(&path).args([
-        "--atoms",
-        &ATOMS.to_string(),
-        "--seed",
-        &SEED.to_string(),
-        "--transport",
-        "iox2",
-        "--wait-for-readers",
-        "1",
-        "--wait-timeout",
-        "30",
-        "--iox2-prefix",
-        &p,
-    ]);
-    let src = Proc::start(dir.path(), "source", &mut src);
+    let src = Proc::start(dir.path(), "source", &mut iox2_source_cmd(&path, &p, ATOMS, SEED, "30"));
     src.finish(std::time::Duration::from_secs(90));
     let out = est.finish(std::time::Duration::from_secs(90));
     assert_same_estimate(&out, &reference);

@@ -333,6 +333,45 @@ pub(crate) fn message(run_id: u32, event_id: u64, e: &Event) -> AnnihilationEven
 pub(crate) const ATOMS: u64 = 3000;
 pub(crate) const SEED: u64 = 77;
 
+/// `gbar estimator --config path` reading and publishing on iceoryx2 under `prefix`, leaving
+/// `idle_s` seconds after its last event and printing its final report as JSON.
+pub(crate) fn iox2_estimator_cmd(path: &Path, prefix: &str, idle_s: &str) -> Command {
+    let mut c = Command::new(gbar_bin());
+    c.args(["estimator", "--config"]).arg(path).args([
+        "--input",
+        "iox2",
+        "--publish",
+        "iox2",
+        "--exit-when-idle",
+        idle_s,
+        "--json",
+        "--iox2-prefix",
+        prefix,
+    ]);
+    c
+}
+
+/// `gbar source --config path` of `atoms` atoms of the run `seed` on iceoryx2 under `prefix`,
+/// waiting up to `wait_s` seconds for one reader.
+pub(crate) fn iox2_source_cmd(path: &Path, prefix: &str, atoms: u64, seed: u64, wait_s: &str) -> Command {
+    let mut c = Command::new(gbar_bin());
+    c.args(["source", "--config"]).arg(path).args([
+        "--atoms",
+        &atoms.to_string(),
+        "--seed",
+        &seed.to_string(),
+        "--transport",
+        "iox2",
+        "--wait-for-readers",
+        "1",
+        "--wait-timeout",
+        wait_s,
+        "--iox2-prefix",
+        prefix,
+    ]);
+    c
+}
+
 pub(crate) fn estimator_cmd(input: &str, publish: &str) -> Command {
     estimator_cmd_idle(input, publish, "2")
 }
