@@ -153,17 +153,7 @@ pub(super) fn to_text(acc: &Accumulator, e: Option<&Estimate>, mode: CurrentMode
         }
     }
     if let Some(n) = acc.nuisance_summary() {
-        // Four significant digits, in exponent form outside 0.001 … 100 000.
-        let num = |x: f64| {
-            if x == 0.0 || (1e-3..1e5).contains(&x.abs()) {
-                format!("{}", (x * 1e4).round() / 1e4)
-                    .chars()
-                    .take(12)
-                    .collect::<String>()
-            } else {
-                format!("{x:.3e}")
-            }
-        };
+        let num = super::figures::short_number;
         s += "marginalised over [estimator] nuisance:\n";
         for p in &n.parameters {
             s += &format!(

@@ -97,8 +97,8 @@ where
                 .configure_mesh()
                 .x_desc(&f.x_label)
                 .y_desc(&f.y_label)
-                .x_label_formatter(&|v| tick(*v))
-                .y_label_formatter(&|v| tick(*v))
+                .x_label_formatter(&|v| short_number(*v))
+                .y_label_formatter(&|v| short_number(*v))
                 .label_style(("sans-serif", 13))
                 .draw()
                 .map_err(|e| anyhow::anyhow!("{e:?}"))?;
@@ -152,8 +152,9 @@ where
     Ok(())
 }
 
-/// A short tick label: 4 significant digits, no float noise.
-fn tick(v: f64) -> String {
+/// A short number (tick labels, `gbar estimate`'s nuisance lines): 4 significant digits, no
+/// float noise; in exponent form outside 0.001 … 100 000.
+pub(super) fn short_number(v: f64) -> String {
     if v == 0.0 {
         return "0".into();
     }
