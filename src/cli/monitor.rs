@@ -63,13 +63,8 @@ pub fn run(a: Args) -> Result<(), Failure> {
     };
     // The Cramér–Rao expectation, computed while the monitor already shows the estimate.
     let nuisance = config.estimator().nuisance();
-    let marginalised = (a.config.is_some() && !nuisance.is_empty()).then(|| {
-        let keys: Vec<String> = nuisance
-            .iter()
-            .map(|n| format!("{} ± {} {}", n.parameter().key, n.sigma(), n.parameter().unit))
-            .collect();
-        format!("marginalised over {}", keys.join(", "))
-    });
+    let marginalised = (a.config.is_some() && !nuisance.is_empty())
+        .then(|| format!("marginalised over {}", gbar::nuisance::describe(&nuisance)));
     let mut crb = a.config.as_ref().map(|_| {
         let config = config.clone();
         std::thread::spawn(move || Expectation::of(&config))

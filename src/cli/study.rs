@@ -235,14 +235,9 @@ fn run_dispersion(
     );
     if let Some(m) = &study.nuisance {
         // The Cramér–Rao bound above is that of the fixed model (θ known).
-        let keys: Vec<String> = m
-            .parameters
-            .iter()
-            .map(|n| format!("{} ± {} {}", n.parameter().key, n.sigma(), n.parameter().unit))
-            .collect();
         eprintln!(
             "gbar study: the estimates are marginalised over {} (the bound is that of θ known)",
-            keys.join(", ")
+            gbar::nuisance::describe(&m.parameters)
         );
     }
     let jobs: Vec<(u64, u64)> = c

@@ -238,11 +238,11 @@ impl Accumulator {
         self
     }
 
-    /// The range of g this accumulator's grid may cover (the adaptive limits, or the grid).
+    /// The range of g this accumulator's grid may cover ([`analysis_range_m_s2`] of its start).
     pub fn range_m_s2(&self) -> (f64, f64) {
         match &self.adaptive {
             Some(a) => a.range,
-            None => (self.grid.first(), self.grid.g_m_s2[self.grid.len() - 1]),
+            None => analysis_range_m_s2(&self.grid, None),
         }
     }
 
@@ -263,7 +263,7 @@ impl Accumulator {
     /// recomputes log L from the kept events, so the estimate is that of a fixed grid as fine
     /// as the last one, and the likelihood is cut only where `limits` cut it.
     pub fn new_adaptive(current: CurrentModel, grid: Grid, limits: (f64, f64)) -> Accumulator {
-        let range = (limits.0.min(grid.first()), limits.1.max(grid.g_m_s2[grid.len() - 1]));
+        let range = analysis_range_m_s2(&grid, Some(limits));
         let mut acc = Accumulator::new(current, grid);
         acc.adaptive = Some(Adaptive {
             kept: Vec::new(),
@@ -530,6 +530,11 @@ impl Accumulator {
         self.has_information().then(|| m.summary(&self.grid))
     }
 
+    /// The nuisance parameters' nodes, when the estimate is marginalised over some.
+    pub(crate) fn marginal(&self) -> Option<&Marginal> {
+        self.nuisance.as_deref()
+    }
+
     /// Whether the estimate is marginalised over nuisance parameters.
     pub fn has_nuisance(&self) -> bool {
         self.nuisance.is_some()
@@ -676,6 +681,16 @@ pub enum MergeError {
     TermMismatch,
     #[error("the two accumulators marginalise different nuisance parameters")]
     NuisanceMismatch,
+}
+
+/// The range of g an accumulator starting on `grid` may visit: the adaptive limits (widened to
+/// hold the grid), or the grid itself when it is fixed (`None`).
+pub fn analysis_range_m_s2(grid: &Grid, adaptive_limits_m_s2: Option<(f64, f64)>) -> (f64, f64) {
+    let (first, last) = (grid.first(), grid.g_m_s2[grid.len() - 1]);
+    match adaptive_limits_m_s2 {
+        Some((lo, hi)) => (lo.min(first), hi.max(last)),
+        None => (first, last),
+    }
 }
 
 /// ℓ = L / ∫ L dg on a uniform grid of step `step`, from log L.

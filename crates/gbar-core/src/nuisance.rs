@@ -184,6 +184,15 @@ impl Node {
     }
 }
 
+/// The parameters and their priors as a reader is told of them: `disks.height_m ± 0.001 m, …`.
+pub fn describe(parameters: &[NuisanceConfig]) -> String {
+    let each: Vec<String> = parameters
+        .iter()
+        .map(|n| format!("{} ± {} {}", n.parameter().key, n.sigma(), n.parameter().unit))
+        .collect();
+    each.join(", ")
+}
+
 /// Below this effective number of nodes the posterior of θ is too coarsely sampled (the nodes
 /// keep about 2 to 3 within the posterior's ±2 σ once they have narrowed onto it).
 pub const COARSE_NODES: f64 = 1.5;
@@ -261,21 +270,17 @@ impl Marginal {
             .collect();
         let means: Vec<f64> = parameters.iter().map(|p| p.mean()).collect();
         let moves = |prefix: &str| parameters.iter().any(|p| p.parameter().key.starts_with(prefix));
-        let fixed = Node::build(
-            config,
-            mode,
-            range,
-            &parameters,
-            means,
-            0.0,
-            &ChamberProbability::Sampled,
-        );
-        let pc = if moves("source.") {
+        // The source's velocities, sampled once (they are the ones the fixed model samples), for
+        // every node unless the source moves.
+        let model = crate::simulate::Model::from_config(config);
+        let sampled = if moves("source.") || !model.geometry.has_disks() {
             ChamberProbability::Sampled
-        } else if moves("disks.") {
-            ChamberProbability::Velocities(std::sync::Arc::new(disk_count::sampled_velocities(
-                &fixed.current.model,
-            )))
+        } else {
+            ChamberProbability::Velocities(std::sync::Arc::new(disk_count::sampled_velocities(&model)))
+        };
+        let fixed = Node::build(config, mode, range, &parameters, means, 0.0, &sampled);
+        let pc = if moves("source.") || moves("disks.") {
+            sampled
         } else {
             ChamberProbability::Same(fixed.ln_pc_table.clone())
         };
@@ -318,6 +323,31 @@ impl Marginal {
             .into_par_iter()
             .map(|(values, w)| Node::build(config, mode, range, parameters, values, w, pc))
             .collect();
+    }
+
+    /// The same nodes (their models shared, not built again) for a grid that stays within another
+    /// range of g: only the tables of P_c are computed again. The sign's posterior
+    /// ([`crate::shift`]) takes the estimate's nodes so.
+    pub(crate) fn for_range(&self, range: (f64, f64)) -> Marginal {
+        let mut m = self.clone();
+        m.range = range;
+        let table = |node: &mut Node, pc: &ChamberProbability| {
+            node.ln_pc_table = Node::chamber_probability_table(&node.current, range, pc);
+            node.table_range = range;
+        };
+        if let ChamberProbability::Same(_) = m.pc {
+            table(&mut m.fixed, &ChamberProbability::Sampled);
+            m.pc = ChamberProbability::Same(m.fixed.ln_pc_table.clone());
+            for n in &mut m.nodes {
+                n.ln_pc_table = m.fixed.ln_pc_table.clone();
+                n.table_range = range;
+            }
+        } else {
+            let pc = m.pc.clone();
+            table(&mut m.fixed, &pc);
+            m.nodes.par_iter_mut().for_each(|n| table(n, &pc));
+        }
+        m
     }
 
     /// Analyse every kept event again on `grid` (after a new grid or new nodes).

@@ -39,14 +39,20 @@ impl SignPosterior {
         }
     }
 
-    /// The sign posterior of a configuration on [−limit, limit] (m/s²), marginalised over its
-    /// nuisance parameters when it has some, as the estimate is.
-    pub fn from_config(config: &crate::config::Config, limit_m_s2: f64) -> SignPosterior {
-        let mode = config.estimator().mode();
-        let mut sign = SignPosterior::new(CurrentModel::from_config_with_mode(config, mode), limit_m_s2);
-        let l = sign.limit_m_s2;
-        if let Some(m) = crate::nuisance::Marginal::from_config(config, mode, (-l, l)) {
-            sign.acc = sign.acc.with_nuisance(m);
+    /// The sign posterior of the events `estimate` will be given, on [−limit, limit] (m/s²):
+    /// its model, and its nuisance parameters' nodes when it marginalises some (as the estimate
+    /// is marginalised), shared rather than built again (the mean efficiency and every node's
+    /// model take seconds). Call before the estimate has any event.
+    pub fn for_estimate(estimate: &Accumulator, limit_m_s2: f64) -> SignPosterior {
+        assert_eq!(
+            estimate.counts().received,
+            0,
+            "the sign posterior starts with the estimate"
+        );
+        let mut sign = SignPosterior::new(estimate.current_model().clone(), limit_m_s2);
+        if let Some(m) = estimate.marginal() {
+            let l = sign.limit_m_s2;
+            sign.acc = sign.acc.with_nuisance(m.for_range((-l, l)));
         }
         sign
     }

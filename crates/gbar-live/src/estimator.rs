@@ -228,10 +228,11 @@ impl LiveEstimator {
         let limit = [lo, hi, e.g_min_m_s2(), e.g_max_m_s2()]
             .iter()
             .fold(0.0f64, |m, g| m.max(g.abs()));
+        let acc = Accumulator::from_config(config);
         LiveEstimator {
-            sign: SignPosterior::from_config(config, limit),
+            sign: SignPosterior::for_estimate(&acc, limit),
             target: None,
-            acc: Accumulator::from_config(config),
+            acc,
             run_id,
             ids: IdTracker::default(),
             n_duplicate: 0,

@@ -88,9 +88,7 @@ impl Study {
     ) -> Study {
         let e = config.estimator();
         let grid = Grid::from_config(config);
-        let range = e
-            .adaptive_limits_m_s2()
-            .unwrap_or((grid.first(), grid.g_m_s2[grid.len() - 1]));
+        let range = crate::estimate::analysis_range_m_s2(&grid, e.adaptive_limits_m_s2());
         Study {
             simulator: Simulator::from_config(config),
             current: CurrentModel::from_config_with_mode(config, mode),
