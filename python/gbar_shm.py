@@ -53,7 +53,7 @@ class AnnihilationEvent(ctypes.Structure):
 
 
 class GravityEstimate(ctypes.Structure):
-    """gbar::GravityEstimate, 160 bytes. The estimate is that of the whole run only when
+    """gbar::GravityEstimate, 168 bytes. The estimate is that of the whole run only when
     run_ended is 1 and n_missing and n_conflicting are 0; NaN before any event is used."""
 
     _fields_ = [
@@ -61,7 +61,8 @@ class GravityEstimate(ctypes.Structure):
         ("run_id", ctypes.c_uint32),
         ("run_ended", ctypes.c_uint8),
         ("truncated", ctypes.c_uint8),
-        ("_reserved", ctypes.c_uint8 * 2),
+        ("nuisance_count", ctypes.c_uint8),
+        ("nuisance_at_prior_limit", ctypes.c_uint8),
         ("n_received", ctypes.c_uint64),
         ("n_used", ctypes.c_uint64),
         ("n_rejected", ctypes.c_uint64),
@@ -80,6 +81,7 @@ class GravityEstimate(ctypes.Structure):
         ("sign_prior_limit_m_s2", ctypes.c_double),
         ("target_rel_precision", ctypes.c_double),
         ("events_to_target", ctypes.c_double),
+        ("nuisance_ci68_width_ratio", ctypes.c_double),
     ]
 
     @staticmethod

@@ -91,7 +91,7 @@ typedef struct gbar_annihilation_event {
     double t_s; /* detected time since the photodetachment trigger */
 } gbar_annihilation_event;
 
-/* Type name "gbar::GravityEstimate", 160 bytes. Booleans are one byte, 0 or 1. The estimate
+/* Type name "gbar::GravityEstimate", 168 bytes. Booleans are one byte, 0 or 1. The estimate
  * is that of the whole run only when run_ended is 1 and n_missing and n_conflicting are 0;
  * before any event is used (n_used 0) the estimate fields are NaN. */
 typedef struct gbar_gravity_estimate {
@@ -100,7 +100,8 @@ typedef struct gbar_gravity_estimate {
     uint32_t run_id;
     uint8_t run_ended; /* the source's end of run was received */
     uint8_t truncated; /* the g grid cuts the likelihood: the intervals are cut */
-    uint8_t _reserved[2];
+    uint8_t nuisance_count; /* nuisance parameters the estimate is marginalised over */
+    uint8_t nuisance_at_prior_limit; /* a nuisance posterior is cut at its prior: do not use */
     uint64_t n_received;
     uint64_t n_used;
     uint64_t n_rejected;
@@ -119,6 +120,7 @@ typedef struct gbar_gravity_estimate {
     double sign_prior_limit_m_s2;
     double target_rel_precision; /* NaN without a target */
     double events_to_target; /* further chamber events to the target; 0 once reached */
+    double nuisance_ci68_width_ratio; /* marginal 68 % width / width with them fixed; NaN without */
 } gbar_gravity_estimate;
 
 /* Type name "gbar::LikelihoodHeader", 40 bytes: the user header of gbar/likelihood, whose

@@ -45,3 +45,14 @@ float64 sign_prior_limit_m_s2
 # the run is short). 0 once reached; NaN without a target or an estimate.
 float64 target_rel_precision
 float64 events_to_target
+# Nuisance parameters (gbar estimator with [estimator] nuisance): how many the estimate and its
+# intervals are marginalised over; 0 when every parameter is fixed at its configured value.
+uint8 nuisance_count
+# The posterior of a nuisance parameter is cut at its prior's limit (+-3 sigma): the events want
+# a value the prior excludes (a wrong configured value or sigma), and the interval of g is then
+# too narrow and shifted. Do not use the interval.
+bool nuisance_at_prior_limit
+# The marginal 68 % interval's width over that of the estimate with the nuisance parameters fixed
+# at their configured values: the cost of not knowing them. NaN without nuisance parameters or an
+# estimate, or when the events exclude the configured values.
+float64 nuisance_ci68_width_ratio

@@ -95,6 +95,9 @@ class GravityEstimate_(IdlStruct, typename="gbar_msgs::msg::dds_::GravityEstimat
     sign_prior_limit_m_s2: float64
     target_rel_precision: float64
     events_to_target: float64
+    nuisance_count: uint8
+    nuisance_at_prior_limit: bool
+    nuisance_ci68_width_ratio: float64
 
 
 @dataclass

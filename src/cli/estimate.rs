@@ -178,11 +178,8 @@ pub(super) fn to_text(acc: &Accumulator, e: Option<&Estimate>, mode: CurrentMode
                     "  with them fixed at the configured values: g_mean = {:.6} ± {:.6}, 68 % interval [{:.6}, {:.6}] m/s²\n",
                     f.g_mean_m_s2, f.g_std_m_s2, f.ci68_m_s2.0, f.ci68_m_s2.1
                 );
-                if let Some(e) = e {
-                    s += &format!(
-                        "  the marginal 68 % interval is {:.2} times as wide\n",
-                        (e.ci68_m_s2.1 - e.ci68_m_s2.0) / (f.ci68_m_s2.1 - f.ci68_m_s2.0)
-                    );
+                if let Some(r) = e.and_then(|e| n.ci68_width_ratio(e)) {
+                    s += &format!("  the marginal 68 % interval is {r:.2} times as wide\n");
                 }
             }
             None => s += "  with them fixed at the configured values: no estimate (the events exclude those values)\n",

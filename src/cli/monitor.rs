@@ -63,8 +63,8 @@ pub fn run(a: Args) -> Result<(), Failure> {
     };
     // The Cramér–Rao expectation, computed while the monitor already shows the estimate.
     let nuisance = config.estimator().nuisance();
-    let marginalised = (a.config.is_some() && !nuisance.is_empty())
-        .then(|| format!("marginalised over {}", gbar::nuisance::describe(&nuisance)));
+    let configured_nuisance = (a.config.is_some() && !nuisance.is_empty())
+        .then(|| (nuisance.len() as u8, gbar::nuisance::describe(&nuisance)));
     let mut crb = a.config.as_ref().map(|_| {
         let config = config.clone();
         std::thread::spawn(move || Expectation::of(&config))
@@ -100,7 +100,7 @@ pub fn run(a: Args) -> Result<(), Failure> {
             source: &source,
             computing_crb: crb.is_some(),
             has_config: a.config.is_some(),
-            marginalised: marginalised.clone(),
+            configured_nuisance: configured_nuisance.as_ref(),
         };
         match &mut terminal {
             Some(t) => {
@@ -234,8 +234,38 @@ struct View<'a> {
     source: &'a str,
     computing_crb: bool,
     has_config: bool,
-    /// With a `--config` that marginalises nuisance parameters: which, for the intervals' line.
-    marginalised: Option<String>,
+    /// With a `--config` that marginalises nuisance parameters: how many, and which (to name
+    /// them when the estimate says it is marginalised over as many).
+    configured_nuisance: Option<&'a (u8, String)>,
+}
+
+/// What the intervals' line adds when the estimate is marginalised over nuisance parameters
+/// (its `nuisance_*` fields): over which (named from `--config` when it marginalises as many,
+/// else counted), how much wider than with them fixed, and a warning when a parameter's
+/// posterior is cut at its prior's limit. Empty for an estimate with every parameter fixed,
+/// whatever `--config` says: the estimate is the estimator's.
+fn nuisance_text(v: &View, e: &GravityEstimate) -> String {
+    let n = e.nuisance_count;
+    if n == 0 {
+        return String::new();
+    }
+    let over = match v.configured_nuisance {
+        Some((k, described)) if *k == n => described.clone(),
+        _ if n == 1 => "1 nuisance parameter".to_string(),
+        _ => format!("{n} nuisance parameters"),
+    };
+    let r = e.nuisance_ci68_width_ratio;
+    let wider = if r.is_finite() {
+        format!(": {r:.2} × the width with {} fixed", if n == 1 { "it" } else { "them" })
+    } else {
+        String::new()
+    };
+    let warning = if e.nuisance_at_prior_limit {
+        " · WARNING: a nuisance parameter's posterior is cut at its prior's limit: do not use the interval"
+    } else {
+        ""
+    };
+    format!(" (marginalised over {over}{wider}){warning}")
 }
 
 fn status_text(v: &View) -> (String, Color) {
@@ -398,7 +428,7 @@ fn plain_line(v: &View) -> String {
             e.ci68_high_m_s2,
             e.ci95_low_m_s2,
             e.ci95_high_m_s2,
-            v.marginalised.as_ref().map(|m| format!(" ({m})")).unwrap_or_default(),
+            nuisance_text(v, e),
             shift_text(e),
             rate_text(v)
         ),
@@ -508,10 +538,11 @@ fn estimate_lines(v: &View) -> Vec<Line<'static>> {
                         e.g_std_m_s2 / G0_M_S2
                     )),
                 ]),
-                Line::from(match &v.marginalised {
-                    Some(m) => format!("68 %  {}   ({m})", interval(e.ci68_low_m_s2, e.ci68_high_m_s2)),
-                    None => format!("68 %  {}", interval(e.ci68_low_m_s2, e.ci68_high_m_s2)),
-                }),
+                Line::from(format!(
+                    "68 %  {}{}",
+                    interval(e.ci68_low_m_s2, e.ci68_high_m_s2),
+                    nuisance_text(v, e)
+                )),
                 Line::from(format!("95 %  {}", interval(e.ci95_low_m_s2, e.ci95_high_m_s2))),
                 Line::from(format!("maximum of the likelihood {:.4} m/s²", e.g_mle_m_s2)),
                 Line::from(crb),

@@ -36,8 +36,8 @@ pub struct Args {
     #[arg(long, default_value = "fast")]
     mode: CurrentMode,
     /// Run only these parts (comma-separated: currents, likelihoods, shadow, dispersion,
-    /// two-tau, tau, histograms, qr, qr-choices, qr-bias, coverage, resolution, systematics);
-    /// the report then holds only them.
+    /// two-tau, tau, histograms, qr, qr-choices, qr-bias, coverage, resolution, systematics,
+    /// nuisance); the report then holds only them.
     #[arg(long, value_delimiter = ',')]
     only: Option<Vec<String>>,
 }
@@ -116,7 +116,7 @@ pub fn run(a: Args) -> Result<(), Failure> {
     }
     let walls = preset("paper-walls.toml").map_err(bad_input)?;
     let chamber_qr = preset("paper-chamber-qr.toml").map_err(bad_input)?;
-    let steps: [(&str, &str, Step); 13] = [
+    let steps: [(&str, &str, Step); 14] = [
         ("currents", "wall current", fig_currents),
         ("likelihoods", "likelihood samples", fig_likelihoods),
         ("shadow", "shadow zones", fig_shadow_zones),
@@ -130,6 +130,7 @@ pub fn run(a: Args) -> Result<(), Failure> {
         ("coverage", "coverage of the intervals", coverage_table),
         ("resolution", "the detector's resolution", resolution_scan),
         ("systematics", "what each parameter must be known to", systematics_table),
+        ("nuisance", "nuisance parameters marginalised", nuisance_table),
     ];
     if let Some(only) = &a.only {
         let known: Vec<&str> = steps.iter().map(|s| s.0).collect();
@@ -1077,6 +1078,123 @@ fn systematics_table(ctx: &mut Ctx, _: &Config, _: &Config) -> anyhow::Result<()
         ctx.report,
         "\nFigure `figS1_tolerances`; the numbers in `systematics.csv`. Reproduce with `gbar study systematics --config FILE --atoms {} --draws {draws} --seed {seed}` (FILE: paper-chamber.toml with `[detector] time_resolution_s = 1e-4`).\n",
         ns.iter().map(|n| n.to_string()).collect::<Vec<_>>().join(",")
+    )
+    .ok();
+    Ok(())
+}
+
+/// The disk heights' prior σ of the nuisance part, m.
+const NUISANCE_HEIGHT_SIGMAS_M: [f64; 3] = [0.5e-3, 1e-3, 2e-3];
+
+/// Beyond the seed: the estimate marginalised over the disk height when the true height is drawn
+/// from its prior ([`gbar::study::nuisance`]): coverage and width against the height fixed at
+/// its configured value and known exactly.
+fn nuisance_table(ctx: &mut Ctx, _: &Config, _: &Config) -> anyhow::Result<()> {
+    use gbar::study::nuisance::{COVERAGE_TARGET, run, summarise};
+    let chamber = preset("paper-chamber.toml")?;
+    let draws = ctx.draws(10, 200);
+    let n = 1000u64;
+    let seed = ctx.seed ^ 0x4E05;
+    writeln!(
+        ctx.report,
+        "## Beyond the seed: nuisance parameters (closed chamber ±0.30 m, τ = 500 µs, N = {n}, {draws} draws per prior)
+
+         The estimate marginalises the disk height over a Gaussian prior around its configured 10 mm (`[estimator] nuisance`); in each draw the true height is drawn from that prior (truncated at ±3 σ),          the atoms simulated with it, and the events analysed three ways: marginalised, with the height fixed at 10 mm (the estimate without the nuisance entry), and with the true height.          Coverage of the 68 % intervals with the binomial error at 68 % (target {:.0} ± {:.0} %); the marginal-minus-fixed difference with its paired error; the interval widths' ratios as median (quartiles).
+
+         | prior σ (mm) | coverage marginal | θ fixed | θ true | marginal − fixed | width / width θ fixed | width / width θ true | at the prior's limit |
+|---|---|---|---|---|---|---|---|",
+        100.0 * COVERAGE_TARGET.0,
+        100.0 * COVERAGE_TARGET.1
+    )
+    .ok();
+    let mut csv = String::from(
+        "height_sigma_m,draws,failed,marginal_coverage,fixed_coverage,truth_coverage,coverage_se,coverage_gain,coverage_gain_se,width_over_fixed_median,width_over_fixed_q1,width_over_fixed_q3,width_over_truth_median,width_over_truth_q1,width_over_truth_q3,at_prior_limit\n",
+    );
+    let mut series: [Vec<(f64, f64)>; 3] = Default::default();
+    let stop = super::interrupt_flag();
+    for sigma in NUISANCE_HEIGHT_SIGMAS_M {
+        let config = variant(&chamber, |r| {
+            r.estimator.nuisance = vec![gbar::config::RawNuisance {
+                key: "disks.height_m".into(),
+                sigma,
+                points: None,
+            }]
+        })?;
+        let r = run(&config, ctx.mode, (n, draws, seed), &stop, &|| {}).map_err(anyhow::Error::msg)?;
+        let s = summarise(&r);
+        let q = |q: &gbar::study::nuisance::Quartiles| format!("{:.3} ({:.3}, {:.3})", q.median, q.q1, q.q3);
+        writeln!(
+            ctx.report,
+            "| {:.1} | {:.3} ± {:.3} | {:.3} | {:.3} | {:+.3} ± {:.3} | {} | {} | {} of {} |",
+            1e3 * sigma,
+            s.marginal_coverage,
+            s.coverage_se,
+            s.fixed_coverage,
+            s.truth_coverage,
+            s.coverage_gain,
+            s.coverage_gain_se,
+            q(&s.width_over_fixed),
+            q(&s.width_over_truth),
+            s.at_prior_limit,
+            s.draws
+        )
+        .ok();
+        writeln!(
+            csv,
+            "{sigma},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            s.draws,
+            s.failed,
+            s.marginal_coverage,
+            s.fixed_coverage,
+            s.truth_coverage,
+            s.coverage_se,
+            s.coverage_gain,
+            s.coverage_gain_se,
+            s.width_over_fixed.median,
+            s.width_over_fixed.q1,
+            s.width_over_fixed.q3,
+            s.width_over_truth.median,
+            s.width_over_truth.q1,
+            s.width_over_truth.q3,
+            s.at_prior_limit
+        )
+        .ok();
+        for (k, c) in [s.marginal_coverage, s.fixed_coverage, s.truth_coverage]
+            .into_iter()
+            .enumerate()
+        {
+            series[k].push((1e3 * sigma, c));
+        }
+        if r.not_started > 0 {
+            break;
+        }
+    }
+    std::fs::write(ctx.out.join("nuisance.csv"), csv)?;
+    let xs: Vec<f64> = series[0].iter().map(|p| p.0).collect();
+    let [marginal, fixed, truth] = series;
+    save(
+        &Figure {
+            caption: format!(
+                "coverage of the 68 % interval against the disk height's prior σ, its true value drawn from the prior, N = {n}, {draws} draws"
+            ),
+            x_label: "prior σ of the disk height (mm)".into(),
+            y_label: "68 % interval coverage".into(),
+            x_log: false,
+            y_log: false,
+            series: vec![
+                Series::new("marginalised over the height", marginal, Style::Points),
+                Series::new("height fixed at 10 mm", fixed, Style::Points),
+                Series::new("true height known", truth, Style::Points),
+                Series::new("68 %", xs.iter().map(|x| (*x, 0.68)).collect(), Style::Dashed),
+            ],
+        },
+        &ctx.out,
+        "figN1_nuisance_coverage",
+    )?;
+    writeln!(
+        ctx.report,
+        "\nFigure `figN1_nuisance_coverage`; the numbers in `nuisance.csv`. Reproduce a row with `gbar study nuisance --config FILE --atoms {n} --draws {draws} --seed {seed}` (FILE: paper-chamber.toml with `[estimator] nuisance = [{{ key = \"disks.height_m\", sigma = S }}]`, mode `{}`).\n",
+        ctx.mode
     )
     .ok();
     Ok(())

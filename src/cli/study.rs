@@ -28,6 +28,10 @@ pub enum Command {
     /// The bias of ǧ per unit of each model parameter (events simulated with θ ± δθ, analysed
     /// with θ, the same atoms) and the tolerance on each that keeps it below 0.1 % and 0.1 σ.
     Systematics(SystematicsArgs),
+    /// The coverage and width of the interval marginalised over the configuration's
+    /// `[estimator] nuisance` parameters, their true values drawn from the priors, against the
+    /// interval with them fixed at the configured values and with them known.
+    Nuisance(NuisanceArgs),
     /// Combine the partial results of shards into the result of the whole study.
     Merge(MergeArgs),
     /// Every figure of the seed paper and REPORT.md.
@@ -129,6 +133,21 @@ pub struct SystematicsArgs {
 }
 
 #[derive(Debug, clap::Args)]
+pub struct NuisanceArgs {
+    /// Experiment configuration (TOML) with `[estimator] nuisance` entries: the priors the true
+    /// values are drawn from and the estimate marginalises over.
+    #[arg(long)]
+    config: PathBuf,
+    #[command(flatten)]
+    common: Common,
+    #[arg(long)]
+    json: bool,
+    /// Directory for nuisance.json.
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+#[derive(Debug, clap::Args)]
 pub struct MergeArgs {
     /// The partial-K-of-N.json files of all shards.
     #[arg(required = true)]
@@ -150,6 +169,7 @@ pub fn run(c: Command) -> Result<(), Failure> {
         Command::Qr(a) => qr(a),
         Command::Resolution(a) => resolution(a),
         Command::Systematics(a) => systematics(a),
+        Command::Nuisance(a) => nuisance(a),
         Command::Merge(a) => merge_parts(a),
         Command::Paper(a) => super::paper::run(a),
     }
@@ -270,15 +290,7 @@ fn run_dispersion(
 /// said on stderr).
 pub(super) fn run_with_progress(study: &Study, jobs: &[(u64, u64)]) -> gbar::study::DrawRun {
     let stop = super::interrupt_flag();
-    let progress = std::io::stderr().is_terminal().then(|| {
-        let pb = ProgressBar::new(jobs.len() as u64);
-        pb.set_style(
-            ProgressStyle::with_template("{elapsed_precise} [{bar:40}] {pos}/{len} draws {per_sec} eta {eta}")
-                .expect("valid template")
-                .progress_chars("=> "),
-        );
-        pb
-    });
+    let progress = progress_bar(jobs.len());
     let run = gbar::study::run_draws(study, jobs, &stop, &|| {
         if let Some(pb) = &progress {
             pb.inc(1);
@@ -295,6 +307,19 @@ pub(super) fn run_with_progress(study: &Study, jobs: &[(u64, u64)]) -> gbar::stu
         );
     }
     run
+}
+
+/// A progress bar of `draws` draws on a terminal's stderr (none otherwise).
+fn progress_bar(draws: usize) -> Option<ProgressBar> {
+    std::io::stderr().is_terminal().then(|| {
+        let pb = ProgressBar::new(draws as u64);
+        pb.set_style(
+            ProgressStyle::with_template("{elapsed_precise} [{bar:40}] {pos}/{len} draws {per_sec} eta {eta}")
+                .expect("valid template")
+                .progress_chars("=> "),
+        );
+        pb
+    })
 }
 
 /// [`run_with_progress`] as (results, draws without an estimate, interrupted).
@@ -443,6 +468,89 @@ fn resolution(a: ResolutionArgs) -> Result<(), Failure> {
                 f("crb_no_disks_rel_sigma_sqrt_n_se"),
                 f("edge_gain"),
                 f("edge_gain_se"),
+            );
+        }
+        s
+    })
+}
+
+fn nuisance(a: NuisanceArgs) -> Result<(), Failure> {
+    let config = super::analysable(load_config(&a.config)?)?;
+    a.common.validate()?;
+    writable_out(a.out.as_deref())?;
+    let priors = config.estimator().nuisance();
+    if priors.is_empty() {
+        return Err(bad_input(anyhow::anyhow!(
+            "{}: [estimator] nuisance is empty: the study draws the true values of the parameters it names from their priors (e.g. nuisance = [{{ key = \"disks.height_m\", sigma = 1e-3 }}])",
+            a.config.display()
+        )));
+    }
+    let described = gbar::nuisance::describe(&priors);
+    let mode = a.common.mode.unwrap_or(config.estimator().mode());
+    let stop = super::interrupt_flag();
+    let mut rows = Vec::new();
+    for &n in &a.common.atoms {
+        eprintln!(
+            "gbar study nuisance: N = {n}, {} draws, the true {described} drawn from the priors",
+            a.common.draws
+        );
+        let pb = progress_bar(a.common.draws as usize);
+        let run = gbar::study::nuisance::run(&config, mode, (n, a.common.draws, a.common.seed), &stop, &|| {
+            if let Some(pb) = &pb {
+                pb.inc(1);
+            }
+        })
+        .map_err(|e| anyhow::anyhow!(e))?;
+        if let Some(pb) = &pb {
+            pb.finish_and_clear();
+        }
+        let mut v = serde_json::to_value(gbar::study::nuisance::summarise(&run))?;
+        v["atoms"] = json!(n);
+        v["not_started"] = json!(run.not_started);
+        v["draw_results"] = serde_json::to_value(&run.draws)?;
+        rows.push(v);
+        if run.not_started > 0 {
+            eprintln!(
+                "gbar study nuisance: interrupted: {} of {} draws complete, kept",
+                a.common.draws - run.not_started,
+                a.common.draws
+            );
+            break;
+        }
+    }
+    let out = json!({
+        "study": "nuisance",
+        "seed": a.common.seed,
+        "draws": a.common.draws,
+        "mode": mode.to_string(),
+        "nuisance": described,
+        "coverage_target": gbar::study::nuisance::COVERAGE_TARGET,
+        "config_toml": config.to_toml_string(),
+        "rows": rows,
+    });
+    print_and_save(&out, a.out.as_deref(), "nuisance.json", a.json, |v| {
+        let mut s = format!("marginalised over {}\n", v["nuisance"].as_str().unwrap_or(""));
+        for r in v["rows"].as_array().into_iter().flatten() {
+            let f = |k: &str| r[k].as_f64().unwrap_or(f64::NAN);
+            let q = |k: &str| {
+                let g = |p: &str| r[k][p].as_f64().unwrap_or(f64::NAN);
+                format!("median {:.3} (quartiles {:.3}, {:.3})", g("median"), g("q1"), g("q3"))
+            };
+            s += &format!(
+                "N = {}, {} draws ({} without an estimate):\n  68 % coverage: marginal {:.3} ± {:.3}, fixed at the configured values {:.3} ({} draws exclude them), true values {:.3}\n  marginal − fixed: {:+.3} ± {:.3} (paired)\n  marginal width / fixed width: {}\n  marginal width / width with the true values: {}\n  draws whose posterior is cut at the prior's limit: {}\n",
+                r["atoms"],
+                r["draws"],
+                r["failed"],
+                f("marginal_coverage"),
+                f("coverage_se"),
+                f("fixed_coverage"),
+                r["fixed_excluded"],
+                f("truth_coverage"),
+                f("coverage_gain"),
+                f("coverage_gain_se"),
+                q("width_over_fixed"),
+                q("width_over_truth"),
+                r["at_prior_limit"],
             );
         }
         s

@@ -155,7 +155,8 @@ fn rust_layouts() -> BTreeMap<String, BTreeMap<String, (usize, usize)>> {
                 run_id,
                 run_ended,
                 truncated,
-                _reserved,
+                nuisance_count,
+                nuisance_at_prior_limit,
                 n_received,
                 n_used,
                 n_rejected,
@@ -173,7 +174,8 @@ fn rust_layouts() -> BTreeMap<String, BTreeMap<String, (usize, usize)>> {
                 p_g_negative,
                 sign_prior_limit_m_s2,
                 target_rel_precision,
-                events_to_target
+                events_to_target,
+                nuisance_ci68_width_ratio
             ),
         ),
         (
@@ -191,7 +193,7 @@ fn rust_layouts() -> BTreeMap<String, BTreeMap<String, (usize, usize)>> {
 fn shared_memory_layouts_have_the_documented_sizes() {
     let l = rust_layouts();
     assert_eq!(l["AnnihilationEvent"]["__size__"].0, 56);
-    assert_eq!(l["GravityEstimate"]["__size__"].0, 160);
+    assert_eq!(l["GravityEstimate"]["__size__"].0, 168);
     assert_eq!(l["LikelihoodHeader"]["__size__"].0, 40);
     assert_eq!(l["RunInfoHeader"]["__size__"].0, 24);
 }

@@ -6,8 +6,6 @@
 use gbar::config::{Config, CurrentMode, Origin};
 use gbar::estimate::Accumulator;
 use gbar::simulate::Simulator;
-use rand::{RngExt, SeedableRng};
-use rayon::prelude::*;
 
 use crate::preset_path;
 
@@ -126,99 +124,36 @@ fn nuisance_parameters_are_validated_naming_the_key_and_the_reason() {
     assert!(c.to_toml_string().contains("disks.height_m"), "{}", c.to_toml_string());
 }
 
-/// One draw of the coverage study: the truth θ drawn from the prior, N atoms simulated with it,
-/// analysed with θ marginalised; whether the marginal and the θ-fixed 68 % intervals cover g.
-struct Covered {
-    marginal: bool,
-    /// `false` also when the events exclude the prior's mean (no θ-fixed estimate).
-    fixed: bool,
-    /// The marginal 68 % interval's width over that of the model with θ at its true value (what
-    /// a perfectly known θ would give): the cost of not knowing it.
-    truth_width_ratio: f64,
-}
-
-fn coverage(key: &str, sigma: f64, atoms: u64, draws: u64, seed: u64) -> Vec<Covered> {
+/// The nuisance study ([`gbar::study::nuisance`], `gbar study nuisance`) of `key` with prior σ
+/// `sigma`: the marginal interval covers 68 % within 3 binomial standard errors; the interval
+/// with θ fixed at the prior's mean covers less, by more than 3 standard errors of the paired
+/// difference (McNemar: the draws one covers and the other does not); the marginal interval is
+/// wider than that of the true θ.
+fn assert_marginal_covers(key: &str, sigma: f64, atoms: u64, draws: u64, seed: u64) {
     let config = Config::from_toml_str(
         &chamber_with(&format!("nuisance = [{{ key = \"{key}\", sigma = {sigma} }}]")),
         Origin::Inline,
     )
     .unwrap();
-    let template = Accumulator::from_config_with_mode(&config, CurrentMode::Fast);
-    let without = config.variant(|raw| raw.estimator.nuisance.clear()).unwrap();
-    assert!(template.has_nuisance());
-    let p = config.estimator().nuisance()[0];
-    let g0 = config.physics().g_m_s2();
-    (0..draws)
-        .into_par_iter()
-        .map(|d| {
-            let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(seed ^ (d << 20));
-            // θ from the prior the estimate assumes (truncated at ±3 σ, as its nodes are).
-            let z: f64 = loop {
-                // Box–Muller.
-                let (u, v): (f64, f64) = (1.0 - rng.random::<f64>(), rng.random());
-                let z = (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos();
-                if z.abs() < 3.0 {
-                    break z;
-                }
-            };
-            // The truth is a fixed model (its nuisance entries would be validated around it).
-            let truth = without
-                .variant(|raw| p.parameter().set_value(raw, p.mean() + p.sigma() * z))
-                .unwrap();
-            let (events, _) = Simulator::from_config(&truth).simulate(rng.random(), atoms);
-            let mut acc = template.clone();
-            let mut known = Accumulator::from_config_with_mode(&truth, CurrentMode::Fast);
-            for e in &events {
-                acc.add(&e.event);
-                known.add(&e.event);
-            }
-            let k = known.estimate().expect("the true model explains its events");
-            let e = acc
-                .estimate()
-                .unwrap_or_else(|| panic!("draw {d}: no marginal estimate"));
-            let fixed = acc.nuisance_summary().expect("a summary").fixed;
-            let covers = |ci: (f64, f64)| ci.0 < g0 && g0 < ci.1;
-            Covered {
-                marginal: covers(e.ci68_m_s2),
-                fixed: fixed.is_some_and(|f| covers(f.ci68_m_s2)),
-                truth_width_ratio: (e.ci68_m_s2.1 - e.ci68_m_s2.0) / (k.ci68_m_s2.1 - k.ci68_m_s2.0),
-            }
-        })
-        .collect()
-}
-
-/// The marginal interval covers 68 % within 3 binomial standard errors; the interval with θ
-/// fixed at the prior's mean covers less, by more than 3 standard errors of the paired
-/// difference (McNemar: the draws one covers and the other does not); the marginal interval is
-/// wider than that of the true θ.
-fn assert_marginal_covers(key: &str, sigma: f64, atoms: u64, draws: u64, seed: u64) {
-    let c = coverage(key, sigma, atoms, draws, seed);
-    let n = c.len() as f64;
-    let marginal = c.iter().filter(|c| c.marginal).count() as f64 / n;
-    let fixed = c.iter().filter(|c| c.fixed).count() as f64 / n;
-    let se = (0.68 * 0.32 / n).sqrt();
-    let discordant = c.iter().filter(|c| c.marginal != c.fixed).count() as f64;
-    let se_paired = discordant.sqrt() / n;
-    let mut ratios: Vec<f64> = c.iter().map(|c| c.truth_width_ratio).collect();
-    ratios.sort_by(f64::total_cmp);
-    let median_ratio = ratios[ratios.len() / 2];
-    eprintln!(
-        "{key} σ = {sigma}, N = {atoms}, {n} draws: 68 % coverage marginal {marginal:.3} ± {se:.3}, θ fixed at the \
-         prior's mean {fixed:.3} (paired difference {:.3} ± {se_paired:.3}); marginal width / width at the true θ: \
-         median {median_ratio:.3}, quartiles {:.3} {:.3}",
-        marginal - fixed,
-        ratios[ratios.len() / 4],
-        ratios[3 * ratios.len() / 4]
+    let stop = std::sync::atomic::AtomicBool::new(false);
+    let run = gbar::study::nuisance::run(&config, CurrentMode::Fast, (atoms, draws, seed), &stop, &|| {}).unwrap();
+    assert_eq!(run.failed, 0, "the true model explains its events");
+    let s = gbar::study::nuisance::summarise(&run);
+    eprintln!("{key} σ = {sigma}, N = {atoms}: {s:?}");
+    assert!(
+        (s.marginal_coverage - 0.68).abs() < 3.0 * s.coverage_se,
+        "marginal coverage {} ± {}",
+        s.marginal_coverage,
+        s.coverage_se
     );
     assert!(
-        (marginal - 0.68).abs() < 3.0 * se,
-        "marginal coverage {marginal} ± {se}"
+        s.coverage_gain > 3.0 * s.coverage_gain_se,
+        "the θ-fixed interval should undercover: {} against {} ± {}",
+        s.fixed_coverage,
+        s.marginal_coverage,
+        s.coverage_gain_se
     );
-    assert!(
-        marginal - fixed > 3.0 * se_paired,
-        "the θ-fixed interval should undercover: {fixed} against {marginal} ± {se_paired}"
-    );
-    assert!(median_ratio > 1.0, "{median_ratio}");
+    assert!(s.width_over_truth.median > 1.0, "{s:?}");
 }
 
 /// 200 draws of N = 1000 with the disk height's σ = 2 mm: its effect on ǧ (tens of m/s² per m)
@@ -230,6 +165,80 @@ fn assert_marginal_covers(key: &str, sigma: f64, atoms: u64, draws: u64, seed: u
 #[ignore]
 fn the_marginal_interval_covers_when_the_disk_height_is_drawn_from_its_prior() {
     assert_marginal_covers("disks.height_m", 2e-3, 1000, 200, 0x4E05);
+}
+
+#[test]
+fn the_nuisance_study_reports_draws_that_reproduce_and_refuses_a_configuration_without_priors() {
+    // `gbar study nuisance`: each draw's record (true height, simulation seed) reproduces its
+    // events and its marginal analysis; the summary counts the draws; a configuration that
+    // marginalises nothing is refused, naming the section.
+    use crate::support::gbar_bin;
+    let dir = tempfile::tempdir().unwrap();
+    let config = Config::from_toml_str(
+        &chamber_with(r#"nuisance = [{ key = "disks.height_m", sigma = 2e-3, points = 9 }]"#),
+        Origin::Inline,
+    )
+    .unwrap();
+    let path = dir.path().join("nuisance.toml");
+    std::fs::write(&path, config.to_toml_string()).unwrap();
+    let study = |path: &std::path::Path| {
+        std::process::Command::new(gbar_bin())
+            .args(["study", "nuisance", "--config"])
+            .arg(path)
+            .args(["--atoms", "300", "--draws", "4", "--seed", "9", "--json"])
+            .output()
+            .unwrap()
+    };
+    let o = study(&path);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let row = &v["rows"][0];
+    let draws = row["draw_results"].as_array().unwrap();
+    assert_eq!(draws.len() as u64 + row["failed"].as_u64().unwrap(), 4, "{row}");
+    let covering = draws.iter().filter(|d| d["marginal_covers"] == true).count() as f64;
+    assert_eq!(
+        row["marginal_coverage"].as_f64().unwrap(),
+        covering / draws.len() as f64
+    );
+    let d = &draws[0];
+    let (truth, simulation_seed) = gbar::study::nuisance::draw_truth(&config, 300, 9, d["draw"].as_u64().unwrap());
+    assert_eq!(d["truth"][0].as_f64().unwrap(), truth[0], "{d}");
+    assert_eq!(d["simulation_seed"].as_u64().unwrap(), simulation_seed, "{d}");
+    assert!(
+        (truth[0] - 0.01).abs() < 3.0 * 2e-3,
+        "from the truncated prior: {truth:?}"
+    );
+    let truth_config = gbar::study::nuisance::truth_config(&config, &truth).unwrap();
+    assert_eq!(truth_config.raw().disks.height_m, truth[0]);
+    assert!(truth_config.estimator().nuisance().is_empty());
+    let (events, _) = Simulator::from_config(&truth_config).simulate(simulation_seed, 300);
+    let mut acc = Accumulator::from_config_with_mode(&config, CurrentMode::Fast);
+    for e in &events {
+        acc.add(&e.event);
+    }
+    let e = acc.estimate().unwrap();
+    let g0 = config.physics().g_m_s2();
+    assert_eq!(d["n_used"].as_u64().unwrap(), acc.counts().used);
+    assert_eq!(d["marginal_covers"], e.ci68_m_s2.0 < g0 && g0 < e.ci68_m_s2.1, "{d}");
+    let ratio = acc.nuisance_summary().unwrap().ci68_width_ratio(&e).unwrap();
+    assert_eq!(d["width_over_fixed"].as_f64().unwrap(), ratio, "{d}");
+    // Without priors: refused, exit 2.
+    let plain = dir.path().join("plain.toml");
+    std::fs::write(
+        &plain,
+        config
+            .variant(|r| r.estimator.nuisance.clear())
+            .unwrap()
+            .to_toml_string(),
+    )
+    .unwrap();
+    let o = study(&plain);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("[estimator] nuisance is empty"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
 }
 
 #[test]
@@ -257,16 +266,50 @@ fn a_live_run_with_a_nuisance_parameter_publishes_the_marginal_estimate() {
         .arg(&path)
         .args(["--input", "iox2", "--iox2-prefix", &p]);
     let mon = Proc::start(dir.path(), "monitor", &mut mon);
+    // A monitor without the configuration learns it from the estimate itself, as does a lab
+    // process reading shared memory (python/gbar_shm.py's layout).
+    let mut bare = Command::new(gbar_bin());
+    bare.args(["monitor", "--plain", "--input", "iox2", "--iox2-prefix", &p]);
+    let bare = Proc::start(dir.path(), "monitor_bare", &mut bare);
+    let used = reference.counts().used.to_string();
+    let py = Proc::start(
+        dir.path(),
+        "py_estimate",
+        Command::new(python()).arg(peer("iox2_peer.py")).args([
+            "read-estimate",
+            "--prefix",
+            &p,
+            "--until-used",
+            &used,
+            "--timeout",
+            "120",
+        ]),
+    );
     let src = Proc::start(dir.path(), "source", &mut iox2_source_cmd(&path, &p, ATOMS, SEED, "30"));
     src.finish(std::time::Duration::from_secs(90));
     let out = est.finish(std::time::Duration::from_secs(90));
     assert_same_estimate(&out, &reference);
+    let summary = reference.nuisance_summary().unwrap();
+    let ratio = summary.ci68_width_ratio(&reference.estimate().unwrap()).unwrap();
+    let shm: serde_json::Value = serde_json::from_str(py.finish(std::time::Duration::from_secs(60)).trim()).unwrap();
+    let e = &shm["estimate"];
+    assert_eq!(e["nuisance_count"], 1, "{e}");
+    assert_eq!(e["nuisance_at_prior_limit"], 0, "{e}");
+    assert_eq!(e["nuisance_ci68_width_ratio"].as_f64().unwrap(), ratio, "{e}");
+    let wider = format!("{ratio:.2} × the width with it fixed");
     let lines = mon.finish(std::time::Duration::from_secs(60));
     let last = lines.lines().rev().find(|l| l.contains("68 %")).unwrap_or_default();
     assert!(
-        last.contains("(marginalised over disks.height_m ± 0.0005 m)"),
+        last.contains(&format!("(marginalised over disks.height_m ± 0.0005 m: {wider})")),
         "{lines}"
     );
+    let lines = bare.finish(std::time::Duration::from_secs(60));
+    let last = lines.lines().rev().find(|l| l.contains("68 %")).unwrap_or_default();
+    assert!(
+        last.contains(&format!("(marginalised over 1 nuisance parameter: {wider})")),
+        "{lines}"
+    );
+    assert!(!lines.contains("prior's limit"), "{lines}");
     let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
     assert_eq!(v["complete"], true, "{v}");
     assert_eq!(v["n_events"], events.len(), "{v}");
@@ -348,4 +391,71 @@ fn a_truth_beyond_the_prior_is_flagged_and_a_prior_below_the_resolution_refused(
     .expect_err("a prior below the resolution")
     .to_string();
     assert!(e.contains("narrower than the floating-point resolution"), "{e}");
+}
+
+#[test]
+fn a_live_estimate_whose_events_contradict_the_prior_warns_every_monitor() {
+    // A recording of a detector whose disks really are 5 mm higher than configured, replayed with
+    // the configuration's prior of 1 mm on their height: the estimate flags the posterior cut at
+    // the prior's limit, and a monitor that was not given the configuration says not to use the
+    // interval.
+    use crate::support::*;
+    use std::process::Command;
+    use std::time::Duration;
+    let dir = tempfile::tempdir().unwrap();
+    let p = prefix("nuisance_limit");
+    let config = Config::from_toml_str(
+        &chamber_with(r#"nuisance = [{ key = "disks.height_m", sigma = 1e-3, points = 9 }]"#),
+        Origin::Inline,
+    )
+    .unwrap();
+    let truth = config
+        .variant(|raw| {
+            raw.estimator.nuisance.clear();
+            raw.disks.height_m = 0.015;
+        })
+        .unwrap();
+    let path = dir.path().join("nuisance.toml");
+    std::fs::write(&path, config.to_toml_string()).unwrap();
+    let truth_path = dir.path().join("truth.toml");
+    std::fs::write(&truth_path, truth.to_toml_string()).unwrap();
+    let csv = dir.path().join("recorded.csv");
+    let o = Command::new(gbar_bin())
+        .args(["simulate", "--config"])
+        .arg(&truth_path)
+        .args(["--atoms", "600", "--seed", "11", "--out"])
+        .arg(&csv)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let est = Proc::start(dir.path(), "estimator", &mut iox2_estimator_cmd(&path, &p, "3"));
+    let mut bare = Command::new(gbar_bin());
+    bare.args(["monitor", "--plain", "--input", "iox2", "--iox2-prefix", &p]);
+    let bare = Proc::start(dir.path(), "monitor_bare", &mut bare);
+    let mut src = Command::new(gbar_bin());
+    src.args(["source", "--config"])
+        .arg(&path)
+        .arg("--replay")
+        .arg(&csv)
+        .args([
+            "--as-fast-as-possible",
+            "--transport",
+            "iox2",
+            "--wait-for-readers",
+            "1",
+            "--wait-timeout",
+            "30",
+            "--iox2-prefix",
+            &p,
+        ]);
+    Proc::start(dir.path(), "source", &mut src).finish(Duration::from_secs(90));
+    let out = est.finish(Duration::from_secs(90));
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(v["nuisance"]["at_prior_limit"], true, "{v}");
+    let lines = bare.finish(Duration::from_secs(60));
+    let last = lines.lines().rev().find(|l| l.contains("68 %")).unwrap_or_default();
+    assert!(
+        last.contains("a nuisance parameter's posterior is cut at its prior's limit: do not use the interval"),
+        "{lines}"
+    );
 }

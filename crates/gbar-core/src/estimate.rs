@@ -855,17 +855,14 @@ impl EstimateReport {
             mode: mode.to_string(),
             adaptive: acc.is_adaptive(),
             nuisance: acc.nuisance_summary().map(|n| NuisanceReport {
-                at_prior_limit: n.parameters.iter().any(|p| p.at_prior_limit),
+                at_prior_limit: n.at_prior_limit(),
+                ci68_width_ratio: e.and_then(|e| n.ci68_width_ratio(e)),
                 parameters: n.parameters,
                 effective_nodes: n.effective_nodes,
                 coarse: n.effective_nodes < crate::nuisance::COARSE_NODES,
                 fixed_g_mean_m_s2: n.fixed.map(|f| f.g_mean_m_s2),
                 fixed_g_std_m_s2: n.fixed.map(|f| f.g_std_m_s2),
                 fixed_ci68_m_s2: n.fixed.map(|f| pair(f.ci68_m_s2)),
-                ci68_width_ratio: n
-                    .fixed
-                    .zip(e)
-                    .map(|(f, e)| (e.ci68_m_s2.1 - e.ci68_m_s2.0) / (f.ci68_m_s2.1 - f.ci68_m_s2.0)),
             }),
             ids,
         }

@@ -616,3 +616,19 @@ pub struct NuisanceSummary {
     /// normalisation): the marginal interval's width against it is the cost of not knowing θ.
     pub fixed: Option<Estimate>,
 }
+
+impl NuisanceSummary {
+    /// Some parameter's posterior is cut at its prior's limit
+    /// ([`NuisanceParameterSummary::at_prior_limit`]): the estimate is not to be trusted.
+    pub fn at_prior_limit(&self) -> bool {
+        self.parameters.iter().any(|p| p.at_prior_limit)
+    }
+
+    /// The width of the marginal estimate `e`'s 68 % interval over that of the estimate with θ
+    /// fixed at the configured values: the cost of not knowing θ. `None` when the events
+    /// exclude the configured values (no θ-fixed estimate).
+    pub fn ci68_width_ratio(&self, e: &Estimate) -> Option<f64> {
+        self.fixed
+            .map(|f| (e.ci68_m_s2.1 - e.ci68_m_s2.0) / (f.ci68_m_s2.1 - f.ci68_m_s2.0))
+    }
+}

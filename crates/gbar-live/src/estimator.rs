@@ -577,6 +577,14 @@ impl LiveEstimator {
         m.truncated = estimate.as_ref().is_some_and(|e| e.truncated);
         m.p_g_negative = self.sign.probability_negative().unwrap_or(f64::NAN);
         m.sign_prior_limit_m_s2 = self.sign.limit_m_s2();
+        if let Some(n) = self.acc.nuisance_summary() {
+            m.nuisance_count = n.parameters.len() as u8;
+            m.nuisance_at_prior_limit = n.at_prior_limit();
+            m.nuisance_ci68_width_ratio = estimate
+                .as_ref()
+                .and_then(|e| n.ci68_width_ratio(e))
+                .unwrap_or(f64::NAN);
+        }
         if let Some(t) = self.target {
             m.target_rel_precision = t.rel_precision;
             // Cut by the grid, σ is not the posterior's: no number to the target (NaN).

@@ -181,6 +181,13 @@ pub struct GravityEstimate {
     pub target_rel_precision: f64,
     /// Further chamber events to reach it (0 once reached; NaN without a target or estimate).
     pub events_to_target: f64,
+    /// How many nuisance parameters (`[estimator] nuisance`) the estimate is marginalised over.
+    pub nuisance_count: u8,
+    /// A nuisance parameter's posterior is cut at its prior's limit: do not use the interval.
+    pub nuisance_at_prior_limit: bool,
+    /// The marginal 68 % interval's width over that with the nuisance parameters fixed (NaN
+    /// without nuisance parameters, an estimate or a θ-fixed estimate).
+    pub nuisance_ci68_width_ratio: f64,
 }
 
 impl GravityEstimate {
@@ -222,6 +229,9 @@ impl GravityEstimate {
             sign_prior_limit_m_s2: f64::NAN,
             target_rel_precision: f64::NAN,
             events_to_target: f64::NAN,
+            nuisance_count: 0,
+            nuisance_at_prior_limit: false,
+            nuisance_ci68_width_ratio: f64::NAN,
         }
         .with_estimate(None)
     }

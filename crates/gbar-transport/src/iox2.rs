@@ -143,7 +143,7 @@ impl From<&AnnihilationEvent> for msg::AnnihilationEvent {
     }
 }
 
-/// `gbar::GravityEstimate`, 160 bytes (the fields of `GravityEstimate.msg`; booleans as one
+/// `gbar::GravityEstimate`, 168 bytes (the fields of `GravityEstimate.msg`; booleans as one
 /// byte, 0 or 1).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
@@ -153,7 +153,8 @@ pub struct GravityEstimate {
     pub run_id: u32,
     pub run_ended: u8,
     pub truncated: u8,
-    pub _reserved: [u8; 2],
+    pub nuisance_count: u8,
+    pub nuisance_at_prior_limit: u8,
     pub n_received: u64,
     pub n_used: u64,
     pub n_rejected: u64,
@@ -172,6 +173,7 @@ pub struct GravityEstimate {
     pub sign_prior_limit_m_s2: f64,
     pub target_rel_precision: f64,
     pub events_to_target: f64,
+    pub nuisance_ci68_width_ratio: f64,
 }
 
 impl From<&msg::GravityEstimate> for GravityEstimate {
@@ -181,7 +183,8 @@ impl From<&msg::GravityEstimate> for GravityEstimate {
             run_id: m.run_id,
             run_ended: m.run_ended as u8,
             truncated: m.truncated as u8,
-            _reserved: [0; 2],
+            nuisance_count: m.nuisance_count,
+            nuisance_at_prior_limit: m.nuisance_at_prior_limit as u8,
             n_received: m.n_received,
             n_used: m.n_used,
             n_rejected: m.n_rejected,
@@ -200,6 +203,7 @@ impl From<&msg::GravityEstimate> for GravityEstimate {
             sign_prior_limit_m_s2: m.sign_prior_limit_m_s2,
             target_rel_precision: m.target_rel_precision,
             events_to_target: m.events_to_target,
+            nuisance_ci68_width_ratio: m.nuisance_ci68_width_ratio,
         }
     }
 }
@@ -229,6 +233,9 @@ impl From<&GravityEstimate> for msg::GravityEstimate {
             sign_prior_limit_m_s2: s.sign_prior_limit_m_s2,
             target_rel_precision: s.target_rel_precision,
             events_to_target: s.events_to_target,
+            nuisance_count: s.nuisance_count,
+            nuisance_at_prior_limit: s.nuisance_at_prior_limit != 0,
+            nuisance_ci68_width_ratio: s.nuisance_ci68_width_ratio,
         }
     }
 }

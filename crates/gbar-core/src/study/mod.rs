@@ -8,6 +8,7 @@
 //! by (N, index), never from partial sums.
 
 pub mod figures;
+pub mod nuisance;
 pub mod paper;
 pub mod resolution;
 pub mod systematics;
