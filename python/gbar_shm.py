@@ -53,7 +53,7 @@ class AnnihilationEvent(ctypes.Structure):
 
 
 class GravityEstimate(ctypes.Structure):
-    """gbar::GravityEstimate, 168 bytes. The estimate is that of the whole run only when
+    """gbar::GravityEstimate, 176 bytes. The estimate is that of the whole run only when
     run_ended is 1 and n_missing and n_conflicting are 0; NaN before any event is used."""
 
     _fields_ = [
@@ -82,6 +82,8 @@ class GravityEstimate(ctypes.Structure):
         ("target_rel_precision", ctypes.c_double),
         ("events_to_target", ctypes.c_double),
         ("nuisance_ci68_width_ratio", ctypes.c_double),
+        ("nuisance_coarse", ctypes.c_uint8),
+        ("_reserved", ctypes.c_uint8 * 7),
     ]
 
     @staticmethod

@@ -91,7 +91,7 @@ typedef struct gbar_annihilation_event {
     double t_s; /* detected time since the photodetachment trigger */
 } gbar_annihilation_event;
 
-/* Type name "gbar::GravityEstimate", 168 bytes. Booleans are one byte, 0 or 1. The estimate
+/* Type name "gbar::GravityEstimate", 176 bytes. Booleans are one byte, 0 or 1. The estimate
  * is that of the whole run only when run_ended is 1 and n_missing and n_conflicting are 0;
  * before any event is used (n_used 0) the estimate fields are NaN. */
 typedef struct gbar_gravity_estimate {
@@ -121,6 +121,8 @@ typedef struct gbar_gravity_estimate {
     double target_rel_precision; /* NaN without a target */
     double events_to_target; /* further chamber events to the target; 0 once reached */
     double nuisance_ci68_width_ratio; /* marginal 68 % width / width with them fixed; NaN without */
+    uint8_t nuisance_coarse; /* the nuisance posterior lies on too few nodes: do not use */
+    uint8_t _reserved[7];
 } gbar_gravity_estimate;
 
 /* Type name "gbar::LikelihoodHeader", 40 bytes: the user header of gbar/likelihood, whose

@@ -98,6 +98,7 @@ class GravityEstimate_(IdlStruct, typename="gbar_msgs::msg::dds_::GravityEstimat
     nuisance_count: uint8
     nuisance_at_prior_limit: bool
     nuisance_ci68_width_ratio: float64
+    nuisance_coarse: bool
 
 
 @dataclass

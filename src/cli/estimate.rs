@@ -184,7 +184,7 @@ pub(super) fn to_text(acc: &Accumulator, e: Option<&Estimate>, mode: CurrentMode
             }
             None => s += "  with them fixed at the configured values: no estimate (the events exclude those values)\n",
         }
-        if n.effective_nodes < gbar::nuisance::COARSE_NODES {
+        if n.is_coarse() {
             s += &format!(
                 "  warning: the posterior of the parameters lies on {:.1} nodes: too coarse (more points)\n",
                 n.effective_nodes

@@ -145,8 +145,33 @@ pub fn run(a: Args) -> Result<(), Failure> {
     }
     drop(terminal);
     if let Some(e) = state.latest() {
-        // The terminal may be gone: do not panic on a failed write.
-        let _ = writeln!(std::io::stderr(), "gbar monitor: last estimate: {}", summary(e));
+        // The line a shift copies into the logbook: the state of the run, the interval and its
+        // caveats, as the dashboard showed them. The terminal may be gone: do not panic on a
+        // failed write.
+        let view = View {
+            state: &state,
+            now_s: wall_s(),
+            source: &source,
+            computing_crb: false,
+            has_config: a.config.is_some(),
+            configured_nuisance: configured_nuisance.as_ref(),
+        };
+        let interval = if e.g_mean_m_s2.is_finite() {
+            format!(
+                " · 68 % [{:.4}, {:.4}] m/s²{}",
+                e.ci68_low_m_s2,
+                e.ci68_high_m_s2,
+                nuisance_text(&view, e)
+            )
+        } else {
+            String::new()
+        };
+        let _ = writeln!(
+            std::io::stderr(),
+            "gbar monitor: last estimate: {} · {}{interval}",
+            summary(e),
+            run_state_text(e)
+        );
     }
     Ok(())
 }
@@ -240,19 +265,25 @@ struct View<'a> {
 }
 
 /// What the intervals' line adds when the estimate is marginalised over nuisance parameters
-/// (its `nuisance_*` fields): over which (named from `--config` when it marginalises as many,
-/// else counted), how much wider than with them fixed, and a warning when a parameter's
-/// posterior is cut at its prior's limit. Empty for an estimate with every parameter fixed,
-/// whatever `--config` says: the estimate is the estimator's.
+/// (its `nuisance_*` fields): over how many, how much wider than with them fixed, and a warning
+/// when a parameter's posterior is cut at its prior's limit or lies on too few nodes. Empty for
+/// an estimate with every parameter fixed, whatever `--config` says: the estimate is the
+/// estimator's. The message does not say which parameters the estimator marginalises: the
+/// monitor's `--config` may name others, so its entries are shown as its own (when as many).
 fn nuisance_text(v: &View, e: &GravityEstimate) -> String {
     let n = e.nuisance_count;
     if n == 0 {
         return String::new();
     }
+    let counted = if n == 1 {
+        "1 nuisance parameter".to_string()
+    } else {
+        format!("{n} nuisance parameters")
+    };
     let over = match v.configured_nuisance {
-        Some((k, described)) if *k == n => described.clone(),
-        _ if n == 1 => "1 nuisance parameter".to_string(),
-        _ => format!("{n} nuisance parameters"),
+        Some((k, described)) if *k == n => format!("{counted} (in --config: {described})"),
+        Some(_) => format!("{counted} (not those of --config)"),
+        None => counted,
     };
     let r = e.nuisance_ci68_width_ratio;
     let wider = if r.is_finite() {
@@ -260,11 +291,13 @@ fn nuisance_text(v: &View, e: &GravityEstimate) -> String {
     } else {
         String::new()
     };
-    let warning = if e.nuisance_at_prior_limit {
-        " · WARNING: a nuisance parameter's posterior is cut at its prior's limit: do not use the interval"
-    } else {
-        ""
-    };
+    let mut warning = String::new();
+    if e.nuisance_at_prior_limit {
+        warning += " · WARNING: a nuisance parameter's posterior is cut at its prior's limit: do not use the interval";
+    }
+    if e.nuisance_coarse {
+        warning += " · WARNING: the nuisance parameters' posterior lies on too few nodes (configure more points): do not use the interval";
+    }
     format!(" (marginalised over {over}{wider}){warning}")
 }
 
@@ -715,4 +748,58 @@ fn draw_history(f: &mut Frame, area: Rect, v: &View) {
                 .labels(three_labels(y0, y1)),
         );
     f.render_widget(chart, area);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn view<'a>(state: &'a MonitorState, configured: Option<&'a (u8, String)>) -> View<'a> {
+        View {
+            state,
+            now_s: 0.0,
+            source: "test",
+            computing_crb: false,
+            has_config: configured.is_some(),
+            configured_nuisance: configured,
+        }
+    }
+
+    #[test]
+    fn the_nuisance_note_says_what_the_estimate_says_and_whose_names_the_config_gives() {
+        let state = MonitorState::new();
+        let mut e = GravityEstimate::empty(gbar::msg::Time::default(), 1);
+        let height = (1u8, "disks.height_m ± 0.001 m".to_string());
+        let energy = (1u8, "source.excess_energy_ueV ± 3 µeV".to_string());
+        let two = (2u8, "disks.height_m ± 0.001 m, disks.radius_m ± 0.001 m".to_string());
+        // An estimate with every parameter fixed: nothing, whatever --config says.
+        assert_eq!(nuisance_text(&view(&state, Some(&height)), &e), "");
+        e.nuisance_count = 1;
+        e.nuisance_ci68_width_ratio = 1.0612;
+        assert_eq!(
+            nuisance_text(&view(&state, None), &e),
+            " (marginalised over 1 nuisance parameter: 1.06 × the width with it fixed)"
+        );
+        // The message does not name the parameter: the config's names are shown as the config's.
+        for c in [&height, &energy] {
+            let t = nuisance_text(&view(&state, Some(c)), &e);
+            assert!(
+                t.contains(&format!("1 nuisance parameter (in --config: {})", c.1)),
+                "{t}"
+            );
+        }
+        let t = nuisance_text(&view(&state, Some(&two)), &e);
+        assert!(t.contains("1 nuisance parameter (not those of --config)"), "{t}");
+        // No θ-fixed estimate: no ratio. The two warnings.
+        e.nuisance_ci68_width_ratio = f64::NAN;
+        e.nuisance_at_prior_limit = true;
+        e.nuisance_coarse = true;
+        let t = nuisance_text(&view(&state, None), &e);
+        assert!(!t.contains("×"), "{t}");
+        assert!(t.contains("cut at its prior's limit: do not use the interval"), "{t}");
+        assert!(
+            t.contains("too few nodes (configure more points): do not use the interval"),
+            "{t}"
+        );
+    }
 }

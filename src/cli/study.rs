@@ -525,11 +525,15 @@ fn nuisance(a: NuisanceArgs) -> Result<(), Failure> {
         "mode": mode.to_string(),
         "nuisance": described,
         "coverage_target": gbar::study::nuisance::COVERAGE_TARGET,
+        "interrupted": rows.iter().any(|r| r["not_started"].as_u64().unwrap_or(0) > 0),
         "config_toml": config.to_toml_string(),
         "rows": rows,
     });
     print_and_save(&out, a.out.as_deref(), "nuisance.json", a.json, |v| {
         let mut s = format!("marginalised over {}\n", v["nuisance"].as_str().unwrap_or(""));
+        if v["interrupted"] == true {
+            s += "INTERRUPTED (Ctrl-C): the study below is partial\n";
+        }
         for r in v["rows"].as_array().into_iter().flatten() {
             let f = |k: &str| r[k].as_f64().unwrap_or(f64::NAN);
             let q = |k: &str| {
@@ -537,10 +541,11 @@ fn nuisance(a: NuisanceArgs) -> Result<(), Failure> {
                 format!("median {:.3} (quartiles {:.3}, {:.3})", g("median"), g("q1"), g("q3"))
             };
             s += &format!(
-                "N = {}, {} draws ({} without an estimate):\n  68 % coverage: marginal {:.3} ± {:.3}, fixed at the configured values {:.3} ({} draws exclude them), true values {:.3}\n  marginal − fixed: {:+.3} ± {:.3} (paired)\n  marginal width / fixed width: {}\n  marginal width / width with the true values: {}\n  draws whose posterior is cut at the prior's limit: {}\n",
+                "N = {}, {} draws ({} without an estimate, {} not started):\n  68 % coverage: marginal {:.3} ± {:.3} (binomial at 68 %), fixed at the configured values {:.3} ({} draws exclude them), true values {:.3}\n  marginal − fixed: {:+.3} ± {:.3} (paired)\n  marginal width / fixed width: {}\n  marginal width / width with the true values: {}\n  draws whose posterior is cut at the prior's limit: {}; on too few nodes: {}\n",
                 r["atoms"],
                 r["draws"],
                 r["failed"],
+                r["not_started"],
                 f("marginal_coverage"),
                 f("coverage_se"),
                 f("fixed_coverage"),
@@ -551,6 +556,7 @@ fn nuisance(a: NuisanceArgs) -> Result<(), Failure> {
                 q("width_over_fixed"),
                 q("width_over_truth"),
                 r["at_prior_limit"],
+                r["coarse"],
             );
         }
         s

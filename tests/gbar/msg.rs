@@ -175,7 +175,9 @@ fn rust_layouts() -> BTreeMap<String, BTreeMap<String, (usize, usize)>> {
                 sign_prior_limit_m_s2,
                 target_rel_precision,
                 events_to_target,
-                nuisance_ci68_width_ratio
+                nuisance_ci68_width_ratio,
+                nuisance_coarse,
+                _reserved
             ),
         ),
         (
@@ -193,7 +195,7 @@ fn rust_layouts() -> BTreeMap<String, BTreeMap<String, (usize, usize)>> {
 fn shared_memory_layouts_have_the_documented_sizes() {
     let l = rust_layouts();
     assert_eq!(l["AnnihilationEvent"]["__size__"].0, 56);
-    assert_eq!(l["GravityEstimate"]["__size__"].0, 168);
+    assert_eq!(l["GravityEstimate"]["__size__"].0, 176);
     assert_eq!(l["LikelihoodHeader"]["__size__"].0, 40);
     assert_eq!(l["RunInfoHeader"]["__size__"].0, 24);
 }

@@ -300,7 +300,9 @@ fn a_live_run_with_a_nuisance_parameter_publishes_the_marginal_estimate() {
     let lines = mon.finish(std::time::Duration::from_secs(60));
     let last = lines.lines().rev().find(|l| l.contains("68 %")).unwrap_or_default();
     assert!(
-        last.contains(&format!("(marginalised over disks.height_m ± 0.0005 m: {wider})")),
+        last.contains(&format!(
+            "(marginalised over 1 nuisance parameter (in --config: disks.height_m ± 0.0005 m): {wider})"
+        )),
         "{lines}"
     );
     let lines = bare.finish(std::time::Duration::from_secs(60));
@@ -310,6 +312,9 @@ fn a_live_run_with_a_nuisance_parameter_publishes_the_marginal_estimate() {
         "{lines}"
     );
     assert!(!lines.contains("prior's limit"), "{lines}");
+    // The coarse warning is shown exactly when the estimate gives it.
+    assert_eq!(last.contains("too few nodes"), summary.is_coarse(), "{lines}");
+    assert_eq!(e["nuisance_coarse"], u8::from(summary.is_coarse()), "{e}");
     let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
     assert_eq!(v["complete"], true, "{v}");
     assert_eq!(v["n_events"], events.len(), "{v}");
@@ -452,10 +457,48 @@ fn a_live_estimate_whose_events_contradict_the_prior_warns_every_monitor() {
     let out = est.finish(Duration::from_secs(90));
     let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
     assert_eq!(v["nuisance"]["at_prior_limit"], true, "{v}");
-    let lines = bare.finish(Duration::from_secs(60));
+    let (code, lines, err) = bare.finish_any(Duration::from_secs(60));
+    assert_eq!(code, Some(0), "{err}");
+    let warning = "a nuisance parameter's posterior is cut at its prior's limit: do not use the interval";
     let last = lines.lines().rev().find(|l| l.contains("68 %")).unwrap_or_default();
+    assert!(last.contains(warning), "{lines}");
+    // The monitor's last word, the line a shift copies into the logbook, keeps the warning.
+    let exit_line = err
+        .lines()
+        .rev()
+        .find(|l| l.contains("last estimate"))
+        .unwrap_or_default();
     assert!(
-        last.contains("a nuisance parameter's posterior is cut at its prior's limit: do not use the interval"),
-        "{lines}"
+        exit_line.contains(warning) && exit_line.contains("68 % [") && exit_line.contains("COMPLETE"),
+        "{err}"
     );
+}
+
+#[test]
+fn a_live_estimate_whose_nuisance_posterior_is_too_coarse_says_so() {
+    // Two parameters on 7 × 7 nodes and 300 atoms: the events confine the disk radius to less than
+    // a node, the posterior lies on about 1.4 nodes, and `gbar estimate` warns that the nodes are
+    // too coarse. The live estimate carries the same flag (the monitor then warns).
+    use gbar::live::estimator::LiveEstimator;
+    use gbar::msg::Time;
+    let config = Config::from_toml_str(
+        &chamber_with(
+            r#"nuisance = [{ key = "disks.height_m", sigma = 1e-3 }, { key = "disks.radius_m", sigma = 1e-3 }]"#,
+        ),
+        Origin::Inline,
+    )
+    .unwrap();
+    let (events, _) = Simulator::from_config(&config).simulate(9, 300);
+    let mut acc = Accumulator::from_config(&config);
+    let mut live = LiveEstimator::new(&config, Some(1));
+    for (i, e) in events.iter().enumerate() {
+        acc.add(&e.event);
+        live.on_event(&crate::support::message(1, i as u64, &e.event)).unwrap();
+    }
+    let s = acc.nuisance_summary().unwrap();
+    assert!(s.is_coarse(), "effective nodes {}", s.effective_nodes);
+    let m = live.estimate_msg(Time::default());
+    assert_eq!(m.nuisance_count, 2);
+    assert!(m.nuisance_coarse, "{m:?}");
+    assert!(!m.nuisance_at_prior_limit, "{m:?}");
 }

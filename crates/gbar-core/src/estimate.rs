@@ -856,10 +856,10 @@ impl EstimateReport {
             adaptive: acc.is_adaptive(),
             nuisance: acc.nuisance_summary().map(|n| NuisanceReport {
                 at_prior_limit: n.at_prior_limit(),
+                coarse: n.is_coarse(),
                 ci68_width_ratio: e.and_then(|e| n.ci68_width_ratio(e)),
                 parameters: n.parameters,
                 effective_nodes: n.effective_nodes,
-                coarse: n.effective_nodes < crate::nuisance::COARSE_NODES,
                 fixed_g_mean_m_s2: n.fixed.map(|f| f.g_mean_m_s2),
                 fixed_g_std_m_s2: n.fixed.map(|f| f.g_std_m_s2),
                 fixed_ci68_m_s2: n.fixed.map(|f| pair(f.ci68_m_s2)),

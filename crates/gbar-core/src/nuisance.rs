@@ -624,6 +624,12 @@ impl NuisanceSummary {
         self.parameters.iter().any(|p| p.at_prior_limit)
     }
 
+    /// The posterior of θ lies on fewer than [`COARSE_NODES`] nodes: too coarse for what the
+    /// events say of θ (more points needed).
+    pub fn is_coarse(&self) -> bool {
+        self.effective_nodes < COARSE_NODES
+    }
+
     /// The width of the marginal estimate `e`'s 68 % interval over that of the estimate with θ
     /// fixed at the configured values: the cost of not knowing θ. `None` when the events
     /// exclude the configured values (no θ-fixed estimate).

@@ -39,6 +39,9 @@ pub struct Model {
     pub detector: Detector,
     /// Gravity acceleration used by the simulator, m/s² (acceleration (0, 0, −g)).
     pub g_m_s2: f64,
+    /// Where the atoms start: the source's position, m (`source.offset_m`; the origin unless a
+    /// study of its tolerance moves it).
+    pub source_m: Vec3,
 }
 
 impl Model {
@@ -52,6 +55,7 @@ impl Model {
             reflection: QuantumReflection::from_config(config),
             detector: Detector::from_config(config),
             g_m_s2: config.physics().g_m_s2(),
+            source_m: Vec3::from(config.source().offset_m()),
         }
     }
 }
@@ -196,7 +200,7 @@ impl Simulator {
     pub fn follow<R: Rng + ?Sized>(&self, rng: &mut R, v0: Vec3, t0: f64, event_id: u64) -> Fate {
         let m = &self.model;
         let g = m.g_m_s2;
-        let mut p = Vec3::zeros();
+        let mut p = m.source_m;
         let mut v = v0;
         let mut tof = 0.0;
         let mut leaving: Option<Face> = None;

@@ -580,6 +580,7 @@ impl LiveEstimator {
         if let Some(n) = self.acc.nuisance_summary() {
             m.nuisance_count = n.parameters.len() as u8;
             m.nuisance_at_prior_limit = n.at_prior_limit();
+            m.nuisance_coarse = n.is_coarse();
             m.nuisance_ci68_width_ratio = estimate
                 .as_ref()
                 .and_then(|e| n.ci68_width_ratio(e))

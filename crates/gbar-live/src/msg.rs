@@ -188,6 +188,8 @@ pub struct GravityEstimate {
     /// The marginal 68 % interval's width over that with the nuisance parameters fixed (NaN
     /// without nuisance parameters, an estimate or a θ-fixed estimate).
     pub nuisance_ci68_width_ratio: f64,
+    /// The nuisance parameters' posterior lies on too few nodes (more points needed).
+    pub nuisance_coarse: bool,
 }
 
 impl GravityEstimate {
@@ -232,6 +234,7 @@ impl GravityEstimate {
             nuisance_count: 0,
             nuisance_at_prior_limit: false,
             nuisance_ci68_width_ratio: f64::NAN,
+            nuisance_coarse: false,
         }
         .with_estimate(None)
     }

@@ -143,7 +143,7 @@ impl From<&AnnihilationEvent> for msg::AnnihilationEvent {
     }
 }
 
-/// `gbar::GravityEstimate`, 168 bytes (the fields of `GravityEstimate.msg`; booleans as one
+/// `gbar::GravityEstimate`, 176 bytes (the fields of `GravityEstimate.msg`; booleans as one
 /// byte, 0 or 1).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
@@ -174,6 +174,8 @@ pub struct GravityEstimate {
     pub target_rel_precision: f64,
     pub events_to_target: f64,
     pub nuisance_ci68_width_ratio: f64,
+    pub nuisance_coarse: u8,
+    pub _reserved: [u8; 7],
 }
 
 impl From<&msg::GravityEstimate> for GravityEstimate {
@@ -204,6 +206,8 @@ impl From<&msg::GravityEstimate> for GravityEstimate {
             target_rel_precision: m.target_rel_precision,
             events_to_target: m.events_to_target,
             nuisance_ci68_width_ratio: m.nuisance_ci68_width_ratio,
+            nuisance_coarse: m.nuisance_coarse as u8,
+            _reserved: [0; 7],
         }
     }
 }
@@ -236,6 +240,7 @@ impl From<&GravityEstimate> for msg::GravityEstimate {
             nuisance_count: s.nuisance_count,
             nuisance_at_prior_limit: s.nuisance_at_prior_limit != 0,
             nuisance_ci68_width_ratio: s.nuisance_ci68_width_ratio,
+            nuisance_coarse: s.nuisance_coarse != 0,
         }
     }
 }

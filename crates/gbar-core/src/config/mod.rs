@@ -41,7 +41,7 @@ mod validate;
 
 use validate::{
     Validator, validate_chamber_and_disks, validate_detector, validate_estimator, validate_nuisance, validate_physics,
-    validate_source, validate_transport,
+    validate_source, validate_source_position, validate_transport,
 };
 
 pub use raw::*;
@@ -186,6 +186,8 @@ pub struct SourceConfig {
     excess_energy_j: f64,
     polarisation: Polarisation,
     tau_s: f64,
+    offset_m: [f64; 3],
+    polarisation_tilt_deg: f64,
 }
 
 impl SourceConfig {
@@ -208,6 +210,30 @@ impl SourceConfig {
     /// Logistic scale τ of the photodetachment time, in s.
     pub fn tau_s(&self) -> f64 {
         self.tau_s
+    }
+    /// Position of the source relative to the chamber's axis and the disks' mid-plane, m
+    /// (simulated only; [`Config::check_analysable`]).
+    pub fn offset_m(&self) -> [f64; 3] {
+        self.offset_m
+    }
+    /// Tilt of the polarisation from its nominal axis in the x–z plane, degrees (simulated only).
+    pub fn polarisation_tilt_deg(&self) -> f64 {
+        self.polarisation_tilt_deg
+    }
+    /// The polarisation unit vector ε: x̂ (horizontal) or ẑ (vertical), tilted by
+    /// [`Self::polarisation_tilt_deg`] in the x–z plane. Exactly x̂ or ẑ without a tilt.
+    pub fn polarisation_vector(&self) -> [f64; 3] {
+        if self.polarisation_tilt_deg == 0.0 {
+            return match self.polarisation {
+                Polarisation::Horizontal => [1.0, 0.0, 0.0],
+                Polarisation::Vertical => [0.0, 0.0, 1.0],
+            };
+        }
+        let (s, c) = self.polarisation_tilt_deg.to_radians().sin_cos();
+        match self.polarisation {
+            Polarisation::Horizontal => [c, 0.0, s],
+            Polarisation::Vertical => [s, 0.0, c],
+        }
     }
 }
 
@@ -468,6 +494,7 @@ impl Config {
         let v = Validator { origin: &origin };
         let (chamber, disks) = validate_chamber_and_disks(&v, &raw.chamber, &raw.disks)?;
         let source = validate_source(&v, &raw.source)?;
+        validate_source_position(&v, &source, &chamber, &disks)?;
         let physics = validate_physics(&v, &raw.physics)?;
         let detector = validate_detector(&v, &raw.detector, &chamber)?;
         let mut estimator = validate_estimator(&v, &raw.estimator, &physics, &disks)?;
@@ -531,6 +558,25 @@ impl Config {
                 expected,
             })
         };
+        if let Some(x) = self.source.offset_m.iter().find(|x| **x != 0.0) {
+            return refuse(
+                "source.offset_m",
+                *x,
+                "the likelihood takes the source at the origin (on the chamber's axis, midway between the disks): an \
+                 offset is simulated only (gbar simulate, gbar source; gbar study systematics measures what one \
+                 costs)"
+                    .to_string(),
+            );
+        }
+        if self.source.polarisation_tilt_deg != 0.0 {
+            return refuse(
+                "source.polarisation_tilt_deg",
+                self.source.polarisation_tilt_deg,
+                "the likelihood takes the polarisation along its nominal axis: a tilt is simulated only (gbar \
+                 simulate, gbar source; gbar study systematics measures what one costs)"
+                    .to_string(),
+            );
+        }
         if d.position_resolution_m > 0.0 && self.physics().quantum_reflection() {
             return refuse(
                 "detector.position_resolution_m",

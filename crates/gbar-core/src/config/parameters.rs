@@ -12,6 +12,13 @@ pub struct Parameter {
     pub key: &'static str,
     pub unit: &'static str,
     pub step: f64,
+    /// The likelihood does not model it (the analyses refuse a configuration that moves it):
+    /// it is varied in the simulation only, never a nuisance parameter.
+    pub simulated_only: bool,
+    /// The configured value is a symmetry point of the experiment (a source offset across the
+    /// axis, a tilt of the polarisation: mirrored, they give the same experiment), so the bias is
+    /// even in δθ: [`crate::study::systematics`] measures it on one side, as b(δθ)/δθ².
+    pub symmetric: bool,
     get: fn(&RawConfig) -> Option<f64>,
     set: fn(&mut RawConfig, f64),
 }
@@ -36,13 +43,15 @@ impl Parameter {
 
 /// The parameters of the study, with steps of the order of a realistic uncertainty (small
 /// enough for the bias to be linear, large enough for it to be resolved).
-pub const PARAMETERS: [Parameter; 12] = [
+pub const PARAMETERS: [Parameter; 17] = [
     Parameter {
         key: "disks.height_m",
         unit: "m",
         step: 1e-3,
         get: |r| (r.disks.radius_m > 0.0).then_some(r.disks.height_m),
         set: |r, x| r.disks.height_m = x,
+        simulated_only: false,
+        symmetric: false,
     },
     Parameter {
         key: "disks.radius_m",
@@ -50,6 +59,8 @@ pub const PARAMETERS: [Parameter; 12] = [
         step: 2e-3,
         get: |r| (r.disks.radius_m > 0.0).then_some(r.disks.radius_m),
         set: |r, x| r.disks.radius_m = x,
+        simulated_only: false,
+        symmetric: false,
     },
     Parameter {
         key: "chamber.radius_m",
@@ -59,6 +70,8 @@ pub const PARAMETERS: [Parameter; 12] = [
         step: 5e-4,
         get: |r| Some(r.chamber.radius_m),
         set: |r, x| r.chamber.radius_m = x,
+        simulated_only: false,
+        symmetric: false,
     },
     Parameter {
         key: "chamber.floor_z_m",
@@ -66,6 +79,8 @@ pub const PARAMETERS: [Parameter; 12] = [
         step: 1e-2,
         get: |r| r.chamber.floor_z_m,
         set: |r, x| r.chamber.floor_z_m = Some(x),
+        simulated_only: false,
+        symmetric: false,
     },
     Parameter {
         key: "chamber.ceiling_z_m",
@@ -73,6 +88,8 @@ pub const PARAMETERS: [Parameter; 12] = [
         step: 1e-2,
         get: |r| r.chamber.ceiling_z_m,
         set: |r, x| r.chamber.ceiling_z_m = Some(x),
+        simulated_only: false,
+        symmetric: false,
     },
     Parameter {
         key: "source.excess_energy_ueV",
@@ -80,6 +97,8 @@ pub const PARAMETERS: [Parameter; 12] = [
         step: 5.0,
         get: |r| Some(r.source.excess_energy_uev),
         set: |r, x| r.source.excess_energy_uev = x,
+        simulated_only: false,
+        symmetric: false,
     },
     Parameter {
         key: "source.trap_frequency_hz",
@@ -87,6 +106,8 @@ pub const PARAMETERS: [Parameter; 12] = [
         step: 1e5,
         get: |r| r.source.trap_frequency_hz,
         set: |r, x| r.source.trap_frequency_hz = Some(x),
+        simulated_only: false,
+        symmetric: false,
     },
     Parameter {
         key: "source.tau_s",
@@ -94,6 +115,8 @@ pub const PARAMETERS: [Parameter; 12] = [
         step: 5e-5,
         get: |r| Some(r.source.tau_s),
         set: |r, x| r.source.tau_s = x,
+        simulated_only: false,
+        symmetric: false,
     },
     Parameter {
         key: "detector.time_resolution_s",
@@ -101,6 +124,8 @@ pub const PARAMETERS: [Parameter; 12] = [
         step: 5e-5,
         get: |r| (r.detector.time_resolution_s > 0.0).then_some(r.detector.time_resolution_s),
         set: |r, x| r.detector.time_resolution_s = x,
+        simulated_only: false,
+        symmetric: false,
     },
     // An efficiency is varied where it is below 1 (1 cannot be exceeded): the events' share
     // between the surfaces, which ε̄(g) corrects for, is then misjudged.
@@ -110,6 +135,8 @@ pub const PARAMETERS: [Parameter; 12] = [
         step: 0.02,
         get: |r| (r.detector.efficiency_wall < 1.0).then_some(r.detector.efficiency_wall),
         set: |r, x| r.detector.efficiency_wall = x,
+        simulated_only: false,
+        symmetric: false,
     },
     Parameter {
         key: "detector.efficiency_floor",
@@ -119,6 +146,8 @@ pub const PARAMETERS: [Parameter; 12] = [
             (r.chamber.floor_z_m.is_some() && r.detector.efficiency_floor < 1.0).then_some(r.detector.efficiency_floor)
         },
         set: |r, x| r.detector.efficiency_floor = x,
+        simulated_only: false,
+        symmetric: false,
     },
     Parameter {
         key: "detector.efficiency_ceiling",
@@ -129,6 +158,55 @@ pub const PARAMETERS: [Parameter; 12] = [
                 .then_some(r.detector.efficiency_ceiling)
         },
         set: |r, x| r.detector.efficiency_ceiling = x,
+        simulated_only: false,
+        symmetric: false,
+    },
+    Parameter {
+        key: "detector.position_resolution_m",
+        unit: "m",
+        step: 5e-4,
+        get: |r| (r.detector.position_resolution_m > 0.0).then_some(r.detector.position_resolution_m),
+        set: |r, x| r.detector.position_resolution_m = x,
+        simulated_only: false,
+        symmetric: false,
+    },
+    // The source's position and the polarisation's tilt: the analyses take the source at the
+    // origin and ε along its nominal axis, and the simulation moves them.
+    Parameter {
+        key: "source.offset_x_m",
+        unit: "m",
+        step: 1e-3,
+        get: |r| Some(r.source.offset_m.unwrap_or_default()[0]),
+        set: |r, x| r.source.offset_m.get_or_insert_default()[0] = x,
+        simulated_only: true,
+        symmetric: true,
+    },
+    Parameter {
+        key: "source.offset_y_m",
+        unit: "m",
+        step: 1e-3,
+        get: |r| Some(r.source.offset_m.unwrap_or_default()[1]),
+        set: |r, x| r.source.offset_m.get_or_insert_default()[1] = x,
+        simulated_only: true,
+        symmetric: true,
+    },
+    Parameter {
+        key: "source.offset_z_m",
+        unit: "m",
+        step: 5e-4,
+        get: |r| Some(r.source.offset_m.unwrap_or_default()[2]),
+        set: |r, x| r.source.offset_m.get_or_insert_default()[2] = x,
+        simulated_only: true,
+        symmetric: false,
+    },
+    Parameter {
+        key: "source.polarisation_tilt_deg",
+        unit: "°",
+        step: 5.0,
+        get: |r| Some(r.source.polarisation_tilt_deg.unwrap_or_default()),
+        set: |r, x| r.source.polarisation_tilt_deg = Some(x),
+        simulated_only: true,
+        symmetric: true,
     },
 ];
 

@@ -41,6 +41,16 @@ pub struct RawSource {
     pub excess_energy_uev: f64,
     pub polarisation: Polarisation,
     pub tau_s: f64,
+    /// Position of the source (the ion trap) relative to the chamber's axis and the disks'
+    /// mid-plane, (x, y, z) in m. Absent: the origin, where the likelihood takes it. Simulated
+    /// only: the analyses refuse an offset (`gbar study systematics` measures what one costs).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub offset_m: Option<[f64; 3]>,
+    /// Tilt α of the laser polarisation from its nominal axis, in degrees, in the x–z plane:
+    /// horizontal ε = (cos α, 0, sin α), vertical ε = (sin α, 0, cos α). Absent: 0. Simulated only,
+    /// as `offset_m`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub polarisation_tilt_deg: Option<f64>,
 }
 
 /// `[physics]` as written in the file.

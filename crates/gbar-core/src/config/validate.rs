@@ -152,12 +152,64 @@ pub(super) fn validate_source(v: &Validator<'_>, s: &RawSource) -> Result<Source
         "expected a finite time scale >= 0",
     )?;
 
+    let offset_m = s.offset_m.unwrap_or([0.0; 3]);
+    for x in offset_m {
+        v.check(
+            "source.offset_m",
+            x,
+            x.is_finite(),
+            "expected three finite coordinates (x, y, z) in m",
+        )?;
+    }
+    let tilt = s.polarisation_tilt_deg.unwrap_or(0.0);
+    v.check(
+        "source.polarisation_tilt_deg",
+        tilt,
+        tilt.is_finite() && tilt.abs() <= 90.0,
+        "expected a finite angle within ±90 degrees",
+    )?;
     Ok(SourceConfig {
         trap_frequencies_hz: freqs,
         excess_energy_j: s.excess_energy_uev * 1e-6 * ELEMENTARY_CHARGE_C,
         polarisation: s.polarisation,
         tau_s: s.tau_s,
+        offset_m,
+        polarisation_tilt_deg: tilt,
     })
+}
+
+/// The source's offset: inside the chamber, and between the disks (the atoms start there).
+pub(super) fn validate_source_position(
+    v: &Validator<'_>,
+    s: &SourceConfig,
+    chamber: &ChamberConfig,
+    disks: &DisksConfig,
+) -> Result<(), ConfigError> {
+    let [x, y, z] = s.offset_m();
+    let shown = format!("[{x}, {y}, {z}]");
+    v.check(
+        "source.offset_m",
+        &shown,
+        x.hypot(y) < chamber.radius_m(),
+        "the source must lie inside the chamber (sqrt(x² + y²) < chamber.radius_m)",
+    )?;
+    if disks.radius_m() > 0.0 {
+        v.check(
+            "source.offset_m",
+            &shown,
+            z.abs() < disks.height_m(),
+            &format!(
+                "the source must lie between the disks (|z| < disks.height_m = {})",
+                disks.height_m()
+            ),
+        )?;
+    }
+    v.check(
+        "source.offset_m",
+        &shown,
+        chamber.floor_z_m().is_none_or(|f| z > f) && chamber.ceiling_z_m().is_none_or(|c| z < c),
+        "the source must lie between the floor and the ceiling",
+    )
 }
 
 /// `[physics]`: g and the quantum-reflection scattering length.
@@ -420,6 +472,13 @@ pub(super) fn validate_nuisance(v: &Validator<'_>, raw: &RawConfig) -> Result<Ve
             let known: Vec<&str> = parameters::PARAMETERS.iter().map(|p| p.key).collect();
             return Err(v.invalid(KEY, &n.key, &format!("expected one of {}", known.join(", "))));
         };
+        v.check(
+            KEY,
+            &n.key,
+            !parameter.simulated_only,
+            "the likelihood does not model this parameter (it takes the source at the origin and the polarisation \
+             along its axis): it is varied in simulations only (gbar study systematics), not marginalised",
+        )?;
         let Some(mean) = parameter.value(raw) else {
             return Err(v.invalid(
                 KEY,

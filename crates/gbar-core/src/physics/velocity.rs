@@ -21,7 +21,7 @@ use std::f64::consts::PI;
 use rand::{Rng, RngExt};
 use rand_distr::StandardNormal;
 
-use crate::config::{Config, Polarisation};
+use crate::config::Config;
 use crate::constants::{ANTIHYDROGEN_MASS_KG, ELECTRON_MASS_KG, HBAR_J_S};
 use crate::physics::geometry::Vec3;
 
@@ -61,10 +61,7 @@ impl VelocityModel {
                 trap_velocity_sigma_m_s(f[2]),
             ],
             recoil_m_s: recoil_speed_m_s(s.excess_energy_j()),
-            polarisation: match s.polarisation() {
-                Polarisation::Horizontal => Vec3::x(),
-                Polarisation::Vertical => Vec3::z(),
-            },
+            polarisation: Vec3::from(s.polarisation_vector()),
         }
     }
 

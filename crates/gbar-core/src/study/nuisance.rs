@@ -47,6 +47,9 @@ pub struct NuisanceDraw {
     pub width_over_truth: f64,
     /// A parameter's posterior was cut at its prior's limit (the estimate warns).
     pub at_prior_limit: bool,
+    /// The posterior of θ lay on too few nodes (the estimate warns), and on how many.
+    pub coarse: bool,
+    pub effective_nodes: f64,
 }
 
 /// `config` without its nuisance entries and with the parameters at `values` (validated again):
@@ -134,6 +137,8 @@ pub fn run(
             width_over_fixed: s.ci68_width_ratio(&e),
             width_over_truth: width(e.ci68_m_s2) / width(k.ci68_m_s2),
             at_prior_limit: s.at_prior_limit(),
+            coarse: s.is_coarse(),
+            effective_nodes: s.effective_nodes,
         }))
     };
     let outcomes: Vec<Result<Outcome, String>> = (0..draws)
@@ -178,7 +183,8 @@ pub struct NuisanceRun {
     pub not_started: u64,
 }
 
-/// The median and quartiles of some values (NaN for none).
+/// The median and quartiles of some values, interpolated linearly between the order statistics
+/// (the sample quantile at q is x₍ₖ₎ + f (x₍ₖ₊₁₎ − x₍ₖ₎), k + f = q (n − 1)); NaN for none.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Quartiles {
     pub median: f64,
@@ -192,9 +198,13 @@ impl Quartiles {
         v.sort_by(f64::total_cmp);
         let at = |q: f64| {
             if v.is_empty() {
-                f64::NAN
-            } else {
-                v[((q * (v.len() - 1) as f64).round() as usize).min(v.len() - 1)]
+                return f64::NAN;
+            }
+            let h = q * (v.len() - 1) as f64;
+            let k = h.floor() as usize;
+            match v.get(k + 1) {
+                Some(next) => v[k] + (h - k as f64) * (next - v[k]),
+                None => v[k],
             }
         };
         Quartiles {
@@ -211,7 +221,9 @@ impl Quartiles {
 pub struct NuisanceStudy {
     pub draws: u64,
     pub failed: u64,
-    /// Coverage of the 68 % intervals; the error is the binomial one at 68 %, √(0.68·0.32/n).
+    /// Coverage of the 68 % intervals. `coverage_se` is the binomial error at the target 68 %,
+    /// √(0.68·0.32/n): how far from 68 % an honest interval's coverage falls by chance (one
+    /// number for the three; not the error of a coverage far from 68 %).
     pub marginal_coverage: f64,
     pub fixed_coverage: f64,
     pub truth_coverage: f64,
@@ -226,6 +238,8 @@ pub struct NuisanceStudy {
     pub width_over_fixed: Quartiles,
     pub width_over_truth: Quartiles,
     pub at_prior_limit: u64,
+    /// Draws whose estimate warned that the nodes were too coarse.
+    pub coarse: u64,
 }
 
 pub fn summarise(run: &NuisanceRun) -> NuisanceStudy {
@@ -247,6 +261,7 @@ pub fn summarise(run: &NuisanceRun) -> NuisanceStudy {
         width_over_fixed: Quartiles::of(d.iter().filter_map(|x| x.width_over_fixed)),
         width_over_truth: Quartiles::of(d.iter().map(|x| x.width_over_truth)),
         at_prior_limit: d.iter().filter(|x| x.at_prior_limit).count() as u64,
+        coarse: d.iter().filter(|x| x.coarse).count() as u64,
     }
 }
 
@@ -258,6 +273,12 @@ mod tests {
     fn quartiles_of_known_values() {
         let q = Quartiles::of([5.0, 1.0, 3.0, 2.0, 4.0].into_iter());
         assert_eq!((q.q1, q.median, q.q3), (2.0, 3.0, 4.0));
+        // An even count: the median between the two middle values.
+        let q = Quartiles::of([0.198, 2.729, 1.526, 1.602].into_iter());
+        assert!((q.median - 1.564).abs() < 1e-12, "{q:?}");
+        assert!((q.q1 - (0.198 + 0.75 * (1.526 - 0.198))).abs() < 1e-12, "{q:?}");
+        assert!((q.q3 - (1.602 + 0.25 * (2.729 - 1.602))).abs() < 1e-12, "{q:?}");
+        assert_eq!(Quartiles::of([7.0].into_iter()).q3, 7.0);
         assert!(Quartiles::of(std::iter::empty()).median.is_nan());
     }
 
@@ -274,6 +295,8 @@ mod tests {
             width_over_fixed: f.map(|_| 1.1),
             width_over_truth: 1.0,
             at_prior_limit: false,
+            coarse: false,
+            effective_nodes: 3.0,
         };
         let run = NuisanceRun {
             draws: vec![

@@ -45,9 +45,13 @@ pub struct Derivative {
     /// The spread of ǧ over the draws (within θ − δθ and θ + δθ, pooled), m/s².
     pub g_std_m_s2: f64,
     /// |δθ| keeping |bias| below 0.1 % of g, and below 0.1 σ of ǧ at N atoms, from the upper
-    /// limit |dǧ/dθ| + 2 SE.
+    /// limit |dǧ/dθ| + 2 SE (for an even bias, of its curvature: √(bound / (|c| + 2 SE))).
     pub tolerance_0p1_percent: f64,
     pub tolerance_0p1_sigma: f64,
+    /// The configured value is a symmetry point ([`Parameter::symmetric`]): the bias is even in
+    /// δθ, dǧ/dθ vanishes there, and `dg_dtheta` holds instead its curvature
+    /// c = (ǧ(θ + δθ) − ǧ(θ)) / δθ² (m/s² per unit²), from the same atoms at θ + δθ and at θ.
+    pub even: bool,
 }
 
 /// The model the events are analysed with: its configuration and an empty accumulator of it,
@@ -107,11 +111,11 @@ pub fn derivative(
 ) -> Result<Derivative, ConfigError> {
     let config = analysis.config;
     let value = p.value(config.raw()).unwrap_or(f64::NAN);
-    let (plus, minus) = (shifted(config, p, p.step)?, shifted(config, p, -p.step)?);
+    let (plus, minus, scale) = sides(config, p)?;
     let up = estimates(&plus, analysis, atoms, draws, seed);
     let down = estimates(&minus, analysis, atoms, draws, seed);
     let pairs: Vec<(f64, f64)> = up.iter().zip(&down).filter_map(|(a, b)| Some(((*a)?, (*b)?))).collect();
-    let slopes: Vec<f64> = pairs.iter().map(|(a, b)| (a - b) / (2.0 * p.step)).collect();
+    let slopes: Vec<f64> = pairs.iter().map(|(a, b)| (a - b) / scale).collect();
     let (d, se) = mean_se(&slopes);
     // σ of ǧ within each side (their means differ by the bias), pooled.
     let side = |x: Vec<f64>| {
@@ -127,6 +131,8 @@ pub fn derivative(
             f64::NAN
         } else if d == 0.0 && se == 0.0 {
             f64::INFINITY
+        } else if p.symmetric {
+            (bound / (d.abs() + 2.0 * se)).sqrt()
         } else {
             bound / (d.abs() + 2.0 * se)
         }
@@ -145,7 +151,19 @@ pub fn derivative(
         g_std_m_s2: sigma,
         tolerance_0p1_percent: tolerance(1e-3 * g),
         tolerance_0p1_sigma: tolerance(0.1 * sigma),
+        even: p.symmetric,
     })
+}
+
+/// The two models of a paired difference and its divisor: θ ± δθ and 2δθ, or for a parameter
+/// whose configured value is a symmetry point, θ + δθ and θ itself and δθ² (the curvature of an
+/// even bias: a central difference there is zero whatever the bias).
+fn sides(config: &Config, p: &Parameter) -> Result<(Config, Config, f64), ConfigError> {
+    if p.symmetric {
+        Ok((shifted(config, p, p.step)?, config.clone(), p.step * p.step))
+    } else {
+        Ok((shifted(config, p, p.step)?, shifted(config, p, -p.step)?, 2.0 * p.step))
+    }
 }
 
 /// The independent check of [`derivative`]: two studies at θ + δθ and θ − δθ with different
@@ -159,8 +177,7 @@ pub fn unpaired_derivative(
     draws: u64,
     seed: u64,
 ) -> Result<(f64, f64), ConfigError> {
-    let config = analysis.config;
-    let (plus, minus) = (shifted(config, p, p.step)?, shifted(config, p, -p.step)?);
+    let (plus, minus, scale) = sides(analysis.config, p)?;
     let up: Vec<f64> = estimates(&plus, analysis, atoms, draws, seed)
         .into_iter()
         .flatten()
@@ -170,5 +187,5 @@ pub fn unpaired_derivative(
         .flatten()
         .collect();
     let ((a, sa), (b, sb)) = (mean_se(&up), mean_se(&down));
-    Ok(((a - b) / (2.0 * p.step), (sa * sa + sb * sb).sqrt() / (2.0 * p.step)))
+    Ok(((a - b) / scale, (sa * sa + sb * sb).sqrt() / scale))
 }
