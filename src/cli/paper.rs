@@ -995,7 +995,9 @@ fn systematics_table(ctx: &mut Ctx, _: &Config, _: &Config) -> anyhow::Result<()
         ctx.report,
         "## Beyond the seed: what each parameter must be known to (closed chamber ±0.30 m, τ = 500 µs, a time resolution of 100 µs, {draws} paired draws per N)\n\n\
          Events simulated with θ ± δθ are analysed with θ, the same atoms on both sides: dǧ/dθ = (ǧ₊ − ǧ₋)/2δθ. The tolerance keeps |bias| below 0.1 % of g, or below a tenth of the spread σ of ǧ at N. \
-         The unpaired check is the same derivative from two studies with different atoms (its error is that of the spread of ǧ).\n\n\
+         The unpaired check is the same derivative from two studies with different atoms (its error is that of the spread of ǧ). \
+         Where the configured value is a symmetry point (a source offset across the axis, a tilt of the polarisation: mirrored, the same experiment), the bias is even in δθ and dǧ/dθ vanishes; \
+         the row marked \"even\" gives instead its curvature (ǧ(θ + δθ) − ǧ(θ))/δθ², and the tolerance √(bound / curvature). The source offsets and the tilt are simulated only: the likelihood takes the source at the origin and the polarisation along its axis.\n\n\
          | parameter | value | δθ | N | dǧ/dθ (m/s² per unit) | unpaired check | tolerance 0.1 % | tolerance 0.1 σ |\n|---|---|---|---|---|---|---|---|"
     )
     .ok();
@@ -1025,8 +1027,9 @@ fn systematics_table(ctx: &mut Ctx, _: &Config, _: &Config) -> anyhow::Result<()
             };
             writeln!(
                 ctx.report,
-                "| `{}` | {} {} | {} | {n} | {:+.3e} ± {:.1e} | {} | {} | {} |",
+                "| `{}`{} | {} {} | {} | {n} | {:+.3e} ± {:.1e} | {} | {} | {} |",
                 p.key,
+                if d.even { " (even: per unit²)" } else { "" },
                 readable(d.value),
                 p.unit,
                 readable(p.step),

@@ -595,8 +595,16 @@ fn systematics(a: SystematicsArgs) -> Result<(), Failure> {
             )));
         }
         for delta in [p.step, -p.step] {
+            // A simulated-only parameter moves the truth away from what the likelihood models:
+            // that is the point, and the events are only simulated.
             shifted(&config, p, delta)
-                .and_then(|c| c.check_analysable().map(|()| c))
+                .and_then(|c| {
+                    if p.simulated_only {
+                        Ok(c)
+                    } else {
+                        c.check_analysable().map(|()| c)
+                    }
+                })
                 .map_err(|e| bad_input(anyhow::anyhow!("{} moved by {delta:+e}: {e}", p.key)))?;
         }
     }
@@ -636,7 +644,7 @@ fn systematics(a: SystematicsArgs) -> Result<(), Failure> {
         for r in v["rows"].as_array().into_iter().flatten() {
             let f = |k: &str| r[k].as_f64().unwrap_or(f64::NAN);
             s += &format!(
-                "  {:<26} {:>11.4e} {:>10.2e} {:>6}   {:>+11.4e} ± {:<9.2e} {:>11.3e}  {:>11.3e}  {}{}\n",
+                "  {:<26} {:>11.4e} {:>10.2e} {:>6}   {:>+11.4e} ± {:<9.2e} {:>11.3e}  {:>11.3e}  {}{}{}\n",
                 r["key"].as_str().unwrap_or("?"),
                 f("value"),
                 f("step"),
@@ -653,6 +661,11 @@ fn systematics(a: SystematicsArgs) -> Result<(), Failure> {
                     }
                     (_, Some(false)) => "  (not resolved: tolerances from its upper limit |dǧ/dθ| + 2 SE)",
                     _ => "",
+                },
+                if r["even"] == true {
+                    "  (even in δθ, a symmetry point: the column is the curvature (ǧ(θ+δθ) − ǧ(θ))/δθ², per unit²)"
+                } else {
+                    ""
                 }
             );
         }

@@ -83,6 +83,11 @@ fn nuisance_parameters_are_validated_naming_the_key_and_the_reason() {
             format!("{walls}\nnuisance = [{{ key = \"chamber.floor_z_m\", sigma = 1e-2 }}]\n"),
             "the configuration does not have this parameter",
         ),
+        // The likelihood takes the source at the origin: its offset is varied in simulations only.
+        (
+            chamber_with(r#"nuisance = [{ key = "source.offset_z_m", sigma = 1e-4 }]"#),
+            "varied in simulations only",
+        ),
         (
             format!("{qr}\nnuisance = [{{ key = \"disks.height_m\", sigma = 1e-3 }}]\n"),
             "without quantum reflection only",

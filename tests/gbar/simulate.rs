@@ -149,3 +149,62 @@ fn a_simulation_inside_a_parallel_loop_finishes_with_the_same_events() {
         assert_eq!(summary, &alone_summary, "draw {d}: counts differ");
     }
 }
+
+#[test]
+fn a_source_offset_moves_every_path_and_a_tilt_turns_the_recoil() {
+    // [source] offset_m and polarisation_tilt_deg (simulated only). Without disks, floor or
+    // ceiling, a vertical offset z0 moves each path by z0 and nothing else: the same seed gives
+    // the same events, each z higher by z0 (the wall is vertical).
+    use gbar::physics::velocity::VelocityModel;
+    let walls = preset("paper-walls.toml");
+    let open = walls.variant(|r| r.disks.radius_m = 0.0).unwrap();
+    let z0 = 3e-3;
+    let moved = open.variant(|r| r.source.offset_m = Some([0.0, 0.0, z0])).unwrap();
+    let (a, _) = Simulator::from_config(&open).simulate(7, 2000);
+    let (b, _) = Simulator::from_config(&moved).simulate(7, 2000);
+    assert_eq!(a.len(), b.len());
+    for (a, b) in a.iter().zip(&b) {
+        let (pa, pb) = (a.event.position_m, b.event.position_m);
+        assert_eq!(
+            (a.event.t_s, a.event.surface, pa.x, pa.y),
+            (b.event.t_s, b.event.surface, pb.x, pb.y)
+        );
+        assert!((pb.z - pa.z - z0).abs() < 1e-15, "{a:?} {b:?}");
+    }
+    // The analyses refuse an offset or a tilt, naming the key; the simulation takes them.
+    let e = moved.check_analysable().unwrap_err().to_string();
+    assert!(e.contains("source.offset_m") && e.contains("simulated only"), "{e}");
+    // A source outside the gap between the disks is refused.
+    let e = walls
+        .variant(|r| r.source.offset_m = Some([0.0, 0.0, 0.011]))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("between the disks"), "{e}");
+    // The tilt: the p-wave recoil's second moments v_r² (I/5 + 2 ε εᵀ/5) turn with ε = (cos α, 0,
+    // sin α). 200 000 draws with the trap's spread subtracted: each moment to about 0.3 %.
+    let alpha = 30f64.to_radians();
+    let tilted = walls.variant(|r| r.source.polarisation_tilt_deg = Some(30.0)).unwrap();
+    let e = tilted.check_analysable().unwrap_err().to_string();
+    assert!(e.contains("source.polarisation_tilt_deg"), "{e}");
+    let m = VelocityModel::from_config(&tilted);
+    let eps = [alpha.cos(), 0.0, alpha.sin()];
+    let perp = [-alpha.sin(), 0.0, alpha.cos()];
+    let mut rng = <rand_xoshiro::Xoshiro256PlusPlus as rand::SeedableRng>::seed_from_u64(5);
+    let n = 200_000;
+    let (mut along, mut across) = (0.0, 0.0);
+    for _ in 0..n {
+        let v = m.sample(&mut rng);
+        along += (v.x * eps[0] + v.z * eps[2]).powi(2);
+        across += (v.x * perp[0] + v.z * perp[2]).powi(2);
+    }
+    let s2 = m.sigma_m_s[0].powi(2);
+    let vr2 = m.recoil_m_s.powi(2);
+    let (along, across) = ((along / n as f64 - s2) / vr2, (across / n as f64 - s2) / vr2);
+    assert!((along - 0.6).abs() < 0.01, "⟨(n·ε)²⟩ = {along}, 3/5 expected");
+    assert!((across - 0.2).abs() < 0.01, "⟨(n·ε⊥)²⟩ = {across}, 1/5 expected");
+    // No tilt: exactly the nominal axis.
+    assert_eq!(
+        VelocityModel::from_config(&walls).polarisation,
+        gbar::physics::geometry::Vec3::x()
+    );
+}

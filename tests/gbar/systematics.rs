@@ -19,7 +19,13 @@ fn each_paired_derivative_agrees_with_an_independent_pair_of_studies() {
     // errors), so that a wrong paired derivative (a sign, a factor 2) fails.
     let config = crate::preset("paper-chamber.toml");
     let analysis = Analysis::new(&config, CurrentMode::Fast);
-    for (key, step, draws) in [("disks.radius_m", 2e-3, 40), ("disks.height_m", 1e-3, 80)] {
+    for (key, step, draws) in [
+        ("disks.radius_m", 2e-3, 40),
+        ("disks.height_m", 1e-3, 80),
+        // The source's height against the disks' mid-plane: the shadow edges on the wall move
+        // by about (1 − R_c/R_d) δz, both the same way.
+        ("source.offset_z_m", 5e-4, 40),
+    ] {
         let p = parameter(key).unwrap().with_step(step);
         let d = derivative(&analysis, &p, 1000, draws, 31).unwrap();
         let (u, use_) = unpaired_derivative(&analysis, &p, 1000, draws, 32).unwrap();
@@ -37,6 +43,52 @@ fn each_paired_derivative_agrees_with_an_independent_pair_of_studies() {
         let upper = d.dg_dtheta.abs() + 2.0 * d.dg_dtheta_se;
         assert!((d.tolerance_0p1_percent - 1e-3 * 9.81 / upper).abs() < 1e-9 * d.tolerance_0p1_percent);
     }
+}
+
+#[test]
+fn a_source_offset_across_the_axis_biases_g_evenly_and_the_study_measures_its_curvature() {
+    // Mirrored in x, the chamber, the disks and the p-wave recoil are the same experiment: events
+    // from a source at x = +δ and at x = −δ give the same ǧ on average, so dǧ/dx vanishes at the
+    // axis whatever the bias. The study measures the bias on one side, b(δ) = ǧ(δ) − ǧ(0) from
+    // the same atoms, as the curvature b/δ²; its unpaired check (other atoms) agrees. A step of
+    // 2 mm, 60 draws of N = 1000: the one-sided bias is resolved, the central difference is not.
+    use gbar::study::systematics::{estimates, shifted};
+    let config = crate::preset("paper-chamber.toml");
+    let analysis = Analysis::new(&config, CurrentMode::Fast);
+    let p = parameter("source.offset_x_m").unwrap().with_step(2e-3);
+    assert!(p.symmetric && p.simulated_only);
+    let d = derivative(&analysis, &p, 1000, 60, 41).unwrap();
+    let (u, use_) = unpaired_derivative(&analysis, &p, 1000, 60, 42).unwrap();
+    let plus = estimates(&shifted(&config, &p, 2e-3).unwrap(), &analysis, 1000, 60, 41);
+    let minus = estimates(&shifted(&config, &p, -2e-3).unwrap(), &analysis, 1000, 60, 41);
+    let central: Vec<f64> = plus
+        .iter()
+        .zip(&minus)
+        .filter_map(|(a, b)| Some((*a)? - (*b)?))
+        .collect();
+    let n = central.len() as f64;
+    let mean = central.iter().sum::<f64>() / n;
+    let se = (central.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0) / n).sqrt();
+    eprintln!(
+        "offset x ± 2 mm: curvature {:+.4e} ± {:.2e} m/s² per m² (unpaired {u:+.4e} ± {use_:.2e}); central difference {mean:+.5} ± {se:.5} m/s²",
+        d.dg_dtheta, d.dg_dtheta_se
+    );
+    assert!(d.even);
+    assert!(
+        mean.abs() < 3.0 * se,
+        "the central difference should vanish: {mean} ± {se}"
+    );
+    assert!(
+        d.dg_dtheta.abs() > 3.0 * d.dg_dtheta_se,
+        "the one-sided bias is resolved: {d:?}"
+    );
+    assert!(
+        (d.dg_dtheta - u).abs() < 3.0 * (d.dg_dtheta_se.powi(2) + use_.powi(2)).sqrt(),
+        "paired {d:?}, unpaired {u} ± {use_}"
+    );
+    // The tolerance of an even bias: |c| δ² below the bound.
+    let upper = d.dg_dtheta.abs() + 2.0 * d.dg_dtheta_se;
+    assert!((d.tolerance_0p1_percent - (1e-3 * 9.81 / upper).sqrt()).abs() < 1e-9 * d.tolerance_0p1_percent);
 }
 
 #[test]
