@@ -361,21 +361,23 @@ fn an_estimator_marginalising_follows_a_run_whose_source_fixes_the_parameter() {
     );
 }
 
-#[test]
-fn a_truth_beyond_the_prior_is_flagged_and_a_prior_below_the_resolution_refused() {
-    // Events of disks 5 mm higher analysed with a prior of 1 mm around the configured height:
-    // the posterior of the height is cut at +3 σ, and the report says so.
+/// paper-chamber marginalising the disk height with a prior of 1 mm, and the truth of disks
+/// 5 mm (5 σ) higher.
+fn height_prior_and_a_truth_5_sigma_off() -> (Config, Config) {
     let config = Config::from_toml_str(
         &chamber_with(r#"nuisance = [{ key = "disks.height_m", sigma = 1e-3, points = 9 }]"#),
         Origin::Inline,
     )
     .unwrap();
-    let truth = config
-        .variant(|raw| {
-            raw.estimator.nuisance.clear();
-            raw.disks.height_m = 0.015;
-        })
-        .unwrap();
+    let truth = gbar::study::nuisance::truth_config(&config, &[0.015]).unwrap();
+    (config, truth)
+}
+
+#[test]
+fn a_truth_beyond_the_prior_is_flagged_and_a_prior_below_the_resolution_refused() {
+    // Events of disks 5 mm higher analysed with a prior of 1 mm around the configured height:
+    // the posterior of the height is cut at +3 σ, and the report says so.
+    let (config, truth) = height_prior_and_a_truth_5_sigma_off();
     let (events, _) = Simulator::from_config(&truth).simulate(11, 600);
     let mut acc = Accumulator::from_config(&config);
     for e in &events {
@@ -414,17 +416,7 @@ fn a_live_estimate_whose_events_contradict_the_prior_warns_every_monitor() {
     use std::time::Duration;
     let dir = tempfile::tempdir().unwrap();
     let p = prefix("nuisance_limit");
-    let config = Config::from_toml_str(
-        &chamber_with(r#"nuisance = [{ key = "disks.height_m", sigma = 1e-3, points = 9 }]"#),
-        Origin::Inline,
-    )
-    .unwrap();
-    let truth = config
-        .variant(|raw| {
-            raw.estimator.nuisance.clear();
-            raw.disks.height_m = 0.015;
-        })
-        .unwrap();
+    let (config, truth) = height_prior_and_a_truth_5_sigma_off();
     let path = dir.path().join("nuisance.toml");
     std::fs::write(&path, config.to_toml_string()).unwrap();
     let truth_path = dir.path().join("truth.toml");
