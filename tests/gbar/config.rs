@@ -171,3 +171,42 @@ fn estimator_keys_are_validated() {
     let msg = error_of(&format!("{with_qr}\n[estimator]\ndisk_count_term = true\n")).to_string();
     assert!(msg.contains("estimator.disk_count_term"), "{msg}");
 }
+
+#[test]
+fn a_neutral_source_offset_or_tilt_written_out_is_the_same_experiment_and_three_means_three() {
+    // `offset_m = [0, 0, 0]` and `polarisation_tilt_deg = 0` are the absent keys: the same text,
+    // so that a source and an estimator agree on the run and shards merge (an adversarial run saw
+    // every event refused as another experiment's). An array of 4 (or 2) numbers is refused.
+    let plain = Config::from_toml_str(GOOD, Origin::Inline).unwrap();
+    let with_source = |lines: &str| GOOD.replace("tau_s = 200e-6\n", &format!("tau_s = 200e-6\n{lines}\n"));
+    for lines in [
+        "offset_m = [0.0, 0.0, 0.0]",
+        "offset_m = [-0.0, 0, 0]",
+        "polarisation_tilt_deg = 0.0",
+        "offset_m = [0.0, 0.0, 0.0]\npolarisation_tilt_deg = -0.0",
+    ] {
+        let c = Config::from_toml_str(&with_source(lines), Origin::Inline).unwrap();
+        assert_eq!(c.analysis_toml_string(), plain.analysis_toml_string(), "{lines}");
+        assert!(c.check_analysable().is_ok(), "{lines}");
+    }
+    for (lines, n) in [
+        ("offset_m = [0.0, 0.0, 0.0, 5.0]", 4),
+        ("offset_m = [0.0, 0.001]", 2),
+        ("trap_frequencies_hz = [1e6, 1e6, 1e6, 1e6]", 4),
+    ] {
+        // Per-axis frequencies replace the isotropic one.
+        let mut text = with_source(lines);
+        if lines.starts_with("trap") {
+            text = text.replace("trap_frequency_hz = 1.0e6\n", "");
+        }
+        let e = error_of(&text).to_string();
+        assert!(
+            e.contains(&format!("expected an array of 3 numbers (x, y, z), not {n}")),
+            "{lines}: {e}"
+        );
+    }
+    // The refusal of an offset by the analyses shows the whole offset.
+    let moved = Config::from_toml_str(&with_source("offset_m = [0.001, 0.002, -0.003]"), Origin::Inline).unwrap();
+    let e = moved.check_analysable().unwrap_err().to_string();
+    assert!(e.contains("[1e-3, 2e-3, -3e-3]"), "{e}");
+}

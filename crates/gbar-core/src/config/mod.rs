@@ -490,7 +490,15 @@ impl Config {
     }
 
     /// Check every value of `raw`.
-    pub fn from_raw(raw: RawConfig, origin: Origin) -> Result<Config, ConfigError> {
+    pub fn from_raw(mut raw: RawConfig, origin: Origin) -> Result<Config, ConfigError> {
+        // A neutral value written out is the absent key: one text for one experiment (nodes
+        // agree on a run, and shards merge, by comparing the configurations' texts).
+        if raw.source.offset_m.is_some_and(|o| o.iter().all(|x| *x == 0.0)) {
+            raw.source.offset_m = None;
+        }
+        if raw.source.polarisation_tilt_deg == Some(0.0) {
+            raw.source.polarisation_tilt_deg = None;
+        }
         let v = Validator { origin: &origin };
         let (chamber, disks) = validate_chamber_and_disks(&v, &raw.chamber, &raw.disks)?;
         let source = validate_source(&v, &raw.source)?;
@@ -558,15 +566,17 @@ impl Config {
                 expected,
             })
         };
-        if let Some(x) = self.source.offset_m.iter().find(|x| **x != 0.0) {
-            return refuse(
-                "source.offset_m",
-                *x,
-                "the likelihood takes the source at the origin (on the chamber's axis, midway between the disks): an \
+        if self.source.offset_m != [0.0; 3] {
+            let [x, y, z] = self.source.offset_m;
+            return Err(ConfigError::Invalid {
+                origin: self.origin.clone(),
+                key: "source.offset_m",
+                value: format!("[{x:e}, {y:e}, {z:e}]"),
+                expected: "the likelihood takes the source at the origin (on the chamber's axis, midway between the disks): an \
                  offset is simulated only (gbar simulate, gbar source; gbar study systematics measures what one \
                  costs)"
                     .to_string(),
-            );
+            });
         }
         if self.source.polarisation_tilt_deg != 0.0 {
             return refuse(

@@ -34,7 +34,7 @@ pub struct RawSource {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub trap_frequency_hz: Option<f64>,
     /// Per-axis trap frequencies (fx, fy, fz), in Hz; excludes `trap_frequency_hz`.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(default, skip_serializing_if = "Option::is_none", deserialize_with = "three_numbers")]
     pub trap_frequencies_hz: Option<[f64; 3]>,
     #[allow(non_snake_case)]
     #[serde(rename = "excess_energy_ueV")]
@@ -44,13 +44,22 @@ pub struct RawSource {
     /// Position of the source (the ion trap) relative to the chamber's axis and the disks'
     /// mid-plane, (x, y, z) in m. Absent: the origin, where the likelihood takes it. Simulated
     /// only: the analyses refuse an offset (`gbar study systematics` measures what one costs).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(default, skip_serializing_if = "Option::is_none", deserialize_with = "three_numbers")]
     pub offset_m: Option<[f64; 3]>,
     /// Tilt α of the laser polarisation from its nominal axis, in degrees, in the x–z plane:
     /// horizontal ε = (cos α, 0, sin α), vertical ε = (sin α, 0, cos α). Absent: 0. Simulated only,
     /// as `offset_m`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub polarisation_tilt_deg: Option<f64>,
+}
+
+/// An array of exactly three numbers (a TOML array of four would otherwise lose its fourth
+/// without a word).
+fn three_numbers<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<[f64; 3]>, D::Error> {
+    let v: Vec<f64> = Deserialize::deserialize(d)?;
+    <[f64; 3]>::try_from(v.as_slice())
+        .map(Some)
+        .map_err(|_| serde::de::Error::custom(format!("expected an array of 3 numbers (x, y, z), not {}", v.len())))
 }
 
 /// `[physics]` as written in the file.
