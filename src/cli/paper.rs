@@ -1062,12 +1062,16 @@ fn systematics_table(ctx: &mut Ctx, _: &Config, _: &Config) -> anyhow::Result<()
                 break 'all;
             }
         }
-        figure_points.push(Series::new(p.key, tol, Style::Points));
+        // A tolerance relative to a configured 0 (the source's offsets, the tilt) is not a
+        // number: those are in the table only.
+        if p.value(chamber.raw()).is_some_and(|v| v != 0.0) {
+            figure_points.push(Series::new(p.key, tol, Style::Points));
+        }
     }
     std::fs::write(ctx.out.join("systematics.csv"), csv)?;
     save(
         &Figure {
-            caption: "relative tolerance on each parameter for a bias below 0.1 σ of ǧ, against N".into(),
+            caption: "relative tolerance on each parameter for a bias below 0.1 σ of ǧ, against N (the source's offsets and tilt, configured 0, in the table)".into(),
             x_label: "N (atoms)".into(),
             y_label: "tolerance / value".into(),
             x_log: true,
@@ -1100,18 +1104,18 @@ fn nuisance_table(ctx: &mut Ctx, _: &Config, _: &Config) -> anyhow::Result<()> {
     let seed = ctx.seed ^ 0x4E05;
     writeln!(
         ctx.report,
-        "## Beyond the seed: nuisance parameters (closed chamber ±0.30 m, τ = 500 µs, N = {n}, {draws} draws per prior)
-
-         The estimate marginalises the disk height over a Gaussian prior around its configured 10 mm (`[estimator] nuisance`); in each draw the true height is drawn from that prior (truncated at ±3 σ),          the atoms simulated with it, and the events analysed three ways: marginalised, with the height fixed at 10 mm (the estimate without the nuisance entry), and with the true height.          Coverage of the 68 % intervals with the binomial error at 68 % (target {:.0} ± {:.0} %); the marginal-minus-fixed difference with its paired error; the interval widths' ratios as median (quartiles).
-
-         | prior σ (mm) | coverage marginal | θ fixed | θ true | marginal − fixed | width / width θ fixed | width / width θ true | at the prior's limit |
-|---|---|---|---|---|---|---|---|",
+        "## Beyond the seed: nuisance parameters (closed chamber ±0.30 m, τ = 500 µs, N = {n}, {draws} draws per prior)\n\n\
+         The estimate marginalises the disk height over a Gaussian prior around its configured 10 mm (`[estimator] nuisance`); in each draw the true height is drawn from that prior (truncated at ±3 σ), \
+         the atoms simulated with it, and the events analysed three ways: marginalised, with the height fixed at 10 mm (the estimate without the nuisance entry), and with the true height. \
+         Coverage of the 68 % intervals with the binomial error at 68 % (target {:.0} ± {:.0} %); the marginal-minus-fixed difference with its paired error; the interval widths' ratios as median (quartiles); \
+         the draws whose estimate warned that the height's posterior was cut at the prior's limit or lay on too few nodes.\n\n\
+         | prior σ (mm) | coverage marginal | θ fixed | θ true | marginal − fixed | width / width θ fixed | width / width θ true | at the prior's limit | too coarse |\n|---|---|---|---|---|---|---|---|---|",
         100.0 * COVERAGE_TARGET.0,
         100.0 * COVERAGE_TARGET.1
     )
     .ok();
     let mut csv = String::from(
-        "height_sigma_m,draws,failed,marginal_coverage,fixed_coverage,truth_coverage,coverage_se,coverage_gain,coverage_gain_se,width_over_fixed_median,width_over_fixed_q1,width_over_fixed_q3,width_over_truth_median,width_over_truth_q1,width_over_truth_q3,at_prior_limit\n",
+        "height_sigma_m,draws,failed,marginal_coverage,fixed_coverage,truth_coverage,coverage_se,coverage_gain,coverage_gain_se,width_over_fixed_median,width_over_fixed_q1,width_over_fixed_q3,width_over_truth_median,width_over_truth_q1,width_over_truth_q3,at_prior_limit,coarse\n",
     );
     let mut series: [Vec<(f64, f64)>; 3] = Default::default();
     let stop = super::interrupt_flag();
@@ -1128,7 +1132,7 @@ fn nuisance_table(ctx: &mut Ctx, _: &Config, _: &Config) -> anyhow::Result<()> {
         let q = |q: &gbar::study::nuisance::Quartiles| format!("{:.3} ({:.3}, {:.3})", q.median, q.q1, q.q3);
         writeln!(
             ctx.report,
-            "| {:.1} | {:.3} ± {:.3} | {:.3} | {:.3} | {:+.3} ± {:.3} | {} | {} | {} of {} |",
+            "| {:.1} | {:.3} ± {:.3} | {:.3} | {:.3} | {:+.3} ± {:.3} | {} | {} | {} of {} | {} of {} |",
             1e3 * sigma,
             s.marginal_coverage,
             s.coverage_se,
@@ -1139,12 +1143,14 @@ fn nuisance_table(ctx: &mut Ctx, _: &Config, _: &Config) -> anyhow::Result<()> {
             q(&s.width_over_fixed),
             q(&s.width_over_truth),
             s.at_prior_limit,
+            s.draws,
+            s.coarse,
             s.draws
         )
         .ok();
         writeln!(
             csv,
-            "{sigma},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            "{sigma},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
             s.draws,
             s.failed,
             s.marginal_coverage,
@@ -1159,7 +1165,8 @@ fn nuisance_table(ctx: &mut Ctx, _: &Config, _: &Config) -> anyhow::Result<()> {
             s.width_over_truth.median,
             s.width_over_truth.q1,
             s.width_over_truth.q3,
-            s.at_prior_limit
+            s.at_prior_limit,
+            s.coarse
         )
         .ok();
         for (k, c) in [s.marginal_coverage, s.fixed_coverage, s.truth_coverage]
