@@ -121,7 +121,7 @@ typedef struct gbar_gravity_estimate {
     double target_rel_precision; /* NaN without a target */
     double events_to_target; /* further chamber events to the target; 0 once reached */
     double nuisance_ci68_width_ratio; /* marginal 68 % width / width with them fixed; NaN without */
-    uint8_t nuisance_coarse; /* the nuisance posterior lies on too few nodes: do not use */
+    uint8_t nuisance_coarse; /* the nuisance posterior lies on few nodes: more points */
     uint8_t _reserved[7];
 } gbar_gravity_estimate;
 

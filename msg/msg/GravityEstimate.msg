@@ -56,7 +56,7 @@ bool nuisance_at_prior_limit
 # at their configured values: the cost of not knowing them. NaN without nuisance parameters or an
 # estimate, or when the events exclude the configured values.
 float64 nuisance_ci68_width_ratio
-# The posterior of the nuisance parameters lies on fewer than 1.5 of their nodes: the nodes are too
-# coarse for what the events say of them (configure more points), and the marginal interval is
-# then not to be trusted.
+# The posterior of the nuisance parameters lies on fewer than 1.5 of their nodes: the nodes are
+# coarse for what the events say of them (configure more points). A note: such draws' 68 %
+# intervals were measured to cover g as often as the others (docs/paper-nuisance).
 bool nuisance_coarse

@@ -296,7 +296,9 @@ fn nuisance_text(v: &View, e: &GravityEstimate) -> String {
         warning += " · WARNING: a nuisance parameter's posterior is cut at its prior's limit: do not use the interval";
     }
     if e.nuisance_coarse {
-        warning += " · WARNING: the nuisance parameters' posterior lies on too few nodes (configure more points): do not use the interval";
+        // A note, not a warning: 37 of 200 such draws (docs/paper-nuisance, σ 2 mm) covered
+        // 0.62 ± 0.08, consistent with 68 %.
+        warning += " · note: the nuisance parameters' posterior lies on too few nodes (configure more points)";
     }
     format!(" (marginalised over {over}{wider}){warning}")
 }
@@ -798,7 +800,7 @@ mod tests {
         assert!(!t.contains("×"), "{t}");
         assert!(t.contains("cut at its prior's limit: do not use the interval"), "{t}");
         assert!(
-            t.contains("too few nodes (configure more points): do not use the interval"),
+            t.contains("note: the nuisance parameters' posterior lies on too few nodes (configure more points)"),
             "{t}"
         );
     }
