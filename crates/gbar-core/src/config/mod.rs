@@ -551,11 +551,12 @@ impl Config {
         &self.estimator
     }
 
-    /// Whether the likelihood models this configuration. The detector's time resolution is in
-    /// the likelihood up to [`MAX_RESOLUTION_OVER_TAU`] τ (where its quadrature is validated);
-    /// its position resolution is simulated but not yet in the likelihood (issue 16). Analysing
-    /// such events with a likelihood that ignores it would give a biased ǧ and refuse events just
-    /// inside the shadow, so the analyses refuse the configuration, naming the key.
+    /// Whether the likelihood models this configuration. Simulated only, and refused here: a
+    /// source offset and a tilt of the polarisation (the likelihood takes the source at the
+    /// origin and ε along its axis); a position resolution with quantum reflection or beyond
+    /// the position kernel's limit; a time resolution beyond [`MAX_RESOLUTION_OVER_TAU`](crate::likelihood::time_kernel::MAX_RESOLUTION_OVER_TAU) τ (where
+    /// its quadrature is validated). Analysing such events with a likelihood that ignores the
+    /// effect would give a biased ǧ, so the analyses refuse the configuration, naming the key.
     pub fn check_analysable(&self) -> Result<(), ConfigError> {
         let d = &self.detector;
         let refuse = |key, value: f64, expected: String| {
