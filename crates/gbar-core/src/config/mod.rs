@@ -221,14 +221,9 @@ impl SourceConfig {
         self.polarisation_tilt_deg
     }
     /// The polarisation unit vector ε: x̂ (horizontal) or ẑ (vertical), tilted by
-    /// [`Self::polarisation_tilt_deg`] in the x–z plane. Exactly x̂ or ẑ without a tilt.
+    /// [`Self::polarisation_tilt_deg`] in the x–z plane. Exactly x̂ or ẑ without a tilt
+    /// (sin 0 = 0 and cos 0 = 1 exactly).
     pub fn polarisation_vector(&self) -> [f64; 3] {
-        if self.polarisation_tilt_deg == 0.0 {
-            return match self.polarisation {
-                Polarisation::Horizontal => [1.0, 0.0, 0.0],
-                Polarisation::Vertical => [0.0, 0.0, 1.0],
-            };
-        }
         let (s, c) = self.polarisation_tilt_deg.to_radians().sin_cos();
         match self.polarisation {
             Polarisation::Horizontal => [c, 0.0, s],

@@ -167,19 +167,7 @@ pub fn run_draws(
     stop: &std::sync::atomic::AtomicBool,
     progress: &(dyn Fn() + Sync),
 ) -> DrawRun {
-    use rayon::prelude::*;
-    use std::sync::atomic::Ordering;
-    let outcomes: Vec<Option<(u64, u64, Option<DrawResult>)>> = jobs
-        .par_iter()
-        .map(|&(n, d)| {
-            if stop.load(Ordering::SeqCst) {
-                return None;
-            }
-            let r = study.draw(n, d);
-            progress();
-            Some((n, d, r))
-        })
-        .collect();
+    let outcomes = run_stoppable(jobs, stop, progress, |&(n, d)| (n, d, study.draw(n, d)));
     let mut run = DrawRun::default();
     for outcome in outcomes {
         match outcome {
@@ -189,6 +177,28 @@ pub fn run_draws(
         }
     }
     run
+}
+
+/// Run `job` on each of `jobs` in parallel on rayon's pool, calling `progress` after each; once
+/// `stop` is set no new job starts (`None` in its place). Results are in the order of `jobs`.
+/// The scheduler of [`run_draws`] and of [`nuisance::run`].
+pub fn run_stoppable<J: Sync, T: Send>(
+    jobs: &[J],
+    stop: &std::sync::atomic::AtomicBool,
+    progress: &(dyn Fn() + Sync),
+    job: impl Fn(&J) -> T + Sync,
+) -> Vec<Option<T>> {
+    use rayon::prelude::*;
+    jobs.par_iter()
+        .map(|j| {
+            if stop.load(std::sync::atomic::Ordering::SeqCst) {
+                return None;
+            }
+            let r = job(j);
+            progress();
+            Some(r)
+        })
+        .collect()
 }
 
 /// Which draws a shard runs: `index`/`count`, 1-based index.

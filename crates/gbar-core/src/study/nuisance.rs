@@ -15,7 +15,6 @@
 
 use rand::{RngExt, SeedableRng};
 use rand_distr::StandardNormal;
-use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::config::{Config, ConfigError, CurrentMode, NUISANCE_SPAN_SIGMAS};
@@ -109,7 +108,8 @@ pub fn run(
     let g0 = config.physics().g_m_s2();
     let covers = |ci: (f64, f64)| ci.0 < g0 && g0 < ci.1;
     let width = |ci: (f64, f64)| ci.1 - ci.0;
-    let draw = |d: u64| -> Result<Outcome, String> {
+    // A draw: its record, or `None` without a marginal or true-θ estimate.
+    let draw = |d: u64| -> Result<Option<NuisanceDraw>, String> {
         let (truth, simulation_seed) = draw_truth(config, atoms, seed, d);
         let truth_cfg =
             truth_config(config, &truth).map_err(|e| format!("draw {d}: the true values {truth:?}: {e}"))?;
@@ -121,12 +121,12 @@ pub fn run(
             known.add(&e.event);
         }
         let (Some(e), Some(k)) = (marginal.estimate(), known.estimate()) else {
-            return Ok(Outcome::Failed);
+            return Ok(None);
         };
         let s = marginal
             .nuisance_summary()
             .expect("a marginal accumulator has a summary");
-        Ok(Outcome::Done(NuisanceDraw {
+        Ok(Some(NuisanceDraw {
             draw: d,
             simulation_seed,
             truth,
@@ -141,36 +141,21 @@ pub fn run(
             effective_nodes: s.effective_nodes,
         }))
     };
-    let outcomes: Vec<Result<Outcome, String>> = (0..draws)
-        .into_par_iter()
-        .map(|d| {
-            if stop.load(std::sync::atomic::Ordering::SeqCst) {
-                return Ok(Outcome::NotStarted);
-            }
-            let outcome = draw(d);
-            progress();
-            outcome
-        })
-        .collect();
+    let indices: Vec<u64> = (0..draws).collect();
+    let outcomes = super::run_stoppable(&indices, stop, progress, |&d| draw(d));
     let mut run = NuisanceRun {
         draws: Vec::new(),
         failed: 0,
         not_started: 0,
     };
     for o in outcomes {
-        match o? {
-            Outcome::Done(d) => run.draws.push(d),
-            Outcome::Failed => run.failed += 1,
-            Outcome::NotStarted => run.not_started += 1,
+        match o.transpose()? {
+            Some(Some(d)) => run.draws.push(d),
+            Some(None) => run.failed += 1,
+            None => run.not_started += 1,
         }
     }
     Ok(run)
-}
-
-enum Outcome {
-    Done(NuisanceDraw),
-    Failed,
-    NotStarted,
 }
 
 /// What [`run`] did.
