@@ -35,7 +35,7 @@ pub struct Args {
     /// Evaluation of the current for the studies.
     #[arg(long, default_value = "fast")]
     mode: CurrentMode,
-    /// Run only these parts (comma-separated: currents, likelihoods, shadow, dispersion,
+    /// Run only these parts (comma-separated: geometry, currents, likelihoods, shadow, dispersion,
     /// two-tau, tau, histograms, qr, qr-choices, qr-bias, coverage, resolution, systematics,
     /// nuisance); the report then holds only them.
     #[arg(long, value_delimiter = ',')]
@@ -116,7 +116,8 @@ pub fn run(a: Args) -> Result<(), Failure> {
     }
     let walls = preset("paper-walls.toml").map_err(bad_input)?;
     let chamber_qr = preset("paper-chamber-qr.toml").map_err(bad_input)?;
-    let steps: [(&str, &str, Step); 14] = [
+    let steps: [(&str, &str, Step); 15] = [
+        ("geometry", "the chamber and a few paths", fig_geometry),
         ("currents", "wall current", fig_currents),
         ("likelihoods", "likelihood samples", fig_likelihoods),
         ("shadow", "shadow zones", fig_shadow_zones),
@@ -143,22 +144,32 @@ pub fn run(a: Args) -> Result<(), Failure> {
         writeln!(ctx.report, "Only the parts {} were run.\n", only.join(", ")).ok();
     }
     let stop = super::interrupt_flag();
+    let mut times: Vec<(&str, f64)> = Vec::new();
     for (key, name, step) in steps {
         if a.only.as_ref().is_some_and(|o| !o.iter().any(|k| k == key)) {
             continue;
         }
         eprintln!("gbar study paper: {name} ({:.0} s)", start.elapsed().as_secs_f64());
+        let part_start = std::time::Instant::now();
         step(&mut ctx, &walls, &chamber_qr)?;
+        let took = part_start.elapsed().as_secs_f64();
+        writeln!(ctx.report, "\n_This part (`{key}`) took {took:.0} s._\n").ok();
+        times.push((key, took));
         if stop.load(Ordering::SeqCst) {
             // Ctrl-C: keep what is complete (this step's draws so far), skip the rest.
             writeln!(ctx.report, "\n**Interrupted during \"{name}\"**: the numbers of that part use the draws completed before the interruption; later parts were not run.").ok();
             break;
         }
     }
+    writeln!(ctx.report, "\n## Time of each part\n\n| part | time (s) |\n|---|---|").ok();
+    for (key, took) in &times {
+        writeln!(ctx.report, "| `{key}` | {took:.0} |").ok();
+    }
     writeln!(
         ctx.report,
-        "\nTotal time {:.0} s on this machine.",
-        start.elapsed().as_secs_f64()
+        "\nTotal time {:.0} s on this machine ({} threads).",
+        start.elapsed().as_secs_f64(),
+        rayon::current_num_threads()
     )
     .ok();
     std::fs::write(ctx.out.join("REPORT.md"), &ctx.report)?;
@@ -186,7 +197,50 @@ fn heat(map: WallMap, caption: &str, value_label: &str) -> HeatMap {
         xs: map.ts_s,
         ys: map.zs_m,
         values: map.values,
+        categories: Vec::new(),
+        overlays: Vec::new(),
     }
+}
+
+/// Seed Fig. 1: the closed chamber of Section V cut through its axis, with the direct paths of
+/// a few simulated atoms (drawn from the configuration).
+fn fig_geometry(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Result<()> {
+    let model = Model::from_config(qr);
+    let sketch = numbers::geometry_sketch(&model, 24, ctx.seed ^ 0x01);
+    let mut series: Vec<Series> = Vec::new();
+    let mut named = std::collections::HashSet::new();
+    for (name, line) in sketch.surfaces {
+        // One legend entry per kind of surface.
+        let label = if named.insert(name.clone()) {
+            name
+        } else {
+            String::new()
+        };
+        series.push(Series::new(label, line, Style::Line));
+    }
+    for (k, path) in sketch.paths.into_iter().enumerate() {
+        let label = if k == 0 {
+            "direct paths of simulated atoms (first 24 of a run)"
+        } else {
+            ""
+        };
+        series.push(Series::new(label, path, Style::Guide));
+    }
+    series.push(Series::new("source (trap)", vec![(0.0, 0.0)], Style::Points));
+    save(
+        &Figure {
+            caption: "the chamber cut through its axis: disks, source and paths to the first surface (seed Fig. 1); closed chamber of Section V".into(),
+            x_label: "horizontal distance from the axis (m)".into(),
+            y_label: "height z (m)".into(),
+            x_log: false,
+            y_log: false,
+            series,
+        },
+        &ctx.out,
+        "fig01_geometry",
+    )?;
+    writeln!(ctx.report, "## The chamber\n\nFigure 1: `fig01_geometry`, drawn from `launch_configs/paper-chamber-qr.toml` (wall R_c = 0.25 m, floor and ceiling at ∓0.30 m, disks R_d = 2 cm at ±1 cm), with the direct paths of 24 simulated atoms, each in its own vertical plane.\n").ok();
+    Ok(())
 }
 
 fn fig_currents(ctx: &mut Ctx, walls: &Config, _: &Config) -> anyhow::Result<()> {
@@ -256,16 +310,28 @@ fn fig_likelihoods(ctx: &mut Ctx, walls: &Config, _: &Config) -> anyhow::Result<
 
 fn fig_shadow_zones(ctx: &mut Ctx, walls: &Config, _: &Config) -> anyhow::Result<()> {
     let model = Model::from_config(walls);
-    let map = numbers::shadow_zone_map(&model, linspace(-0.5, 0.3, 120), linspace(0.04, 0.5, 160));
-    save_heat(
-        &heat(
-            map,
-            "shadow zones: 0 shadow at g0, 1 allowed, 2 allowed at g0 but shadowed at 1.2 g0, 3 at 0.8 g0 (seed Fig. 7)",
-            "zone (0–3)",
-        ),
-        &ctx.out,
-        "fig07_shadow_zones",
-    )?;
+    let map = numbers::shadow_zone_map(&model, linspace(-0.5, 0.3, 160), linspace(0.04, 0.5, 220));
+    let mut h = heat(
+        map,
+        "shadow zones on the wall at X = 0, Y = R_c, walls only (seed Fig. 6)",
+        "zone of the wall point (z, t)",
+    );
+    h.categories = vec![
+        "in the disks' shadow at g0".into(),
+        "allowed at g0, 0.8 g0 and 1.2 g0".into(),
+        "allowed at g0, shadowed at 1.2 g0 (F_max)".into(),
+        "allowed at g0, shadowed at 0.8 g0 (F_min)".into(),
+    ];
+    save_heat(&h, &ctx.out, "fig06_shadow_zones")?;
+    let atoms = ctx.draws(200_000, 2_000_000);
+    let ((f_max, f_max_se), (f_min, f_min_se)) =
+        gbar::fisher::min_max_fractions(&model, 1.2 * model.g_m_s2, 0.8 * model.g_m_s2, atoms, ctx.seed ^ 0x07);
+    writeln!(
+        ctx.report,
+        "## Shadow zones (Figure 6)\n\nFigure `fig06_shadow_zones`. The probabilities of an impact in the two zones that are allowed at g0 but in the shadow at the other g (from {atoms} impacts simulated without the disks, all chamber surfaces): \
+         F_max(1.2 g0) = {f_max:.4} ± {f_max_se:.4}, F_min(0.8 g0) = {f_min:.4} ± {f_min_se:.4} per atom.\n"
+    )
+    .ok();
     Ok(())
 }
 
@@ -296,46 +362,55 @@ fn fig_dispersion(ctx: &mut Ctx, walls: &Config, _: &Config) -> anyhow::Result<(
         vec![20, 50, 100, 200, 500, 1000, 2000, 5000, 10000, 20000]
     };
     let draws = ctx.draws(300, 3000);
-    let (rows, report) = rows_for(
-        ctx,
+    let dispersion = numbers::dispersion_rows_with_maximum(
+        &runner(),
         walls,
+        ctx.mode,
         &atoms,
         draws,
         ctx.seed ^ 0x22,
         ctx.draws(1_000_000, 3_000_000),
     )?;
+    let (rows, report) = (&dispersion.mean, &dispersion.report);
     let pts = |f: &dyn Fn(&Row) -> f64| rows.iter().map(|r| (r.atoms as f64, f(r))).collect::<Vec<_>>();
+    mean_against_maximum(ctx, &dispersion, draws)?;
     save(
         &Figure {
-            caption: format!("σ√N/g against N, walls only, τ = 200 µs, {draws} draws per N (seed Fig. 8)"),
+            caption: format!("σ√N/g against N, walls only, τ = 200 µs, {draws} draws per N (seed Fig. 7)"),
             x_label: "initial atoms N".into(),
             y_label: "relative spread × √N".into(),
             x_log: true,
             y_log: true,
             series: vec![
-                Series::new("Monte Carlo ǧ", pts(&|r| r.rel_std_sqrt_n), Style::Points),
+                Series::new(
+                    "Monte Carlo ǧ (± its standard error)",
+                    pts(&|r| r.rel_std_sqrt_n),
+                    Style::Points,
+                )
+                .with_errors(rows.iter().map(spread_sqrt_n_se).collect()),
                 Series::new("Cramér–Rao with disks", pts(&|r| r.crb_rel_sigma_sqrt_n), Style::Line),
                 Series::new("min-max model", pts(&|r| r.minmax_rel_sigma_sqrt_n), Style::Dashed),
             ],
         },
         &ctx.out,
-        "fig08_sigma_sqrt_n_vs_n",
+        "fig07_sigma_sqrt_n_vs_n",
     )?;
     save(
         &Figure {
-            caption: format!("kurtosis of ǧ against N, walls only, τ = 200 µs, {draws} draws per N (seed Fig. 10)"),
+            caption: format!("kurtosis of ǧ against N, walls only, τ = 200 µs, {draws} draws per N (seed Fig. 9)"),
             x_label: "initial atoms N".into(),
             y_label: "kurtosis".into(),
             x_log: true,
             y_log: false,
             series: vec![
-                Series::new("Monte Carlo ǧ", pts(&|r| r.kurtosis), Style::Points),
+                Series::new("Monte Carlo ǧ (± jackknife error)", pts(&|r| r.kurtosis), Style::Points)
+                    .with_errors(rows.iter().map(|r| r.kurtosis_se).collect()),
                 Series::new("Gauss (3)", pts(&|_| 3.0), Style::Dashed),
                 Series::new("Laplace (6)", pts(&|_| 6.0), Style::Dashed),
             ],
         },
         &ctx.out,
-        "fig10_kurtosis_vs_n",
+        "fig09_kurtosis_vs_n",
     )?;
     writeln!(ctx.report, "## Section IV: walls only, τ = 200 µs\n").ok();
     writeln!(
@@ -345,7 +420,7 @@ fn fig_dispersion(ctx: &mut Ctx, walls: &Config, _: &Config) -> anyhow::Result<(
     )
     .ok();
     writeln!(ctx.report, "| N | draws | σ√N/g | ± | CRB | min-max | kurtosis | bias/g | ± | cut by grid |\n|---|---|---|---|---|---|---|---|---|---|").ok();
-    for r in &rows {
+    for r in rows {
         writeln!(
             ctx.report,
             "| {} | {} | {:.4} | {:.4} | {:.4} | {:.4} | {:.2} | {:+.1e} | {:.1e} | {} |",
@@ -362,7 +437,83 @@ fn fig_dispersion(ctx: &mut Ctx, walls: &Config, _: &Config) -> anyhow::Result<(
         )
         .ok();
     }
-    writeln!(ctx.report, "\nSeed: σ√N follows the min-max model at small N and reaches the Cramér–Rao bound with obstacles above N ≈ 1000; the kurtosis goes from about 6 towards 3. Figures `fig08_sigma_sqrt_n_vs_n`, `fig10_kurtosis_vs_n`; shadow zones `fig07_shadow_zones`.\n").ok();
+    writeln!(ctx.report, "\nSeed: σ√N follows the min-max model at small N and reaches the Cramér–Rao bound with obstacles above N ≈ 1000; the kurtosis goes from about 6 towards 3. Figures `fig07_sigma_sqrt_n_vs_n`, `fig09_kurtosis_vs_n`; shadow zones `fig06_shadow_zones`.\n").ok();
+    Ok(())
+}
+
+/// The standard error of a row's σ√N/g.
+fn spread_sqrt_n_se(r: &Row) -> f64 {
+    r.g_std_se_m_s2 / G0_M_S2 * (r.atoms as f64).sqrt()
+}
+
+/// Beyond the seed's text: the posterior mean ǧ (the seed's estimator) against the likelihood's
+/// maximum on the same draws, spread and bias × √N against N.
+fn mean_against_maximum(ctx: &mut Ctx, d: &numbers::Dispersion, draws: u64) -> anyhow::Result<()> {
+    let spread = |rows: &[Row]| {
+        rows.iter()
+            .map(|r| (r.atoms as f64, r.rel_std_sqrt_n))
+            .collect::<Vec<_>>()
+    };
+    let bias = |rows: &[Row]| {
+        rows.iter()
+            .map(|r| (r.atoms as f64, r.rel_bias * (r.atoms as f64).sqrt()))
+            .collect::<Vec<_>>()
+    };
+    let bias_se = |rows: &[Row]| {
+        rows.iter()
+            .map(|r| r.bias_se_m_s2 / G0_M_S2 * (r.atoms as f64).sqrt())
+            .collect::<Vec<_>>()
+    };
+    let spread_se = |rows: &[Row]| rows.iter().map(spread_sqrt_n_se).collect::<Vec<_>>();
+    save(
+        &Figure {
+            caption: format!(
+                "mean ǧ against the likelihood's maximum on the same draws: spread and bias × √N, walls only, τ = 200 µs, {draws} draws per N"
+            ),
+            x_label: "initial atoms N".into(),
+            y_label: "relative spread or bias × √N".into(),
+            x_log: true,
+            y_log: false,
+            series: vec![
+                Series::new("σ√N/g of the mean ǧ", spread(&d.mean), Style::Points).with_errors(spread_se(&d.mean)),
+                Series::new("σ√N/g of the maximum", spread(&d.maximum), Style::Points)
+                    .with_errors(spread_se(&d.maximum)),
+                Series::new("bias√N/g of the mean ǧ", bias(&d.mean), Style::Points).with_errors(bias_se(&d.mean)),
+                Series::new("bias√N/g of the maximum", bias(&d.maximum), Style::Points)
+                    .with_errors(bias_se(&d.maximum)),
+                Series::new(
+                    "Cramér–Rao with disks",
+                    spread(&d.mean)
+                        .iter()
+                        .zip(&d.mean)
+                        .map(|(p, r)| (p.0, r.crb_rel_sigma_sqrt_n))
+                        .collect(),
+                    Style::Line,
+                ),
+                Series::new("", spread(&d.mean).iter().map(|p| (p.0, 0.0)).collect(), Style::Guide),
+            ],
+        },
+        &ctx.out,
+        "figE1_mean_against_maximum",
+    )?;
+    writeln!(ctx.report, "### The mean ǧ against the maximum of the likelihood\n\nFigure `figE1_mean_against_maximum` (same draws as Figure 7). The seed prefers the mean: at small N the likelihood is flat-topped between the shadow edges (Figure 4) and its maximum falls anywhere on the plateau.\n\n| N | σ√N/g mean | σ√N/g maximum | bias/g mean | bias/g maximum |\n|---|---|---|---|---|").ok();
+    for (m, x) in d.mean.iter().zip(&d.maximum) {
+        writeln!(
+            ctx.report,
+            "| {} | {:.3} ± {:.3} | {:.3} ± {:.3} | {:+.1e} ± {:.1e} | {:+.1e} ± {:.1e} |",
+            m.atoms,
+            m.rel_std_sqrt_n,
+            spread_sqrt_n_se(m),
+            x.rel_std_sqrt_n,
+            spread_sqrt_n_se(x),
+            m.rel_bias,
+            m.bias_se_m_s2 / G0_M_S2,
+            x.rel_bias,
+            x.bias_se_m_s2 / G0_M_S2
+        )
+        .ok();
+    }
+    writeln!(ctx.report).ok();
     Ok(())
 }
 
@@ -379,10 +530,28 @@ fn fig_two_tau(ctx: &mut Ctx, walls: &Config, _: &Config) -> anyhow::Result<()> 
     for tau in [1e-3, 1e-4] {
         let cfg = variant(walls, |r| r.source.tau_s = tau)?;
         let (rows, _) = rows_for(ctx, &cfg, &atoms, draws, ctx.seed ^ 0x33, 200_000)?;
+        series.push(
+            Series::new(
+                format!("Monte Carlo, τ = {} ms", tau * 1e3),
+                rows.iter().map(|r| (r.atoms as f64, r.g_std_m_s2 / G0_M_S2)).collect(),
+                Style::Points,
+            )
+            .with_errors(rows.iter().map(|r| r.g_std_se_m_s2 / G0_M_S2).collect()),
+        );
+    }
+    // The seed's grey guides for the eye, ∝ 1/√N, through each series' first and last points.
+    let (n_lo, n_hi) = (atoms[0] as f64, atoms[atoms.len() - 1] as f64);
+    let mut anchors: Vec<(f64, f64)> = Vec::new();
+    for s in &series {
+        anchors.extend(s.points.first().copied());
+        anchors.extend(s.points.last().copied());
+    }
+    for (k, (n, y)) in anchors.into_iter().enumerate() {
+        let c = y * n.sqrt();
         series.push(Series::new(
-            format!("Monte Carlo, τ = {} ms", tau * 1e3),
-            rows.iter().map(|r| (r.atoms as f64, r.g_std_m_s2 / G0_M_S2)).collect(),
-            Style::Points,
+            if k == 0 { "guides ∝ 1/√N" } else { "" },
+            vec![(n_lo, c / n_lo.sqrt()), (n_hi, c / n_hi.sqrt())],
+            Style::Guide,
         ));
     }
     series.push(Series::new(
@@ -435,24 +604,26 @@ fn fig_tau(ctx: &mut Ctx, walls: &Config, _: &Config) -> anyhow::Result<()> {
     let ns = [100u64, 1000, 10000];
     let draws = ctx.draws(100, 1000);
     let mut per_n: Vec<Vec<(f64, f64)>> = vec![Vec::new(); ns.len()];
+    let mut per_n_se: Vec<Vec<f64>> = vec![Vec::new(); ns.len()];
     let mut crb = Vec::new();
     for &tau in &taus {
         let cfg = variant(walls, |r| r.source.tau_s = tau)?;
         let (rows, report) = rows_for(ctx, &cfg, &ns, draws, ctx.seed ^ 0x44, 200_000)?;
         for (k, r) in rows.iter().enumerate() {
             per_n[k].push((tau, r.rel_std_sqrt_n));
+            per_n_se[k].push(spread_sqrt_n_se(r));
         }
         crb.push((tau, gbar::fisher::crb_rel_sigma_sqrt_n(G0_M_S2, report.edge_term)));
     }
     let mut series: Vec<Series> = ns
         .iter()
-        .zip(per_n)
-        .map(|(n, p)| Series::new(format!("N = {n}"), p, Style::Points))
+        .zip(per_n.into_iter().zip(per_n_se))
+        .map(|(n, (p, e))| Series::new(format!("N = {n}"), p, Style::Points).with_errors(e))
         .collect();
     series.push(Series::new("Cramér–Rao from the edge term I2", crb, Style::Dashed));
     save(
         &Figure {
-            caption: format!("σ√N/g against τ, walls with disks, {draws} draws (seed Fig. 11)"),
+            caption: format!("σ√N/g against τ, walls with disks, {draws} draws (seed Fig. 10)"),
             x_label: "τ (s)".into(),
             y_label: "relative spread × √N".into(),
             x_log: true,
@@ -460,7 +631,7 @@ fn fig_tau(ctx: &mut Ctx, walls: &Config, _: &Config) -> anyhow::Result<()> {
             series,
         },
         &ctx.out,
-        "fig11_sigma_vs_tau",
+        "fig10_sigma_vs_tau",
     )?;
     Ok(())
 }
@@ -468,7 +639,11 @@ fn fig_tau(ctx: &mut Ctx, walls: &Config, _: &Config) -> anyhow::Result<()> {
 /// Histogram of standardised values with Gauss and Laplace curves.
 fn histogram_figure(values: &[f64], caption: String) -> Figure {
     let (lo, hi) = (-5.0, 5.0);
-    let hist = paper_stats::standardised_histogram(values, lo, hi, 50);
+    let bins = 50;
+    let hist = paper_stats::standardised_histogram(values, lo, hi, bins);
+    // Poisson error of each bin: √count / (n · width) = √(density / (n · width)).
+    let n_width = values.len() as f64 * (hi - lo) / bins as f64;
+    let errors = hist.iter().map(|p| (p.1 / n_width).sqrt()).collect();
     let xs: Vec<f64> = (0..201).map(|i| lo + (hi - lo) * i as f64 / 200.0).collect();
     let gauss = xs.iter().map(|&x| (x, paper_stats::unit_gauss_density(x))).collect();
     let laplace = xs.iter().map(|&x| (x, paper_stats::unit_laplace_density(x))).collect();
@@ -479,7 +654,7 @@ fn histogram_figure(values: &[f64], caption: String) -> Figure {
         x_log: false,
         y_log: true,
         series: vec![
-            Series::new("Monte Carlo", hist, Style::Points),
+            Series::new("Monte Carlo (± √count)", hist, Style::Points).with_errors(errors),
             Series::new("Gauss", gauss, Style::Line),
             Series::new("Laplace", laplace, Style::Dashed),
         ],
@@ -495,10 +670,10 @@ fn fig_histograms(ctx: &mut Ctx, walls: &Config, _: &Config) -> anyhow::Result<(
         save(
             &histogram_figure(
                 &g,
-                format!("standardised ǧ, N = {n}, {draws} draws, walls, τ = 200 µs (seed Fig. 9)"),
+                format!("standardised ǧ, N = {n}, {draws} draws, walls, τ = 200 µs (seed Fig. 8)"),
             ),
             &ctx.out,
-            &format!("fig09_histogram_n{n}"),
+            &format!("fig08_histogram_n{n}"),
         )?;
     }
     Ok(())
@@ -506,24 +681,33 @@ fn fig_histograms(ctx: &mut Ctx, walls: &Config, _: &Config) -> anyhow::Result<(
 
 fn fig_quantum_reflection(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Result<()> {
     // The current on the wall with quantum reflection (τ = 0 view, X = 0, Y = R_c).
-    let map = numbers::qr_wall_current_map(
-        &Model::from_config(qr),
-        linspace(-0.3, 0.3, 90),
-        linspace(0.04, 0.5, 120),
+    let model = Model::from_config(qr);
+    let map = numbers::qr_wall_current_map(&model, linspace(-0.3, 0.3, 120), linspace(0.04, 0.5, 160));
+    let mut h = heat(
+        map,
+        "wall current with quantum reflection, closed chamber (floor −0.30 m, ceiling +0.30 m) (seed Fig. 11)",
+        "j_dir + j_QR (1/(s m²) per atom)",
     );
-    save_heat(
-        &heat(
-            map,
-            "wall current with quantum reflection, closed chamber (floor −0.30 m, ceiling +0.30 m) (seed Fig. 12)",
-            "j_dir + j_QR (1/(s m²) per atom)",
-        ),
-        &ctx.out,
-        "fig12_qr_wall_current",
-    )?;
+    h.overlays = numbers::shadow_limits(&model, &linspace(-0.3, 0.3, 601))
+        .into_iter()
+        .enumerate()
+        .map(|(k, line)| {
+            Series::new(
+                if k == 0 {
+                    "limits of the disks' shadow at g0"
+                } else {
+                    ""
+                },
+                line,
+                Style::Dotted,
+            )
+        })
+        .collect();
+    save_heat(&h, &ctx.out, "fig11_qr_wall_current")?;
     let series = likelihood_samples(ctx, qr, 1000, 8, ctx.seed ^ 0x66)?;
     save(
         &Figure {
-            caption: "normalised likelihoods with quantum reflection, 8 draws of N = 1000 (seed Fig. 13)".into(),
+            caption: "normalised likelihoods with quantum reflection, 8 draws of N = 1000 (seed Fig. 12)".into(),
             x_label: "g (m/s²)".into(),
             y_label: "ℓ(g) (s²/m)".into(),
             x_log: false,
@@ -531,7 +715,7 @@ fn fig_quantum_reflection(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Res
             series,
         },
         &ctx.out,
-        "fig13_qr_likelihoods",
+        "fig12_qr_likelihoods",
     )?;
     // The same draws with and without quantum reflection, N = 1000.
     let draws = ctx.draws(300, 10_000);
@@ -575,7 +759,7 @@ fn fig_quantum_reflection(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Res
             .ok();
             hist = Some(histogram_figure(
                 &c.g_mean_m_s2,
-                format!("standardised ǧ with quantum reflection, N = 1000, {draws} draws (seed Fig. 14)"),
+                format!("standardised ǧ with quantum reflection, N = 1000, {draws} draws (seed Fig. 13)"),
             ));
         }
         writeln!(
@@ -604,7 +788,7 @@ fn fig_quantum_reflection(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Res
         }
     }
     if let Some(h) = hist {
-        save(&h, &ctx.out, "fig14_qr_histogram")?;
+        save(&h, &ctx.out, "fig13_qr_histogram")?;
     }
     writeln!(
         ctx.report,
@@ -823,16 +1007,14 @@ fn coverage_table(ctx: &mut Ctx, walls: &Config, qr: &Config) -> anyhow::Result<
             .ok();
         }
         let pts = |f: fn(&Row) -> f64| rows.iter().map(|r| (r.atoms as f64, f(r))).collect::<Vec<_>>();
-        series.push(Series::new(
-            format!("{label}, 68 %"),
-            pts(|r| r.ci68_coverage),
-            Style::Points,
-        ));
-        series.push(Series::new(
-            format!("{label}, 95 %"),
-            pts(|r| r.ci95_coverage),
-            Style::Points,
-        ));
+        series.push(
+            Series::new(format!("{label}, 68 %"), pts(|r| r.ci68_coverage), Style::Points)
+                .with_errors(rows.iter().map(|r| r.ci68_coverage_se).collect()),
+        );
+        series.push(
+            Series::new(format!("{label}, 95 %"), pts(|r| r.ci95_coverage), Style::Points)
+                .with_errors(rows.iter().map(|r| r.ci95_coverage_se).collect()),
+        );
     }
     let ns: Vec<f64> = atoms.iter().map(|&n| n as f64).collect();
     for (target, _) in COVERAGE_TARGETS {
@@ -923,12 +1105,15 @@ fn resolution_scan(ctx: &mut Ctx, _: &Config, _: &Config) -> anyhow::Result<()> 
             bare_report.crb_rel_sigma_sqrt_n_se
         )
         .ok();
-        let point = (
+        let point = [
             r.rel_std_sqrt_n,
             report.crb_rel_sigma_sqrt_n,
             bare_report.crb_rel_sigma_sqrt_n,
             gain,
-        );
+            spread_se,
+            report.crb_rel_sigma_sqrt_n_se,
+            bare_report.crb_rel_sigma_sqrt_n_se,
+        ];
         if s.time_resolution_s == 0.0 {
             along_x.push((1e3 * s.position_resolution_m, point));
         }
@@ -944,7 +1129,8 @@ fn resolution_scan(ctx: &mut Ctx, _: &Config, _: &Config) -> anyhow::Result<()> 
         ("position", "σ_x (mm)", "figR1_sigma_vs_position_resolution", &along_x),
         ("time", "σ_t (µs)", "figR2_sigma_vs_time_resolution", &along_t),
     ] {
-        let pick = |f: fn(&(f64, f64, f64, f64)) -> f64| points.iter().map(|(x, p)| (*x, f(p))).collect::<Vec<_>>();
+        let pick = |k: usize| points.iter().map(|(x, p)| (*x, p[k])).collect::<Vec<_>>();
+        let errors = |k: usize| points.iter().map(|(_, p)| p[k]).collect::<Vec<_>>();
         save(
             &Figure {
                 caption: format!("σ√N/g against the detector's {axis} resolution, closed chamber, τ = 500 µs, N = {n}"),
@@ -953,15 +1139,16 @@ fn resolution_scan(ctx: &mut Ctx, _: &Config, _: &Config) -> anyhow::Result<()> 
                 x_log: false,
                 y_log: false,
                 series: vec![
-                    Series::new(format!("σ/g·√N, {draws} draws"), pick(|p| p.0), Style::Points),
-                    Series::new("Cramér–Rao bound", pick(|p| p.1), Style::Line),
-                    Series::new("Cramér–Rao bound without the disks", pick(|p| p.2), Style::Dashed),
+                    Series::new(format!("σ/g·√N, {draws} draws"), pick(0), Style::Points).with_errors(errors(4)),
+                    Series::new("Cramér–Rao bound (± its Monte Carlo error)", pick(1), Style::Line)
+                        .with_errors(errors(5)),
+                    Series::new("Cramér–Rao bound without the disks", pick(2), Style::Dashed).with_errors(errors(6)),
                 ],
             },
             &ctx.out,
             name,
         )?;
-        let half = halving_point(&pick(|p| p.3));
+        let half = halving_point(&pick(3));
         writeln!(
             ctx.report,
             "\n{}: G − 1 falls to half its value with a perfect detector {}.",
@@ -1008,7 +1195,7 @@ fn systematics_table(ctx: &mut Ctx, _: &Config, _: &Config) -> anyhow::Result<()
     let analysis = Analysis::new(&chamber, ctx.mode);
     let stop = super::interrupt_flag();
     'all: for p in PARAMETERS.iter().filter(|p| p.value(chamber.raw()).is_some()) {
-        let mut tol = Vec::new();
+        let (mut tol, mut tol_se) = (Vec::new(), Vec::new());
         for &n in &ns {
             let d = derivative(&analysis, p, n, draws, seed)?;
             let (u, use_) = if n == ns[0] {
@@ -1057,7 +1244,17 @@ fn systematics_table(ctx: &mut Ctx, _: &Config, _: &Config) -> anyhow::Result<()
                 d.tolerance_0p1_sigma
             )
             .ok();
-            tol.push((n as f64, d.tolerance_0p1_sigma / d.value.abs()));
+            let relative = d.tolerance_0p1_sigma / d.value.abs();
+            tol.push((n as f64, relative));
+            // First-order error of the tolerance from the derivative's (half of it for an even
+            // parameter, whose tolerance goes as the curvature's −1/2 power); none when the
+            // derivative is not resolved.
+            let r = d.dg_dtheta_se / d.dg_dtheta.abs();
+            tol_se.push(if r < 1.0 {
+                relative * r * if d.even { 0.5 } else { 1.0 }
+            } else {
+                f64::NAN
+            });
             if stop.load(Ordering::SeqCst) {
                 break 'all;
             }
@@ -1065,7 +1262,7 @@ fn systematics_table(ctx: &mut Ctx, _: &Config, _: &Config) -> anyhow::Result<()
         // A tolerance relative to a configured 0 (the source's offsets, the tilt) is not a
         // number: those are in the table only.
         if p.value(chamber.raw()).is_some_and(|v| v != 0.0) {
-            figure_points.push(Series::new(p.key, tol, Style::Points));
+            figure_points.push(Series::new(p.key, tol, Style::Points).with_errors(tol_se));
         }
     }
     std::fs::write(ctx.out.join("systematics.csv"), csv)?;
@@ -1118,6 +1315,7 @@ fn nuisance_table(ctx: &mut Ctx, _: &Config, _: &Config) -> anyhow::Result<()> {
         "height_sigma_m,draws,failed,marginal_coverage,fixed_coverage,truth_coverage,coverage_se,coverage_gain,coverage_gain_se,width_over_fixed_median,width_over_fixed_q1,width_over_fixed_q3,width_over_truth_median,width_over_truth_q1,width_over_truth_q3,at_prior_limit,coarse\n",
     );
     let mut series: [Vec<(f64, f64)>; 3] = Default::default();
+    let mut coverage_se = Vec::new();
     let stop = super::interrupt_flag();
     for sigma in NUISANCE_HEIGHT_SIGMAS_M {
         let config = variant(&chamber, |r| {
@@ -1175,6 +1373,7 @@ fn nuisance_table(ctx: &mut Ctx, _: &Config, _: &Config) -> anyhow::Result<()> {
         {
             series[k].push((1e3 * sigma, c));
         }
+        coverage_se.push(s.coverage_se);
         if r.not_started > 0 {
             break;
         }
@@ -1192,9 +1391,9 @@ fn nuisance_table(ctx: &mut Ctx, _: &Config, _: &Config) -> anyhow::Result<()> {
             x_log: false,
             y_log: false,
             series: vec![
-                Series::new("marginalised over the height", marginal, Style::Points),
-                Series::new("height fixed at 10 mm", fixed, Style::Points),
-                Series::new("true height known", truth, Style::Points),
+                Series::new("marginalised over the height", marginal, Style::Points).with_errors(coverage_se.clone()),
+                Series::new("height fixed at 10 mm", fixed, Style::Points).with_errors(coverage_se.clone()),
+                Series::new("true height known", truth, Style::Points).with_errors(coverage_se),
                 Series::new("68 %", xs.iter().map(|x| (*x, 0.68)).collect(), Style::Dashed),
             ],
         },

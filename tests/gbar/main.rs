@@ -13,6 +13,7 @@ mod crash;
 mod current;
 mod detector;
 mod efficiency;
+mod figures;
 mod fisher;
 mod geometry;
 mod intervals;

@@ -209,20 +209,22 @@ fn paper_quick_writes_every_figure_and_the_report() {
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     for stem in [
+        "fig01_geometry",
         "fig02_wall_current",
         "fig03_current_cut",
         "fig04_likelihood_n10",
         "fig04_likelihood_n10000",
         "fig05_sigma_vs_n_two_tau",
-        "fig07_shadow_zones",
-        "fig08_sigma_sqrt_n_vs_n",
-        "fig09_histogram_n200",
-        "fig09_histogram_n10000",
-        "fig10_kurtosis_vs_n",
-        "fig11_sigma_vs_tau",
-        "fig12_qr_wall_current",
-        "fig13_qr_likelihoods",
-        "fig14_qr_histogram",
+        "fig06_shadow_zones",
+        "fig07_sigma_sqrt_n_vs_n",
+        "figE1_mean_against_maximum",
+        "fig08_histogram_n200",
+        "fig08_histogram_n10000",
+        "fig09_kurtosis_vs_n",
+        "fig10_sigma_vs_tau",
+        "fig11_qr_wall_current",
+        "fig12_qr_likelihoods",
+        "fig13_qr_histogram",
     ] {
         for ext in ["svg", "png", "csv"] {
             let f = dir.path().join(format!("{stem}.{ext}"));

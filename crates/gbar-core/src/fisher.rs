@@ -232,6 +232,43 @@ struct Edge {
     f_mm: f64,
 }
 
+/// The probabilities of the seed's Fig. 6 dotted zones: F_max(g_hi) = P(λ_g0 and not λ_g_hi), the
+/// impact is allowed at g0 but in the shadow at g_hi > g0, and F_min(g_lo) likewise below, from
+/// `atoms` impacts simulated without the disks (seed `seed`). Returns
+/// ((F_max, its binomial standard error), (F_min, its error)), per atom.
+pub fn min_max_fractions(model: &Model, g_hi: f64, g_lo: f64, atoms: u64, seed: u64) -> ((f64, f64), (f64, f64)) {
+    let g0 = model.g_m_s2;
+    let mut free = *model;
+    free.geometry.disk_radius_m = 0.0;
+    free.reflection.enabled = false;
+    let sim = Simulator::new(free);
+    let geo = model.geometry;
+    let (hi, lo) = (0..atoms)
+        .into_par_iter()
+        .map(|i| {
+            let Fate::Annihilated(e) = sim.simulate_atom(seed, i) else {
+                return (0u64, 0u64);
+            };
+            if !e.event.surface.is_chamber() {
+                return (0, 0);
+            }
+            let allowed = geo.allowed_q(e.event.surface, &e.event.position_m);
+            let t = e.tof_s;
+            let lam = |g: f64| allowed.contains(0.5 * g * t * t);
+            if !lam(g0) {
+                return (0, 0);
+            }
+            (u64::from(!lam(g_hi)), u64::from(!lam(g_lo)))
+        })
+        .reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
+    let n = atoms as f64;
+    let with_se = |c: u64| {
+        let p = c as f64 / n;
+        (p, (p * (1.0 - p) / n).sqrt())
+    };
+    (with_se(hi), with_se(lo))
+}
+
 /// Steps of the min-max fit: F(g0 ± k Δ) for k = 1..=K, Δ = `MINMAX_STEP_REL` |g0|.
 const MINMAX_STEPS: usize = 5;
 const MINMAX_STEP_REL: f64 = 1e-3;

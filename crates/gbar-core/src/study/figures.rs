@@ -165,8 +165,10 @@ pub fn grid_for(config: &Config, atoms: u64) -> Result<Config, ConfigError> {
     })
 }
 
-/// Seed Figs. 4 and 13: the normalised likelihood ℓ(g) of `draws` draws of N = `atoms` on the
-/// grid of [`grid_for`], each as (g, ℓ) pairs (zeros for a draw whose likelihood vanishes).
+/// Seed Figs. 4 and 12: the normalised likelihood ℓ(g) of `draws` draws of N = `atoms`, each as
+/// (g, ℓ) pairs (zeros for a draw whose likelihood vanishes). The grid starts as
+/// [`grid_for`]'s and is widened (the same draws again) while some draw's ℓ at an end is above
+/// 1e-3 of its maximum, within 0.05 g0 … 6 g0: a panel shows each likelihood whole.
 pub fn likelihood_samples(
     config: &Config,
     mode: CurrentMode,
@@ -174,12 +176,43 @@ pub fn likelihood_samples(
     draws: u64,
     seed: u64,
 ) -> Result<Vec<Vec<(f64, f64)>>, ConfigError> {
+    let g0 = config.physics().g_m_s2();
+    let (lo_limit, hi_limit) = (0.05 * g0, 6.0 * g0);
+    let mut cfg = grid_for(config, atoms)?;
+    loop {
+        let samples = likelihood_on_grid(&cfg, mode, atoms, draws, seed);
+        let e = cfg.estimator();
+        let (lo, hi, points) = (e.g_min_m_s2(), e.g_max_m_s2(), e.grid_points());
+        let open = |end: fn(&[(f64, f64)]) -> f64| {
+            samples.iter().any(|s| {
+                let max = s.iter().map(|p| p.1).fold(0.0, f64::max);
+                max > 0.0 && end(s) > 1e-3 * max
+            })
+        };
+        let lo_open = open(|s| s[0].1) && lo > lo_limit;
+        let hi_open = open(|s| s[s.len() - 1].1) && hi < hi_limit;
+        if !lo_open && !hi_open {
+            return Ok(samples);
+        }
+        let width = hi - lo;
+        let new_lo = if lo_open { (lo - width).max(lo_limit) } else { lo };
+        let new_hi = if hi_open { (hi + width).min(hi_limit) } else { hi };
+        let new_points = ((points as f64 * (new_hi - new_lo) / width).round() as u32).min(2001);
+        cfg = cfg.variant(|r| {
+            r.estimator.g_min_m_s2 = new_lo;
+            r.estimator.g_max_m_s2 = new_hi;
+            r.estimator.grid_points = new_points;
+        })?;
+    }
+}
+
+/// [`likelihood_samples`] on the grid of `cfg`.
+fn likelihood_on_grid(cfg: &Config, mode: CurrentMode, atoms: u64, draws: u64, seed: u64) -> Vec<Vec<(f64, f64)>> {
     use rayon::prelude::*;
-    let cfg = grid_for(config, atoms)?;
-    let sim = Simulator::from_config(&cfg);
-    let cm = CurrentModel::from_config_with_mode(&cfg, mode);
-    let grid = Grid::from_config(&cfg);
-    Ok((0..draws)
+    let sim = Simulator::from_config(cfg);
+    let cm = CurrentModel::from_config_with_mode(cfg, mode);
+    let grid = Grid::from_config(cfg);
+    (0..draws)
         .into_par_iter()
         .map(|d| {
             let mut events = Vec::new();
@@ -197,9 +230,98 @@ pub fn likelihood_samples(
             let ell = acc.normalised().unwrap_or_else(|| vec![0.0; grid.len()]);
             grid.g_m_s2.iter().copied().zip(ell).collect()
         })
-        .collect())
+        .collect()
 }
 
+/// Seed Fig. 1: the chamber cut through its axis, with the direct paths of a few simulated atoms.
+/// Each path is drawn in its own vertical plane (a path from the axis stays in one): horizontal
+/// distance from the axis, signed by the side of the x axis it goes to, and height.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GeometrySketch {
+    /// The surfaces' cuts: (name, polyline), e.g. ("wall", …), ("upper disk", …).
+    pub surfaces: Vec<(String, Vec<(f64, f64)>)>,
+    /// One polyline per path, from the source to the first surface it meets.
+    pub paths: Vec<Vec<(f64, f64)>>,
+}
+
+/// The [`GeometrySketch`] of `model` with the first `paths` atoms of the run `seed`.
+pub fn geometry_sketch(model: &Model, paths: u64, seed: u64) -> GeometrySketch {
+    let geo = &model.geometry;
+    let g = model.g_m_s2;
+    let traced: Vec<Vec<(f64, f64)>> = (0..paths)
+        .filter_map(|i| {
+            let v0 = model.velocity.sample(&mut crate::simulate::atom_rng(seed, i));
+            let hit = geo.first_hit(&model.source_m, &v0, g, None)?;
+            let side = if v0.x < 0.0 { -1.0 } else { 1.0 };
+            Some(
+                (0..=80)
+                    .map(|k| {
+                        let t = hit.dt_s * k as f64 / 80.0;
+                        let p = model.source_m + v0 * t - Vec3::new(0.0, 0.0, 0.5 * g * t * t);
+                        (side * (p.x * p.x + p.y * p.y).sqrt(), p.z)
+                    })
+                    .collect(),
+            )
+        })
+        .collect();
+    let z_of = |f: fn(f64, f64) -> f64, init: f64| traced.iter().flatten().map(|p| p.1).fold(init, f);
+    let rc = geo.chamber_radius_m;
+    let bottom = geo.floor_z_m.unwrap_or(z_of(f64::min, -0.1));
+    let top = geo
+        .ceiling_z_m
+        .unwrap_or(z_of(f64::max, 0.1).max(2.0 * geo.disk_height_m));
+    let mut surfaces = vec![
+        ("wall".to_string(), vec![(-rc, bottom), (-rc, top)]),
+        ("wall".to_string(), vec![(rc, bottom), (rc, top)]),
+    ];
+    if let Some(z) = geo.floor_z_m {
+        surfaces.push(("floor".into(), vec![(-rc, z), (rc, z)]));
+    }
+    if let Some(z) = geo.ceiling_z_m {
+        surfaces.push(("ceiling".into(), vec![(-rc, z), (rc, z)]));
+    }
+    if geo.disk_radius_m > 0.0 {
+        let (rd, hd) = (geo.disk_radius_m, geo.disk_height_m);
+        surfaces.push(("upper disk".into(), vec![(-rd, hd), (rd, hd)]));
+        surfaces.push(("lower disk".into(), vec![(-rd, -hd), (rd, -hd)]));
+    }
+    GeometrySketch {
+        surfaces,
+        paths: traced,
+    }
+}
+
+/// The limits of the disks' shadow on the wall line X = 0, Y = R_c at the model's g: for each
+/// height of `zs_m`, the times of flight where an allowed interval ends (seed Fig. 11's dotted
+/// lines), as polylines (t, z), one per end, broken where that end does not exist.
+pub fn shadow_limits(model: &Model, zs_m: &[f64]) -> Vec<Vec<(f64, f64)>> {
+    let rc = model.geometry.chamber_radius_m;
+    let g = model.g_m_s2;
+    let mut by_end: Vec<Vec<Vec<(f64, f64)>>> = Vec::new();
+    let mut scratch = Vec::new();
+    let mut previous = 0;
+    for &z in zs_m {
+        let allowed = model.geometry.allowed_q(Surface::Wall, &Vec3::new(0.0, rc, z));
+        allowed.time_intervals(g, &mut scratch);
+        let ends: Vec<f64> = scratch
+            .iter()
+            .flat_map(|&(a, b)| [a, b])
+            .filter(|t| t.is_finite() && *t > 0.0)
+            .collect();
+        if ends.len() != previous {
+            // A different number of ends: start new pieces.
+            by_end.iter_mut().for_each(|pieces| pieces.push(Vec::new()));
+            previous = ends.len();
+        }
+        for (k, &t) in ends.iter().enumerate() {
+            while by_end.len() <= k {
+                by_end.push(vec![Vec::new()]);
+            }
+            by_end[k].last_mut().expect("a piece").push((t, z));
+        }
+    }
+    by_end.into_iter().flatten().filter(|p| p.len() >= 2).collect()
+}
 /// `draws` draws of each N of `atoms` on `config` (analysed in `mode`), with `selection`.
 pub fn draws_of(
     run: RunDraws,
@@ -227,20 +349,55 @@ pub fn dispersion_rows(
     seed: u64,
     fisher_atoms: u64,
 ) -> Result<(Vec<Row>, FisherReport), ConfigError> {
+    let d = dispersion_rows_with_maximum(run, config, mode, atoms, draws, seed, fisher_atoms)?;
+    Ok((d.mean, d.report))
+}
+
+/// The rows of [`dispersion_rows`] for both estimators of the same draws: the posterior mean ǧ
+/// (the seed's) and the maximum of the likelihood.
+#[derive(Debug, Clone)]
+pub struct Dispersion {
+    pub mean: Vec<Row>,
+    pub maximum: Vec<Row>,
+    pub report: FisherReport,
+}
+
+/// [`Dispersion`]: [`dispersion_rows`] with the rows of the likelihood's maximum beside them.
+pub fn dispersion_rows_with_maximum(
+    run: RunDraws,
+    config: &Config,
+    mode: CurrentMode,
+    atoms: &[u64],
+    draws: u64,
+    seed: u64,
+    fisher_atoms: u64,
+) -> Result<Dispersion, ConfigError> {
     let model = Model::from_config(config);
     let report = fisher(&model, mode, fisher_atoms, seed);
-    let mut rows = Vec::new();
+    let (mut mean, mut maximum) = (Vec::new(), Vec::new());
     for &n in atoms {
         let r = draws_of(run, &grid_for(config, n)?, mode, &[n], draws, seed, Selection::All);
-        rows.extend(summarise(
-            &r.results,
-            &r.failed,
-            model.g_m_s2,
-            report.crb_rel_sigma_sqrt_n,
-            report.minmax_rel_sigma_times_n,
-        ));
+        let rows = |draws: &[DrawResult]| {
+            summarise(
+                draws,
+                &r.failed,
+                model.g_m_s2,
+                report.crb_rel_sigma_sqrt_n,
+                report.minmax_rel_sigma_times_n,
+            )
+        };
+        mean.extend(rows(&r.results));
+        let at_maximum: Vec<DrawResult> = r
+            .results
+            .iter()
+            .map(|d| DrawResult {
+                g_mean_m_s2: d.g_mle_m_s2,
+                ..*d
+            })
+            .collect();
+        maximum.extend(rows(&at_maximum));
     }
-    Ok((rows, report))
+    Ok(Dispersion { mean, maximum, report })
 }
 
 /// The line of seed Fig. 5, the Cramér–Rao bound without disks in the open cylinder, which is
