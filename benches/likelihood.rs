@@ -13,6 +13,10 @@
 //! marginalised (`[estimator] nuisance`, 15 nodes that follow the posterior of θ): the ratio is
 //! the cost of the marginalisation, re-layings of the nodes included.
 //!
+//! `trap_n1000_exact`: the same draw analysis (paper-chamber.toml, exact mode) with the isotropic
+//! 1 MHz trap and with per-axis frequencies 0.8, 1.0, 1.3 MHz (the velocity density's harmonic
+//! expansion instead of its closed form): the ratio is the per-axis trap's cost.
+//!
 //! Run: `cargo bench --bench likelihood`.
 
 use std::path::PathBuf;
@@ -113,6 +117,32 @@ fn bench(c: &mut Criterion) {
     let mut g = c.benchmark_group("nuisance_run_n1000");
     g.sample_size(10);
     for (label, config) in [("fixed_theta", &fixed), ("disks_height_15_nodes", &marginal)] {
+        let template = Accumulator::from_config(config);
+        g.bench_function(label, |b| {
+            b.iter(|| {
+                let mut acc = template.clone();
+                acc.add_batch(&all);
+                acc.estimate().unwrap().g_mean_m_s2
+            })
+        });
+    }
+    g.finish();
+
+    // A trap with per-axis frequencies (a real Paul trap's 0.8, 1.0, 1.3 MHz) against the
+    // isotropic 1 MHz trap: one N = 1000 draw of paper-chamber.toml analysed in its `exact` mode
+    // on its 601-point grid, as `gbar estimate` does. The ratio is the cost of the density's
+    // harmonic expansion against the closed form (issue 17: within 2×).
+    let per_axis = base
+        .variant(|raw| {
+            raw.source.trap_frequency_hz = None;
+            raw.source.trap_frequencies_hz = Some([0.8e6, 1.0e6, 1.3e6]);
+        })
+        .unwrap();
+    let mut g = c.benchmark_group("trap_n1000_exact");
+    g.sample_size(10);
+    for (label, config) in [("isotropic_1MHz", &base), ("per_axis_0.8_1.0_1.3MHz", &per_axis)] {
+        let (events, _) = Simulator::from_config(config).simulate(4, 1000);
+        let all: Vec<_> = events.iter().map(|e| e.event).collect();
         let template = Accumulator::from_config(config);
         g.bench_function(label, |b| {
             b.iter(|| {

@@ -610,10 +610,10 @@ fn fig_tau(ctx: &mut Ctx, walls: &Config, _: &Config) -> anyhow::Result<()> {
         let cfg = variant(walls, |r| r.source.tau_s = tau)?;
         let (rows, report) = rows_for(ctx, &cfg, &ns, draws, ctx.seed ^ 0x44, 200_000)?;
         for (k, r) in rows.iter().enumerate() {
-            per_n[k].push((tau, r.rel_std_sqrt_n));
+            per_n[k].push((1e6 * tau, r.rel_std_sqrt_n));
             per_n_se[k].push(spread_sqrt_n_se(r));
         }
-        crb.push((tau, gbar::fisher::crb_rel_sigma_sqrt_n(G0_M_S2, report.edge_term)));
+        crb.push((1e6 * tau, gbar::fisher::crb_rel_sigma_sqrt_n(G0_M_S2, report.edge_term)));
     }
     let mut series: Vec<Series> = ns
         .iter()
@@ -624,7 +624,7 @@ fn fig_tau(ctx: &mut Ctx, walls: &Config, _: &Config) -> anyhow::Result<()> {
     save(
         &Figure {
             caption: format!("σ√N/g against τ, walls with disks, {draws} draws (seed Fig. 10)"),
-            x_label: "τ (s)".into(),
+            x_label: "τ (µs)".into(),
             y_label: "relative spread × √N".into(),
             x_log: true,
             y_log: true,
@@ -645,8 +645,11 @@ fn histogram_figure(values: &[f64], caption: String) -> Figure {
     let n_width = values.len() as f64 * (hi - lo) / bins as f64;
     let errors = hist.iter().map(|p| (p.1 / n_width).sqrt()).collect();
     let xs: Vec<f64> = (0..201).map(|i| lo + (hi - lo) * i as f64 / 200.0).collect();
-    let gauss = xs.iter().map(|&x| (x, paper_stats::unit_gauss_density(x))).collect();
-    let laplace = xs.iter().map(|&x| (x, paper_stats::unit_laplace_density(x))).collect();
+    // The reference curves down to a third of one draw per bin (below, no bin can test them).
+    let floor = 0.3 / n_width;
+    let curve = |f: fn(f64) -> f64| xs.iter().map(|&x| (x, f(x))).filter(|p| p.1 >= floor).collect();
+    let gauss = curve(paper_stats::unit_gauss_density);
+    let laplace = curve(paper_stats::unit_laplace_density);
     Figure {
         caption,
         x_label: "(ǧ − mean) / σ".into(),

@@ -9,11 +9,11 @@ use gbar::simulate::atom_rng;
 use crate::{chi2, chi2_limit, gl};
 
 fn model(polarisation: Vec3, freqs_hz: [f64; 3]) -> VelocityModel {
-    VelocityModel {
-        sigma_m_s: freqs_hz.map(trap_velocity_sigma_m_s),
-        recoil_m_s: recoil_speed_m_s(30e-6 * gbar::constants::ELEMENTARY_CHARGE_C),
+    VelocityModel::new(
+        freqs_hz.map(trap_velocity_sigma_m_s),
+        recoil_speed_m_s(30e-6 * gbar::constants::ELEMENTARY_CHARGE_C),
         polarisation,
-    }
+    )
 }
 
 /// χ² of sampled (|v|, v̂·ε) against the closed-form density. The density depends on v only
@@ -153,4 +153,74 @@ fn anisotropic_trap_sampler_follows_the_numerical_density() {
     assert!((total - 1.0).abs() < 2e-3, "∫ p d³v over the box = {total}");
     let (x2, dof) = chi2(&observed, &expected);
     assert!(x2 < chi2_limit(dof), "χ² = {x2:.1} for {dof} degrees of freedom");
+}
+
+/// A fine direct quadrature over the recoil direction (160 × 128 nodes, the polar axis where
+/// the integrand peaks): the reference of the harmonic expansion.
+fn fine_log_density(m: &VelocityModel, v: &Vec3) -> f64 {
+    let (nodes, weights): (Vec<f64>, Vec<f64>) = gl(160, 0.0, 1.0).into_iter().unzip();
+    m.log_density_quadrature(v, &nodes, &weights, 128)
+}
+
+/// Points where the density matters: speeds from 0 to v_r + 5 σ in directions spread over the
+/// sphere (a Fibonacci lattice), deterministic.
+fn probe_points(m: &VelocityModel) -> Vec<Vec3> {
+    let sigma = m.sigma_m_s.iter().fold(0.0f64, |a, &b| a.max(b));
+    let mut out = Vec::new();
+    let golden = PI * (3.0 - 5f64.sqrt());
+    for (k, frac) in [0.0, 0.2, 0.6, 0.9, 1.0, 1.1, 1.4, 2.0].iter().enumerate() {
+        let speed = frac * m.recoil_m_s + if *frac >= 2.0 { 1.5 * sigma } else { 0.0 };
+        for i in 0..24 {
+            let z = 1.0 - 2.0 * (i as f64 + 0.5) / 24.0;
+            let r = (1.0 - z * z).sqrt();
+            let phi = golden * (i + 7 * k) as f64;
+            out.push(Vec3::new(r * phi.cos(), r * phi.sin(), z) * speed);
+        }
+    }
+    out
+}
+
+/// The per-axis trap of a real Paul trap (0.8, 1.0, 1.3 MHz): the harmonic expansion of the
+/// density equals a fine quadrature to 1e-9 in ln p, for horizontal, vertical and tilted
+/// polarisations; and for an isotropic trap it equals the closed form.
+#[test]
+fn the_harmonic_expansion_of_a_per_axis_trap_equals_a_fine_quadrature() {
+    let tilted = Vec3::new(30f64.to_radians().sin(), 0.0, 30f64.to_radians().cos());
+    for eps in [Vec3::x(), Vec3::z(), tilted] {
+        let m = model(eps, [0.8e6, 1.0e6, 1.3e6]);
+        let h = m.expansion.expect("an expansion for a per-axis trap");
+        let (l, order) = h.degree_and_order();
+        assert!(l <= 40, "degree {l}");
+        let mut worst: f64 = 0.0;
+        for v in probe_points(&m) {
+            let fast = m.log_density(&v);
+            let fine = fine_log_density(&m, &v);
+            assert!((fast - fine).abs() < 1e-9, "ε {eps:?}, v {v:?}: {fast} against {fine}");
+            worst = worst.max((fast - fine).abs());
+        }
+        eprintln!("ε {eps:?}: degree {l}, order {order}, worst |Δ ln p| {worst:.1e}");
+    }
+    // The isotropic trap through the expansion (built directly) and the closed form.
+    let iso = model(Vec3::x(), [1e6; 3]);
+    let h = gbar::physics::velocity::HarmonicDensity::build(&iso).unwrap();
+    for v in probe_points(&iso) {
+        let closed = iso.log_density(&v);
+        let series = h.log_density(&v).unwrap();
+        assert!((closed - series).abs() < 1e-10, "v {v:?}: {closed} against {series}");
+    }
+}
+
+/// A model edited after it was built does not use the expansion of its former self.
+#[test]
+fn an_edited_velocity_model_does_not_use_a_stale_expansion() {
+    let mut m = model(Vec3::x(), [0.8e6, 1.0e6, 1.3e6]);
+    let v = Vec3::new(0.3, 1.2, -0.4);
+    m.sigma_m_s[2] = trap_velocity_sigma_m_s(1.6e6);
+    assert!(!m.expansion.unwrap().belongs_to(&m));
+    let fine = fine_log_density(&m, &v);
+    assert!(
+        (m.log_density(&v) - fine).abs() < 1e-7,
+        "{} against {fine}",
+        m.log_density(&v)
+    );
 }
