@@ -200,8 +200,8 @@ impl VelocityModel {
 ///
 /// The polar axis of the harmonics is ε (then only the anisotropy across ε makes m ≠ 0 terms).
 /// The c_lm come from a product quadrature on the sphere (exact for the band the series keeps);
-/// the series stops where every further coefficient is below 1e-13 of c_00 (above the
-/// quadrature's rounding) (degree 40 at most:
+/// the series stops where every further coefficient is below 1e-11 of c_00 (ln p then equals a
+/// fine quadrature to about 1e-11, tests/gbar/velocity.rs) (degree 40 at most:
 /// beyond, no expansion and the quadrature is used). An evaluation is a Bessel recurrence, the
 /// Legendre recurrences of the columns m kept and the sum, evaluated as e^|b| × (a sum of order
 /// 1/|b|), so that nothing overflows.
@@ -223,7 +223,7 @@ pub struct HarmonicDensity {
     /// Orders with a kept coefficient.
     used_m: Vec<usize>,
     /// The Legendre recurrences' constants: P̄_m^m = diagonal[m] sin^m θ, and for l > m
-    /// P̄_l^m = a[m][l] (z P̄_{l−1}^m − b[m][l] P̄_{l−2}^m).
+    /// P̄_l^m = a[m][l] z P̄_{l−1}^m + b[m][l] P̄_{l−2}^m (zero beyond l_max, for Clenshaw's sum).
     diagonal: Vec<f64>,
     recurrence_a: Vec<Vec<f64>>,
     recurrence_b: Vec<Vec<f64>>,
@@ -234,7 +234,7 @@ pub struct HarmonicDensity {
 /// The largest degree of the expansion; and the threshold under which a coefficient is dropped,
 /// relative to c_00.
 const HARMONIC_L_CAP: usize = 40;
-const HARMONIC_DROP: f64 = 1e-13;
+const HARMONIC_DROP: f64 = 1e-11;
 
 impl HarmonicDensity {
     /// The expansion of `model`'s density, or `None` when its series does not end by degree
@@ -324,16 +324,17 @@ impl HarmonicDensity {
             diagonal[m] = diagonal[m - 1] * ((2.0 * mf + 1.0) / (2.0 * mf)).sqrt();
         }
         let (mut recurrence_a, mut recurrence_b) = (
-            vec![vec![0.0; l_max + 1]; m_max + 1],
-            vec![vec![0.0; l_max + 1]; m_max + 1],
+            vec![vec![0.0; l_max + 3]; m_max + 1],
+            vec![vec![0.0; l_max + 3]; m_max + 1],
         );
         for m in 0..=m_max {
             let mf = m as f64;
             for l in m + 1..=l_max {
                 let lf = l as f64;
-                recurrence_a[m][l] = ((4.0 * lf * lf - 1.0) / (lf * lf - mf * mf)).sqrt();
-                recurrence_b[m][l] =
-                    (((lf - 1.0) * (lf - 1.0) - mf * mf) / (4.0 * (lf - 1.0) * (lf - 1.0) - 1.0)).sqrt();
+                let a = ((4.0 * lf * lf - 1.0) / (lf * lf - mf * mf)).sqrt();
+                let b = (((lf - 1.0) * (lf - 1.0) - mf * mf) / (4.0 * (lf - 1.0) * (lf - 1.0) - 1.0)).sqrt();
+                recurrence_a[m][l] = a;
+                recurrence_b[m][l] = -a * b;
             }
         }
         Some(HarmonicDensity {
@@ -414,26 +415,26 @@ impl HarmonicDensity {
             next_used += 1;
             let (cc, sc) = (&self.cos_coefficients[m], &self.sin_coefficients[m]);
             let (ra, rb) = (&self.recurrence_a[m], &self.recurrence_b[m]);
-            let mut p_prev = 0.0; // P̄_{l−1}^m
-            let mut p = self.diagonal[m] * st_m; // P̄_l^m at l = m
-            let mut a_cos = cc[m] * bessel[m] * p;
-            let mut a_sin = sc[m] * bessel[m] * p;
+            // Clenshaw's sum of Σ_l d_l P̄_l^m, d_l = ĩ_l c_lm, along the recurrence
+            // P̄_l = A_l P̄_{l−1} + B_l P̄_{l−2} (A_l = a_l z, B_l = b_l):
+            // y_l = d_l + A_{l+1} y_{l+1} + B_{l+2} y_{l+2} from l_max down to m; the sum is P̄_m^m y_m.
+            let (mut c1, mut c2, mut s1, mut s2) = (0.0, 0.0, 0.0, 0.0);
             if self.has_sin[m] {
-                for l in m + 1..=self.l_max {
-                    let next = ra[l] * (z * p - rb[l] * p_prev);
-                    (p_prev, p) = (p, next);
-                    let t = bessel[l] * p;
-                    a_cos += cc[l] * t;
-                    a_sin += sc[l] * t;
+                for l in (m..=self.l_max).rev() {
+                    let (a, b) = (ra[l + 1] * z, rb[l + 2]);
+                    let yc = bessel[l] * cc[l] + a * c1 + b * c2;
+                    let ys = bessel[l] * sc[l] + a * s1 + b * s2;
+                    (c2, c1, s2, s1) = (c1, yc, s1, ys);
                 }
             } else {
                 // ε along a trap axis: the sin(mφ) terms vanish by symmetry.
-                for l in m + 1..=self.l_max {
-                    let next = ra[l] * (z * p - rb[l] * p_prev);
-                    (p_prev, p) = (p, next);
-                    a_cos += cc[l] * bessel[l] * p;
+                for l in (m..=self.l_max).rev() {
+                    let yc = bessel[l] * cc[l] + ra[l + 1] * z * c1 + rb[l + 2] * c2;
+                    (c2, c1) = (c1, yc);
                 }
             }
+            let p_mm = self.diagonal[m] * st_m;
+            let (a_cos, a_sin) = (p_mm * c1, p_mm * s1);
             sum += if m == 0 {
                 a_cos
             } else {
