@@ -488,9 +488,13 @@ pub fn save(f: &Figure, dir: &Path, stem: &str) -> anyhow::Result<()> {
     } else {
         format!("series,{xn},{yn}\n")
     };
+    // A series without a name continues the one before it (see `looks`): its rows carry that name.
+    let mut name = String::new();
     for s in &f.series {
+        if !s.name.is_empty() {
+            name = s.name.replace(',', ";");
+        }
         for (k, (x, y)) in s.points.iter().enumerate() {
-            let name = s.name.replace(',', ";");
             if with_errors {
                 let e = s.y_err.get(k).map_or(String::new(), |e| e.to_string());
                 csv += &format!("{name},{x},{y},{e}\n");
@@ -648,7 +652,9 @@ where
     y += 8;
     if h.categories.is_empty() {
         // The colour bar: 0 (white) to max, with ticks.
-        let (top, bottom) = (y + 4, HEIGHT as i32 - 110);
+        // Room below the bar for the overlays' legend.
+        let named = h.overlays.iter().filter(|s| !s.name.is_empty()).count() as i32;
+        let (top, bottom) = (y + 4, HEIGHT as i32 - 60 - 45 * named);
         let steps = 200;
         for k in 0..steps {
             let v0 = k as f64 / steps as f64;
@@ -696,6 +702,12 @@ where
                         .map_err(err)?;
                 }
             }
+            Style::Dashed => {
+                side.draw(&PathElement::new(vec![(12, ym), (23, ym)], BLACK.stroke_width(2)))
+                    .map_err(err)?;
+                side.draw(&PathElement::new(vec![(31, ym), (42, ym)], BLACK.stroke_width(2)))
+                    .map_err(err)?;
+            }
             _ => {
                 side.draw(&PathElement::new(vec![(12, ym), (42, ym)], BLACK.stroke_width(2)))
                     .map_err(err)?;
@@ -733,9 +745,13 @@ pub fn save_heat(h: &HeatMap, dir: &Path, stem: &str) -> anyhow::Result<()> {
     std::fs::write(dir.join(format!("{stem}.csv")), csv)?;
     if !h.overlays.is_empty() {
         let mut o = format!("series,{},{}\n", csv_name(&h.x_label), csv_name(&h.y_label));
+        let mut name = String::new();
         for s in &h.overlays {
+            if !s.name.is_empty() {
+                name = s.name.replace(',', ";");
+            }
             for (x, y) in &s.points {
-                o += &format!("{},{x},{y}\n", s.name.replace(',', ";"));
+                o += &format!("{name},{x},{y}\n");
             }
         }
         std::fs::write(dir.join(format!("{stem}_overlays.csv")), o)?;

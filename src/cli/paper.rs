@@ -153,7 +153,7 @@ pub fn run(a: Args) -> Result<(), Failure> {
         let part_start = std::time::Instant::now();
         step(&mut ctx, &walls, &chamber_qr)?;
         let took = part_start.elapsed().as_secs_f64();
-        writeln!(ctx.report, "\n_This part (`{key}`) took {took:.0} s._\n").ok();
+        writeln!(ctx.report, "\n_This part (`{key}`) took {}._\n", seconds(took)).ok();
         times.push((key, took));
         if stop.load(Ordering::SeqCst) {
             // Ctrl-C: keep what is complete (this step's draws so far), skip the rest.
@@ -163,11 +163,11 @@ pub fn run(a: Args) -> Result<(), Failure> {
     }
     writeln!(ctx.report, "\n## Time of each part\n\n| part | time (s) |\n|---|---|").ok();
     for (key, took) in &times {
-        writeln!(ctx.report, "| `{key}` | {took:.0} |").ok();
+        writeln!(ctx.report, "| `{key}` | {} |", seconds(*took).trim_end_matches(" s")).ok();
     }
     writeln!(
         ctx.report,
-        "\nTotal time {:.0} s on this machine ({} threads).",
+        "\nTotal time {:.0} s on this machine ({} worker threads).",
         start.elapsed().as_secs_f64(),
         rayon::current_num_threads()
     )
@@ -179,6 +179,15 @@ pub fn run(a: Args) -> Result<(), Failure> {
         ctx.out.join("REPORT.md").display()
     );
     Ok(())
+}
+
+/// A duration in seconds as the report writes it: to the second, or to 0.1 s below 10 s.
+fn seconds(s: f64) -> String {
+    if s < 10.0 {
+        format!("{s:.1} s")
+    } else {
+        format!("{s:.0} s")
+    }
 }
 
 /// The draw runner of every part: the study's draws with a progress bar on a terminal and the
@@ -276,12 +285,30 @@ fn fig_currents(ctx: &mut Ctx, walls: &Config, _: &Config) -> anyhow::Result<()>
     Ok(())
 }
 
-/// [`numbers::likelihood_samples`] as one series per draw.
+/// [`numbers::likelihood_samples`] as one series per draw, shown where some draw's ℓ is above
+/// 1e-4 of its maximum (with a margin of a tenth of that range on each side).
 fn likelihood_samples(ctx: &Ctx, config: &Config, atoms: u64, draws: u64, seed: u64) -> anyhow::Result<Vec<Series>> {
-    Ok(numbers::likelihood_samples(config, ctx.mode, atoms, draws, seed)?
+    let samples = numbers::likelihood_samples(config, ctx.mode, atoms, draws, seed)?;
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for s in &samples {
+        let max = s.iter().map(|p| p.1).fold(0.0, f64::max);
+        for p in s.iter().filter(|p| p.1 > 1e-4 * max) {
+            lo = lo.min(p.0);
+            hi = hi.max(p.0);
+        }
+    }
+    let margin = 0.1 * (hi - lo);
+    let shown = |p: &(f64, f64)| !lo.is_finite() || (p.0 >= lo - margin && p.0 <= hi + margin);
+    Ok(samples
         .into_iter()
         .enumerate()
-        .map(|(d, points)| Series::new(format!("draw {d}"), points, Style::Line))
+        .map(|(d, points)| {
+            Series::new(
+                format!("draw {d}"),
+                points.into_iter().filter(shown).collect(),
+                Style::Line,
+            )
+        })
         .collect())
 }
 
@@ -310,10 +337,33 @@ fn fig_likelihoods(ctx: &mut Ctx, walls: &Config, _: &Config) -> anyhow::Result<
 
 fn fig_shadow_zones(ctx: &mut Ctx, walls: &Config, _: &Config) -> anyhow::Result<()> {
     let model = Model::from_config(walls);
-    let map = numbers::shadow_zone_map(&model, linspace(-0.5, 0.3, 160), linspace(0.04, 0.5, 220));
+    // The seed's Fig. 6: the current j(z, t) with the shadow's limits at g0 (dotted) and at
+    // 1.2 g0 and 0.8 g0 (dashed); between a dotted and a dashed line lie F_max's and F_min's zones.
+    let zs = linspace(-0.5, 0.3, 160);
+    let current = numbers::wall_current_map(&model, zs.clone(), linspace(0.04, 0.5, 220));
+    let mut h = heat(
+        current,
+        "wall current j(z, t) with the disks' shadow limits at g0, 1.2 g0 and 0.8 g0, walls only (seed Fig. 6)",
+        "j (1/(s m²) per atom)",
+    );
+    let fine_z = linspace(-0.5, 0.3, 801);
+    for (factor, style, name) in [
+        (1.0, Style::Dotted, "shadow limits at g0"),
+        (1.2, Style::Dashed, "at 1.2 g0 (F_max's zone: between it and g0's)"),
+        (0.8, Style::Line, "at 0.8 g0 (F_min's zone)"),
+    ] {
+        let mut at = model;
+        at.g_m_s2 = factor * model.g_m_s2;
+        for (k, line) in numbers::shadow_limits(&at, &fine_z).into_iter().enumerate() {
+            h.overlays
+                .push(Series::new(if k == 0 { name } else { "" }, line, style));
+        }
+    }
+    save_heat(&h, &ctx.out, "fig06_shadow_zones")?;
+    let map = numbers::shadow_zone_map(&model, zs, linspace(0.04, 0.5, 220));
     let mut h = heat(
         map,
-        "shadow zones on the wall at X = 0, Y = R_c, walls only (seed Fig. 6)",
+        "shadow zones on the wall at X = 0, Y = R_c, walls only (the zones of seed Fig. 6)",
         "zone of the wall point (z, t)",
     );
     h.categories = vec![
@@ -322,13 +372,13 @@ fn fig_shadow_zones(ctx: &mut Ctx, walls: &Config, _: &Config) -> anyhow::Result
         "allowed at g0, shadowed at 1.2 g0 (F_max)".into(),
         "allowed at g0, shadowed at 0.8 g0 (F_min)".into(),
     ];
-    save_heat(&h, &ctx.out, "fig06_shadow_zones")?;
+    save_heat(&h, &ctx.out, "fig06b_shadow_zone_codes")?;
     let atoms = ctx.draws(200_000, 2_000_000);
     let ((f_max, f_max_se), (f_min, f_min_se)) =
         gbar::fisher::min_max_fractions(&model, 1.2 * model.g_m_s2, 0.8 * model.g_m_s2, atoms, ctx.seed ^ 0x07);
     writeln!(
         ctx.report,
-        "## Shadow zones (Figure 6)\n\nFigure `fig06_shadow_zones`. The probabilities of an impact in the two zones that are allowed at g0 but in the shadow at the other g (from {atoms} impacts simulated without the disks, all chamber surfaces): \
+        "## Shadow zones (Figure 6)\n\nFigures `fig06_shadow_zones` (the current with the shadow's limits at the three g) and `fig06b_shadow_zone_codes` (the zones). The probabilities of an impact in the two zones that are allowed at g0 but in the shadow at the other g (from {atoms} impacts on the wall simulated without the disks): \
          F_max(1.2 g0) = {f_max:.4} ± {f_max_se:.4}, F_min(0.8 g0) = {f_min:.4} ± {f_min_se:.4} per atom.\n"
     )
     .ok();
@@ -729,6 +779,7 @@ fn fig_quantum_reflection(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Res
     )
     .ok();
     let mut hist = None;
+    let mut spreads = [f64::NAN; 2]; // σ/g without and with reflection
     for c in numbers::qr_comparison(&runner(), qr, ctx.mode, draws, ctx.seed ^ 0x77, ctx.seed)? {
         let (on, s) = (c.reflection, c.fates);
         let label = if on { "with QR" } else { "without QR" };
@@ -765,6 +816,7 @@ fn fig_quantum_reflection(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Res
                 format!("standardised ǧ with quantum reflection, N = 1000, {draws} draws (seed Fig. 13)"),
             ));
         }
+        spreads[usize::from(on)] = row.g_std_m_s2 / G0_M_S2;
         writeln!(
             ctx.report,
             "| relative σ, {label} | {} | {:.3} % | {:.3} % |",
@@ -795,7 +847,19 @@ fn fig_quantum_reflection(ctx: &mut Ctx, _: &Config, qr: &Config) -> anyhow::Res
     }
     writeln!(
         ctx.report,
-        "\nThe seed gives neither its chamber height nor τ for Section V; with ours the spreads come out larger than the seed's, in about the same ratio with/without quantum reflection. Paths with two or more reflections are outside the likelihood model in a closed chamber (a density floor stands for them); in the open cylinder any number of wall reflections with at most one on a horizontal surface are modelled.\n"
+        "\nFigures `fig11_qr_wall_current` (the current on the wall with the shadow's limits dotted), `fig12_qr_likelihoods`, `fig13_qr_histogram`. \
+         The seed gives neither its chamber height nor τ for Section V. With ours σ/g is {:.3} % without and {:.3} % with quantum reflection, {:.2} and {:.2} times the seed's 0.36 % and 0.54 %; \
+         the ratio with/without is {:.2}, the seed's 1.50: our choices do not reproduce Section V (the parts below scan the height and τ).\n",
+        100.0 * spreads[0],
+        100.0 * spreads[1],
+        spreads[0] / 0.0036,
+        spreads[1] / 0.0054,
+        spreads[1] / spreads[0]
+    )
+    .ok();
+    writeln!(
+        ctx.report,
+        "Paths with two or more reflections are outside the likelihood model in a closed chamber (a density floor stands for them); in the open cylinder any number of wall reflections with at most one on a horizontal surface are modelled.\n"
     )
     .ok();
     Ok(())

@@ -216,6 +216,7 @@ fn paper_quick_writes_every_figure_and_the_report() {
         "fig04_likelihood_n10000",
         "fig05_sigma_vs_n_two_tau",
         "fig06_shadow_zones",
+        "fig06b_shadow_zone_codes",
         "fig07_sigma_sqrt_n_vs_n",
         "figE1_mean_against_maximum",
         "fig08_histogram_n200",
