@@ -91,7 +91,7 @@ pub fn current_cut(config: &Config, z_m: f64, tau_s: f64, ts_s: &[f64]) -> Resul
     Ok(CurrentCut { j, big_j })
 }
 
-/// The zones of seed Fig. 7: where an event at (z, t) tells g from 1.2 g and 0.8 g by the
+/// The zones of seed Fig. 6: where an event at (z, t) tells g from 1.2 g and 0.8 g by the
 /// shadow alone. The value of each zone is its code in the figure.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ShadowZone {
@@ -123,12 +123,12 @@ pub fn shadow_zone(model: &Model, z_m: f64, t_s: f64) -> ShadowZone {
     }
 }
 
-/// Seed Fig. 7 as a map of zone codes.
+/// Seed Fig. 6's zones as a map of zone codes.
 pub fn shadow_zone_map(model: &Model, zs_m: Vec<f64>, ts_s: Vec<f64>) -> WallMap {
     WallMap::compute(model, zs_m, ts_s, |r, t| shadow_zone(model, r.z, t) as u8 as f64)
 }
 
-/// Seed Fig. 12: the wall current with quantum reflection, the direct term (inside the allowed
+/// Seed Fig. 11: the wall current with quantum reflection, the direct term (inside the allowed
 /// intervals) plus the singly reflected paths, per atom, at τ = 0 and the model's g.
 pub fn qr_wall_current_map(model: &Model, zs_m: Vec<f64>, ts_s: Vec<f64>) -> WallMap {
     let cm = CurrentModel::new(*model, CurrentMode::Fast, 0.0);
@@ -337,7 +337,7 @@ pub fn draws_of(
     run(&study, &jobs)
 }
 
-/// Seed Figs. 8, 10, 11 and Fig. 5's points: one summary [`Row`] per N (each N on its
+/// Seed Figs. 7, 9, 10 and Fig. 5's points: one summary [`Row`] per N (each N on its
 /// [`grid_for`]), with the Cramér–Rao and min-max references from a Fisher run of
 /// `fisher_atoms` atoms.
 pub fn dispersion_rows(

@@ -1,7 +1,7 @@
 //! The statistics behind the seed paper's figures and tables, as `gbar study paper` computes
 //! them from the draws of a [`Study`](super::Study): means with their Monte Carlo error, the
 //! draw-by-draw differences of two analyses of the same draws, the standardised histogram of
-//! ǧ (seed Fig. 9) with its Gauss and Laplace references, and the verdict of a coverage cell
+//! ǧ (seed Fig. 8) with its Gauss and Laplace references, and the verdict of a coverage cell
 //! against the targets of the published intervals.
 
 use super::DrawResult;
@@ -47,7 +47,7 @@ pub fn standardised_histogram(values: &[f64], lo: f64, hi: f64, bins: usize) -> 
         .collect()
 }
 
-/// The unit Gauss density, the reference of the seed's Fig. 9.
+/// The unit Gauss density, the reference of the seed's Fig. 8.
 pub fn unit_gauss_density(u: f64) -> f64 {
     (-0.5 * u * u).exp() / (2.0 * std::f64::consts::PI).sqrt()
 }
