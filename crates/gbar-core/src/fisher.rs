@@ -24,6 +24,7 @@ use rayon::prelude::*;
 
 use crate::config::CurrentMode;
 use crate::likelihood::CurrentModel;
+use crate::physics::geometry::Geometry;
 use crate::simulate::{Fate, Model, Simulator};
 
 /// Whether the Fisher information per atom is finite in this geometry. In the open cylinder
@@ -238,23 +239,13 @@ struct Edge {
 /// ((F_max, its binomial standard error), (F_min, its error)), per atom.
 pub fn min_max_fractions(model: &Model, g_hi: f64, g_lo: f64, atoms: u64, seed: u64) -> ((f64, f64), (f64, f64)) {
     let g0 = model.g_m_s2;
-    let mut free = *model;
-    free.geometry.disk_radius_m = 0.0;
-    free.reflection.enabled = false;
-    let sim = Simulator::new(free);
-    let geo = model.geometry;
+    let sim = free_simulator(model);
     let (hi, lo) = (0..atoms)
         .into_par_iter()
         .map(|i| {
-            let Fate::Annihilated(e) = sim.simulate_atom(seed, i) else {
+            let Some((_, lam)) = free_impact(&sim, &model.geometry, seed, i) else {
                 return (0u64, 0u64);
             };
-            if !e.event.surface.is_chamber() {
-                return (0, 0);
-            }
-            let allowed = geo.allowed_q(e.event.surface, &e.event.position_m);
-            let t = e.tof_s;
-            let lam = |g: f64| allowed.contains(0.5 * g * t * t);
             if !lam(g0) {
                 return (0, 0);
             }
@@ -275,13 +266,33 @@ const MINMAX_STEP_REL: f64 = 1e-3;
 /// δg of the I2 volume formula, relative to |g0|.
 const EDGE_DELTA_REL: f64 = 1e-2;
 
-/// I2 and the min-max slopes from impacts simulated without the disks.
-fn edge_quantities(model: &Model, atoms: u64, seed: u64) -> Edge {
-    let g0 = model.g_m_s2;
+/// The simulator of the impacts the shadow's quantities are counted on: `model` without the
+/// disks and without reflection.
+fn free_simulator(model: &Model) -> Simulator {
     let mut free = *model;
     free.geometry.disk_radius_m = 0.0;
     free.reflection.enabled = false;
-    let sim = Simulator::new(free);
+    Simulator::new(free)
+}
+
+/// Atom `index`'s free impact on the chamber, if it reaches it: its time of flight t and λ_g,
+/// whether the direct path to its point at t is allowed by the disks of `geo` at g.
+fn free_impact(sim: &Simulator, geo: &Geometry, seed: u64, index: u64) -> Option<(f64, impl Fn(f64) -> bool)> {
+    let Fate::Annihilated(e) = sim.simulate_atom(seed, index) else {
+        return None;
+    };
+    if !e.event.surface.is_chamber() {
+        return None;
+    }
+    let allowed = geo.allowed_q(e.event.surface, &e.event.position_m);
+    let t = e.tof_s;
+    Some((t, move |g: f64| allowed.contains(0.5 * g * t * t)))
+}
+
+/// I2 and the min-max slopes from impacts simulated without the disks.
+fn edge_quantities(model: &Model, atoms: u64, seed: u64) -> Edge {
+    let g0 = model.g_m_s2;
+    let sim = free_simulator(model);
     let geo = model.geometry;
     let delta = EDGE_DELTA_REL * g0.abs();
     let step = MINMAX_STEP_REL * g0.abs();
@@ -294,15 +305,9 @@ fn edge_quantities(model: &Model, atoms: u64, seed: u64) -> Edge {
         .map(|c| {
             let mut a = zero;
             for i in c * FISHER_CHUNK..((c + 1) * FISHER_CHUNK).min(atoms) {
-                let Fate::Annihilated(e) = sim.simulate_atom(seed, i) else {
+                let Some((t, lam)) = free_impact(&sim, &geo, seed, i) else {
                     continue;
                 };
-                if !e.event.surface.is_chamber() {
-                    continue;
-                }
-                let allowed = geo.allowed_q(e.event.surface, &e.event.position_m);
-                let t = e.tof_s;
-                let lam = |g: f64| allowed.contains(0.5 * g * t * t);
                 let x = if lam(g0 - 0.5 * delta) != lam(g0 + 0.5 * delta) {
                     t / delta
                 } else {
