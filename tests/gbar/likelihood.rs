@@ -1249,3 +1249,52 @@ fn a_floor_event_at_or_just_beyond_the_walls_edge_is_analysed_as_the_floor_just_
         }
     }
 }
+
+#[test]
+fn the_tabulated_reflected_current_equals_the_path_by_path_one() {
+    // The reflected current of a grid's range from its per-event table against the same pieces
+    // and paths evaluated path by path, to 1e-10 of the event's current J (what the likelihood
+    // takes the logarithm of), at g inside the range (between grid points too), for the events
+    // of the closed chamber and of the open cylinder with quantum reflection (paths with many
+    // wall bounces), on a wide range (the adaptive grid's first) and a narrow one.
+    let mut open = preset("paper-walls.toml").raw().clone();
+    open.physics.quantum_reflection = true;
+    let open = gbar::config::Config::from_raw(open, gbar::config::Origin::Inline).unwrap();
+    for (name, config) in [
+        ("paper-chamber-qr", preset("paper-chamber-qr.toml")),
+        ("open cylinder with QR", open),
+    ] {
+        let sim = Simulator::from_config(&config);
+        let cm = CurrentModel::from_config_with_mode(&config, CurrentMode::Exact);
+        let (events, _) = sim.simulate(77, 400);
+        let (mut untabulated, mut parts, mut worst) = (0, 0, 0.0f64);
+        let mut scratch = Default::default();
+        for e in events.iter().filter(|e| e.event.surface.is_chamber()).take(40) {
+            let p = cm.prepare(&e.event);
+            for (g_a, g_b) in [(4.905, 19.62), (8.81, 10.81)] {
+                let table = cm.reflected_table(&p, g_a, g_b).expect("one sign, τ > 0");
+                let reference = table.without_fits();
+                let (u, n) = table.untabulated();
+                (untabulated, parts) = (untabulated + u, parts + n);
+                for k in 0..7 {
+                    let g = g_a + (g_b - g_a) * (0.013 + 0.16 * k as f64);
+                    let want = cm.reflected_from_table(&p, &reference, g, &mut scratch);
+                    let got = cm.reflected_from_table(&p, &table, g, &mut scratch);
+                    let total = cm.current(&p, g, &mut Vec::new());
+                    let err = (got - want).abs() / total;
+                    worst = worst.max(err);
+                    assert!(
+                        err <= 1e-10,
+                        "{name}: event {} g {g} in [{g_a}, {g_b}]: table {got} vs path by path {want} (J {total})",
+                        e.event.event_id
+                    );
+                }
+            }
+        }
+        println!("{name}: {untabulated} of {parts} parts path by path, worst error {worst:.1e} of J");
+        assert!(
+            untabulated * 10 < parts,
+            "{name}: {untabulated} of {parts} parts not tabulated"
+        );
+    }
+}

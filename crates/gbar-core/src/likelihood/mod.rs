@@ -59,6 +59,7 @@ pub mod logistic_gauss;
 pub mod map;
 pub mod position_kernel;
 pub mod reflected;
+pub mod reflected_table;
 pub mod shadow;
 pub mod time_kernel;
 
@@ -72,6 +73,7 @@ use crate::event::{Event, Surface};
 use crate::likelihood::efficiency::MeanEfficiency;
 use crate::likelihood::logistic_gauss::{WHOLE_NODE, WHOLE_W0, WHOLE_W1};
 use crate::likelihood::position_kernel::Smearing;
+use crate::likelihood::reflected_table::ReflectedTable;
 use crate::likelihood::shadow::AllowedQ;
 use crate::likelihood::time_kernel::TimeKernel;
 use crate::numerics::gauss_legendre;
@@ -132,15 +134,9 @@ pub const REFLECTED_SAMPLE_STEP_TAUS: f64 = 2.0;
 /// of [`REFLECTED_SAMPLE_STEP_TAUS`].
 const MAX_CHANGES_PER_STEP: usize = 64;
 
-/// Chebyshev nodes per panel of the reflected current on a grid.
-const REFLECTED_NODES: usize = 16;
-
-/// Largest panel of the reflected current on a grid, in g-shifts that move a step by τ.
-const REFLECTED_PANEL_STEPS: f64 = 16.0;
-
-/// Largest error of ln J_QR allowed at the check points of a panel's interpolant (the grid
-/// values then equal the pointwise ones to ~1e-10 relative).
-const REFLECTED_LOG_TOLERANCE: f64 = 1e-10;
+/// How far beyond the convolution window, in τ (or σ_t), the reflected current of a grid is
+/// tabulated: the half-line rules' nodes lie within a few τ of it.
+const REFLECTED_TABLE_MARGIN_TAUS: f64 = 16.0;
 
 /// The reference gravity and the factor √|g| of the scaled time s = t √|g| (see
 /// `CurrentModel::reflected_pieces`); g = 0 keeps t itself.
@@ -450,85 +446,84 @@ impl CurrentModel {
         }
     }
 
-    /// J_QR at every point of `grid` into `out` (added to what is there). The steps are located
-    /// once for the whole grid when its points share a sign (see [`Self::reflected_pieces`]);
-    /// where no piece reaches a point's window J_QR is 0, and elsewhere it is a smooth positive
-    /// function of g (the convolution smooths each step over τ), so its logarithm is
-    /// interpolated by Chebyshev series on panels of the grid, each checked at the midpoints
-    /// between its nodes to [`REFLECTED_LOG_TOLERANCE`] (else split, down to direct evaluation).
+    /// J_QR at every point of `grid` into `out` (added to what is there). When the grid's
+    /// points share a sign, the steps are located once for the whole grid and each piece is
+    /// tabulated ([`Self::reflected_table`]); every g then takes the same convolution as
+    /// [`Self::reflected_current`], of the interpolated current instead of the path-by-path one.
     fn add_reflected_on_grid(&self, ev: &PreparedEvent, grid: &[f64], out: &mut [f64]) {
-        // How far a step is smoothed: τ, or max(τ, σ_t) with a time resolution.
-        let tau = self.kernel.scale_s();
-        let (g_a, g_b) = (grid[0], grid[grid.len() - 1]);
-        if self.kernel.is_delta() || g_a * g_b <= 0.0 || g_a.is_nan() || g_b.is_nan() {
+        let Some(table) = self.reflected_table(ev, grid[0], grid[grid.len() - 1]) else {
             for (o, &g) in out.iter_mut().zip(grid) {
                 *o += self.reflected_current(ev, g);
             }
             return;
-        }
-        let w = self.kernel.window_s();
-        let (w_lo, w_hi) = (ev.t_s - w, ev.t_s + w);
-        // The scaled-time span of the windows of every g in [ga, gb].
-        let span = |ga: f64, gb: f64| {
-            let (sa, sb) = (scaled_time(ga).1, scaled_time(gb).1);
-            ((w_lo * sa).min(w_lo * sb), (w_hi * sa).max(w_hi * sb))
         };
+        let mut parts = Default::default();
+        for (o, &g) in out.iter_mut().zip(grid) {
+            *o += self.reflected_from_table(ev, &table, g, &mut parts);
+        }
+    }
+
+    /// The reflected current of the event for every g in [g_a, g_b], tabulated: its steps
+    /// located once (see [`Self::reflected_pieces`]), each piece interpolated in scaled time
+    /// and λ = √|g| ([`crate::likelihood::reflected_table`]). `None` without a spread of T or
+    /// when the range holds g = 0 or both signs (then J_QR is evaluated g by g).
+    pub fn reflected_table(&self, ev: &PreparedEvent, g_a: f64, g_b: f64) -> Option<ReflectedTable> {
+        if self.kernel.is_delta() || g_a * g_b <= 0.0 || g_a.is_nan() || g_b.is_nan() {
+            return None;
+        }
+        // The half-line rules put nodes up to a few τ beyond the window: the table reaches
+        // further, so that they are interpolated too.
+        let reach = self.kernel.window_s() + REFLECTED_TABLE_MARGIN_TAUS * self.kernel.scale_s();
+        let (r_lo, r_hi) = (ev.t_s - reach, ev.t_s + reach);
+        let (l_a, l_b) = (scaled_time(g_a).1, scaled_time(g_b).1);
+        let (l_lo, l_hi) = (l_a.min(l_b), l_a.max(l_b));
+        let (s_lo, s_hi) = ((r_lo * l_lo).min(r_lo * l_hi), (r_hi * l_lo).max(r_hi * l_hi));
         let (g_ref, _) = scaled_time(g_a);
-        let (s_lo, s_hi) = span(g_a, g_b);
         let mut pieces = Vec::new();
         // Pruned where launch speeds are lowest (see [`crate::likelihood::reflected::for_each_path`]).
         let prune_g = if g_a.abs() < g_b.abs() { g_a } else { g_b };
         self.reflected_pieces(ev, g_ref, prune_g, s_lo, s_hi, &mut pieces);
-        if pieces.is_empty() {
-            return;
-        }
-        let reaches = |ga: f64, gb: f64| {
-            let (lo, hi) = span(ga, gb);
-            pieces.iter().any(|&(a, b)| b > lo && a < hi)
+        let context = crate::likelihood::reflected_table::TableContext {
+            model: &self.model,
+            surface: ev.surface,
+            r: &ev.r_m,
+            normal: &ev.normal,
+            g_ref,
+            prune_g,
         };
-        let at = |g: f64| {
-            // This g's own window: the pieces as [`Self::reflected_current`] finds them.
-            let (lo, hi) = span(g, g);
-            let here: Vec<(f64, f64)> = pieces.iter().copied().filter(|&(a, b)| b > lo && a < hi).collect();
-            self.convolve_reflected(ev, g, &here)
-        };
-        // A step moves by τ when g changes by about 2 g τ / T: a panel spans at most
-        // REFLECTED_PANEL_STEPS of those, so that its nodes resolve the smoothed steps.
-        let panel_max = |g: f64| REFLECTED_PANEL_STEPS * 2.0 * g.abs() * tau / ev.t_s;
-        let mut stack = vec![(0usize, grid.len() - 1)];
-        while let Some((i0, i1)) = stack.pop() {
-            let (ga, gb) = (grid[i0], grid[i1]);
-            if !reaches(ga, gb) {
-                continue; // J_QR = 0 on the whole panel
-            }
-            let n_points = i1 - i0 + 1;
-            if n_points <= 2 * REFLECTED_NODES {
-                for k in i0..=i1 {
-                    out[k] += at(grid[k]);
-                }
+        Some(context.build(&pieces, (s_lo, s_hi), (l_lo, l_hi)))
+    }
+
+    /// J_QR at g (within the range `table` was built for) from the table: the convolution of
+    /// [`Self::reflected_current`], piece by piece, of the interpolated current (path by path,
+    /// with the table's paths, where a part is not interpolated). `parts` is scratch space.
+    pub fn reflected_from_table(
+        &self,
+        ev: &PreparedEvent,
+        table: &ReflectedTable,
+        g: f64,
+        parts: &mut crate::likelihood::reflected_table::AtLambda,
+    ) -> f64 {
+        let w = self.kernel.window_s();
+        let lambda = scaled_time(g).1;
+        // This g's own window in scaled time: the pieces as [`Self::reflected_current`] finds them.
+        let (lo, hi) = ((ev.t_s - w) * lambda, (ev.t_s + w) * lambda);
+        let mut sum = 0.0;
+        for (k, piece) in table.pieces.iter().enumerate() {
+            if !(piece.s_b > lo && piece.s_a < hi) {
                 continue;
             }
-            // ln J_QR is −∞ where J_QR = 0: such a panel is not fitted (finite values only).
-            let ln_at = |g: f64| at(g).ln();
-            let fitted = if gb - ga <= panel_max(0.5 * (ga + gb)) {
-                crate::numerics::Chebyshev::fit(ga, gb, REFLECTED_NODES, ln_at)
-                    .filter(|c| c.matches_at_midpoints(ln_at, REFLECTED_LOG_TOLERANCE))
-            } else {
-                None
-            };
-            match fitted {
-                Some(c) => {
-                    for k in i0..=i1 {
-                        out[k] += c.eval(grid[k]).exp();
-                    }
-                }
-                None => {
-                    let mid = (i0 + i1) / 2;
-                    stack.push((i0, mid));
-                    stack.push((mid + 1, i1));
-                }
-            }
+            table.at_lambda(k, lambda, parts);
+            let interval = [(piece.s_a / lambda, piece.s_b / lambda)];
+            let parts = &*parts;
+            sum += self.convolve(&interval, ev.t_s, |t| {
+                let s = lambda * t;
+                parts
+                    .current(s)
+                    .unwrap_or_else(|| table.path_by_path(&self.model, ev.surface, &ev.r_m, &ev.normal, s, lambda))
+            });
         }
+        sum
     }
 
     /// The direct current with a position resolution, its edge factor included (see

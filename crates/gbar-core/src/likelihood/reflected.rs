@@ -58,6 +58,11 @@ pub struct ReflectedPath {
     pub t_bounce_s: f64,
     /// Π |r|²(v⊥) over the bounces.
     pub bounce_probability: f64,
+    /// The normal speed at each wall bounce (the horizontal speed of a radial path), m/s; 0
+    /// without one.
+    pub wall_speed_m_s: f64,
+    /// The normal speed at the plane bounce, m/s; 0 without one.
+    pub plane_speed_m_s: f64,
     /// Velocity on arrival at R, m/s.
     pub v_arrival: Vec3,
     /// 1 / |∂r/∂v0| at time t, s⁻³.
@@ -85,6 +90,7 @@ fn follow(
     let geo = &model.geometry;
     let (mut p, mut v, mut leaving, mut elapsed) = (Vec3::zeros(), v0, None, 0.0);
     let (mut first_face, mut t_first, mut probability) = (Face::Wall, 0.0, 1.0);
+    let mut plane_speed = 0.0;
     let (mut walls_left, mut plane_left) = (wall_bounces, plane);
     let bounces = wall_bounces + u32::from(plane.is_some());
     for k in 0..bounces {
@@ -98,7 +104,8 @@ fn follow(
             probability *= wall_probability;
         } else if plane_left == Some(hit.face.surface()) {
             plane_left = None;
-            probability *= model.reflection.probability(hit.velocity.dot(&hit.normal));
+            plane_speed = hit.velocity.dot(&hit.normal).abs();
+            probability *= model.reflection.probability(plane_speed);
         } else {
             return None;
         }
@@ -123,6 +130,8 @@ fn follow(
         plane,
         t_bounce_s: t_first,
         bounce_probability: probability,
+        wall_speed_m_s: if wall_bounces > 0 { v0.xy().norm() } else { 0.0 },
+        plane_speed_m_s: plane_speed,
         v_arrival: last.velocity,
         inverse_jacobian: 1.0 / jacobian(t_first),
     })
@@ -329,19 +338,51 @@ pub fn for_each_path(
 /// The reflected current Σ_paths p(v0) |∂v0/∂r| (v·n) Π|r|²(bounces) (1 − |r|²(R)) at the
 /// chamber point `r` (outward normal `normal`), time of flight `t`, gravity `g`.
 pub fn j_reflected(model: &Model, surface: Surface, r: &Vec3, normal: &Vec3, t: f64, g: f64) -> f64 {
-    let qr = &model.reflection;
     let mut sum = 0.0;
-    for_each_path(model, surface, r, t, g, g, |p| {
-        let flux = p.v_arrival.dot(normal);
-        if flux > 0.0 {
-            sum += model.velocity.density(&p.v0)
-                * p.inverse_jacobian
-                * flux
-                * p.bounce_probability
-                * qr.annihilation_probability(flux, p.bounces);
-        }
-    });
+    for_each_path(model, surface, r, t, g, g, |p| sum += p.current(model, normal, 1.0));
     sum
+}
+
+impl ReflectedPath {
+    /// This path's current p(v0) |∂v0/∂r| (v·n) Π|r|²(bounces) (1 − |r|²(R)) at its chamber
+    /// point (outward normal `normal`), 0 if it arrives from outside, with every velocity
+    /// multiplied by `lambda`.
+    ///
+    /// A path found at (t, g) is, with velocities λ times larger, the path to the same point at
+    /// (t/λ, λ² g) (the same curve, run λ times faster): its launch velocity λ v0, its Jacobian
+    /// λ⁻³ |∂r/∂v0|, its normal speeds λ v⊥. So `current(λ)` of a path found at the scaled time
+    /// s = t √|g| and gravity ±1 m/s² is its current at (s/λ, ±λ²), with λ = 1 the current
+    /// where it was found ([`j_reflected`]).
+    #[inline]
+    pub fn current(&self, model: &Model, normal: &Vec3, lambda: f64) -> f64 {
+        let flux = lambda * self.v_arrival.dot(normal);
+        if flux <= 0.0 {
+            return 0.0;
+        }
+        let qr = &model.reflection;
+        let bounce_probability = if lambda == 1.0 {
+            self.bounce_probability
+        } else {
+            let walls = self.bounces - u32::from(self.plane.is_some());
+            let wall = if walls > 0 {
+                qr.probability(lambda * self.wall_speed_m_s).powi(walls as i32)
+            } else {
+                1.0
+            };
+            let plane = if self.plane.is_some() {
+                qr.probability(lambda * self.plane_speed_m_s)
+            } else {
+                1.0
+            };
+            wall * plane
+        };
+        model.velocity.density(&(self.v0 * lambda))
+            * self.inverse_jacobian
+            * lambda.powi(3)
+            * flux
+            * bounce_probability
+            * qr.annihilation_probability(flux, self.bounces)
+    }
 }
 
 /// Which reflected paths exist at a time of flight: a hash of the ordered list of (first bounce
@@ -349,10 +390,31 @@ pub fn j_reflected(model: &Model, surface: Surface, r: &Vec3, normal: &Vec3, t: 
 /// the steps of the reflected terms; 0 exactly when there is no path. Pruned at `prune_g` (see
 /// [`for_each_path`]).
 pub fn signature(model: &Model, surface: Surface, r: &Vec3, t: f64, g: f64, prune_g: f64) -> u64 {
-    let mut sig = 0xcbf2_9ce4_8422_2325u64; // FNV-1a offset basis
-    let mut any = false;
-    for_each_path(model, surface, r, t, g, prune_g, |p| {
-        any = true;
+    let mut sig = Signature::default();
+    for_each_path(model, surface, r, t, g, prune_g, |p| sig.add(p, r));
+    sig.finish()
+}
+
+/// The hash of [`signature`], path by path.
+#[derive(Debug, Clone, Copy)]
+pub struct Signature {
+    hash: u64,
+    any: bool,
+}
+
+impl Default for Signature {
+    fn default() -> Signature {
+        Signature {
+            hash: 0xcbf2_9ce4_8422_2325, // FNV-1a offset basis
+            any: false,
+        }
+    }
+}
+
+impl Signature {
+    /// Add the next path to the point `r`.
+    pub fn add(&mut self, p: &ReflectedPath, r: &Vec3) {
+        self.any = true;
         let slot = match p.bounce {
             Face::Wall => 0,
             Face::Floor => 1,
@@ -372,11 +434,15 @@ pub fn signature(model: &Model, surface: Surface, r: &Vec3, t: f64, g: f64, prun
             Some(_) => 4,
         };
         let code = 1 + slot + 8 * side + 16 * plane + 128 * u64::from(p.bounces);
-        sig = (sig ^ code).wrapping_mul(0x0000_0100_0000_01b3);
-    });
-    match (any, sig) {
-        (false, _) => 0,
-        (true, 0) => 1, // (a hash of 0 would read as "no path")
-        (true, h) => h,
+        self.hash = (self.hash ^ code).wrapping_mul(0x0000_0100_0000_01b3);
+    }
+
+    /// The signature: 0 exactly when no path was added.
+    pub fn finish(&self) -> u64 {
+        match (self.any, self.hash) {
+            (false, _) => 0,
+            (true, 0) => 1, // (a hash of 0 would read as "no path")
+            (true, h) => h,
+        }
     }
 }
