@@ -34,7 +34,8 @@ use crate::physics::geometry::Vec3;
 use crate::simulate::Model;
 use std::f64::consts::PI;
 
-/// Largest error of each path's H allowed at the check points (its current's relative error).
+/// Largest error of each path's H (its current's relative error), as estimated from the
+/// series' last coefficients.
 pub const TABLE_LOG_TOLERANCE: f64 = 1e-11;
 
 /// Chebyshev nodes tried in θ, then in λ.
