@@ -123,6 +123,33 @@ mod tests {
     }
 }
 
+/// The Chebyshev coefficients c_j = (2 − δ_j0)/n Σ_k v_k cos(π j (k + ½)/n) of the values v_k
+/// at the n Chebyshev points of the first kind, cos(π (k + ½)/n). The cosine matrix is computed
+/// once per n up to 64 (the per-event tables of [`crate::likelihood::reflected_table`] take many).
+pub fn chebyshev_coefficients(values: &[f64]) -> Vec<f64> {
+    use std::sync::OnceLock;
+    const CACHED: usize = 64;
+    static MATRICES: [OnceLock<Vec<f64>>; CACHED + 1] = [const { OnceLock::new() }; CACHED + 1];
+    let n = values.len();
+    let make = || {
+        let nf = n as f64;
+        (0..n * n)
+            .map(|i| {
+                let (j, k) = (i / n, i % n);
+                (std::f64::consts::PI * j as f64 * (k as f64 + 0.5) / nf).cos() * if j == 0 { 1.0 } else { 2.0 } / nf
+            })
+            .collect::<Vec<f64>>()
+    };
+    let owned;
+    let m: &[f64] = if n <= CACHED {
+        MATRICES[n].get_or_init(make)
+    } else {
+        owned = make();
+        &owned
+    };
+    (0..n).map(|j| (0..n).map(|k| m[j * n + k] * values[k]).sum()).collect()
+}
+
 /// A Chebyshev interpolant of a smooth function on [a, b]: f(x) ≈ Σ_k c_k T_k(u),
 /// u = (2x − a − b)/(b − a).
 #[derive(Debug, Clone, PartialEq)]
@@ -155,17 +182,11 @@ impl Chebyshev {
 
     /// The interpolant through `values` at the points of [`Chebyshev::nodes`]`(a, b, values.len())`.
     pub fn from_values(a: f64, b: f64, values: &[f64]) -> Chebyshev {
-        let n = values.len();
-        let nf = n as f64;
-        let coeffs = (0..n)
-            .map(|j| {
-                let s: f64 = (0..n)
-                    .map(|k| values[k] * (std::f64::consts::PI * j as f64 * (k as f64 + 0.5) / nf).cos())
-                    .sum();
-                s * if j == 0 { 1.0 } else { 2.0 } / nf
-            })
-            .collect();
-        Chebyshev { a, b, coeffs }
+        Chebyshev {
+            a,
+            b,
+            coeffs: chebyshev_coefficients(values),
+        }
     }
 
     /// Fit with 8, 16, 32 points until the interpolant matches `f` to `tolerance` (absolute) at

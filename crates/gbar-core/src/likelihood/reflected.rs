@@ -338,8 +338,26 @@ pub fn for_each_path(
 /// The reflected current Σ_paths p(v0) |∂v0/∂r| (v·n) Π|r|²(bounces) (1 − |r|²(R)) at the
 /// chamber point `r` (outward normal `normal`), time of flight `t`, gravity `g`.
 pub fn j_reflected(model: &Model, surface: Surface, r: &Vec3, normal: &Vec3, t: f64, g: f64) -> f64 {
+    scaled_j_reflected(model, surface, r, normal, t, g, g, 1.0)
+}
+
+/// Σ [`ReflectedPath::current`]`(λ)` over the paths to `r` at (t, g), pruned at `prune_g`: with
+/// t a scaled time and g = ±1 m/s², the reflected current at (t/λ, ±λ²); [`j_reflected`] at λ = 1.
+#[allow(clippy::too_many_arguments)]
+pub fn scaled_j_reflected(
+    model: &Model,
+    surface: Surface,
+    r: &Vec3,
+    normal: &Vec3,
+    t: f64,
+    g: f64,
+    prune_g: f64,
+    lambda: f64,
+) -> f64 {
     let mut sum = 0.0;
-    for_each_path(model, surface, r, t, g, g, |p| sum += p.current(model, normal, 1.0));
+    for_each_path(model, surface, r, t, g, prune_g, |p| {
+        sum += p.current(model, normal, lambda)
+    });
     sum
 }
 

@@ -29,7 +29,8 @@
 //! at the grid's smallest |g| (see [`for_each_path`]).
 
 use crate::event::Surface;
-use crate::likelihood::reflected::{ReflectedPath, Signature, for_each_path};
+use crate::likelihood::reflected::{ReflectedPath, Signature, for_each_path, scaled_j_reflected};
+use crate::numerics::chebyshev_coefficients;
 use crate::physics::geometry::Vec3;
 use crate::simulate::Model;
 use std::f64::consts::PI;
@@ -138,44 +139,16 @@ fn clenshaw(c: &[f64], x: f64) -> f64 {
     x * b1 - b2 + c[0]
 }
 
-/// The matrix of [`coefficients`] for n values, (2 − δ_j0)/n · cos(π j (k + ½)/n) at j n + k,
-/// computed once for each of the sizes in [`THETA_NODES`] and [`LAMBDA_NODES`].
-fn dct_matrix(n: usize) -> &'static [f64] {
-    use std::sync::OnceLock;
-    const SIZES: [usize; 6] = [6, 12, 24, 16, 32, 64];
-    static MATRICES: [OnceLock<Vec<f64>>; 6] = [const { OnceLock::new() }; 6];
-    let slot = SIZES
-        .iter()
-        .position(|&m| m == n)
-        .expect("a size of THETA_NODES or LAMBDA_NODES");
-    MATRICES[slot].get_or_init(|| {
-        let nf = n as f64;
-        (0..n * n)
-            .map(|i| {
-                let (j, k) = (i / n, i % n);
-                (PI * j as f64 * (k as f64 + 0.5) / nf).cos() * if j == 0 { 1.0 } else { 2.0 } / nf
-            })
-            .collect()
-    })
-}
-
-/// Chebyshev coefficients of values at [`nodes`]`(n)`.
-fn coefficients(values: &[f64]) -> Vec<f64> {
-    let n = values.len();
-    let m = dct_matrix(n);
-    (0..n).map(|j| (0..n).map(|k| m[j * n + k] * values[k]).sum()).collect()
-}
-
 impl TensorChebyshev {
     /// From values v[i][j] at (θ node i, λ node j).
     fn from_values(values: &[Vec<f64>], n_lambda: usize, (p0, p1): (i32, i32)) -> TensorChebyshev {
         let n_theta = values.len();
         // Along λ for each θ node, then along θ for each λ coefficient.
-        let rows: Vec<Vec<f64>> = values.iter().map(|row| coefficients(row)).collect();
+        let rows: Vec<Vec<f64>> = values.iter().map(|row| chebyshev_coefficients(row)).collect();
         let mut coeffs = vec![0.0; n_theta * n_lambda];
         for j in 0..n_lambda {
             let column: Vec<f64> = rows.iter().map(|r| r[j]).collect();
-            for (i, c) in coefficients(&column).into_iter().enumerate() {
+            for (i, c) in chebyshev_coefficients(&column).into_iter().enumerate() {
                 coeffs[i * n_lambda + j] = c;
             }
         }
@@ -367,11 +340,7 @@ impl ReflectedTable {
 
     /// j_QR at (s/λ, λ² g_ref) path by path, with the table's paths (pruned at its `prune_g`).
     pub fn path_by_path(&self, model: &Model, surface: Surface, r: &Vec3, normal: &Vec3, s: f64, lambda: f64) -> f64 {
-        let mut sum = 0.0;
-        for_each_path(model, surface, r, s, self.g_ref, self.prune_g, |p| {
-            sum += p.current(model, normal, lambda)
-        });
-        sum
+        scaled_j_reflected(model, surface, r, normal, s, self.g_ref, self.prune_g, lambda)
     }
 
     /// How many pieces' parts are evaluated path by path, of all parts (for tests and notes).
